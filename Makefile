@@ -1,0 +1,44 @@
+# softsmc: two commands do everything on a fresh clone (Python 3.11 + pip).
+PY      ?= python3.11
+VENV    := .venv
+VPY     := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+PYTEST_ARGS ?=
+
+.PHONY: reproduce test test-slow bench lint calibrate-sample clean help
+
+help:
+	@echo "make reproduce   create .venv, install, regenerate the simulation study into results/"
+	@echo "make test        create or reuse .venv, run the test suite (slow tests excluded)"
+	@echo "make test-slow   the full suite including full-length end-to-end runs"
+	@echo "make bench       benchmarks -> docs/performance.md"
+
+$(VPY):
+	$(PY) -m venv $(VENV)
+
+$(STAMP): $(VPY) pyproject.toml
+	$(VPY) -m pip install --quiet --upgrade pip
+	$(VPY) -m pip install --quiet -e ".[test]"
+	@touch $(STAMP)
+
+reproduce: $(STAMP)
+	$(VPY) -m study simulate --out results/simulation
+
+test: $(STAMP)
+	$(VPY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+test-slow: $(STAMP)
+	$(VPY) -m pytest $(PYTEST_ARGS)
+
+bench: $(STAMP)
+	$(VPY) benchmarks/run.py
+
+lint: $(STAMP)
+	$(VPY) -m pip install --quiet ruff
+	$(VPY) -m ruff check softsmc study calibration tests benchmarks
+
+calibrate-sample: $(STAMP)
+	$(VPY) -m calibration run data/samples/calibration/video.avi data/samples/calibration/sensor.csv --out results/calibration-sample
+
+clean:
+	rm -rf results .pytest_cache

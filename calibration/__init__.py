@@ -1,0 +1,1 @@
+"""calibration: camera-based flex-sensor calibration."""

@@ -1,0 +1,1 @@
+"""softsmc: the control library (math only, no I/O)."""

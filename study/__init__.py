@@ -1,0 +1,1 @@
+"""study: the pipelines (simulation study, hardware experiment)."""

@@ -1,0 +1,58 @@
+"""Command line of the study pipelines: ``python -m study <command> ...``.
+
+Each command lives in its own module, which exposes ``add_arguments(parser)``
+and ``run(args) -> int``. Modules are imported lazily so that ``--help`` is fast
+and one broken pipeline never hides the others.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: command name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("study.simulation", "run the five schemes of Table 1; regenerate Table 2, Figures 3-8, recording, report"),
+    "figures": ("study.figures", "redraw Figures 3-8 from the parquet runs of a finished study"),
+    "sensitivity": ("study.sensitivity", "rerun the study once per erratum/assumption alternative"),
+    "experiment": ("study.experiment", "run the hardware experiment on a rig (sim twin, serial board, or replay)"),
+    "analyze-experiment": ("study.experiment_analysis", "recompute the experiment table and Figures 10-12 from logs"),
+    "montecarlo": ("study.montecarlo", "Monte Carlo robustness study (local processes or Dask)"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m study",
+        description="softsmc study pipelines: reproduce the paper's simulation study and experiment.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            p.set_defaults(_missing=module_name)
+            continue
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", None):
+        print(f"error: command {args.command!r} is not implemented yet ({args._missing})", file=sys.stderr)
+        return 2
+    return int(args._run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
