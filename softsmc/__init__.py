@@ -1,1 +1,23 @@
-"""softsmc: the control library (math only, no I/O)."""
+"""softsmc: observer-based continuous adaptive sliding mode control for soft actuators.
+
+The library is math only: the PneuNet plant (36), the HOSM (8) and STO (22)
+observers, the sliding surfaces (10), (23), (27), (31), the five controllers of
+Table 1 with the adaptive gains (17)/(21), a fixed-step closed-loop simulator and
+the metrics. The pipelines that read and write files live in ``study`` and
+``calibration``.
+"""
+
+from softsmc.disturbances import Disturbance
+from softsmc.errata import ERRATA, Variants
+from softsmc.params import GAIN_SETS, GainSet, PlantParams, SchemeGains, load_gain_set
+from softsmc.schemes import SCHEME_NAMES, SCHEMES, Limits, get_scheme
+from softsmc.simulate import Result, SimConfig, simulate
+from softsmc.trajectories import TRAJECTORIES, Trajectory, get_trajectory
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Disturbance", "ERRATA", "Variants", "GAIN_SETS", "GainSet", "PlantParams", "SchemeGains",
+    "load_gain_set", "SCHEME_NAMES", "SCHEMES", "Limits", "get_scheme", "Result", "SimConfig",
+    "simulate", "TRAJECTORIES", "Trajectory", "get_trajectory", "__version__",
+]  # fmt: skip

@@ -1,0 +1,371 @@
+"""Per-frame bend angle from a video: ArUco markers (default) or coloured dots.
+
+ArUco: two ``DICT_4X4_50`` markers, id 0 on the fixed base and id 1 at the tip, on
+the side face in the bending plane. The angle is the rotation of the tip marker
+relative to the base marker, measured
+
+* ``plane``: in the bending plane, after undistortion and the plane homography;
+* ``pnp``: from per-marker ``solvePnP(SOLVEPNP_IPPE_SQUARE)`` poses (needs intrinsics);
+* ``image``: directly in the (optionally undistorted) image -- only right for a
+  camera looking square onto the bending plane.
+
+Colour: a dot at the base and one at the tip of the bending segment, found by HSV
+thresholds; the angle is the constant-curvature chord formula with a known base
+direction (:func:`calibration.geometry.chord_angle_deg`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from .camera import CameraModel, PlaneModel
+from .errors import CalibrationError, PartialDetectionWarning
+from .geometry import chord_angle_deg, in_plane_rotation_deg, relative_rotation_deg, \
+    square_orientation
+
+COLOR_SCHEMA = "softsmc.calibration.color/1"
+
+
+@dataclass(frozen=True)
+class ColorSettings:
+    """HSV thresholds (OpenCV scale: H 0-179, S and V 0-255) for the two dots.
+
+    Attributes
+    ----------
+    base_lo, base_hi, tip_lo, tip_hi : (int, int, int)
+        Inclusive HSV bounds. If ``lo[0] > hi[0]`` the hue range wraps through 0 (reds).
+    base_direction_deg : float
+        Direction of the base tangent in the image (deg, from +x towards +y, y down).
+    base_direction_plane_deg : float or None
+        The same direction in bending-plane coordinates, used with ``--plane``.
+    min_area_px : float
+        Smallest blob area accepted as a dot (px^2).
+    """
+
+    base_lo: tuple[int, int, int] = (45, 120, 60)
+    base_hi: tuple[int, int, int] = (75, 255, 255)
+    tip_lo: tuple[int, int, int] = (140, 120, 60)
+    tip_hi: tuple[int, int, int] = (170, 255, 255)
+    base_direction_deg: float = 0.0
+    base_direction_plane_deg: float | None = None
+    min_area_px: float = 6.0
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> ColorSettings:
+        """Read a colour config JSON (keys as the attribute names; all optional)."""
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise CalibrationError(f"{path}: colour config not found") from None
+        except json.JSONDecodeError as exc:
+            raise CalibrationError(f"{path}: not valid JSON ({exc})") from None
+        d.pop("schema", None)
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise CalibrationError(f"{path}: unknown colour config key(s) {sorted(unknown)}")
+        for k in ("base_lo", "base_hi", "tip_lo", "tip_hi"):
+            if k in d:
+                d[k] = tuple(int(v) for v in d[k])
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        d = {"schema": COLOR_SCHEMA}
+        d.update({k: (list(v) if isinstance(v, tuple) else v)
+                  for k, v in self.__dict__.items()})
+        return d
+
+
+@dataclass(frozen=True)
+class AngleSettings:
+    """Settings of the angle extraction.
+
+    Attributes
+    ----------
+    method : {"aruco", "color"}
+        Marker type.
+    pose : {"auto", "plane", "pnp", "image"}
+        How ArUco orientations are measured; ``auto`` picks ``plane`` if a plane
+        model is given, else ``pnp`` if intrinsics are given, else ``image``.
+    flip_sign : bool
+        Negate the angle (use when inflation bends the other way in the image).
+    marker_mm : float
+        ArUco marker side (mm, black square), only for ``pnp``.
+    base_id, tip_id : int
+        ArUco ids of the base and tip markers.
+    wrap_lower_deg : float
+        Angles are reported in ``[wrap_lower_deg, wrap_lower_deg + 360)`` (deg).
+    color : ColorSettings
+        Dot thresholds for ``method="color"``.
+    led_roi : (x, y, w, h) or None
+        Image region (px) of a sync LED; adds an ``led`` column (0/1).
+    progress_every : int
+        Print a progress line on stderr every this many frames (0: never).
+    """
+
+    method: str = "aruco"
+    pose: str = "auto"
+    flip_sign: bool = False
+    marker_mm: float = 18.0
+    base_id: int = 0
+    tip_id: int = 1
+    wrap_lower_deg: float = -90.0
+    color: ColorSettings = field(default_factory=ColorSettings)
+    led_roi: tuple[int, int, int, int] | None = None
+    progress_every: int = 100
+
+
+@dataclass
+class AngleResult:
+    """Output of :func:`extract_angles`.
+
+    Attributes
+    ----------
+    table : DataFrame
+        One row per frame: frame, t_s, angle_deg, method, residual, status[, led].
+    detections : dict[int, dict[str, ndarray]]
+        Per frame, the detected image points (px) of ``base`` / ``tip`` (marker
+        corners, or a dot centre), for overlays.
+    fps : float
+        Nominal frame rate of the video (frames/s).
+    size : (int, int)
+        Frame width, height (px).
+    """
+
+    table: pd.DataFrame
+    detections: dict[int, dict[str, np.ndarray]]
+    fps: float
+    size: tuple[int, int]
+
+    @property
+    def n_failed(self) -> int:
+        return int((self.table["status"] != "ok").sum())
+
+
+def open_video(path: str | os.PathLike[str]) -> cv2.VideoCapture:
+    """Open a video with OpenCV; :class:`CalibrationError` if missing or unreadable."""
+    path = Path(path)
+    if not path.is_file():
+        raise CalibrationError(f"{path}: video file not found")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise CalibrationError(f"{path}: cannot open video (unreadable, corrupt or unsupported "
+                               "format)")
+    return cap
+
+
+def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[int, float, np.ndarray]]:
+    """Yield ``(index, t_s, bgr_frame)`` using the video's own clock (``CAP_PROP_POS_MSEC``).
+
+    Raises
+    ------
+    CalibrationError
+        If the video cannot be opened or holds no decodable frame.
+    """
+    cap = open_video(path)
+    i = 0
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok or frame is None:
+                break
+            t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+            yield i, t, frame
+            i += 1
+    finally:
+        cap.release()
+    if i == 0:
+        raise CalibrationError(f"{path}: video has zero decodable frames (empty or corrupt)")
+
+
+def _aruco_detector() -> cv2.aruco.ArucoDetector:
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 4
+    params.cornerRefinementMaxIterations = 50
+    params.cornerRefinementMinAccuracy = 0.01
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    return cv2.aruco.ArucoDetector(dictionary, params)
+
+
+def resolve_pose(settings: AngleSettings, camera: CameraModel | None,
+                 plane: PlaneModel | None) -> str:
+    """The effective ArUco pose mode, validated against the given models."""
+    pose = settings.pose
+    if pose == "auto":
+        pose = "plane" if plane is not None else ("pnp" if camera is not None else "image")
+    if pose not in ("plane", "pnp", "image"):
+        raise CalibrationError(f"--pose: unknown mode {pose!r} (plane, pnp, image, auto)")
+    if pose == "plane" and plane is None:
+        raise CalibrationError("--pose plane needs --plane plane.json")
+    if pose == "pnp" and camera is None:
+        raise CalibrationError("--pose pnp needs --camera camera.json")
+    return pose
+
+
+def _marker_angle(corners: np.ndarray, pose: str, camera: CameraModel | None,
+                  plane: PlaneModel | None, marker_mm: float):
+    """Orientation (deg, or rotation matrix for pnp) and residual of one marker."""
+    if pose == "plane":
+        return square_orientation(plane.to_plane(corners, camera))
+    if pose == "image":
+        pts = camera.undistort_px(corners) if camera is not None else corners
+        return square_orientation(pts)
+    s = marker_mm / 2.0
+    obj = np.array([[-s, s, 0], [s, s, 0], [s, -s, 0], [-s, -s, 0]], dtype=np.float64)
+    ok, rvec, tvec = cv2.solvePnP(obj, corners.reshape(-1, 1, 2), camera.matrix, camera.dist,
+                                  flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    if not ok:
+        return None, float("nan")
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.matrix, camera.dist)
+    res = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - corners) ** 2, axis=1))))
+    return cv2.Rodrigues(rvec)[0], res
+
+
+def _hsv_mask(hsv: np.ndarray, lo, hi) -> np.ndarray:
+    lo, hi = np.array(lo, np.uint8), np.array(hi, np.uint8)
+    if lo[0] <= hi[0]:
+        return cv2.inRange(hsv, lo, hi)
+    a = cv2.inRange(hsv, lo, np.array([179, hi[1], hi[2]], np.uint8))
+    b = cv2.inRange(hsv, np.array([0, lo[1], lo[2]], np.uint8), hi)
+    return cv2.bitwise_or(a, b)
+
+
+def _find_dot(hsv: np.ndarray, lo, hi, min_area: float) -> np.ndarray | None:
+    mask = _hsv_mask(hsv, lo, hi)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[k, cv2.CC_STAT_AREA] < min_area:
+        return None
+    # Intensity-free centroid of the blob.
+    return cents[k].astype(np.float64)
+
+
+def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = AngleSettings(),
+                   camera: CameraModel | None = None,
+                   plane: PlaneModel | None = None) -> AngleResult:
+    """Measure the bend angle in every frame of ``video``.
+
+    Frames where a marker or dot is missing get ``angle_deg = NaN`` and the reason
+    in ``status``; a :class:`PartialDetectionWarning` reports the counts.
+
+    Raises
+    ------
+    CalibrationError
+        Unreadable video, zero frames, or no marker/dot found in any frame.
+    """
+    if settings.method not in ("aruco", "color"):
+        raise CalibrationError(f"--method: unknown method {settings.method!r} (aruco, color)")
+    pose = resolve_pose(settings, camera, plane) if settings.method == "aruco" else (
+        "plane" if plane is not None else "image")
+    method_name = f"{settings.method}-{pose}"
+    detector = _aruco_detector() if settings.method == "aruco" else None
+    sign = -1.0 if settings.flip_sign else 1.0
+    rows, detections, led_level = [], {}, []
+    fps, size = float("nan"), (0, 0)
+    cap = open_video(video)
+    fps = float(cap.get(cv2.CAP_PROP_FPS))
+    cap.release()
+    any_found = False
+    for i, t, frame in iter_frames(video):
+        size = (frame.shape[1], frame.shape[0])
+        angle, residual, status, det = float("nan"), float("nan"), "ok", {}
+        if settings.method == "aruco":
+            gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            corners, ids, _ = detector.detectMarkers(gray)
+            found = {}
+            if ids is not None:
+                for c, mid in zip(corners, ids.ravel(), strict=True):
+                    if int(mid) in (settings.base_id, settings.tip_id) and int(mid) not in found:
+                        found[int(mid)] = c.reshape(4, 2).astype(np.float64)
+            if settings.base_id in found:
+                det["base"] = found[settings.base_id]
+            if settings.tip_id in found:
+                det["tip"] = found[settings.tip_id]
+            any_found |= bool(det)
+            if not det:
+                status = "no_markers"
+            elif "base" not in det:
+                status = "no_base_marker"
+            elif "tip" not in det:
+                status = "no_tip_marker"
+            else:
+                ob, rb = _marker_angle(det["base"], pose, camera, plane, settings.marker_mm)
+                ot, rt = _marker_angle(det["tip"], pose, camera, plane, settings.marker_mm)
+                if ob is None or ot is None:
+                    status = "pnp_failed"
+                elif pose == "pnp":
+                    raw = in_plane_rotation_deg(ob, ot)
+                    angle = relative_rotation_deg(0.0, raw, settings.wrap_lower_deg)
+                    residual = max(rb, rt)
+                else:
+                    angle = relative_rotation_deg(ob, ot, settings.wrap_lower_deg)
+                    residual = max(rb, rt)
+        else:
+            cs = settings.color
+            hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+            b = _find_dot(hsv, cs.base_lo, cs.base_hi, cs.min_area_px)
+            tdot = _find_dot(hsv, cs.tip_lo, cs.tip_hi, cs.min_area_px)
+            if b is not None:
+                det["base"] = b
+            if tdot is not None:
+                det["tip"] = tdot
+            any_found |= bool(det)
+            if b is None and tdot is None:
+                status = "no_dots"
+            elif b is None:
+                status = "no_base_dot"
+            elif tdot is None:
+                status = "no_tip_dot"
+            else:
+                if plane is not None:
+                    if cs.base_direction_plane_deg is None:
+                        raise CalibrationError("colour method with --plane needs "
+                                               "'base_direction_plane_deg' in the colour config")
+                    pb, pt = plane.to_plane(np.array([b, tdot]), camera)
+                    phi = cs.base_direction_plane_deg
+                else:
+                    pts = np.array([b, tdot])
+                    pb, pt = camera.undistort_px(pts) if camera is not None else pts
+                    phi = cs.base_direction_deg
+                angle = chord_angle_deg(pb, pt, phi, settings.wrap_lower_deg)
+        if np.isfinite(angle):
+            angle = sign * angle
+        if det:
+            detections[i] = det
+        if settings.led_roi is not None:
+            x, y, w, h = settings.led_roi
+            roi = frame[y:y + h, x:x + w]
+            led_level.append(float(roi.max(axis=2).mean()) if roi.size else float("nan"))
+        rows.append((i, t, angle, method_name, residual, status))
+        if settings.progress_every and (i + 1) % settings.progress_every == 0:
+            print(f"angles: {i + 1} frames", file=sys.stderr, flush=True)
+    table = pd.DataFrame(rows, columns=["frame", "t_s", "angle_deg", "method", "residual",
+                                        "status"])
+    if settings.led_roi is not None:
+        lv = np.asarray(led_level)
+        lo, hi = np.nanmin(lv), np.nanmax(lv)
+        table["led"] = (lv > 0.5 * (lo + hi)).astype(int) if hi - lo > 20 else 0
+    if not any_found:
+        what = "ArUco marker (DICT_4X4_50 ids %d/%d)" % (settings.base_id, settings.tip_id) \
+            if settings.method == "aruco" else "colour dot"
+        raise CalibrationError(f"{video}: no {what} found in any of {len(table)} frames")
+    result = AngleResult(table=table, detections=detections, fps=fps, size=size)
+    if result.n_failed:
+        counts = table.loc[table["status"] != "ok", "status"].value_counts().to_dict()
+        warnings.warn(f"{video}: {result.n_failed} of {len(table)} frames without an angle "
+                      f"({', '.join(f'{k}: {v}' for k, v in counts.items())})",
+                      PartialDetectionWarning, stacklevel=2)
+    return result

@@ -1,0 +1,340 @@
+"""Parameters as frozen, validated dataclasses with units, and the paper's gain sets.
+
+Every field is checked on construction; a violation raises ``ValueError`` naming
+the parameter and its bound. The paper's numbers live in ``data/paper/gains.toml``
+(Appendix B, with the E12 typo fixes noted there), never as literals in code.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, fields
+from functools import lru_cache
+from pathlib import Path
+
+from softsmc import controllers as _ctl
+from softsmc.surfaces import mu_from_sigma
+
+
+def _check(owner: str, name: str, value: float, lo: float | None = None, hi: float | None = None,
+           *, lo_open: bool = True, hi_open: bool = True) -> None:
+    """Raise ValueError naming ``owner.name`` unless lo < value < hi (open or closed)."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
+    bad = False
+    if lo is not None:
+        bad |= value <= lo if lo_open else value < lo
+    if hi is not None:
+        bad |= value >= hi if hi_open else value > hi
+    if bad:
+        left = "" if lo is None else f"{lo} {'<' if lo_open else '<='} "
+        right = "" if hi is None else f" {'<' if hi_open else '<='} {hi}"
+        raise ValueError(f"{owner}.{name} = {value} violates {left}{name}{right}")
+
+
+def _positive(obj, *names: str) -> None:
+    for n in names:
+        _check(type(obj).__name__, n, getattr(obj, n), 0.0)
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The PneuNet actuator of (36) (App. B), plus the twin's deviations (A3).
+
+    Attributes
+    ----------
+    m : mass (kg).
+    L : length (m); not given by the paper (A2).
+    kp : torque per pressure (N m/Pa), tau = kp p.
+    g : gravity (m/s^2).
+    stiffness : elastomer stiffness k_e (N m/rad), 0 in (36) (A3).
+    damping : elastomer damping c_e (N m s/rad), 0 in (36) (A3).
+    full_gravity : use G = m g L q (15 - q^2)/180 instead of m g L q/12 (A3).
+    """
+
+    m: float
+    L: float
+    kp: float
+    g: float = 9.81
+    stiffness: float = 0.0
+    damping: float = 0.0
+    full_gravity: bool = False
+
+    def __post_init__(self) -> None:
+        _positive(self, "m", "L", "kp", "g")
+        _check("PlantParams", "stiffness", self.stiffness, 0.0, lo_open=False)
+        _check("PlantParams", "damping", self.damping, 0.0, lo_open=False)
+
+
+@dataclass(frozen=True)
+class HOSMGains:
+    """HOSM observer (8) gains k11, k12, k21, k22 (1/s-type units) and k31 (rad/s^3)."""
+
+    k11: float
+    k12: float
+    k21: float
+    k22: float
+    k31: float
+
+    def __post_init__(self) -> None:
+        _positive(self, "k11", "k12", "k21", "k22", "k31")
+
+
+@dataclass(frozen=True)
+class STOGains:
+    """Super-twisting observer (22) gains."""
+
+    k1a: float
+    k1b: float
+    k1c: float
+    k1d: float
+
+    def __post_init__(self) -> None:
+        _positive(self, "k1a", "k1b", "k1c", "k1d")
+
+
+@dataclass(frozen=True)
+class LSMSurface:
+    """Linear surface (23): lam1 (1/s)."""
+
+    lam1: float
+
+    def __post_init__(self) -> None:
+        _positive(self, "lam1")
+
+
+@dataclass(frozen=True)
+class FTSMSurface:
+    """Fast terminal surface (27): lam21 (1/s), lam22, exponent 0 < a2 < 1 (E9: not given)."""
+
+    lam21: float
+    lam22: float
+    a2: float
+
+    def __post_init__(self) -> None:
+        _positive(self, "lam21", "lam22")
+        _check("FTSMSurface", "a2", self.a2, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class NFTSMSurface:
+    """Comparison nonsingular surface (31): lam31, lam32 > 0, 1 < b3 < 2, a3 > b3."""
+
+    lam31: float
+    lam32: float
+    a3: float
+    b3: float
+
+    def __post_init__(self) -> None:
+        _positive(self, "lam31", "lam32")
+        _check("NFTSMSurface", "b3", self.b3, 1.0, 2.0)
+        _check("NFTSMSurface", "a3", self.a3, self.b3)
+
+
+@dataclass(frozen=True)
+class ProposedSurface:
+    """Proposed NFTSM surface (10)-(14).
+
+    Attributes
+    ----------
+    lam11, lam12 : surface gains (> 0).
+    a : exponent, 1/2 < a < 1.   b : exponent, 1 < b < 2.   b2 : exponent of s_bar, 0 < b2 < 1.
+    sigma : switching radius (rad), > 0; not given by the paper (E7).
+    mu1, mu2 : the printed coefficients of the inner branch (E7: they contradict (14)).
+    lam13, lam14 : gains of s_bar; not given (E8), None means lam11, lam12.
+    """
+
+    lam11: float
+    lam12: float
+    a: float
+    b: float
+    b2: float
+    sigma: float
+    mu1: float
+    mu2: float
+    lam13: float | None = None
+    lam14: float | None = None
+
+    def __post_init__(self) -> None:
+        _positive(self, "lam11", "lam12", "sigma", "mu1")
+        _check("ProposedSurface", "a", self.a, 0.5, 1.0)
+        _check("ProposedSurface", "b", self.b, 1.0, 2.0)
+        _check("ProposedSurface", "b2", self.b2, 0.0, 1.0)
+        _check("ProposedSurface", "mu2", self.mu2)
+        for n in ("lam13", "lam14"):
+            if getattr(self, n) is not None:
+                _positive(self, n)
+
+    def mu(self, literal: bool = False) -> tuple[float, float]:
+        """(mu1, mu2): from (14) with sigma (E7 reference), or the printed values (literal)."""
+        if literal:
+            return self.mu1, self.mu2
+        return mu_from_sigma(self.a, self.b, self.sigma)
+
+    @property
+    def sbar_gains(self) -> tuple[float, float]:
+        """(lam13, lam14), defaulting to (lam11, lam12) (E8)."""
+        return (self.lam11 if self.lam13 is None else self.lam13,
+                self.lam12 if self.lam14 is None else self.lam14)
+
+
+@dataclass(frozen=True)
+class AdaptiveSTC:
+    """Adaptive super-twisting gains (17) and boundary layer (21).
+
+    k_s1 = kz1 sqrt(z), k_s2 = kz2 z, k_p1 = kz3 z, k_p2 = kz4 z^2, z' = kzu |s|^(1/2)
+    outside |s| <= sigma_s (same unit as s; 0 disables the boundary layer).
+    """
+
+    kz1: float
+    kz2: float
+    kz3: float
+    kz4: float
+    kzu: float
+    sigma_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "kz1", "kz2", "kz3", "kz4", "kzu")
+        _check("AdaptiveSTC", "sigma_s", self.sigma_s, 0.0, lo_open=False)
+
+    def condition(self) -> float:
+        """Left-hand side of the gain condition (18); must be > 0."""
+        return _ctl.gain_condition(self.kz1, self.kz2, self.kz3, self.kz4)
+
+    def check_condition(self, *, strict: bool = False) -> bool:
+        """Check (18); warn (or raise ValueError when ``strict``) if it fails. Returns whether it holds."""
+        value = self.condition()
+        if value > 0.0:
+            return True
+        msg = (f"gain condition (18) fails: -9 kz1^2 kz3^2 - 8 kz2 kz3^2 + 16 kz2 kz4 = {value:.6g} <= 0 "
+               f"for kz1={self.kz1}, kz2={self.kz2}, kz3={self.kz3}, kz4={self.kz4}")
+        if strict:
+            raise ValueError(msg)
+        import warnings
+
+        warnings.warn(msg, stacklevel=2)
+        return False
+
+
+@dataclass(frozen=True)
+class NFTSMController:
+    """Gains of the (non-adaptive) controller (33)."""
+
+    k3g: float
+    k3h: float
+
+    def __post_init__(self) -> None:
+        _positive(self, "k3g", "k3h")
+
+
+@dataclass(frozen=True)
+class SchemeGains:
+    """Observer, surface and controller parameters of one scheme of Table 1."""
+
+    observer: HOSMGains | STOGains
+    surface: LSMSurface | FTSMSurface | NFTSMSurface | ProposedSurface
+    controller: AdaptiveSTC | NFTSMController
+
+    def as_dict(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for part in (self.observer, self.surface, self.controller):
+            for f in fields(part):
+                out[f.name] = getattr(part, f.name)
+        return out
+
+
+@dataclass(frozen=True)
+class GainSet:
+    """A named set of Appendix B parameters: the plant and the gains of every scheme."""
+
+    name: str
+    plant: PlantParams
+    schemes: dict[str, SchemeGains]
+
+    def __getitem__(self, scheme: str) -> SchemeGains:
+        try:
+            return self.schemes[scheme]
+        except KeyError:
+            raise ValueError(f"gain set {self.name!r} has no scheme {scheme!r}; valid: {sorted(self.schemes)}") from None
+
+
+#: The gain sets of Appendix B.
+GAIN_SETS = ("simulation", "experiment")
+
+
+def data_dir() -> Path:
+    """The project's ``data/`` folder (``$SOFTSMC_DATA`` overrides)."""
+    env = os.environ.get("SOFTSMC_DATA")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parent.parent / "data"
+
+
+def _build(cls, table: dict, where: str, **extra):
+    names = [f.name for f in fields(cls)]
+    kwargs = {}
+    for n in names:
+        if n in table:
+            kwargs[n] = table[n]
+    kwargs.update(extra)
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        missing = [f.name for f in fields(cls) if f.name not in kwargs and f.default is f.default_factory]
+        raise ValueError(f"{where}: cannot build {cls.__name__} ({exc}); required keys: {missing}") from None
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def parse_gain_set(doc: dict, name: str, source: str = "gains.toml") -> GainSet:
+    """Build a :class:`GainSet` from the parsed TOML document ``doc``."""
+    if name not in doc:
+        raise ValueError(f"{source}: no gain set [{name}]; valid: {[k for k in doc if isinstance(doc[k], dict) and k != 'plant']}")
+    plant = _build(PlantParams, doc.get("plant", {}), f"{source} [plant]")
+    sec = doc[name]
+    where = f"{source} [{name}]"
+    for key in ("hosm", "sto"):
+        if key not in sec:
+            raise ValueError(f"{where}: missing table [{name}.{key}]")
+    hosm = _build(HOSMGains, sec["hosm"], f"{where}.hosm")
+    sto = _build(STOGains, sec["sto"], f"{where}.sto")
+    schemes: dict[str, SchemeGains] = {}
+    layout = {
+        "sto-lsm": (sto, LSMSurface, AdaptiveSTC),
+        "hosm-lsm": (hosm, LSMSurface, AdaptiveSTC),
+        "hosm-nftsm": (hosm, NFTSMSurface, NFTSMController),
+        "hosm-ftsm": (hosm, FTSMSurface, AdaptiveSTC),
+        "proposed": (hosm, ProposedSurface, AdaptiveSTC),
+    }
+    for scheme, (obs, surf_cls, ctl_cls) in layout.items():
+        if scheme not in sec:
+            raise ValueError(f"{where}: missing table [{name}.{scheme}]")
+        t = sec[scheme]
+        known = {f.name for f in fields(surf_cls)} | {f.name for f in fields(ctl_cls)}
+        unknown = sorted(set(t) - known)
+        if unknown:
+            raise ValueError(f"{where}.{scheme}: unknown keys {unknown}; valid: {sorted(known)}")
+        schemes[scheme] = SchemeGains(
+            obs, _build(surf_cls, t, f"{where}.{scheme}"), _build(ctl_cls, t, f"{where}.{scheme}")
+        )
+    return GainSet(name, plant, schemes)
+
+
+@lru_cache(maxsize=8)
+def _read_toml(path: str) -> dict:
+    with open(path, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def load_gain_set(name: str = "simulation", path: str | Path | None = None) -> GainSet:
+    """Load an Appendix B gain set (``"simulation"`` or ``"experiment"``) from ``gains.toml``."""
+    if path is None:
+        path = data_dir() / "paper" / "gains.toml"
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"gain file not found: {path} (set SOFTSMC_DATA to the project's data/ folder)")
+    if name not in GAIN_SETS:
+        raise ValueError(f"unknown gain set {name!r}; valid: {list(GAIN_SETS)}")
+    return parse_gain_set(_read_toml(str(path)), name, str(path))
