@@ -31,6 +31,7 @@ test-slow: $(STAMP)
 	$(VPY) -m pytest $(PYTEST_ARGS)
 
 bench: $(STAMP)
+	$(VPY) -m pip install --quiet -e ".[test,bench]"
 	$(VPY) benchmarks/run.py
 
 lint: $(STAMP)

@@ -1,0 +1,672 @@
+"""Synthetic calibration sessions with known ground truth.
+
+The scene is the side face of a PneuNet-like actuator lying in the bending plane:
+a rigid base block (ArUco id 0), a bending segment drawn as a constant-curvature
+arc with chamber ribs, and a rigid tip cap (ArUco id 1); a green dot marks the
+start and a magenta dot the end of the arc. The plane is drawn as a texture in
+millimetres and imaged through a pinhole camera with lens distortion (exact
+ray-plane intersection per pixel, 2x supersampled), then blurred, lit unevenly
+and noised. A sensor log is produced from a known nonlinear, hysteretic voltage
+law with ADC quantisation and noise, on a board clock with a known offset and drift.
+
+Plane coordinates: mm, x along the base tangent, y downwards (towards the side
+the actuator bends to under inflation).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from .errors import CalibrationError
+from .files import atomic_path, write_csv, write_text
+
+TRUTH_SCHEMA = "softsmc.calibration.truth/1"
+
+
+# --------------------------------------------------------------------------- sensor law
+@dataclass(frozen=True)
+class VoltageLaw:
+    """Known flex-sensor law used by the synthetic sessions.
+
+    ``R(theta) = r_flat * (1 + k * (theta/90)^p)`` with ``k = r90_ratio - 1`` (a 2.2"
+    Spectra Symbol sensor: ~25 kOhm flat, ~70 kOhm at 90 deg), read as the lower leg
+    of a divider with ``r_fixed`` from ``vcc``: ``V = vcc * R / (R + r_fixed)``.
+    The sensor sees the bend through a play (backlash) operator of width
+    ``hysteresis_deg``, which gives inflate/deflate branches ``hysteresis_deg`` apart.
+
+    Attributes
+    ----------
+    r_flat_ohm : float
+        Resistance flat (Ohm).
+    r90_ratio : float
+        R(90 deg) / R(0) (dimensionless).
+    exponent : float
+        Shape exponent p (dimensionless).
+    r_fixed_ohm : float
+        Fixed divider resistor (Ohm), near the geometric mean of flat and bent R.
+    vcc : float
+        Divider and ADC reference voltage (V).
+    adc_bits : int
+        ADC resolution (bits).
+    noise_lsb : float
+        Gaussian ADC noise, standard deviation (LSB).
+    hysteresis_deg : float
+        Width of the play operator (deg).
+    """
+
+    r_flat_ohm: float = 25e3
+    r90_ratio: float = 2.8
+    exponent: float = 1.2
+    r_fixed_ohm: float = 47e3
+    vcc: float = 3.3
+    adc_bits: int = 12
+    noise_lsb: float = 1.0
+    hysteresis_deg: float = 3.0
+
+    def resistance(self, theta_deg: np.ndarray) -> np.ndarray:
+        """Sensor resistance (Ohm) at effective bend ``theta_deg`` (deg)."""
+        th = np.clip(np.asarray(theta_deg, dtype=float), 0.0, None)
+        return self.r_flat_ohm * (1.0 + (self.r90_ratio - 1.0) * (th / 90.0) ** self.exponent)
+
+    def volts(self, theta_deg: np.ndarray) -> np.ndarray:
+        """Noise-free divider voltage (V) at effective bend ``theta_deg`` (deg)."""
+        r = self.resistance(theta_deg)
+        return self.vcc * r / (r + self.r_fixed_ohm)
+
+    def inverse(self, volts: np.ndarray) -> np.ndarray:
+        """Effective bend (deg) for a noise-free voltage: the midline of the two branches."""
+        v = np.asarray(volts, dtype=float)
+        r = self.r_fixed_ohm * v / (self.vcc - v)
+        x = np.clip((r / self.r_flat_ohm - 1.0) / (self.r90_ratio - 1.0), 0.0, None)
+        return 90.0 * x ** (1.0 / self.exponent)
+
+    def branch(self, volts: np.ndarray, branch: str) -> np.ndarray:
+        """True bend (deg) on the ``inflate`` or ``deflate`` branch at ``volts``."""
+        half = 0.5 * self.hysteresis_deg
+        return self.inverse(volts) + (half if branch == "inflate" else -half)
+
+
+def play_operator(x: np.ndarray, width: float) -> np.ndarray:
+    """Play (backlash) hysteresis of total ``width``; starts on the rising branch."""
+    y = np.empty_like(np.asarray(x, dtype=float))
+    half = 0.5 * width
+    prev = x[0] - half
+    for i, xi in enumerate(x):
+        prev = min(max(prev, xi - half), xi + half)
+        y[i] = prev
+    return y
+
+
+# --------------------------------------------------------------------------- angle profiles
+def angle_profile(spec: str, t: np.ndarray, duration: float, max_angle: float,
+                  frame_index: np.ndarray | None = None) -> np.ndarray:
+    """Bend angle (deg) at camera times ``t`` (s) for a profile spec.
+
+    ``staircase`` (default; steps up to ``max_angle`` and back, varied rates),
+    ``triangle``, ``sine``, ``list:A,B,...`` (one angle per frame, cycling), or the
+    path of a CSV with columns ``t_s, angle_deg`` (interpolated).
+    """
+    t = np.asarray(t, dtype=float)
+    tt = np.clip(t, 0.0, duration)
+    if spec.startswith("list:"):
+        vals = np.array([float(v) for v in spec[5:].split(",") if v.strip()])
+        if frame_index is None:
+            idx = np.clip(np.floor(tt / duration * 1e9), 0, None).astype(int)  # unused path
+            return vals[idx % vals.size]
+        return vals[np.asarray(frame_index) % vals.size]
+    if spec == "staircase":
+        levels = max_angle * np.array([0, .12, .3, .45, .62, .8, 1.0, .85, .66, .5, .33, .15, 0])
+        moves = np.array([0.5, 1.0, 0.6, 1.4, 0.8, 1.1, 0.7, 1.2, 0.5, 0.9, 1.3, 0.6])
+        holds = np.full(levels.size, 0.6)
+        seg = np.concatenate([[holds[0]], np.column_stack([moves, holds[1:]]).ravel()])
+        knots = np.concatenate([[0.0], np.cumsum(seg)])
+        knots *= duration / knots[-1]
+        out = np.full_like(tt, levels[0])
+        for k in range(moves.size):
+            a, b = knots[2 * k + 1], knots[2 * k + 2]
+            u = np.clip((tt - a) / (b - a), 0.0, 1.0)
+            s = 0.5 - 0.5 * np.cos(np.pi * u)
+            out = np.where(tt >= a, levels[k] + (levels[k + 1] - levels[k]) * s, out)
+        return out
+    if spec == "triangle":
+        return max_angle * (1.0 - np.abs(2.0 * tt / duration - 1.0))
+    if spec == "sine":
+        ph = 2 * np.pi * tt / duration
+        return max_angle * 0.5 * (1 - np.cos(3 * ph + 0.6 * np.sin(ph)))
+    path = Path(spec)
+    if path.is_file():
+        d = pd.read_csv(path)
+        if not {"t_s", "angle_deg"} <= set(d.columns):
+            raise CalibrationError(f"{path}: angle profile CSV needs columns t_s, angle_deg")
+        return np.interp(tt, d["t_s"].to_numpy(float), d["angle_deg"].to_numpy(float))
+    raise CalibrationError(f"--angles: unknown profile {spec!r} (staircase, triangle, sine, "
+                           "list:A,B,..., or a CSV path)")
+
+
+# --------------------------------------------------------------------------- camera + render
+def _rot_y(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def _rot_x(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+@dataclass(frozen=True)
+class SynthCamera:
+    """Pinhole camera of the synthetic rig.
+
+    Attributes
+    ----------
+    width, height : int
+        Image size (px).
+    fov_mm : float
+        Width of the plane (mm) covered at the aim point when looking square on.
+    distance_mm : float
+        Distance from the camera centre to the aim point (mm).
+    yaw_deg : float
+        Rotation of the camera about the vertical axis through the aim point (deg);
+        0 looks square onto the bending plane.
+    k1, k2 : float
+        Radial distortion coefficients (dimensionless).
+    aim_mm : (float, float)
+        Plane point on the optical axis (mm); off the actuator centre on purpose.
+    """
+
+    width: int = 640
+    height: int = 480
+    fov_mm: float = 250.0
+    distance_mm: float = 320.0
+    yaw_deg: float = 0.0
+    k1: float = -0.25
+    k2: float = 0.06
+    aim_mm: tuple[float, float] = (25.0, 15.0)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        f = self.width * self.distance_mm / self.fov_mm
+        return np.array([[f, 0, (self.width - 1) / 2], [0, f, (self.height - 1) / 2],
+                         [0, 0, 1.0]])
+
+    @property
+    def dist(self) -> np.ndarray:
+        return np.array([self.k1, self.k2, 0.0, 0.0, 0.0])
+
+    def plane_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R, t) mapping bending-plane points (x, y, 0) mm to camera coordinates."""
+        r = _rot_y(self.yaw_deg)
+        aim = np.array([self.aim_mm[0], self.aim_mm[1], 0.0])
+        centre = aim - self.distance_mm * r[2, :]
+        return r, -r @ centre
+
+    def project(self, plane_xy: np.ndarray) -> np.ndarray:
+        """Image pixels (distorted) of bending-plane points (mm)."""
+        r, t = self.plane_pose()
+        pts = np.hstack([np.asarray(plane_xy, float).reshape(-1, 2),
+                         np.zeros((np.asarray(plane_xy).reshape(-1, 2).shape[0], 1))])
+        img, _ = cv2.projectPoints(pts, cv2.Rodrigues(r)[0], t, self.matrix, self.dist)
+        return img.reshape(-1, 2)
+
+
+def plane_remap(width: int, height: int, k: np.ndarray, dist: np.ndarray, r_pc: np.ndarray,
+                t_pc: np.ndarray, origin_mm: tuple[float, float], ppm: float,
+                ss: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Maps for ``cv2.remap`` from a plane texture to an ``ss``-times supersampled image.
+
+    ``r_pc, t_pc`` map plane coordinates (mm, z = 0) to camera coordinates; the
+    texture pixel (i, j) centre is plane point ``origin + (j, i) / ppm``.
+    """
+    us, vs = np.meshgrid((np.arange(width * ss) + 0.5) / ss - 0.5,
+                         (np.arange(height * ss) + 0.5) / ss - 0.5)
+    pix = np.stack([us.ravel(), vs.ravel()], axis=1).reshape(-1, 1, 2)
+    norm = cv2.undistortPoints(pix, k, dist, criteria=(cv2.TERM_CRITERIA_COUNT
+                                                       + cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+    rays = np.concatenate([norm.reshape(-1, 2), np.ones((norm.shape[0], 1))], axis=1)
+    rt = r_pc.T
+    a = rt @ t_pc
+    d = rays @ rt.T
+    lam = a[2] / d[:, 2]
+    q = lam[:, None] * d - a
+    bad = lam <= 0
+    mx = ((q[:, 0] - origin_mm[0]) * ppm).astype(np.float32)
+    my = ((q[:, 1] - origin_mm[1]) * ppm).astype(np.float32)
+    mx[bad] = -1e6
+    my[bad] = -1e6
+    return mx.reshape(height * ss, width * ss), my.reshape(height * ss, width * ss)
+
+
+def render_plane(texture: np.ndarray, maps: tuple[np.ndarray, np.ndarray], ss: int = 2,
+                 border: tuple[int, int, int] = (90, 90, 90)) -> np.ndarray:
+    """Image a plane texture through precomputed maps and average down by ``ss``."""
+    big = cv2.remap(texture, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                    borderValue=border)
+    h, w = big.shape[0] // ss, big.shape[1] // ss
+    return cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def checkerboard_texture(board: tuple[int, int], square_mm: float, ppm: float,
+                         margin_mm: float) -> tuple[np.ndarray, tuple[float, float]]:
+    """Texture of a checkerboard with ``board`` inner corners; returns (image, origin_mm).
+
+    The first inner corner is at plane (0, 0) of the board frame.
+    """
+    cols, rows = board[0] + 1, board[1] + 1
+    w_mm, h_mm = cols * square_mm + 2 * margin_mm, rows * square_mm + 2 * margin_mm
+    origin = (-square_mm - margin_mm, -square_mm - margin_mm)
+    wpx, hpx = int(round(w_mm * ppm)), int(round(h_mm * ppm))
+    ys, xs = np.mgrid[0:hpx, 0:wpx]
+    xm, ym = xs / ppm + origin[0], ys / ppm + origin[1]
+    ci, ri = np.floor(xm / square_mm + 1), np.floor(ym / square_mm + 1)
+    inside = (ci >= 0) & (ci < cols) & (ri >= 0) & (ri < rows)
+    black = inside & ((ci + ri) % 2 == 0)
+    img = np.full((hpx, wpx), 235, np.uint8)
+    img[black] = 25
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR), origin
+
+
+# --------------------------------------------------------------------------- actuator scene
+@dataclass(frozen=True)
+class Scene:
+    """Geometry of the synthetic actuator (mm) in the bending plane.
+
+    Attributes
+    ----------
+    length_mm : float
+        Arc length of the bending segment.
+    height_mm : float
+        Width of the side face (perpendicular to the centreline).
+    block_mm : float
+        Length of the rigid base block and of the tip cap.
+    marker_mm : float
+        ArUco black-square side.
+    dot_mm : float
+        Diameter of the colour dots.
+    chambers : int
+        Number of chamber ribs drawn on the outer side.
+    """
+
+    length_mm: float = 90.0
+    height_mm: float = 28.0
+    block_mm: float = 34.0
+    marker_mm: float = 18.0
+    dot_mm: float = 5.0
+    chambers: int = 8
+    extent_mm: tuple[float, float, float, float] = (-130.0, -110.0, 190.0, 150.0)
+    ppm: float = 6.0
+    led_mm: tuple[float, float] = (-25.0, -30.0)
+
+    def centreline(self, theta_deg: float, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (N, 2) and tangent angles (rad) along the arc at arc lengths ``s``."""
+        s = np.asarray(s, dtype=float)
+        kappa = np.radians(theta_deg) / self.length_mm
+        phi = kappa * s
+        if abs(kappa) < 1e-9:
+            pts = np.stack([s, np.zeros_like(s)], axis=1)
+        else:
+            pts = np.stack([np.sin(phi) / kappa, (1 - np.cos(phi)) / kappa], axis=1)
+        return pts, phi
+
+    def tip_pose(self, theta_deg: float) -> tuple[np.ndarray, float]:
+        """Arc end point (mm) and tip tangent angle (rad)."""
+        p, phi = self.centreline(theta_deg, np.array([self.length_mm]))
+        return p[0], float(phi[0])
+
+
+def _marker_tile(marker_id: int, module_px: int) -> np.ndarray:
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    m = cv2.aruco.generateImageMarker(d, marker_id, 6 * module_px)
+    m = cv2.copyMakeBorder(m, module_px, module_px, module_px, module_px,
+                           cv2.BORDER_CONSTANT, value=255)
+    m = np.where(m > 127, 240, 20).astype(np.uint8)
+    return cv2.cvtColor(m, cv2.COLOR_GRAY2BGR)
+
+
+class SceneRenderer:
+    """Draws the actuator texture (plane, mm) for a given bend angle."""
+
+    def __init__(self, scene: Scene = Scene()):
+        self.scene = scene
+        x0, y0, x1, y1 = scene.extent_mm
+        self.origin = (x0, y0)
+        self.shape = (int(round((y1 - y0) * scene.ppm)), int(round((x1 - x0) * scene.ppm)))
+        self.tiles = {i: _marker_tile(i, 24) for i in (0, 1)}
+        ys, xs = np.mgrid[0:self.shape[0], 0:self.shape[1]]
+        shade = 150 + 25 * np.sin(xs / 90.0) * np.cos(ys / 70.0) + 0.05 * xs
+        bg = np.clip(shade, 0, 255).astype(np.uint8)
+        self.background = cv2.merge([bg, (bg * 0.97).astype(np.uint8),
+                                     (bg * 0.92).astype(np.uint8)])
+
+    def _px(self, pts_mm: np.ndarray) -> np.ndarray:
+        p = (np.asarray(pts_mm, float) - self.origin) * self.scene.ppm
+        return np.round(p * 16).astype(np.int32)  # 4 fractional bits for fillPoly shift
+
+    def _poly(self, img, pts, color):
+        cv2.fillPoly(img, [self._px(pts)], color, lineType=cv2.LINE_AA, shift=4)
+
+    def _paste_marker(self, img, marker_id: int, centre_mm, angle_rad: float) -> None:
+        tile = self.tiles[marker_id]
+        n = tile.shape[0]
+        side = self.scene.marker_mm * 8.0 / 6.0          # tile incl. white quiet zone (mm)
+        sm = side / n
+        c, s = np.cos(angle_rad), np.sin(angle_rad)
+        rot = np.array([[c, -s], [s, c]]) * sm * self.scene.ppm
+        off = (np.asarray(centre_mm) - self.origin) * self.scene.ppm + \
+            rot @ np.array([0.5 - n / 2.0, 0.5 - n / 2.0])
+        a = np.hstack([rot, off[:, None]])
+        cv2.warpAffine(tile, a, (img.shape[1], img.shape[0]), dst=img, flags=cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_TRANSPARENT)
+
+    def draw(self, theta_deg: float, hide_tip: bool = False, led_on: bool | None = None
+             ) -> np.ndarray:
+        """Plane texture (BGR) with the actuator bent by ``theta_deg``."""
+        sc = self.scene
+        img = self.background.copy()
+        h2 = sc.height_mm / 2
+        body, rib, edge = (190, 205, 215), (170, 188, 200), (120, 130, 140)
+        # base block
+        self._poly(img, np.array([[-sc.block_mm, -h2], [0, -h2], [0, h2], [-sc.block_mm, h2]]),
+                   (200, 200, 205))
+        # bending segment: a band around the arc plus chamber ribs on the outer side
+        s = np.linspace(0, sc.length_mm, 181)
+        p, phi = sc.centreline(theta_deg, s)
+        nrm = np.stack([-np.sin(phi), np.cos(phi)], axis=1)   # towards the bending side
+        inner, outer = p + h2 * nrm, p - h2 * nrm
+        self._poly(img, np.vstack([inner, outer[::-1]]), body)
+        n = sc.chambers
+        for k in range(n):
+            a, b = (k + 0.12) / n * sc.length_mm, (k + 0.88) / n * sc.length_mm
+            sk = np.linspace(a, b, 12)
+            pk, fk = sc.centreline(theta_deg, sk)
+            nk = np.stack([-np.sin(fk), np.cos(fk)], axis=1)
+            lo, hi = pk - (h2 - 3) * nk, pk - (h2 + 7) * nk
+            self._poly(img, np.vstack([lo, hi[::-1]]), rib)
+        cv2.polylines(img, [self._px(inner)], False, edge, 1, cv2.LINE_AA, shift=4)
+        # tip cap
+        tip, ft = sc.tip_pose(theta_deg)
+        tdir = np.array([np.cos(ft), np.sin(ft)])
+        tn = np.array([-np.sin(ft), np.cos(ft)])
+        cap = np.array([tip + h2 * tn, tip + h2 * tn + sc.block_mm * tdir,
+                        tip - h2 * tn + sc.block_mm * tdir, tip - h2 * tn])
+        self._poly(img, cap, (200, 200, 205))
+        # markers and dots
+        self._paste_marker(img, 0, (-sc.block_mm / 2, 0.0), 0.0)
+        self._paste_marker(img, 1, tip + sc.block_mm / 2 * tdir, ft)
+        r = sc.dot_mm / 2
+        ang = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+        circle = np.stack([np.cos(ang), np.sin(ang)], axis=1) * r
+        self._poly(img, circle, (40, 190, 40))
+        self._poly(img, tip + circle, (200, 40, 200))
+        if hide_tip:   # a finger-like occluder over the tip marker
+            cm = tip + sc.block_mm / 2 * tdir
+            occ = cm + np.stack([np.cos(ang) * 16, np.sin(ang) * 13], axis=1)
+            self._poly(img, occ, (95, 120, 150))
+        if led_on is not None:
+            circ = np.asarray(sc.led_mm) + np.stack([np.cos(ang), np.sin(ang)], axis=1) * 4.0
+            self._poly(img, circ, (70, 70, 255) if led_on else (55, 55, 60))
+        return img
+
+
+# --------------------------------------------------------------------------- session
+@dataclass(frozen=True)
+class SynthSettings:
+    """Settings of a synthetic session (see ``python -m calibration synth --help``).
+
+    Attributes
+    ----------
+    profile : str
+        Angle profile spec (:func:`angle_profile`).
+    duration_s : float
+        Video length (s).
+    fps : float
+        Frame rate (frames/s).
+    max_angle_deg : float
+        Largest bend of the built-in profiles (deg).
+    camera : SynthCamera
+        Camera (size, yaw, distortion).
+    blur_px : float
+        Gaussian blur sigma (px); 0 for none.
+    noise : float
+        Gaussian pixel noise sigma (grey levels).
+    lighting : float
+        Relative amplitude of the slow global lighting change (0 for none).
+    hide_fraction : float
+        Fraction of frames in which the tip marker is covered.
+    offset_s : float
+        Clock offset: camera time = offset_s + (1 + drift) * sensor time (s).
+    drift_ppm : float
+        Sensor clock drift (ppm).
+    sensor_hz : float
+        Sensor sampling rate on the board clock (Hz).
+    law : VoltageLaw
+        Voltage law.
+    led : bool
+        Draw a sync LED driven by the board and log it.
+    codec : str
+        FourCC of the AVI video (``MJPG`` or ``XVID``).
+    calib_images : int
+        Also render this many checkerboard views for intrinsics plus one board
+        image in the bending plane (0: none).
+    seed : int
+        Random seed.
+    """
+
+    profile: str = "staircase"
+    duration_s: float = 12.0
+    fps: float = 30.0
+    max_angle_deg: float = 180.0
+    camera: SynthCamera = field(default_factory=SynthCamera)
+    blur_px: float = 0.7
+    noise: float = 2.0
+    lighting: float = 0.12
+    hide_fraction: float = 0.0
+    offset_s: float = -0.837
+    drift_ppm: float = 0.0
+    sensor_hz: float = 100.0
+    law: VoltageLaw = field(default_factory=VoltageLaw)
+    led: bool = False
+    codec: str = "MJPG"
+    calib_images: int = 0
+    seed: int = 1
+    scene: Scene = field(default_factory=Scene)
+
+
+INTRINSICS_BOARD = (9, 6)
+INTRINSICS_SQUARE_MM = 25.0
+PLANE_BOARD = (9, 6)
+PLANE_SQUARE_MM = 10.0
+
+
+def _finish(img: np.ndarray, st: SynthSettings, gain: float, rng: np.random.Generator,
+            vignette: np.ndarray) -> np.ndarray:
+    f = img.astype(np.float32)
+    if st.blur_px > 0:
+        f = cv2.GaussianBlur(f, (0, 0), st.blur_px)
+    f = f * (gain * vignette)[..., None]
+    if st.noise > 0:
+        f = f + rng.normal(0.0, st.noise, f.shape).astype(np.float32)
+    return np.clip(f + 0.5, 0, 255).astype(np.uint8)
+
+
+def render_intrinsics_views(cam: SynthCamera, n: int, seed: int = 0) -> list[np.ndarray]:
+    """Grey checkerboard views at varied poses, for ``calibration camera``."""
+    rng = np.random.default_rng(seed)
+    tex, origin = checkerboard_texture(INTRINSICS_BOARD, INTRINSICS_SQUARE_MM, 4.0, 15.0)
+    k = cam.matrix
+    f = k[0, 0]
+    bw = (INTRINSICS_BOARD[0] - 1) * INTRINSICS_SQUARE_MM
+    bh = (INTRINSICS_BOARD[1] - 1) * INTRINSICS_SQUARE_MM
+    views = []
+    tries = 0
+    while len(views) < n and tries < 20 * n:
+        tries += 1
+        z = f * bw / (cam.width * rng.uniform(0.45, 0.65))
+        cx = rng.uniform(-0.22, 0.22) * cam.width * z / f
+        cy = rng.uniform(-0.2, 0.2) * cam.height * z / f
+        r = _rot_x(rng.uniform(-28, 28)) @ _rot_y(rng.uniform(-28, 28)) @ \
+            _rot_z(rng.uniform(-15, 15))
+        t = np.array([cx, cy, z]) - r @ np.array([bw / 2, bh / 2, 0.0])
+        maps = plane_remap(cam.width, cam.height, k, cam.dist, r, t, origin, 4.0)
+        img = render_plane(tex, maps, border=(120, 120, 120))
+        img = cv2.GaussianBlur(img, (0, 0), 0.6)
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        from .camera import find_board
+        if find_board(gray, INTRINSICS_BOARD) is not None:
+            views.append(gray)
+    return views
+
+
+def render_plane_board(cam: SynthCamera, centre_mm: tuple[float, float] = (45.0, 25.0)
+                       ) -> np.ndarray:
+    """Grey image of a checkerboard lying in the bending plane, seen by the rig camera."""
+    tex, origin = checkerboard_texture(PLANE_BOARD, PLANE_SQUARE_MM, 8.0, 8.0)
+    bw = (PLANE_BOARD[0] - 1) * PLANE_SQUARE_MM
+    bh = (PLANE_BOARD[1] - 1) * PLANE_SQUARE_MM
+    r, t = cam.plane_pose()
+    # board frame -> plane: translation only
+    shift = np.array([centre_mm[0] - bw / 2, centre_mm[1] - bh / 2, 0.0])
+    maps = plane_remap(cam.width, cam.height, cam.matrix, cam.dist, r, t + r @ shift,
+                       origin, 8.0)
+    img = render_plane(tex, maps, border=(150, 150, 150))
+    return cv2.cvtColor(cv2.GaussianBlur(img, (0, 0), 0.6), cv2.COLOR_BGR2GRAY)
+
+
+def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSettings(),
+               progress: bool = True) -> dict[str, Path]:
+    """Render a synthetic session into ``out_dir``; returns the written files by role.
+
+    Writes ``video.avi``, ``sensor.csv`` (t_s, volts, adc[, led]), ``truth.csv`` (per
+    frame: frame, t_s, angle_deg, tip_hidden), ``truth.json`` (clock offset and drift,
+    law, camera, settings), ``color.json`` (dot thresholds and base direction) and,
+    with ``calib_images``, ``calib/board_XX.png`` and ``calib/plane.png``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(st.seed)
+    cam = st.camera
+    n_frames = int(round(st.duration_s * st.fps))
+    if n_frames < 1:
+        raise CalibrationError("synth: duration and fps give no frames")
+    frame_idx = np.arange(n_frames)
+    t_cam = frame_idx / st.fps
+    theta = angle_profile(st.profile, t_cam, st.duration_s, st.max_angle_deg, frame_idx)
+    hidden = rng.random(n_frames) < st.hide_fraction
+    drift = st.drift_ppm * 1e-6
+
+    # ---- sensor log on the board clock
+    t_sensor = np.arange(0.0, (st.duration_s + 0.6 - st.offset_s) / (1 + drift),
+                         1.0 / st.sensor_hz)
+    t_sensor_cam = st.offset_s + (1 + drift) * t_sensor
+    if st.profile.startswith("list:"):
+        theta_s = np.interp(t_sensor_cam, t_cam, theta)
+    else:
+        theta_s = angle_profile(st.profile, t_sensor_cam, st.duration_s, st.max_angle_deg)
+    law = st.law
+    eff = play_operator(theta_s, law.hysteresis_deg)
+    full = 2 ** law.adc_bits - 1
+    code = np.round(law.volts(eff) / law.vcc * full + rng.normal(0, law.noise_lsb, eff.size))
+    code = np.clip(code, 0, full).astype(int)
+    sensor = pd.DataFrame({"t_s": np.round(t_sensor, 6), "volts": code * law.vcc / full,
+                           "adc": code})
+    led_cam = None
+    if st.led:
+        on = np.zeros(t_sensor.size, bool)
+        tk = 0.7
+        while tk < t_sensor[-1]:
+            on |= (t_sensor >= tk) & (t_sensor < tk + 0.25)
+            tk += rng.uniform(1.2, 2.6)
+        sensor["led"] = on.astype(int)
+        # LED state at each frame time (board drives it on its own clock)
+        ts_of_frame = (t_cam - st.offset_s) / (1 + drift)
+        idx = np.clip(np.searchsorted(t_sensor, ts_of_frame, side="right") - 1, 0, None)
+        led_cam = on[idx] & (ts_of_frame >= 0)
+
+    # ---- video
+    renderer = SceneRenderer(st.scene)
+    r, t = cam.plane_pose()
+    maps = plane_remap(cam.width, cam.height, cam.matrix, cam.dist, r, t, renderer.origin,
+                       st.scene.ppm)
+    yy, xx = np.mgrid[0:cam.height, 0:cam.width]
+    rr2 = ((xx - cam.width * 0.3) ** 2 + (yy - cam.height * 0.4) ** 2) / (cam.width ** 2)
+    vignette = (1.0 - 0.35 * rr2).astype(np.float32)
+    video = out / "video.avi"
+    with atomic_path(video) as tmp:
+        tmp_avi = tmp.with_suffix(".avi")
+        writer = cv2.VideoWriter(str(tmp_avi), cv2.VideoWriter_fourcc(*st.codec), st.fps,
+                                 (cam.width, cam.height))
+        if not writer.isOpened():
+            raise CalibrationError(f"{video}: cannot open a {st.codec} video writer")
+        try:
+            for i in range(n_frames):
+                tex = renderer.draw(theta[i], hide_tip=bool(hidden[i]),
+                                    led_on=None if led_cam is None else bool(led_cam[i]))
+                img = render_plane(tex, maps)
+                gain = 1.0 + st.lighting * np.sin(2 * np.pi * t_cam[i] / 5.3 + 0.4)
+                writer.write(_finish(img, st, gain, rng, vignette))
+                if progress and (i + 1) % 100 == 0:
+                    print(f"synth: {i + 1}/{n_frames} frames", file=sys.stderr, flush=True)
+        finally:
+            writer.release()
+        os.replace(tmp_avi, tmp)
+
+    files = {"video": video}
+    files["sensor"] = write_csv(out / "sensor.csv", sensor)
+    truth = pd.DataFrame({"frame": frame_idx, "t_s": t_cam, "angle_deg": theta,
+                          "tip_hidden": hidden.astype(int)})
+    files["truth_csv"] = write_csv(out / "truth.csv", truth)
+
+    # ---- colour config: base tangent direction as seen in the image (and in the plane)
+    from .angles import ColorSettings
+    pb = cam.project(np.array([[0.0, 0.0], [1.0, 0.0]]))
+    base_dir_img = float(np.degrees(np.arctan2(*(pb[1] - pb[0])[::-1])))
+    base_dir_plane = None
+    if st.calib_images > 0:
+        cdir = out / "calib"
+        cdir.mkdir(exist_ok=True)
+        for j, g in enumerate(render_intrinsics_views(cam, st.calib_images, st.seed)):
+            with atomic_path(cdir / f"board_{j:02d}.png") as tmp:
+                cv2.imwrite(str(tmp.with_suffix(".png")), g)
+                os.replace(tmp.with_suffix(".png"), tmp)
+        plane_img = render_plane_board(cam)
+        with atomic_path(cdir / "plane.png") as tmp:
+            cv2.imwrite(str(tmp.with_suffix(".png")), plane_img)
+            os.replace(tmp.with_suffix(".png"), tmp)
+        files["plane_image"] = cdir / "plane.png"
+        # base direction in the board frame that calibrate_plane will produce
+        from .camera import CameraModel, calibrate_plane
+        true_cam = CameraModel(cam.matrix, cam.dist, (cam.width, cam.height))
+        pm = calibrate_plane(cdir / "plane.png", PLANE_BOARD, PLANE_SQUARE_MM, true_cam)
+        q = pm.to_plane(pb, true_cam)
+        base_dir_plane = float(np.degrees(np.arctan2(*(q[1] - q[0])[::-1])))
+    color = ColorSettings(base_direction_deg=base_dir_img,
+                          base_direction_plane_deg=base_dir_plane)
+    files["color"] = write_text(out / "color.json", json.dumps(color.to_dict(), indent=2) + "\n")
+
+    led_px = cam.project(np.array([st.scene.led_mm]))[0]
+    meta = {
+        "schema": TRUTH_SCHEMA,
+        "synthetic": True,
+        "offset_s": st.offset_s, "drift": drift,
+        "clock_convention": "t_camera = offset_s + (1 + drift) * t_sensor",
+        "law": asdict(law),
+        "camera_matrix": cam.matrix.tolist(), "dist_coeffs": cam.dist.tolist(),
+        "led_roi": [int(led_px[0]) - 4, int(led_px[1]) - 4, 9, 9] if st.led else None,
+        "n_frames": n_frames,
+        "settings": json.loads(json.dumps(asdict(st), default=str)),
+    }
+    files["truth_json"] = write_text(out / "truth.json", json.dumps(meta, indent=2) + "\n")
+    return files

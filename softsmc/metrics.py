@@ -1,0 +1,131 @@
+"""Metrics of Table 2: RMSE (37), reaching time (A6), chattering, and the continuity
+and singularity indicators computed from data by step refinement (A7).
+
+None of these knows about schemes: they take arrays (or the statistics of a
+:class:`~softsmc.simulate.Result`) and apply one definition to every scheme.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from softsmc import core
+
+
+def rmse(x_desired, x) -> float:
+    """Root-mean-square error (37): sqrt(mean((x_d - x)^2)); NaN for an empty series."""
+    xd = np.asarray(x_desired, dtype=float)
+    xx = np.asarray(x, dtype=float)
+    if xd.shape != xx.shape:
+        raise ValueError(f"rmse: shapes differ, {xd.shape} vs {xx.shape}")
+    if xd.size == 0:
+        return math.nan
+    return float(np.sqrt(np.mean((xd - xx) ** 2)))
+
+
+def tracking_rmse(df) -> tuple[float, float]:
+    """(RMSE of angle in deg, RMSE of velocity in deg/s) of a result table, by (37)."""
+    return (
+        math.degrees(rmse(df["qd"].to_numpy(), df["q"].to_numpy())),
+        math.degrees(rmse(df["qd_dot"].to_numpy(), df["qdot"].to_numpy())),
+    )
+
+
+def reaching_time(t, s, tol: float, *, relative: bool = True) -> float:
+    """Reaching time (A6): the first time after which |s| stays at or below a tolerance.
+
+    Parameters
+    ----------
+    t, s : sample times (s) and surface values.
+    tol : the tolerance; with ``relative`` it is a fraction of |s(t_0)|, so that
+        surfaces of different units (s3 of (31) is an angle, the others rates) are
+        judged alike; otherwise it is in the surface's own unit.
+
+    Returns
+    -------
+    The time of the first sample of the final run of samples with |s| <= tolerance;
+    NaN if the last sample is outside the tolerance (the surface is never reached
+    for good) or the series is empty.
+    """
+    t = np.asarray(t, dtype=float)
+    s = np.abs(np.asarray(s, dtype=float))
+    if t.shape != s.shape:
+        raise ValueError(f"reaching_time: shapes differ, {t.shape} vs {s.shape}")
+    if not tol > 0:
+        raise ValueError(f"reaching_time: tol = {tol} must be > 0")
+    if s.size == 0:
+        return math.nan
+    bound = tol * s[0] if relative else tol
+    if relative and s[0] == 0.0:
+        bound = tol
+    outside = ~(s <= bound)  # NaN counts as outside
+    if outside[-1]:
+        return math.nan
+    idx = np.flatnonzero(outside)
+    return float(t[0] if idx.size == 0 else t[idx[-1] + 1])
+
+
+def chattering_index(t, u) -> float:
+    """Total variation of u per second: sum |u_{k+1} - u_k| / (t_end - t_0)."""
+    t = np.asarray(t, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if t.size < 2:
+        return math.nan
+    return float(np.sum(np.abs(np.diff(u))) / (t[-1] - t[0]))
+
+
+def jump_quantile(hist, q: float) -> float:
+    """The q-quantile of the step-to-step input jump |u_k - u_{k-1}| from its log histogram.
+
+    Returns the upper edge of the histogram bin holding the quantile (N m), so the
+    value is exact to one bin (a factor 10^0.05 = 1.12).
+    """
+    h = np.asarray(hist, dtype=float)
+    if not 0.0 <= q <= 1.0:
+        raise ValueError(f"jump_quantile: q = {q} must be in [0, 1]")
+    total = h.sum()
+    if total == 0:
+        return math.nan
+    k = int(np.searchsorted(np.cumsum(h), q * total))
+    k = min(k, h.size - 1)
+    return float(10.0 ** (core.HIST_LO + (k + 1) * core.HIST_WIDTH))
+
+
+def refinement_slope(dts, values) -> float:
+    """Least-squares slope of log(value) against log(dt) (NaN if any value is <= 0 or NaN)."""
+    x = np.log(np.asarray(dts, dtype=float))
+    y = np.asarray(values, dtype=float)
+    if y.size < 2 or not np.all(np.isfinite(y)) or np.any(y <= 0):
+        return math.nan
+    return float(np.polyfit(x, np.log(y), 1)[0])
+
+
+#: default thresholds of the A7 indicators
+CONTINUITY_SLOPE = 0.5
+SINGULARITY_SLOPE = -0.1
+
+
+def continuity(dts, jumps, *, threshold: float = CONTINUITY_SLOPE) -> tuple[bool, float]:
+    """Continuity indicator (A7): is the control law continuous?
+
+    A continuous law's step-to-step input jump shrinks in proportion to dt (slope 1
+    of log jump against log dt); a discontinuous one's does not (slope about 0).
+    ``jumps`` are a high quantile of |u_k - u_{k-1}| at each step ``dts``.
+    Returns ``(continuous, slope)``.
+    """
+    slope = refinement_slope(dts, jumps)
+    return bool(slope >= threshold), slope
+
+
+def singularity(dts, peaks, zero_base_events=0, *, threshold: float = SINGULARITY_SLOPE) -> tuple[bool, float]:
+    """Singularity indicator (A7): does the law have a singular term?
+
+    A singular law shows peaks (of |u| or of its negative-power term) that grow as dt
+    shrinks (slope of log peak against log dt below ``threshold``), or negative
+    powers evaluated at an exact zero base. Returns ``(singular, slope)``.
+    """
+    slope = refinement_slope(dts, peaks)
+    grows = bool(np.isfinite(slope) and slope < threshold)
+    return bool(grows or np.sum(zero_base_events) > 0), slope
