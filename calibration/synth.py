@@ -15,6 +15,7 @@ the actuator bends to under inflation).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -36,20 +37,19 @@ TRUTH_SCHEMA = "softsmc.calibration.truth/1"
 class VoltageLaw:
     """Known flex-sensor law used by the synthetic sessions.
 
-    ``R(theta) = r_flat * (1 + k * (theta/90)^p)`` with ``k = r90_ratio - 1`` (a 2.2"
-    Spectra Symbol sensor: ~25 kOhm flat, ~70 kOhm at 90 deg), read as the lower leg
-    of a divider with ``r_fixed`` from ``vcc``: ``V = vcc * R / (R + r_fixed)``.
-    The sensor sees the bend through a play (backlash) operator of width
-    ``hysteresis_deg``, which gives inflate/deflate branches ``hysteresis_deg`` apart.
+    ``R(theta) = r_flat * (1 + k1*x + k2*x**2)`` with ``x = theta / 90 deg`` (a 2.2"
+    Spectra Symbol sensor: ~25 kOhm flat, ~70 kOhm at 90 deg, so ``k1 + k2 = 1.8``),
+    read as the lower leg of a divider with ``r_fixed`` from ``vcc``:
+    ``V = vcc * R / (R + r_fixed)``. The sensor sees the bend through a play
+    (backlash) operator of width ``hysteresis_deg``, which gives inflate/deflate
+    branches ``hysteresis_deg`` apart.
 
     Attributes
     ----------
     r_flat_ohm : float
         Resistance flat (Ohm).
-    r90_ratio : float
-        R(90 deg) / R(0) (dimensionless).
-    exponent : float
-        Shape exponent p (dimensionless).
+    k1, k2 : float
+        Linear and quadratic resistance coefficients (dimensionless).
     r_fixed_ohm : float
         Fixed divider resistor (Ohm), near the geometric mean of flat and bent R.
     vcc : float
@@ -63,18 +63,18 @@ class VoltageLaw:
     """
 
     r_flat_ohm: float = 25e3
-    r90_ratio: float = 2.8
-    exponent: float = 1.2
-    r_fixed_ohm: float = 47e3
+    k1: float = 1.2
+    k2: float = 0.6
+    r_fixed_ohm: float = 56e3
     vcc: float = 3.3
     adc_bits: int = 12
     noise_lsb: float = 1.0
     hysteresis_deg: float = 3.0
 
     def resistance(self, theta_deg: np.ndarray) -> np.ndarray:
-        """Sensor resistance (Ohm) at effective bend ``theta_deg`` (deg)."""
-        th = np.clip(np.asarray(theta_deg, dtype=float), 0.0, None)
-        return self.r_flat_ohm * (1.0 + (self.r90_ratio - 1.0) * (th / 90.0) ** self.exponent)
+        """Sensor resistance (Ohm) at effective bend ``theta_deg`` (deg, clipped at 0)."""
+        x = np.clip(np.asarray(theta_deg, dtype=float), 0.0, None) / 90.0
+        return self.r_flat_ohm * (1.0 + self.k1 * x + self.k2 * x * x)
 
     def volts(self, theta_deg: np.ndarray) -> np.ndarray:
         """Noise-free divider voltage (V) at effective bend ``theta_deg`` (deg)."""
@@ -85,8 +85,9 @@ class VoltageLaw:
         """Effective bend (deg) for a noise-free voltage: the midline of the two branches."""
         v = np.asarray(volts, dtype=float)
         r = self.r_fixed_ohm * v / (self.vcc - v)
-        x = np.clip((r / self.r_flat_ohm - 1.0) / (self.r90_ratio - 1.0), 0.0, None)
-        return 90.0 * x ** (1.0 / self.exponent)
+        c = r / self.r_flat_ohm - 1.0
+        x = (-self.k1 + np.sqrt(self.k1 ** 2 + 4 * self.k2 * np.clip(c, 0, None))) / (2 * self.k2)
+        return 90.0 * x
 
     def branch(self, volts: np.ndarray, branch: str) -> np.ndarray:
         """True bend (deg) on the ``inflate`` or ``deflate`` branch at ``volts``."""
@@ -223,20 +224,31 @@ class SynthCamera:
         return img.reshape(-1, 2)
 
 
-def plane_remap(width: int, height: int, k: np.ndarray, dist: np.ndarray, r_pc: np.ndarray,
-                t_pc: np.ndarray, origin_mm: tuple[float, float], ppm: float,
-                ss: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Maps for ``cv2.remap`` from a plane texture to an ``ss``-times supersampled image.
-
-    ``r_pc, t_pc`` map plane coordinates (mm, z = 0) to camera coordinates; the
-    texture pixel (i, j) centre is plane point ``origin + (j, i) / ppm``.
-    """
+@functools.lru_cache(maxsize=8)
+def _camera_rays(width: int, height: int, k_bytes: bytes, d_bytes: bytes, ss: int) -> np.ndarray:
+    k = np.frombuffer(k_bytes).reshape(3, 3)
+    dist = np.frombuffer(d_bytes)
     us, vs = np.meshgrid((np.arange(width * ss) + 0.5) / ss - 0.5,
                          (np.arange(height * ss) + 0.5) / ss - 0.5)
     pix = np.stack([us.ravel(), vs.ravel()], axis=1).reshape(-1, 1, 2)
     norm = cv2.undistortPoints(pix, k, dist, criteria=(cv2.TERM_CRITERIA_COUNT
                                                        + cv2.TERM_CRITERIA_EPS, 40, 1e-10))
     rays = np.concatenate([norm.reshape(-1, 2), np.ones((norm.shape[0], 1))], axis=1)
+    rays.flags.writeable = False
+    return rays
+
+
+def plane_remap(width: int, height: int, k: np.ndarray, dist: np.ndarray, r_pc: np.ndarray,
+                t_pc: np.ndarray, origin_mm: tuple[float, float], ppm: float,
+                ss: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Maps for ``cv2.remap`` from a plane texture to an ``ss``-times supersampled image.
+
+    ``r_pc, t_pc`` map plane coordinates (mm, z = 0) to camera coordinates; the
+    texture pixel (i, j) centre is plane point ``origin + (j, i) / ppm``. Each
+    supersampled pixel's ray is intersected exactly with the plane.
+    """
+    rays = _camera_rays(width, height, np.ascontiguousarray(k, float).tobytes(),
+                        np.ascontiguousarray(dist, float).ravel().tobytes(), ss)
     rt = r_pc.T
     a = rt @ t_pc
     d = rays @ rt.T
@@ -307,7 +319,7 @@ class Scene:
     dot_mm: float = 5.0
     chambers: int = 8
     extent_mm: tuple[float, float, float, float] = (-130.0, -110.0, 190.0, 150.0)
-    ppm: float = 6.0
+    ppm: float | None = None   # texture px/mm; None: from the camera resolution
     led_mm: tuple[float, float] = (-25.0, -30.0)
 
     def centreline(self, theta_deg: float, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -339,11 +351,12 @@ def _marker_tile(marker_id: int, module_px: int) -> np.ndarray:
 class SceneRenderer:
     """Draws the actuator texture (plane, mm) for a given bend angle."""
 
-    def __init__(self, scene: Scene = Scene()):
+    def __init__(self, scene: Scene = Scene(), ppm: float = 6.0):
         self.scene = scene
+        self.ppm = scene.ppm or ppm
         x0, y0, x1, y1 = scene.extent_mm
         self.origin = (x0, y0)
-        self.shape = (int(round((y1 - y0) * scene.ppm)), int(round((x1 - x0) * scene.ppm)))
+        self.shape = (int(round((y1 - y0) * self.ppm)), int(round((x1 - x0) * self.ppm)))
         self.tiles = {i: _marker_tile(i, 24) for i in (0, 1)}
         ys, xs = np.mgrid[0:self.shape[0], 0:self.shape[1]]
         shade = 150 + 25 * np.sin(xs / 90.0) * np.cos(ys / 70.0) + 0.05 * xs
@@ -352,7 +365,7 @@ class SceneRenderer:
                                      (bg * 0.92).astype(np.uint8)])
 
     def _px(self, pts_mm: np.ndarray) -> np.ndarray:
-        p = (np.asarray(pts_mm, float) - self.origin) * self.scene.ppm
+        p = (np.asarray(pts_mm, float) - self.origin) * self.ppm
         return np.round(p * 16).astype(np.int32)  # 4 fractional bits for fillPoly shift
 
     def _poly(self, img, pts, color):
@@ -364,12 +377,22 @@ class SceneRenderer:
         side = self.scene.marker_mm * 8.0 / 6.0          # tile incl. white quiet zone (mm)
         sm = side / n
         c, s = np.cos(angle_rad), np.sin(angle_rad)
-        rot = np.array([[c, -s], [s, c]]) * sm * self.scene.ppm
-        off = (np.asarray(centre_mm) - self.origin) * self.scene.ppm + \
+        rot = np.array([[c, -s], [s, c]]) * sm * self.ppm
+        off = (np.asarray(centre_mm) - self.origin) * self.ppm + \
             rot @ np.array([0.5 - n / 2.0, 0.5 - n / 2.0])
         a = np.hstack([rot, off[:, None]])
-        cv2.warpAffine(tile, a, (img.shape[1], img.shape[0]), dst=img, flags=cv2.INTER_LINEAR,
+        corners = a @ np.array([[0, 0, 1], [n, 0, 1], [n, n, 1], [0, n, 1]], float).T
+        x0, y0 = np.floor(corners.min(axis=1)).astype(int) - 2
+        x1, y1 = np.ceil(corners.max(axis=1)).astype(int) + 2
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, img.shape[1]), min(y1, img.shape[0])
+        if x1 <= x0 or y1 <= y0:
+            return
+        sub = np.ascontiguousarray(img[y0:y1, x0:x1])
+        a[:, 2] -= (x0, y0)
+        cv2.warpAffine(tile, a, (x1 - x0, y1 - y0), dst=sub, flags=cv2.INTER_LINEAR,
                        borderMode=cv2.BORDER_TRANSPARENT)
+        img[y0:y1, x0:x1] = sub
 
     def draw(self, theta_deg: float, hide_tip: bool = False, led_on: bool | None = None
              ) -> np.ndarray:
@@ -491,15 +514,18 @@ PLANE_BOARD = (9, 6)
 PLANE_SQUARE_MM = 10.0
 
 
-def _finish(img: np.ndarray, st: SynthSettings, gain: float, rng: np.random.Generator,
-            vignette: np.ndarray) -> np.ndarray:
+def _finish(img: np.ndarray, st: SynthSettings, gain: float, vignette: np.ndarray,
+            noise_buf: np.ndarray) -> np.ndarray:
     f = img.astype(np.float32)
     if st.blur_px > 0:
         f = cv2.GaussianBlur(f, (0, 0), st.blur_px)
-    f = f * (gain * vignette)[..., None]
+    f *= (gain * vignette)[..., None]
     if st.noise > 0:
-        f = f + rng.normal(0.0, st.noise, f.shape).astype(np.float32)
-    return np.clip(f + 0.5, 0, 255).astype(np.uint8)
+        cv2.randn(noise_buf, 0.0, st.noise)
+        f += noise_buf
+    f += 0.5
+    np.clip(f, 0, 255, out=f)
+    return f.astype(np.uint8)
 
 
 def render_intrinsics_views(cam: SynthCamera, n: int, seed: int = 0) -> list[np.ndarray]:
@@ -596,13 +622,15 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
         led_cam = on[idx] & (ts_of_frame >= 0)
 
     # ---- video
-    renderer = SceneRenderer(st.scene)
+    renderer = SceneRenderer(st.scene, ppm=max(3.0, 2.5 * cam.width / cam.fov_mm))
     r, t = cam.plane_pose()
     maps = plane_remap(cam.width, cam.height, cam.matrix, cam.dist, r, t, renderer.origin,
-                       st.scene.ppm)
+                       renderer.ppm)
     yy, xx = np.mgrid[0:cam.height, 0:cam.width]
     rr2 = ((xx - cam.width * 0.3) ** 2 + (yy - cam.height * 0.4) ** 2) / (cam.width ** 2)
     vignette = (1.0 - 0.35 * rr2).astype(np.float32)
+    noise_buf = np.zeros((cam.height, cam.width, 3), np.float32)
+    cv2.setRNGSeed(st.seed)
     video = out / "video.avi"
     with atomic_path(video) as tmp:
         tmp_avi = tmp.with_suffix(".avi")
@@ -616,7 +644,7 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
                                     led_on=None if led_cam is None else bool(led_cam[i]))
                 img = render_plane(tex, maps)
                 gain = 1.0 + st.lighting * np.sin(2 * np.pi * t_cam[i] / 5.3 + 0.4)
-                writer.write(_finish(img, st, gain, rng, vignette))
+                writer.write(_finish(img, st, gain, vignette, noise_buf))
                 if progress and (i + 1) % 100 == 0:
                     print(f"synth: {i + 1}/{n_frames} frames", file=sys.stderr, flush=True)
         finally:

@@ -159,6 +159,7 @@ def simulate(
     -------
     Result
     """
+    get_scheme(scheme)
     cfg = config or SimConfig()
     sg, gs_plant = _resolve_gains(gains, scheme)
     if plant is None:

@@ -1,0 +1,1 @@
+"""Benchmarks of softsmc (``make bench`` runs ``benchmarks/run.py``); not part of the package."""

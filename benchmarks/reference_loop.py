@@ -1,0 +1,268 @@
+"""A plain per-step Python implementation of the closed loop of :func:`softsmc.core.closed_loop`.
+
+This is the independent check of the compiled simulator and the baseline of the
+speed benchmark. It is written again from the paper's equations, in plain Python
+floats and the :mod:`math` module: it does NOT call softsmc's kernels (not even with
+``NUMBA_DISABLE_JIT``), so a mistake in a kernel shows up as a disagreement. Only
+the numbers come from softsmc, through the :class:`~softsmc.core.CoreParams` that
+:func:`softsmc.schemes.build` assembles from the validated gain dataclasses.
+
+Conventions (as in softsmc): explicit Euler with the controller evaluated every step
+(A4); e1 = q_meas - q_d, e2hat = qh2 - q_d' (E3 reference); observer error
+qt1 = qh1 - q_meas (E1 reference, (9)); the disturbance enters the acceleration
+channel (A1). The errata switches carried in CoreParams are honoured.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from softsmc.core import SIGNALS, CoreParams
+
+#: |q| at which M(q) of (36) vanishes, squared: 504/20
+_Q2_SINGULAR = 504.0 / 20.0
+
+
+def _sgn(x: float) -> float:
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+def _spow(x: float, a: float) -> float:
+    """x^[a] = |x|^a sign(x) (Notation 2); 0 at x = 0."""
+    if x == 0.0:
+        return 0.0
+    return abs(x) ** a * _sgn(x)
+
+
+def _abs_pow(x: float, a: float) -> tuple[float, bool]:
+    """|x|^a, with a possibly negative; an exact zero base of a negative power gives (0, True) (E9)."""
+    if x == 0.0 and a < 0.0:
+        return 0.0, True
+    return abs(x) ** a, False
+
+
+def _reference(t: float, P: CoreParams) -> tuple[float, float, float]:
+    """q_d, q_d', q_d'' (sections 5.2, 5.3 / A8)."""
+    c0, c1, w, c3 = P.tr0, P.tr1, P.tr2, P.tr3
+    if P.traj_kind == 0:  # c0 + c1 sin(w t + c3)
+        a = w * t + c3
+        return c0 + c1 * math.sin(a), c1 * w * math.cos(a), -c1 * w * w * math.sin(a)
+    c, s, ex = math.cos(w * t), math.sin(w * t), math.exp(-w * t)
+    if P.traj_kind == 1:  # c0 - c1 cos(w t) - c3 exp(-w t)
+        return c0 - c1 * c - c3 * ex, c1 * w * s + c3 * w * ex, c1 * w * w * c - c3 * w * w * ex
+    # c0 - c1 cos(w t) exp(-w t)
+    return c0 - c1 * c * ex, c1 * w * ex * (s + c), -2.0 * c1 * w * w * ex * s
+
+
+def _M(q: float, m: float, L: float) -> float:
+    """Inertia of (36), kg m^2."""
+    return m * L * L * (1.0 / 20.0 - q * q / 504.0)
+
+
+def _G(q: float, m: float, L: float, g: float, full: bool) -> float:
+    """Gravity torque of (36) (or the full constant-curvature term, A3), N m."""
+    if full:
+        return m * g * L * q * (15.0 - q * q) / 180.0
+    return m * g * L * q / 12.0
+
+
+def _f(q1: float, q2: float) -> float:
+    """Drift f = -M^{-1} C q2 of (5) for (36)."""
+    return q1 * q2 * q2 / (_Q2_SINGULAR - q1 * q1)
+
+
+def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, float]:
+    """One evaluation of observer, surface and controller; returns every quantity by name.
+
+    ``x`` = [qh1, qh2, qh3, z, xi, eta]. The returned dict holds the derivatives
+    ``dx`` (list), the applied ``tau``, ``u``, ``p`` and the diagnostics.
+    """
+    qh1, qh2, qh3, z, xi, eta = x
+    qd, qd1, qd2 = _reference(t, P)
+    e1 = qm - qd
+    e2h = qh2 - (qd if P.e2h_literal else qd1)
+    qt1 = qh1 - qm
+    # the part every HOSM-based law shares: cancel the observer injection, feed forward the model
+    cancel = P.k21 * _spow(qt1, P.p2) + P.k22 * qt1
+    ff = -_f(qm, qh2) + qd2
+    nan = math.nan
+    sb, sing, zb = nan, 0.0, False
+    dz = dxi = deta = 0.0
+    ks1 = ks2 = kp1 = kp2 = nan
+
+    if P.scheme == 2:  # HOSM+NFTSM: surface (31), controller (33)
+        s = e1 + P.lam31 * _spow(e1, P.a3) + P.lam32 * _spow(e2h, P.b3)
+        ks1, ks2 = P.k3g, P.k3h
+        shaping = _spow(e2h, 2.0 - P.b3) * (1.0 + P.lam31 * P.a3 * abs(e1) ** (P.a3 - 1.0)) / (P.lam32 * P.b3)
+        tau = cancel + ff - qh3 - shaping - P.k3g * _spow(s, 0.5) - P.k3h * s
+    else:
+        # adaptive gains (17) (k_p2 = kz4 z^2, or z under N1)
+        if z < 0.0:
+            ks1 = ks2 = kp1 = kp2 = nan
+        else:
+            ks1, ks2, kp1, kp2 = P.kz1 * math.sqrt(z), P.kz2 * z, P.kz3 * z, P.kz4 * z**P.kp2_power
+        kp2_sign = -1.0
+        if P.scheme == 0:  # STO+LSM: (23), (25) with E10
+            s = e2h + P.lam1 * e1
+            inj = -P.k1c * _sgn(qt1) - P.k1d * qt1
+            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
+            tau = -_f(qm, qh2) + qd2 - P.lam1 * e2h - P.sto_sign * inj + stc + P.sto_sign * eta
+            deta = P.lam1 * inj
+        elif P.scheme == 1:  # HOSM+LSM: (23), (35)
+            s = e2h + P.lam1 * e1
+            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
+            tau = cancel + ff - (qh3 if P.q3_in_lsm_ftsm else 0.0) - P.lam1 * e2h + stc
+        elif P.scheme == 3:  # HOSM+FTSM: (27), (29) with E9
+            s = e2h + P.lam21 * e1 + P.lam22 * _spow(e1, P.a2)
+            if P.ftsm_literal:
+                val, zb = _abs_pow(e2h, P.a2 - 1.0)
+                term = P.a2 * P.lam22 * val * _sgn(e2h)
+            else:
+                val, zb = _abs_pow(e1, P.a2 - 1.0)
+                term = P.a2 * P.lam22 * val * e2h
+            sing = abs(term)
+            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
+            tau = cancel + ff - (qh3 if P.q3_in_lsm_ftsm else 0.0) - P.lam21 * e2h - term + stc
+        else:  # proposed: (10)-(16)
+            sb = e2h + P.lam13 * e1 + P.lam14 * _spow(e1, P.b2)
+            outer = sb == 0.0 or abs(e1) >= P.sigma
+            if outer:
+                ph = _spow(e1, P.a)
+                val, zb = _abs_pow(e1, P.a - 1.0)
+                slope = P.a * val
+            else:
+                ph = P.mu1 * e1 + P.mu2 * _spow(e1, P.b)
+                slope = P.mu1 + P.mu2 * P.b * abs(e1) ** (P.b - 1.0)
+            s = e2h + P.lam11 * e1 + P.lam12 * ph
+            phi1 = slope * (qh2 if P.phi1_literal else e2h)
+            sing = abs(P.lam12 * phi1)
+            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
+            tau = cancel + ff - qh3 - P.lam11 * e2h - P.lam12 * phi1 + stc
+            kp2_sign = P.kp2_sign
+        # adaptation (17)/(21) with E5, integral state (20) with E6
+        if abs(s) <= P.sigma_s:
+            dz = 0.0
+        elif P.z_signed:
+            dz = P.kzu * _spow(s, 0.5)
+        else:
+            dz = P.kzu * math.sqrt(abs(s))
+        dxi = -kp1 * _sgn(s) + kp2_sign * kp2 * s
+
+    # physical input through the controller's model: u = M tau + G, p = u / k_p
+    u = _M(qm, P.m_model, P.L_model) * tau + _G(qm, P.m_model, P.L_model, P.g, P.full_gravity_model)
+    p = u / P.kp_model
+    tau_applied = tau
+    if P.saturate and (p < P.p_min or p > P.p_max):
+        p = min(max(p, P.p_min), P.p_max)
+        u = P.kp_model * p
+        tau_applied = (u - _G(qm, P.m_model, P.L_model, P.g, P.full_gravity_model)) / _M(qm, P.m_model, P.L_model)
+
+    e = qh1 - qm
+    if P.scheme == 0:  # STO (22)
+        d1 = -P.k1a * _spow(e, 0.5) - P.k1b * e + qh2
+        d2 = -P.k1c * _sgn(e) - P.k1d * e + _f(qm, qh2) + tau_applied
+        d3 = 0.0
+    else:  # HOSM (8)/(9), E1
+        e = P.obs_sign * e
+        d1 = -P.k11 * _spow(e, P.p1) - P.k12 * e + qh2
+        d2 = -P.k21 * _spow(e, P.p2) - P.k22 * e + _f(qm, qh2) + tau_applied + qh3
+        d3 = -P.k31 * _sgn(e)
+    return {
+        "dx": [d1, d2, d3, dz, dxi, deta], "qd": qd, "qd_dot": qd1, "qd_ddot": qd2, "e1": e1,
+        "e2hat": e2h, "s": s, "sbar": sb, "tau": tau_applied, "u": u, "p": p, "k_s1": ks1, "k_s2": ks2,
+        "k_p1": kp1, "k_p2": kp2, "singular_term": sing, "zero_base": zb,
+    }  # fmt: skip
+
+
+def plant_accel(t: float, q: float, qdot: float, p: float, P: CoreParams) -> tuple[float, float]:
+    """(q'', d1) of the true plant (36) under pressure p and the disturbance (A1 channel)."""
+    d = P.d_amp * math.sin(P.d_freq * t + P.d_phase) + P.d_bias
+    if P.d_step != 0.0 and t >= P.d_step_t:
+        d += P.d_step
+    M = _M(q, P.m, P.L)
+    if P.dist_channel == 0:
+        d1, d0 = d, M * d
+    else:
+        d1, d0 = d / M, d
+    coriolis = -P.m * P.L * P.L * q * qdot / 504.0
+    rhs = P.kp * p + d0 - coriolis * qdot - _G(q, P.m, P.L, P.g, P.full_gravity)
+    rhs -= P.stiffness * q + P.damping * qdot
+    return rhs / M, d1
+
+
+def closed_loop(
+    P: CoreParams,
+    y0: tuple[float, float],
+    xc0: tuple[float, ...],
+    dt: float,
+    n_steps: int,
+    decimation: int = 1,
+    noise=None,
+) -> tuple[np.ndarray, dict[str, float]]:
+    """Run the loop; returns (rows x len(SIGNALS) array in softsmc's column order, stats).
+
+    ``stats`` holds steps, diverged, t_diverged, max_abs_u, max_abs_p and tv_u, with
+    the same definitions as softsmc's full-resolution statistics.
+    """
+    q, qdot = float(y0[0]), float(y0[1])
+    x = [float(v) for v in xc0]
+    rows: list[list[float]] = []
+    stats = {"steps": 0.0, "diverged": 0.0, "t_diverged": math.nan, "max_abs_u": 0.0, "max_abs_p": 0.0,
+             "tv_u": 0.0}  # fmt: skip
+    u_prev = 0.0
+    k = 0
+    while k < n_steps:
+        t = k * dt
+        qm = q + float(noise[k]) if noise is not None and len(noise) else q
+        c = control(t, qm, x, P)
+        u, p, dx = c["u"], c["p"], c["dx"]
+        acc, d1 = plant_accel(t, q, qdot, p, P)
+        if not (math.isfinite(u) and math.isfinite(acc) and math.isfinite(dx[1]) and math.isfinite(dx[3])):
+            stats["diverged"], stats["t_diverged"] = 1.0, t
+            break
+        if k > 0:
+            stats["tv_u"] += abs(u - u_prev)
+        u_prev = u
+        stats["max_abs_u"] = max(stats["max_abs_u"], abs(u))
+        stats["max_abs_p"] = max(stats["max_abs_p"], abs(p))
+        if k % decimation == 0:
+            sig = {"t": t, "q": q, "qdot": qdot, "q_meas": qm, "qh1": x[0], "qh2": x[1], "qh3": x[2],
+                   "z": x[3], "xi": x[4], "eta": x[5], "d1": d1, **c}  # fmt: skip
+            rows.append([float(sig[name]) for name in SIGNALS])
+        q, qdot = q + dt * qdot, qdot + dt * acc
+        x = [xi + dt * dxi for xi, dxi in zip(x, dx, strict=True)]
+        k += 1
+        if not (math.isfinite(q) and math.isfinite(qdot)) or abs(q) > P.q_bound or abs(qdot) > P.qdot_bound:
+            stats["diverged"], stats["t_diverged"] = 1.0, k * dt
+            break
+    stats["steps"] = float(k)
+    return np.array(rows, dtype=float).reshape(-1, len(SIGNALS)), stats
+
+
+def simulate_reference(
+    scheme: str,
+    *,
+    config=None,
+    gains: str = "simulation",
+    variants=None,
+    trajectory: str = "simulation",
+    disturbance=None,
+    plant=None,
+    model=None,
+    limits=None,
+    noise=None,
+) -> tuple[np.ndarray, dict[str, float]]:
+    """The pure-Python counterpart of :func:`softsmc.simulate` (same defaults and arguments)."""
+    from softsmc import Disturbance, Limits, SimConfig, get_trajectory, load_gain_set
+    from softsmc.schemes import build
+
+    cfg = config or SimConfig()
+    gs = load_gain_set(gains)
+    P = build(scheme, gs[scheme], plant or gs.plant, model=model, variants=variants,
+              trajectory=get_trajectory(trajectory), disturbance=disturbance or Disturbance(),
+              limits=limits or Limits())  # fmt: skip
+    y0 = (cfg.q0, cfg.qdot0)
+    xc0 = (cfg.qh0[0], cfg.qh0[1], cfg.qh0[2], cfg.z0, cfg.xi0, 0.0)
+    return closed_loop(P, y0, xc0, cfg.dt, cfg.n_steps, cfg.decimation, noise)

@@ -1,0 +1,76 @@
+"""The ``fit`` step on files: read, validate, synchronise, pair and fit."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .errors import CalibrationError
+from .files import read_angles_csv, read_sensor_csv
+from .fit import FitResult, FitSettings, fit_voltage_to_angle, pair_samples
+from .sync import SyncResult, SyncSettings, sync_clocks
+
+
+@dataclass(frozen=True)
+class FitRun:
+    """Everything the fit step produced (for reports and the recording).
+
+    Attributes
+    ----------
+    fit : FitResult
+        Model and paired samples.
+    sync : SyncResult
+        Clock mapping.
+    angles, sensor : DataFrame
+        The inputs as read.
+    """
+
+    fit: FitResult
+    sync: SyncResult
+    angles: pd.DataFrame
+    sensor: pd.DataFrame
+
+
+def fit_files(angles_csv: str | os.PathLike[str], sensor_csv: str | os.PathLike[str],
+              fit_settings: FitSettings = FitSettings(),
+              sync_settings: SyncSettings = SyncSettings(),
+              extra_sources: dict | None = None) -> FitRun:
+    """Run synchronisation and fit on an angles CSV and a sensor CSV.
+
+    Raises
+    ------
+    CalibrationError
+        Bad files, no overlap after synchronisation, or too few points.
+    """
+    angles = read_angles_csv(angles_csv)
+    sensor = read_sensor_csv(sensor_csv)
+    t_cam = angles["t_s"].to_numpy(float)
+    ang = angles["angle_deg"].to_numpy(float)
+    ts = sensor["t_s"].to_numpy(float)
+    volts = sensor["volts"].to_numpy(float)
+    led_c = angles["led"].to_numpy(float) if "led" in angles else None
+    led_s = sensor["led"].to_numpy(float) if "led" in sensor else None
+    try:
+        sync = sync_clocks(t_cam, ang, ts, volts, led_c, led_s, sync_settings)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{angles_csv} vs {sensor_csv}: {exc}") from None
+    ts_cam = sync.to_camera(ts)
+    finite = np.isfinite(ang)
+    lo, hi = max(t_cam[finite].min(), ts_cam[0]), min(t_cam[finite].max(), ts_cam[-1])
+    if hi <= lo:
+        raise CalibrationError(
+            f"{angles_csv} ({t_cam[finite].min():.3f}-{t_cam[finite].max():.3f} s) and "
+            f"{sensor_csv} ({ts_cam[0]:.3f}-{ts_cam[-1]:.3f} s on the camera clock after "
+            f"{sync.method} sync, offset {sync.offset_s:+.3f} s) do not overlap in time")
+    t, v, a = pair_samples(t_cam, ang, ts_cam, volts)
+    sources = {"angles": str(Path(angles_csv)), "sensor": str(Path(sensor_csv))}
+    sources.update(extra_sources or {})
+    try:
+        fit = fit_voltage_to_angle(t, v, a, fit_settings, sync=sync.to_dict(), sources=sources)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{angles_csv} + {sensor_csv}: {exc}") from None
+    return FitRun(fit=fit, sync=sync, angles=angles, sensor=sensor)
