@@ -1,0 +1,12 @@
+"""The hardware experiment's rig layer (section 5.3 of the paper).
+
+One interface (:mod:`study.rig.interface`) and three backends: ``sim`` (the digital
+twin of :mod:`study.rig.twin`), ``serial`` (a board speaking :mod:`study.rig.protocol`
+over pyserial, or the firmware emulator of :mod:`study.rig.emulator` behind a pty)
+and ``replay`` (a recorded log). :mod:`study.rig.loop` runs a softsmc controller on
+any of them at a fixed rate with safety stops. See docs/experiment.md.
+"""
+
+from study.rig.interface import PressureCommand, Rig, SensorSample, ValveCommand, open_rig
+
+__all__ = ["PressureCommand", "Rig", "SensorSample", "ValveCommand", "open_rig"]

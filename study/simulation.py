@@ -1,0 +1,172 @@
+"""``python -m study simulate``: the simulation study of section 5.2.
+
+Runs every scheme of Table 1 with the configuration of :mod:`study.config`, writes
+one parquet table per scheme plus the step-refinement statistics (A7), then
+regenerates Table 2, Figures 3-8, the Rerun recording and the report from those
+files. Output goes to a temporary folder that replaces ``--out`` only on success.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+import softsmc
+from softsmc import metrics
+from study import config as config_mod
+from study.io import atomic_dir, check_writable, write_parquet
+
+#: derived columns added to every run table (the true tracking errors of Figs. 6-8)
+DERIVED = ("err_q", "err_qdot")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, help="study config (default data/configs/simulation.toml)")
+    p.add_argument("--out", default="results/simulation", help="output folder (replaced atomically)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. simulation.dt=1e-5 or variants.hosm-ftsm.E9=literal")
+    p.add_argument("--variant", dest="variants", action="append", default=[], metavar="NAME",
+                   help="errata preset: reference, literal, or ID=READING (e.g. E7=literal)")
+    p.add_argument("--scheme", dest="schemes", action="append", default=None, metavar="NAME",
+                   help=f"run only these schemes (repeatable; valid: {', '.join(softsmc.SCHEME_NAMES)})")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args) -> int:
+    cfg = config_mod.load(args.config, args.sets, args.variants, args.schemes)
+    out = check_writable(args.out)
+    summary = run_study(cfg, out, progress=not args.quiet)
+    print_summary(summary)
+    return 0
+
+
+# --------------------------------------------------------------------------------------
+# runs
+# --------------------------------------------------------------------------------------
+def run_table(res: softsmc.Result) -> pd.DataFrame:
+    """The tidy table of one run: one row per recorded sample, every signal, plus the true errors."""
+    df = res.to_pandas()
+    df["err_q"] = df["q"] - df["qd"]
+    df["err_qdot"] = df["qdot"] - df["qd_dot"]
+    df.attrs = {}
+    return df
+
+
+def simulate_scheme(cfg: config_mod.StudyConfig, scheme: str) -> tuple[pd.DataFrame, dict]:
+    """Run one scheme; return its table and the metadata stored with it."""
+    res = softsmc.simulate(scheme, **cfg.simulate_kwargs(scheme))
+    meta = {"kind": "run", "scheme": scheme, "study_config": cfg.data, "config_source": cfg.source,
+            "run_config": res.config, "stats": res.stats, "du_hist": res.du_hist.tolist()}
+    return run_table(res), meta
+
+
+def peak_kind(scheme: str) -> str:
+    """Which per-dt peak the singularity indicator (A7) follows: the negative-power term if the law has one."""
+    return "max_abs_u" if "singular_term" in softsmc.get_scheme(scheme).absent else "max_singular_term"
+
+
+def refine(cfg: config_mod.StudyConfig, scheme: str) -> list[dict]:
+    """Rerun ``scheme`` at every step of ``[refinement].dts`` over the shorter horizon (A7)."""
+    ref = cfg["refinement"]
+    rows = []
+    for dt in ref["dts"]:
+        n = max(1, int(round(ref["T"] / dt)))
+        res = softsmc.simulate(scheme, **cfg.simulate_kwargs(scheme, T=ref["T"], dt=dt, decimation=n))
+        st = res.stats
+        kind = peak_kind(scheme)
+        rows.append({
+            "scheme": scheme, "dt": dt, "T": ref["T"], "steps": int(st["steps"]),
+            "diverged": bool(st["diverged"]), "t_diverged": st["t_diverged"],
+            "jump": metrics.jump_quantile(res.du_hist, ref["jump_quantile"]), "max_du": st["max_du"],
+            "max_abs_u": st["max_abs_u"], "max_singular_term": st["max_singular_term"],
+            "zero_base_events": st["zero_base_events"], "peak_kind": kind, "peak": st[kind],
+            "du_hist": res.du_hist.tolist(),
+        })  # fmt: skip
+    return rows
+
+
+def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True):
+    """Every scheme at the reference step, then its refinement runs. Returns (runs, refinement)."""
+    runs: dict[str, tuple[pd.DataFrame, dict]] = {}
+    ref_rows: list[dict] = []
+    bar = tqdm(cfg.schemes, desc="simulate", unit="scheme", file=sys.stderr, disable=not progress)
+    for scheme in bar:
+        bar.set_postfix_str(scheme)
+        runs[scheme] = simulate_scheme(cfg, scheme)
+        ref_rows.extend(refine(cfg, scheme))
+    return runs, pd.DataFrame(ref_rows)
+
+
+# --------------------------------------------------------------------------------------
+# the study
+# --------------------------------------------------------------------------------------
+def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = True) -> dict:
+    """Run the whole study into ``out`` (atomically). Returns a summary with the phase timings."""
+    from study import figures, recording, report, tables
+
+    out = check_writable(out)
+    timings: dict[str, float] = {}
+    t_all = time.perf_counter()
+    written: list[str] = []
+    with atomic_dir(out) as tmp:
+        t0 = time.perf_counter()
+        runs, refinement = simulate_all(cfg, progress)
+        for scheme, (df, meta) in runs.items():
+            write_parquet(df, tmp / "runs" / f"{scheme}.parquet", meta)
+        write_parquet(refinement, tmp / "runs" / "refinement.parquet",
+                      {"kind": "refinement", "study_config": cfg.data, "config_source": cfg.source})
+        written.append("runs/")
+        timings["simulation"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        frames = {s: df for s, (df, _) in runs.items()}
+        t2 = tables.table2(frames, refinement, cfg.data)
+        tables.write(t2, tmp)
+        written += ["table2.csv", "table2.md"]
+        timings["tables"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        figures.draw_all(frames, tmp / "figures", cfg.data, t2)
+        written.append("figures/")
+        timings["figures"] = time.perf_counter() - t0
+
+        if cfg["output"]["recording"]:
+            t0 = time.perf_counter()
+            recording.write(tmp / "recordings" / "simulation.rrd", frames, tables.to_markdown(t2), cfg)
+            written.append("recordings/simulation.rrd")
+            timings["recording"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        effects = report.errata_effects(cfg, t2, progress) if cfg["output"]["errata_effects"] else None
+        report.write(tmp / "report.md", t2, cfg, effects)
+        written.append("report.md")
+        timings["report"] = time.perf_counter() - t0
+
+        timings["total"] = time.perf_counter() - t_all
+        summary = {"out": str(out), "written": written + ["timings.json"], "timings_s": timings,
+                   "schemes": list(cfg.schemes), "softsmc_version": softsmc.__version__,
+                   "diverged": {s: float(m["stats"]["t_diverged"]) for s, (_, m) in runs.items()
+                                if m["stats"]["diverged"]}}  # fmt: skip
+        (tmp / "timings.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def print_summary(summary: dict) -> None:
+    t = summary["timings_s"]
+    total = t["total"]
+    parts = ", ".join(f"{k} {v:.2f} s ({100 * v / total:.0f} %)" for k, v in t.items() if k != "total")
+    print(f"wall time {total:.2f} s: {parts}")
+    for s, td in summary["diverged"].items():
+        print(f"note: {s} diverged at t = {td:.4g} s (row marked in Table 2, curves truncated)")
+    print(f"wrote {summary['out']}/: " + ", ".join(summary["written"]))
+
+
+def _finite(x) -> bool:
+    return bool(np.isfinite(x))
