@@ -257,7 +257,8 @@ class GainSet:
         try:
             return self.schemes[scheme]
         except KeyError:
-            raise ValueError(f"gain set {self.name!r} has no scheme {scheme!r}; valid: {sorted(self.schemes)}") from None
+            valid = sorted(self.schemes)
+            raise ValueError(f"gain set {self.name!r} has no scheme {scheme!r}; valid: {valid}") from None
 
 
 #: The gain sets of Appendix B.
@@ -291,7 +292,8 @@ def _build(cls, table: dict, where: str, **extra):
 def parse_gain_set(doc: dict, name: str, source: str = "gains.toml") -> GainSet:
     """Build a :class:`GainSet` from the parsed TOML document ``doc``."""
     if name not in doc:
-        raise ValueError(f"{source}: no gain set [{name}]; valid: {[k for k in doc if isinstance(doc[k], dict) and k != 'plant']}")
+        valid = [k for k in doc if isinstance(doc[k], dict) and k != "plant"]
+        raise ValueError(f"{source}: no gain set [{name}]; valid: {valid}")
     plant = _build(PlantParams, doc.get("plant", {}), f"{source} [plant]")
     sec = doc[name]
     where = f"{source} [{name}]"

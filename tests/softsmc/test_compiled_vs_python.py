@@ -14,7 +14,7 @@ from softsmc._jit import JIT_DISABLED
 
 CFG = dict(T=0.3, dt=1e-4, decimation=1)
 
-SCRIPT = textwrap.dedent(
+SCRIPT = textwrap.dedent(  # noqa: UP031
     """
     import sys, numpy as np, softsmc
     from softsmc import SimConfig, simulate

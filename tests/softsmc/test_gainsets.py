@@ -3,7 +3,7 @@
 import pytest
 
 from softsmc import load_gain_set
-from softsmc.params import parse_gain_set, HOSMGains
+from softsmc.params import HOSMGains, parse_gain_set
 
 
 def test_simulation_set_values(sim_gains):

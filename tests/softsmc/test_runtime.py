@@ -4,9 +4,9 @@ import numpy as np
 
 from softsmc import SimConfig, get_trajectory, load_gain_set, simulate
 from softsmc.core import plant_rhs
+from softsmc.disturbances import Disturbance
 from softsmc.runtime import DiscreteController
 from softsmc.schemes import build
-from softsmc.disturbances import Disturbance
 
 
 def test_discrete_controller_reproduces_the_simulator():
