@@ -14,21 +14,21 @@ from softsmc._jit import JIT_DISABLED
 
 CFG = dict(T=0.3, dt=1e-4, decimation=1)
 
-SCRIPT = textwrap.dedent(  # noqa: UP031
+SCRIPT = textwrap.dedent(
     """
     import sys, numpy as np, softsmc
     from softsmc import SimConfig, simulate
     from softsmc._jit import JIT_DISABLED
+    CFG = CFG_LITERAL
     assert JIT_DISABLED, "NUMBA_DISABLE_JIT was not honoured"
     out = {}
     for name in softsmc.SCHEME_NAMES:
-        r = simulate(name, config=SimConfig(**%r))
+        r = simulate(name, config=SimConfig(**CFG))
         out[name] = r.data
         out[name + "_hist"] = r.du_hist
     np.savez(sys.argv[1], **out)
     """
-    % CFG
-)
+).replace("CFG_LITERAL", repr(CFG))
 
 
 @pytest.mark.skipif(JIT_DISABLED, reason="the suite itself runs without JIT")
