@@ -226,17 +226,22 @@ def _cmd_run(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     res = _do_angles(args, out / "angles.csv")
-    run, text = _fit_and_save(args, out / "angles.csv", out / "calibration.json.part-run",
-                              {"video": str(Path(args.video))})
-    written = [out / "angles.csv"]
-    written.append(write_text(out / "report.txt", text + "\n"))
-    written.append(plot_fit(run.fit, out / "fit.png"))
-    print("recording: writing calibration.rrd", file=sys.stderr, flush=True)
-    written.append(write_recording(out / "calibration.rrd", args.video, res, run, text,
-                                   every=max(1, args.every)))
-    # calibration.json last: its presence marks a complete run
-    (out / "calibration.json.part-run").replace(out / "calibration.json")
-    written.append(out / "calibration.json")
+    staged = out / ".calibration.json.staged"
+    try:
+        run, text = _fit_and_save(args, out / "angles.csv", staged,
+                                  {"video": str(Path(args.video))})
+        written = [out / "angles.csv"]
+        written.append(write_text(out / "report.txt", text + "\n"))
+        written.append(plot_fit(run.fit, out / "fit.png"))
+        print("recording: writing calibration.rrd", file=sys.stderr, flush=True)
+        written.append(write_recording(out / "calibration.rrd", args.video, res, run, text,
+                                       every=max(1, args.every)))
+        # calibration.json last: its presence marks a complete run
+        staged.replace(out / "calibration.json")
+        written.append(out / "calibration.json")
+    finally:
+        if staged.exists():
+            staged.unlink()
     print(f"done in {time.perf_counter() - t0:.1f} s; wrote:")
     for p in written:
         print(f"  {p}")

@@ -30,8 +30,7 @@ import pandas as pd
 
 from .camera import CameraModel, PlaneModel
 from .errors import CalibrationError, PartialDetectionWarning
-from .geometry import chord_angle_deg, in_plane_rotation_deg, relative_rotation_deg, \
-    square_orientation
+from .geometry import chord_angle_deg, in_plane_rotation_deg, relative_rotation_deg, square_orientation
 
 COLOR_SCHEMA = "softsmc.calibration.color/1"
 
@@ -190,10 +189,9 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[int, float, np.n
 
 def _aruco_detector() -> cv2.aruco.ArucoDetector:
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    params.cornerRefinementWinSize = 4
-    params.cornerRefinementMaxIterations = 50
-    params.cornerRefinementMinAccuracy = 0.01
+    # Contour refinement (line fits to the marker edges) measured more robust than SUBPIX
+    # on small markers: max error 0.6 vs 3.3 deg with a 29 px marker, 0.2 vs 0.3 deg at 46 px.
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
     return cv2.aruco.ArucoDetector(dictionary, params)
 
@@ -359,7 +357,7 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
         lo, hi = np.nanmin(lv), np.nanmax(lv)
         table["led"] = (lv > 0.5 * (lo + hi)).astype(int) if hi - lo > 20 else 0
     if not any_found:
-        what = "ArUco marker (DICT_4X4_50 ids %d/%d)" % (settings.base_id, settings.tip_id) \
+        what = f"ArUco marker (DICT_4X4_50 ids {settings.base_id}/{settings.tip_id})" \
             if settings.method == "aruco" else "colour dot"
         raise CalibrationError(f"{video}: no {what} found in any of {len(table)} frames")
     result = AngleResult(table=table, detections=detections, fps=fps, size=size)

@@ -29,7 +29,7 @@ def parse_board(text: str) -> tuple[int, int]:
     try:
         cols, rows = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise CalibrationError(f"--board: expected COLSxROWS inner corners, e.g. 9x6, got {text!r}")
+        raise CalibrationError(f"--board: expected COLSxROWS inner corners, e.g. 9x6, got {text!r}") from None
     if cols < 2 or rows < 2:
         raise CalibrationError(f"--board: need at least 2x2 inner corners, got {text!r}")
     return cols, rows

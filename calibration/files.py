@@ -41,6 +41,9 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
                                dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_path, 0o666 & ~umask)
     try:
         yield tmp_path
         os.replace(tmp_path, path)
@@ -59,7 +62,7 @@ def write_text(path: str | os.PathLike[str], text: str) -> Path:
 def write_csv(path: str | os.PathLike[str], frame: pd.DataFrame) -> Path:
     """Write a DataFrame as CSV atomically (no index)."""
     with atomic_path(path) as tmp:
-        frame.to_csv(tmp, index=False, float_format="%.9g")
+        frame.to_csv(tmp, index=False)  # full precision: values round-trip exactly
     return Path(path)
 
 

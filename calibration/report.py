@@ -29,7 +29,7 @@ def format_report(fit: FitResult) -> str:
         f"  model:       {m.kind}, degree {m.degree} (fixed)",
         f"  residual:    RMSE {s['rmse_deg']:.3f} deg, max {s['max_error_deg']:.3f} deg"
         + (f" (single curve: RMSE {s['rmse_single_deg']:.3f} deg)" if m.branches else ""),
-        f"  hysteresis:  " + (f"{s['hysteresis_width_deg']:.2f} deg mean width "
+        "  hysteresis:  " + (f"{s['hysteresis_width_deg']:.2f} deg mean width "
                               f"(max {s.get('hysteresis_width_max_deg', float('nan')):.2f})"
                               if np.isfinite(s.get("hysteresis_width_deg", float("nan")))
                               else "not fitted (use --branches)"),

@@ -124,14 +124,20 @@ def _xcorr_offset(ta: np.ndarray, a: np.ndarray, ts: np.ndarray, v: np.ndarray,
     c = correlate(da, dv, mode="full", method="fft")
     lags = correlation_lags(na, nv, mode="full")
     offsets = ta[0] - ts[0] + lags * dt
-    # normalise by overlap length so short edge overlaps do not win
     overlap = np.minimum(np.minimum(na, nv), np.minimum(na - lags, nv + lags))
     allowed = (np.abs(offsets) <= st.max_offset_s) & (overlap >= 0.3 * min(na, nv))
     if center is not None:
         allowed &= np.abs(offsets - center) <= half_width
     if not allowed.any():
         return float("nan"), float("nan")
-    score = np.where(allowed, np.abs(c) / np.maximum(overlap, 1), -np.inf)
+    # raw (biased) correlation: favours large overlaps, so a short stretch that happens
+    # to match well cannot beat the true alignment of the whole recording
+    raw = np.where(allowed, np.abs(c), -np.inf)
+    k0 = int(np.argmax(raw))
+    # refine with the overlap-normalised correlation near the coarse peak (removes the
+    # bias of the raw sum towards lags of larger overlap)
+    near = allowed & (np.abs(offsets - offsets[k0]) <= 0.5)
+    score = np.where(near, np.abs(c) / np.maximum(overlap, 1), -np.inf)
     k = int(np.argmax(score))
     frac = 0.0
     if 0 < k < c.size - 1 and np.isfinite(score[k - 1]) and np.isfinite(score[k + 1]):
