@@ -39,7 +39,7 @@ lint: $(STAMP)
 	$(VPY) -m ruff check softsmc study calibration tests benchmarks
 
 calibrate-sample: $(STAMP)
-	$(VPY) -m calibration run data/samples/calibration/video.avi data/samples/calibration/sensor.csv --out results/calibration-sample
+	$(VPY) -m calibration run data/samples/calibration/video.avi data/samples/calibration/sensor.csv --branches --out results/calibration-sample
 
 clean:
 	rm -rf results .pytest_cache
