@@ -121,6 +121,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "figure_dpi": Key(100, "int", _ge1), "figure_stride": Key(5, "int", _ge1),
         "recording": Key(True, "bool"), "errata_effects": Key(True, "bool"),
     },
+    "execution": {"workers": Key(0, "int", _ge0)},
 }  # fmt: skip
 
 #: sections that may hold one sub-table per scheme
@@ -193,7 +194,9 @@ def validate(doc: dict) -> dict:
                 if not isinstance(table, dict):
                     continue
                 if sub not in softsmc.SCHEMES:
-                    raise StudyError(f"config [{section}.{sub}]: unknown scheme {sub!r}; valid: {list(softsmc.SCHEME_NAMES)}")
+                    raise StudyError(
+                        f"config [{section}.{sub}]: unknown scheme {sub!r}; valid: {list(softsmc.SCHEME_NAMES)}"
+                    )
                 res[sub] = _per_scheme(section, sub, table, res)
         out[section] = res
     return out
@@ -254,14 +257,22 @@ def apply_variant(doc: dict, name: str) -> None:
         eid, reading = (x.strip() for x in name.split("=", 1))
         if eid in ERRATA:
             if reading not in ERRATA[eid].choices:
-                raise StudyError(f"--variant {name}: erratum {eid} has no reading {reading!r}; valid: {sorted(ERRATA[eid].choices)}")
+                raise StudyError(
+                    f"--variant {name}: erratum {eid} has no reading {reading!r}; valid: {sorted(ERRATA[eid].choices)}"
+                )
             v[eid] = reading
             return
-    raise StudyError(f"--variant {name!r} unknown; valid: {list(VARIANT_PRESETS)} or ID=READING with ID in {list(ERRATA)}")
+    raise StudyError(
+        f"--variant {name!r} unknown; valid: {list(VARIANT_PRESETS)} or ID=READING with ID in {list(ERRATA)}"
+    )
 
 
-def load(path: str | Path | None = None, sets: Iterable[str] = (), variants: Iterable[str] = (),
-         schemes: Iterable[str] | None = None) -> StudyConfig:
+def load(
+    path: str | Path | None = None,
+    sets: Iterable[str] = (),
+    variants: Iterable[str] = (),
+    schemes: Iterable[str] | None = None,
+) -> StudyConfig:
     """Read a config file, apply overrides, validate, and resolve it."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
     if not path.is_file():

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
@@ -72,35 +73,48 @@ def peak_kind(scheme: str) -> str:
     return "max_abs_u" if "singular_term" in softsmc.get_scheme(scheme).absent else "max_singular_term"
 
 
-def refine(cfg: config_mod.StudyConfig, scheme: str) -> list[dict]:
-    """Rerun ``scheme`` at every step of ``[refinement].dts`` over the shorter horizon (A7)."""
+def refine(cfg: config_mod.StudyConfig, scheme: str, dt: float) -> dict:
+    """Rerun ``scheme`` at step ``dt`` over the refinement horizon (A7); its statistics as a row."""
     ref = cfg["refinement"]
-    rows = []
-    for dt in ref["dts"]:
-        n = max(1, int(round(ref["T"] / dt)))
-        res = softsmc.simulate(scheme, **cfg.simulate_kwargs(scheme, T=ref["T"], dt=dt, decimation=n))
-        st = res.stats
-        kind = peak_kind(scheme)
-        rows.append({
-            "scheme": scheme, "dt": dt, "T": ref["T"], "steps": int(st["steps"]),
-            "diverged": bool(st["diverged"]), "t_diverged": st["t_diverged"],
-            "jump": metrics.jump_quantile(res.du_hist, ref["jump_quantile"]), "max_du": st["max_du"],
-            "max_abs_u": st["max_abs_u"], "max_singular_term": st["max_singular_term"],
-            "zero_base_events": st["zero_base_events"], "peak_kind": kind, "peak": st[kind],
-            "du_hist": res.du_hist.tolist(),
-        })  # fmt: skip
-    return rows
+    n = max(1, int(round(ref["T"] / dt)))
+    res = softsmc.simulate(scheme, **cfg.simulate_kwargs(scheme, T=ref["T"], dt=dt, decimation=n))
+    st = res.stats
+    kind = peak_kind(scheme)
+    return {
+        "scheme": scheme, "dt": dt, "T": ref["T"], "steps": int(st["steps"]),
+        "diverged": bool(st["diverged"]), "t_diverged": st["t_diverged"],
+        "jump": metrics.jump_quantile(res.du_hist, ref["jump_quantile"]), "max_du": st["max_du"],
+        "max_abs_u": st["max_abs_u"], "max_singular_term": st["max_singular_term"],
+        "zero_base_events": st["zero_base_events"], "peak_kind": kind, "peak": st[kind],
+        "du_hist": res.du_hist.tolist(),
+    }  # fmt: skip
+
+
+def parallel_map(fn, items: list, workers: int, desc: str, progress: bool = True) -> list:
+    """``[fn(x) for x in items]`` on a thread pool (the compiled loop releases the GIL), in order."""
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(items), desc=desc, unit="run", file=sys.stderr, disable=not progress)
+    out: list = [None] * len(items)
+    with ThreadPoolExecutor(max_workers=max(1, min(workers, len(items) or 1))) as pool:
+        futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+        for fut in as_completed(futures):
+            out[futures[fut]] = fut.result()
+            bar.update()
+    bar.close()
+    return out
 
 
 def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True):
     """Every scheme at the reference step, then its refinement runs. Returns (runs, refinement)."""
-    runs: dict[str, tuple[pd.DataFrame, dict]] = {}
-    ref_rows: list[dict] = []
-    bar = tqdm(cfg.schemes, desc="simulate", unit="scheme", file=sys.stderr, disable=not progress)
-    for scheme in bar:
-        bar.set_postfix_str(scheme)
-        runs[scheme] = simulate_scheme(cfg, scheme)
-        ref_rows.extend(refine(cfg, scheme))
+    jobs = [(s, None) for s in cfg.schemes] + [(s, dt) for s in cfg.schemes for dt in cfg["refinement"]["dts"]]
+
+    def one(job):
+        scheme, dt = job
+        return simulate_scheme(cfg, scheme) if dt is None else refine(cfg, scheme, dt)
+
+    results = parallel_map(one, jobs, cfg["execution"]["workers"], "simulate", progress)
+    runs = {s: r for (s, dt), r in zip(jobs, results, strict=True) if dt is None}
+    ref_rows = [r for (_, dt), r in zip(jobs, results, strict=True) if dt is not None]
     return runs, pd.DataFrame(ref_rows)
 
 
@@ -127,7 +141,8 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
 
         t0 = time.perf_counter()
         frames = {s: df for s, (df, _) in runs.items()}
-        t2 = tables.table2(frames, refinement, cfg.data)
+        stats = {s: meta["stats"] for s, (_, meta) in runs.items()}
+        t2 = tables.table2(frames, refinement, cfg.data, stats)
         tables.write(t2, tmp)
         written += ["table2.csv", "table2.md"]
         timings["tables"] = time.perf_counter() - t0
@@ -143,8 +158,12 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
             written.append("recordings/simulation.rrd")
             timings["recording"] = time.perf_counter() - t0
 
+        effects = None
+        if cfg["output"]["errata_effects"]:
+            t0 = time.perf_counter()
+            effects = report.errata_effects(cfg, t2, progress)
+            timings["errata_effects"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        effects = report.errata_effects(cfg, t2, progress) if cfg["output"]["errata_effects"] else None
         report.write(tmp / "report.md", t2, cfg, effects)
         written.append("report.md")
         timings["report"] = time.perf_counter() - t0
@@ -167,6 +186,3 @@ def print_summary(summary: dict) -> None:
         print(f"note: {s} diverged at t = {td:.4g} s (row marked in Table 2, curves truncated)")
     print(f"wrote {summary['out']}/: " + ", ".join(summary["written"]))
 
-
-def _finite(x) -> bool:
-    return bool(np.isfinite(x))

@@ -1,0 +1,253 @@
+"""The reproduction report: paper and reproduction side by side, the paper's claims
+checked against the runs, and the errata and assumptions used with their effect.
+
+Every number is computed from the runs (Table 2 and a one-at-a-time rerun of each
+erratum's other reading); the paper's numbers come from ``data/paper/table2.csv``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import softsmc
+from softsmc import ERRATA
+from study import tables
+from study.simulation import parallel_map
+
+
+def assumptions(c: dict) -> list[tuple[str, str, str]]:
+    """(id, what, value used) of the assumptions A1-A8, from the resolved configuration ``c``."""
+    sim, dist, plant, ref = c["simulation"], c["disturbance"], c["plant"], c["refinement"]
+    tol = c["metrics"]["reaching_tol"]
+    band = f"{tol:g} x \\|s(0)\\|" if c["metrics"]["reaching_relative"] else f"{tol:g} (surface units)"
+    return [
+        ("A1", "disturbance channel",
+         f"d = {dist['amplitude']:g} sin({dist['frequency']:g} t) in the {dist['channel']} channel"),
+        ("A2", "actuator length (not given)", f"L = {plant['L']} m"),
+        ("A3", "plant model", f"(36): stiffness {plant['stiffness']:g}, damping {plant['damping']:g}, "
+                              f"full gravity {plant['full_gravity']}"),
+        ("A4", "simulation settings",
+         f"explicit Euler, T = {sim['T']:g} s, dt = {sim['dt']:g} s, output every {sim['decimation']} steps, "
+         f"z(0) = {sim['z0']:g}, start from rest, input saturation {'on' if c['limits']['saturate'] else 'off'}"),
+        ("A5", "observer gains reused across schemes", f"gain set '{c['gains']['set']}' of data/paper/gains.toml"),
+        ("A6", "reaching time", f"first time after which \\|s\\| <= {band} until the end"),
+        ("A7", "continuity / singularity columns",
+         f"step refinement dt = {ref['dts']} over {ref['T']:g} s; jump quantile {ref['jump_quantile']}; "
+         f"slope thresholds {ref['continuity_slope']} / {ref['singularity_slope']}"),
+        ("A8", "experiment trajectory", "not used by the simulation study"),
+    ]  # fmt: skip
+
+
+def alternative(eid: str, current: str) -> str:
+    """The reading an erratum is compared against: literal if in use is the reference, else the reference."""
+    e = ERRATA[eid]
+    if current != e.reference:
+        return e.reference
+    if e.literal != e.reference:
+        return e.literal
+    return next(k for k in e.choices if k != e.reference)
+
+
+def errata_effects(cfg, t2: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
+    """Rerun every scheme an erratum touches with its other reading; the metrics and their change."""
+    ref = t2.set_index("scheme")
+    rows = []
+    jobs = [(eid, s) for eid, e in ERRATA.items() for s in cfg.schemes if s in e.schemes]
+
+    def one(job):
+        eid, scheme = job
+        current = getattr(cfg.variants(scheme), eid)
+        alt = alternative(eid, current)
+        kw = cfg.simulate_kwargs(scheme)
+        kw["variants"] = kw["variants"].with_(**{eid: alt})
+        res = softsmc.simulate(scheme, **kw)
+        m = tables.run_metrics(res.to_pandas(), cfg.data)
+        row = {
+            "erratum": eid,
+            "scheme": scheme,
+            "reading": current,
+            "alternative": alt,
+            "diverged": res.diverged,
+            "t_diverged_s": res.t_diverged if res.diverged else math.nan,
+            "max_abs_u": res.stats["max_abs_u"],
+        }
+        for k, v in m.items():
+            row[k] = v
+            row[f"{k}_change"] = v - ref.loc[scheme, k]
+        return row
+
+    rows = parallel_map(one, jobs, cfg["execution"]["workers"], "errata effects", progress)
+    return pd.DataFrame(rows)
+
+
+def _rank(t2: pd.DataFrame, col: str) -> list[str]:
+    d = t2[["label", col]].copy()
+    d[col] = d[col].fillna(np.inf)
+    return list(d.sort_values(col, kind="stable")["label"])
+
+
+def claims(t2: pd.DataFrame) -> list[tuple[str, bool, str]]:
+    """(claim, holds, evidence) for the paper's claims about Table 2."""
+    out = []
+    t = t2.set_index("scheme")
+    for col, what in (
+        ("rmse_angle_deg", "angle RMSE"),
+        ("rmse_velocity_deg_s", "velocity RMSE"),
+        ("reaching_time_s", "reaching time"),
+    ):
+        ours, paper = _rank(t2, col), _rank(t2, f"{col}_paper")
+        out.append(
+            (
+                f"ordering of the schemes by {what} (smallest first) is {' < '.join(paper)}",
+                ours == paper,
+                f"ours: {' < '.join(ours)}",
+            )
+        )
+    if "proposed" in t.index:
+        for col, what in (
+            ("rmse_angle_deg", "the smallest angle RMSE"),
+            ("reaching_time_s", "the shortest reaching time"),
+        ):
+            best = _rank(t2, col)[0]
+            out.append(
+                (
+                    f"the proposed scheme has {what}",
+                    best == "Proposed",
+                    f"ours: best is {best} ({tables.fmt(t.loc[t['label'] == best, col].iloc[0])})",
+                )
+            )
+    if "hosm-nftsm" in t.index:
+        worst = [x for x in _rank(t2, "reaching_time_s") if x != "HOSM+FTSM"][-1]
+        out.append(
+            (
+                f"HOSM+NFTSM reaches its surface last ({_num(t, 'hosm-nftsm', 'reaching_time_s_paper')} s)",
+                worst == "HOSM+NFTSM",
+                f"ours: {tables.fmt(t.loc['hosm-nftsm', 'reaching_time_s'])} s; last is {worst}",
+            )
+        )
+    if "hosm-ftsm" in t.index:
+        worst = _rank(t2, "rmse_angle_deg")[-1]
+        out.append(
+            (
+                "HOSM+FTSM's singularity gives by far the largest RMSE "
+                f"({_num(t, 'hosm-ftsm', 'rmse_angle_deg_paper')} deg, "
+                f"{_num(t, 'hosm-ftsm', 'rmse_velocity_deg_s_paper')} deg/s)",
+                worst == "HOSM+FTSM"
+                and t.loc["hosm-ftsm", "rmse_angle_deg"] > 5 * t["rmse_angle_deg"].drop("hosm-ftsm").max(),
+                f"ours: {_num(t, 'hosm-ftsm', 'rmse_angle_deg')} deg, "
+                f"{_num(t, 'hosm-ftsm', 'rmse_velocity_deg_s')} deg/s",
+            )
+        )
+    for f, what in (("continuity", "continuity"), ("singularity_free", "singularity-free")):
+        agree = t2[f"{f}_agrees"]
+        bad = ", ".join(f"{r.label} ({r[f]} vs {r[f + '_paper']})" for _, r in t2[~agree].iterrows())
+        out.append(
+            (f"the {what} column of Table 2", bool(agree.all()), "all agree" if agree.all() else f"differs: {bad}")
+        )
+    return out
+
+
+def _num(t: pd.DataFrame, scheme: str, col: str) -> str:
+    return tables.fmt(t.loc[scheme, col])
+
+
+def write(path: str | Path, t2: pd.DataFrame, cfg, effects: pd.DataFrame | None) -> Path:
+    c = cfg.data
+    lines = [
+        "# Reproduction report: simulation study (section 5.2, Table 2)",
+        "",
+        f"softsmc {softsmc.__version__}; configuration `{cfg.source}`"
+        f" (resolved copy embedded in every `runs/*.parquet` and the recording). Schemes: {', '.join(cfg.schemes)}.",
+        "",
+    ]
+    div = t2[t2["diverged"]]
+    if len(div):
+        lines += [
+            "**Diverged:** "
+            + ", ".join(f"{r.label} at t = {r.t_diverged_s:.4g} s" for _, r in div.iterrows())
+            + " (metrics over the samples before divergence).",
+            "",
+        ]
+    lines += [
+        "## Table 2: paper and reproduction",
+        "",
+        tables.to_markdown(t2),
+        "Continuity and singularity-free are measured (A7), not copied: the slope of log(jump) and of "
+        "log(peak) against log(dt) over the refinement runs is in `table2.csv` "
+        "(`continuity_slope`, `singularity_slope`).",
+        "",
+        "## The paper's claims",
+        "",
+        "| claim of the paper | holds? | evidence |",
+        "|---|---|---|",
+    ]
+    for claim, holds, ev in claims(t2):
+        lines.append(f"| {claim} | {'yes' if holds else '**no**'} | {ev} |")
+    lines += [
+        "",
+        "## Errata used",
+        "",
+        "Each erratum's other reading was rerun one at a time on the schemes it touches "
+        "(full horizon; `python -m study sensitivity` does the same with refinement and more alternatives).",
+        "",
+        "| id | what | reading used | compared with | effect (angle RMSE deg, reaching time s) |",
+        "|---|---|---|---|---|",
+    ]
+    for eid, e in ERRATA.items():
+        used = sorted({getattr(cfg.variants(s), eid) for s in cfg.schemes if s in e.schemes}) or ["reference"]
+        eff = _effect_text(effects, eid) if effects is not None else "not computed"
+        alt = alternative(eid, used[0])
+        lines.append(f"| {eid} | {e.title} | {', '.join(used)} | {alt} | {eff} |")
+    lines += [
+        "",
+        "E8 (s̄ gains not given: λ13 = λ11, λ14 = λ12 unless set in `[gains.proposed]`) and E12 "
+        "(typos of Appendix B, fixed in data/paper/gains.toml) are values, not readings.",
+        "",
+        "## Assumptions used",
+        "",
+        "| id | what | value |",
+        "|---|---|---|",
+    ]
+    for aid, what, value in assumptions(c):
+        lines.append(f"| {aid} | {what} | {value} |")
+    lines += [
+        "",
+        "## Notes",
+        "",
+        "- RMSE (37) is computed over every recorded sample (1 kHz by default) of the whole horizon.",
+        "- Figures plot every `output.figure_stride`-th sample over the whole horizon and every sample "
+        "in the insets; the recording and the tables use every sample.",
+        "- A disagreement with the paper is a result, not something tuned away; "
+        "docs/reproduction.md discusses the gaps.",
+        "",
+    ]
+    path = Path(path)
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _effect_text(effects: pd.DataFrame, eid: str) -> str:
+    rows = effects[effects["erratum"] == eid]
+    if rows.empty:
+        return "no scheme of this study uses it"
+    parts = []
+    for _, r in rows.iterrows():
+        label = softsmc.get_scheme(r["scheme"]).label
+        if r["diverged"]:
+            parts.append(f"{label}: diverges at t = {r['t_diverged_s']:.3g} s")
+        else:
+            parts.append(
+                f"{label}: {tables.fmt(r['rmse_angle_deg'])} ({_signed(r['rmse_angle_deg_change'])}), "
+                f"{tables.fmt(r['reaching_time_s'])} ({_signed(r['reaching_time_s_change'])})"
+            )
+    return "; ".join(parts)
+
+
+def _signed(x: float) -> str:
+    if not np.isfinite(x):
+        return "n/a"
+    return ("+" if x >= 0 else "") + tables.fmt(x)

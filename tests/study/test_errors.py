@@ -1,0 +1,94 @@
+"""Bad input and robustness: clear errors before any work, atomic output, diverged schemes."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+import softsmc
+from study import __main__ as cli
+from study import config, figures, simulation
+from study.io import StudyError
+
+
+def _no_simulation(monkeypatch):
+    def boom(*a, **k):
+        raise AssertionError("a simulation started")
+
+    monkeypatch.setattr(softsmc, "simulate", boom)
+
+
+def test_unwritable_out_fails_before_any_simulation(tmp_path, monkeypatch, capsys):
+    _no_simulation(monkeypatch)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    rc = cli.main(["simulate", "--out", str(blocker / "sub"), "--quiet"])
+    assert rc == 2
+    assert "error: output folder" in capsys.readouterr().err
+
+
+def test_out_that_is_a_file_is_refused(tmp_path, monkeypatch):
+    _no_simulation(monkeypatch)
+    f = tmp_path / "out"
+    f.write_text("x")
+    with pytest.raises(StudyError, match="exists and is not a folder"):
+        simulation.run_study(config.load(), f)
+
+
+def test_unknown_scheme_on_the_command_line(tmp_path, monkeypatch, capsys):
+    _no_simulation(monkeypatch)
+    rc = cli.main(["simulate", "--scheme", "pid", "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "unknown scheme(s) ['pid']" in err and "hosm-nftsm" in err
+
+
+def test_bad_set_on_the_command_line(tmp_path, monkeypatch, capsys):
+    _no_simulation(monkeypatch)
+    assert cli.main(["simulate", "--set", "simulation.dt=0", "--out", str(tmp_path / "o")]) == 2
+    assert "simulation.dt = 0.0 must be > 0" in capsys.readouterr().err
+
+
+def test_rerun_replaces_the_old_output(tmp_path, tiny_sets):
+    out = tmp_path / "sim"
+    out.mkdir()
+    (out / "stale.txt").write_text("old")
+    simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
+    assert not (out / "stale.txt").exists()
+    assert (out / "table2.csv").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
+
+
+def test_a_failed_run_leaves_the_old_output_untouched(tmp_path, tiny_sets, monkeypatch):
+    out = tmp_path / "sim"
+    out.mkdir()
+    (out / "stale.txt").write_text("old")
+
+    def broken(*a, **k):
+        raise RuntimeError("figures broke")
+
+    monkeypatch.setattr(figures, "draw_all", broken)
+    with pytest.raises(RuntimeError, match="figures broke"):
+        simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["stale.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
+
+
+def test_a_diverged_scheme_gets_its_row_and_truncated_curves(tmp_path):
+    """E1 literal (the printed sign of (8)) diverges within a second; the study goes on."""
+    sets = ["simulation.T=1.5", "refinement.T=0.2", 'schemes.run=["hosm-lsm", "proposed"]',
+            "variants.hosm-lsm.E1=literal", "output.errata_effects=false"]
+    out = tmp_path / "sim"
+    summary = simulation.run_study(config.load(sets=sets), out, progress=False)
+    t2 = pd.read_csv(out / "table2.csv").set_index("scheme")
+    assert bool(t2.loc["hosm-lsm", "diverged"])
+    assert 0.0 < t2.loc["hosm-lsm", "t_diverged_s"] < 1.5
+    assert not bool(t2.loc["proposed", "diverged"])
+    assert "hosm-lsm" in summary["diverged"]
+    assert "diverged at t =" in (out / "table2.md").read_text()
+    assert "**Diverged:** HOSM+LSM" in (out / "report.md").read_text()
+    runs = {s: pd.read_parquet(out / "runs" / f"{s}.parquet") for s in ("hosm-lsm", "proposed")}
+    assert len(runs["hosm-lsm"]) < len(runs["proposed"]) == 1500
+    for name in figures.FIGURES:
+        assert (out / "figures" / f"{name}.png").stat().st_size > 10_000
+    assert (out / "recordings" / "simulation.rrd").is_file()

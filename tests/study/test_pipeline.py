@@ -1,0 +1,142 @@
+"""The reduced study end to end: files, schemas, Table 2 recomputed from the files, figures."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+import softsmc
+from softsmc import core, metrics
+from study import __main__ as cli
+from study import figures, tables
+from study.io import read_parquet
+from study.simulation import DERIVED
+
+PHASES = {"simulation", "tables", "figures", "recording", "errata_effects", "report", "total"}
+
+
+def test_every_output_is_written(reduced):
+    out, cfg, summary = reduced
+    for s in cfg.schemes:
+        assert (out / "runs" / f"{s}.parquet").is_file()
+    for name in ("runs/refinement.parquet", "table2.csv", "table2.md", "report.md", "timings.json",
+                 "recordings/simulation.rrd"):
+        assert (out / name).is_file(), name
+    assert not list(out.parent.glob(".simulation.partial-*"))
+    timings = json.loads((out / "timings.json").read_text())["timings_s"]
+    assert set(timings) == PHASES
+    assert all(v >= 0 for v in timings.values())
+    assert summary["timings_s"] == timings
+
+
+def test_run_tables_hold_every_sample_and_the_config(reduced):
+    out, cfg, _ = reduced
+    for s in cfg.schemes:
+        df, meta = read_parquet(out / "runs" / f"{s}.parquet")
+        assert list(df.columns) == ["scheme", *core.SIGNALS, *DERIVED]
+        assert len(df) == 2000  # 2 s at 1e-4 s, every 10th step: 1 kHz
+        np.testing.assert_allclose(df["t"].to_numpy(), np.arange(2000) * 1e-3, rtol=0, atol=1e-12)
+        assert (df["scheme"] == s).all()
+        assert meta["softsmc_version"] == softsmc.__version__
+        assert meta["study_config"] == json.loads(json.dumps(cfg.data))
+        assert meta["run_config"]["variants"] == cfg.variants(s).as_dict()
+        for sig in softsmc.get_scheme(s).absent:
+            assert df[sig].isna().all()
+        np.testing.assert_array_equal(df["err_q"], df["q"] - df["qd"])
+
+
+def test_table2_schema_and_paper_values(reduced):
+    out, cfg, _ = reduced
+    t2 = pd.read_csv(out / "table2.csv")
+    assert list(t2.columns) == list(tables.COLUMNS)
+    assert list(t2["scheme"]) == list(cfg.schemes)
+    paper = pd.read_csv(softsmc.params.data_dir() / "paper" / "table2.csv").set_index("scheme")
+    for _, r in t2.iterrows():
+        for m in tables.NUMERIC:
+            assert r[f"{m}_paper"] == paper.loc[r["scheme"], m]
+            assert r[f"{m}_diff"] == pytest.approx(r[m] - r[f"{m}_paper"], rel=1e-12, nan_ok=True)
+        for f in tables.FLAGS:
+            assert r[f"{f}_paper"] == paper.loc[r["scheme"], f]
+            assert r[f"{f}_agrees"] == (r[f] == r[f"{f}_paper"])
+    md = (out / "table2.md").read_text()
+    for label in t2["label"]:
+        assert f"| {label}" in md
+
+
+def test_table2_equals_metrics_recomputed_from_the_files(reduced):
+    """An independent recomputation from the parquet files, straight from the definitions."""
+    out, cfg, _ = reduced
+    t2 = pd.read_csv(out / "table2.csv").set_index("scheme")
+    ref, _ = read_parquet(out / "runs" / "refinement.parquet")
+    tol = cfg["metrics"]["reaching_tol"]
+    for s in cfg.schemes:
+        df, _ = read_parquet(out / "runs" / f"{s}.parquet")
+        rmse_q = math.degrees(np.sqrt(np.mean((df["qd"] - df["q"]) ** 2)))
+        rmse_v = math.degrees(np.sqrt(np.mean((df["qd_dot"] - df["qdot"]) ** 2)))
+        tr = metrics.reaching_time(df["t"], df["s"], tol, relative=True)
+        row = t2.loc[s]
+        assert row["rmse_angle_deg"] == pytest.approx(rmse_q, rel=1e-12)
+        assert row["rmse_velocity_deg_s"] == pytest.approx(rmse_v, rel=1e-12)
+        assert row["reaching_time_s"] == pytest.approx(tr, rel=1e-12, nan_ok=True)
+        rows = ref[ref["scheme"] == s].sort_values("dt")
+        assert list(rows["dt"]) == sorted(cfg["refinement"]["dts"])
+        jumps = [metrics.jump_quantile(np.asarray(h), cfg["refinement"]["jump_quantile"]) for h in rows["du_hist"]]
+        cont, slope = metrics.continuity(rows["dt"], jumps)
+        peaks = rows["max_abs_u"] if "singular_term" in softsmc.get_scheme(s).absent else rows["max_singular_term"]
+        sing, _ = metrics.singularity(rows["dt"], peaks, rows["zero_base_events"].sum())
+        assert row["continuity"] == ("YES" if cont else "NO")
+        assert row["singularity_free"] == ("NO" if sing else "YES")
+        assert row["continuity_slope"] == pytest.approx(slope, rel=1e-12)
+        assert not row["diverged"]
+
+
+def test_table2_from_files_matches_the_written_table(reduced):
+    out, _, _ = reduced
+    again = tables.table2_from_dir(out)
+    written = pd.read_csv(out / "table2.csv")
+    pd.testing.assert_frame_equal(again.reset_index(drop=True), written, check_dtype=False)
+
+
+def test_sto_lsm_is_discontinuous_and_ftsm_singular(reduced):
+    """The two qualitative facts A7 must detect even in the reduced run (else the test is blind)."""
+    out, _, _ = reduced
+    t2 = pd.read_csv(out / "table2.csv").set_index("scheme")
+    assert t2.loc["sto-lsm", "continuity"] == "NO"
+    assert t2.loc["proposed", "continuity"] == "YES"
+    assert t2.loc["hosm-ftsm", "singularity_free"] == "NO"
+    assert t2.loc["proposed", "singularity_free"] == "YES"
+
+
+def test_figures_exist_with_the_configured_size(reduced):
+    out, cfg, _ = reduced
+    for name in figures.FIGURES:
+        path = out / "figures" / f"{name}.png"
+        assert path.stat().st_size > 20_000, name
+        with Image.open(path) as im:
+            assert im.size == (cfg["output"]["figure_width_px"], cfg["output"]["figure_height_px"])
+            # not blank: many distinct colours
+            assert len(im.convert("RGB").getcolors(maxcolors=1 << 20) or []) > 50
+
+
+def test_figures_command_redraws_from_the_files(reduced, tmp_path, capsys):
+    out, _, _ = reduced
+    dest = tmp_path / "figs"
+    assert cli.main(["figures", "--from", str(out), "--out", str(dest)]) == 0
+    assert sorted(p.name for p in dest.iterdir()) == sorted(f"{n}.png" for n in figures.FIGURES)
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_report_checks_claims_and_lists_errata_and_assumptions(reduced):
+    out, _, _ = reduced
+    text = (out / "report.md").read_text()
+    assert "## The paper's claims" in text
+    for eid in softsmc.ERRATA:
+        assert f"| {eid} |" in text
+    for aid in range(1, 9):
+        assert f"| A{aid} |" in text
+    assert "ordering of the schemes by angle RMSE" in text

@@ -1,0 +1,54 @@
+"""The sensitivity study, reduced: two alternatives on a short horizon."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+from PIL import Image
+
+from study import __main__ as cli
+from study import sensitivity, tables
+from study.io import StudyError
+
+
+def test_reduced_sensitivity_end_to_end(tmp_path, capsys):
+    out = tmp_path / "sens"
+    rc = cli.main(["sensitivity", "--out", str(out), "--quiet", "--set", "simulation.T=1.0",
+                   "--set", "refinement.T=0.2", "--set", 'schemes.run=["hosm-lsm", "proposed"]',
+                   "--only", "E6-literal", "--only", "tol-0.2", "--only", "E1-literal"])
+    assert rc == 0
+    table = pd.read_csv(out / "sensitivity.csv")
+    assert list(table["alternative"].unique()) == ["E6-literal", "tol-0.2", "E1-literal"]
+    assert set(table["scheme"]) == {"hosm-lsm", "proposed"}
+    for m in tables.NUMERIC:
+        assert {m, f"{m}_reference", f"{m}_change"} <= set(table.columns)
+    ref = pd.read_csv(out / "reference_table2.csv").set_index("scheme")
+    t = table.set_index(["alternative", "scheme"])
+    # E6 touches only the proposed scheme: HOSM+LSM is unchanged
+    assert t.loc[("E6-literal", "hosm-lsm"), "rmse_angle_deg_change"] == 0.0
+    # the tolerance changes the reaching time only
+    assert t.loc[("tol-0.2", "proposed"), "rmse_angle_deg"] == ref.loc["proposed", "rmse_angle_deg"]
+    assert t.loc[("tol-0.2", "proposed"), "reaching_time_s"] <= ref.loc["proposed", "reaching_time_s"]
+    # E1 literal diverges: a result, not a crash
+    assert t.loc[("E1-literal", "proposed"), "diverged"]
+    assert "diverged at" in (out / "sensitivity.md").read_text()
+    with Image.open(out / "sensitivity.png") as im:
+        assert im.size == (1600, 1000)
+    assert (out / "alternatives" / "E6-literal.csv").is_file()
+
+
+def test_every_listed_alternative_is_a_valid_override():
+    from study import config
+
+    cfg = config.load()
+    names = [a.name for a in sensitivity.ALTERNATIVES]
+    assert len(names) == len(set(names))
+    for alt in sensitivity.ALTERNATIVES:
+        cfg.with_(sets=alt.sets)
+    concerns = {a.concerns for a in sensitivity.ALTERNATIVES}
+    assert {"E1", "E2", "E3", "E4", "E5", "E6", "E7", "E9", "E10", "E11", "N1", "A1", "A4", "A6"} <= concerns
+
+
+def test_unknown_alternative_lists_the_names():
+    with pytest.raises(StudyError, match=r"valid: \['E1-literal'"):
+        sensitivity.get_alternatives(["E8-literal"])
