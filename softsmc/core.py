@@ -36,8 +36,8 @@ N_STATE = 6
 
 # diagnostics written by control()
 D_QD, D_QD1, D_QD2, D_E1, D_E2H, D_S, D_SBAR, D_KS1, D_KS2, D_KP1, D_KP2, D_SING, D_ZB = range(13)
-D_TAU, D_U, D_P = 13, 14, 15
-N_DIAG = 16
+D_TAU, D_U, D_P, D_NEGBASE = 13, 14, 15, 16
+N_DIAG = 17
 
 #: recorded signals, in column order of the simulator output
 SIGNALS: tuple[str, ...] = (
@@ -49,11 +49,12 @@ N_SIGNALS = len(SIGNALS)
 
 # in-loop statistics (full resolution, every step)
 S_STEPS, S_DIVERGED, S_T_DIV, S_MAX_DU, S_TV_U, S_MAX_U, S_MAX_P, S_MAX_SING = range(8)
-S_ZERO_BASE, S_ROWS, S_MAX_TAU, S_SATURATED = 8, 9, 10, 11
-N_STATS = 12
+S_ZERO_BASE, S_ROWS, S_MAX_TAU, S_SATURATED, S_MIN_NEGBASE = 8, 9, 10, 11, 12
+N_STATS = 13
 STAT_NAMES = (
     "steps", "diverged", "t_diverged", "max_du", "tv_u", "max_abs_u", "max_abs_p",
     "max_singular_term", "zero_base_events", "rows", "max_abs_tau", "saturated_steps",
+    "min_neg_power_base",
 )  # fmt: skip
 
 #: histogram of log10 |u_k - u_{k-1}| (N m): bins of width HIST_WIDTH from HIST_LO; bin 0 also holds zeros
@@ -170,6 +171,7 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
     sb = math.nan
     sing = 0.0
     zb = False
+    negbase = math.inf  # |base| of the law's negative power, if it has one (A7)
     dz = 0.0
     dxi = 0.0
     deta = 0.0
@@ -186,7 +188,9 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
             - P.k3h * s
         )  # (33)
     else:
-        ks1, ks2, kp1, kp2 = ctl.adaptive_gains(z, P.kz1, P.kz2, P.kz3, P.kz4, P.kp2_power)  # (17)
+        # N1 concerns only the proposed controller: every other STC prints k_p2 ~ z^2
+        power = P.kp2_power if scheme == PROPOSED else 2.0
+        ks1, ks2, kp1, kp2 = ctl.adaptive_gains(z, P.kz1, P.kz2, P.kz3, P.kz4, power)  # (17)
         kp2_sign = -1.0
         if scheme == STO_LSM:
             s = srf.lsm(e1, e2h, P.lam1)  # (23)
@@ -211,6 +215,7 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
             s = srf.ftsm(e1, e2h, P.lam21, P.lam22, P.a2)  # (27)
             term, zb = ctl.ftsm_singular(e1, e2h, P.lam22, P.a2, P.ftsm_literal)  # E9
             sing = abs(term)
+            negbase = abs(e2h) if P.ftsm_literal else abs(e1)
             tau = (
                 ctl.hosm_cancel(qt1, P.k21, P.k22, P.p2)
                 + ctl.model_feedforward(qm, qh2, qd2, qh3, P.q3_in_lsm_ftsm)
@@ -225,6 +230,8 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
             slope, zb = srf.phi_slope(e1, sb, P.a, P.b, P.sigma, P.mu1, P.mu2)
             phi1 = slope * (qh2 if P.phi1_literal else e2h)  # (16), E4
             sing = abs(P.lam12 * phi1)
+            if sb == 0.0 or abs(e1) >= P.sigma:
+                negbase = abs(e1)  # a |e1|^(a-1): bounded by a sigma^(a-1) unless s_bar = 0
             tau = (
                 ctl.hosm_cancel(qt1, P.k21, P.k22, P.p2)
                 + ctl.model_feedforward(qm, qh2, qd2, qh3, True)
@@ -276,6 +283,7 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
     diag[D_TAU] = tau_applied
     diag[D_U] = u
     diag[D_P] = p
+    diag[D_NEGBASE] = negbase
     return p
 
 
@@ -326,6 +334,7 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
     u_prev = 0.0
     row = 0
     stats[S_T_DIV] = math.nan
+    stats[S_MIN_NEGBASE] = math.inf
     k = 0
     while k < n_steps:
         t = k * dt
@@ -354,6 +363,7 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
         stats[S_MAX_TAU] = max(stats[S_MAX_TAU], abs(diag[D_TAU]))
         stats[S_MAX_SING] = max(stats[S_MAX_SING], diag[D_SING])
         stats[S_ZERO_BASE] += diag[D_ZB]
+        stats[S_MIN_NEGBASE] = min(stats[S_MIN_NEGBASE], diag[D_NEGBASE])
         if P.saturate and (p <= P.p_min or p >= P.p_max):
             stats[S_SATURATED] += 1.0
         if k % decimation == 0 and row < out.shape[0]:

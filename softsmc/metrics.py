@@ -105,6 +105,7 @@ def refinement_slope(dts, values) -> float:
 #: default thresholds of the A7 indicators
 CONTINUITY_SLOPE = 0.5
 SINGULARITY_SLOPE = -0.1
+SINGULAR_BASE = 1e-6
 
 
 def continuity(dts, jumps, *, threshold: float = CONTINUITY_SLOPE) -> tuple[bool, float]:
@@ -119,13 +120,23 @@ def continuity(dts, jumps, *, threshold: float = CONTINUITY_SLOPE) -> tuple[bool
     return bool(slope >= threshold), slope
 
 
-def singularity(dts, peaks, zero_base_events=0, *, threshold: float = SINGULARITY_SLOPE) -> tuple[bool, float]:
+def singularity(dts, peaks, zero_base_events=0, min_base=None, *, threshold: float = SINGULARITY_SLOPE,
+                base_threshold: float = SINGULAR_BASE) -> tuple[bool, float]:
     """Singularity indicator (A7): does the law have a singular term?
 
-    A singular law shows peaks (of |u| or of its negative-power term) that grow as dt
-    shrinks (slope of log peak against log dt below ``threshold``), or negative
-    powers evaluated at an exact zero base. Returns ``(singular, slope)``.
+    A law is rated singular on any of three signs in the data:
+
+    - its peaks (of |u| or of its negative-power term) grow as dt shrinks (slope of
+      log peak against log dt below ``threshold``);
+    - a negative power was evaluated at an exact zero base (``zero_base_events``);
+    - a negative power was evaluated at a near-zero base: ``min_base`` (the smallest
+      |base| seen at any dt, :data:`softsmc.core.STAT_NAMES` ``min_neg_power_base``)
+      below ``base_threshold`` (rad or rad/s). A nonsingular law keeps its negative
+      powers away from zero by construction (the proposed law: |e1| >= sigma).
+
+    Returns ``(singular, slope)``.
     """
     slope = refinement_slope(dts, peaks)
     grows = bool(np.isfinite(slope) and slope < threshold)
-    return bool(grows or np.sum(zero_base_events) > 0), slope
+    near_zero = min_base is not None and bool(np.nanmin(np.atleast_1d(np.asarray(min_base, float))) < base_threshold)
+    return bool(grows or np.sum(zero_base_events) > 0 or near_zero), slope

@@ -19,7 +19,7 @@ from softsmc.schemes import Limits, build
 from softsmc.trajectories import Trajectory
 
 DIAG_NAMES = ("qd", "qd_dot", "qd_ddot", "e1", "e2hat", "s", "sbar", "k_s1", "k_s2", "k_p1", "k_p2",
-              "singular_term", "zero_base", "tau", "u", "p")  # fmt: skip
+              "singular_term", "zero_base", "tau", "u", "p", "neg_power_base")  # fmt: skip
 
 
 @dataclass(frozen=True)

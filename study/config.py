@@ -113,7 +113,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "refinement": {
         "dts": Key([1e-3, 1e-4, 1e-5], "floats", _dts), "T": Key(10.0, "float", _gt0),
         "jump_quantile": Key(0.999, "float", _quantile), "continuity_slope": Key(0.5, "float"),
-        "singularity_slope": Key(-0.1, "float"),
+        "singularity_slope": Key(-0.1, "float"), "singular_base": Key(1e-6, "float", _gt0),
     },
     "schemes": {"run": Key(list(softsmc.SCHEME_NAMES), "strs", _schemes)},
     "output": {

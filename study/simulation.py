@@ -85,7 +85,8 @@ def refine(cfg: config_mod.StudyConfig, scheme: str, dt: float) -> dict:
         "diverged": bool(st["diverged"]), "t_diverged": st["t_diverged"],
         "jump": metrics.jump_quantile(res.du_hist, ref["jump_quantile"]), "max_du": st["max_du"],
         "max_abs_u": st["max_abs_u"], "max_singular_term": st["max_singular_term"],
-        "zero_base_events": st["zero_base_events"], "peak_kind": kind, "peak": st[kind],
+        "zero_base_events": st["zero_base_events"],
+        "min_neg_power_base": st["min_neg_power_base"], "peak_kind": kind, "peak": st[kind],
         "du_hist": res.du_hist.tolist(),
     }  # fmt: skip
 

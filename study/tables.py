@@ -26,7 +26,7 @@ FLAGS = ("continuity", "singularity_free")
 COLUMNS = (
     ["scheme", "label", "diverged", "t_diverged_s"]
     + [c for f in FLAGS for c in (f, f"{f}_paper", f"{f}_agrees")]
-    + ["continuity_slope", "singularity_slope", "zero_base_events"]
+    + ["continuity_slope", "singularity_slope", "zero_base_events", "min_neg_power_base"]
     + [c for m in NUMERIC for c in (m, f"{m}_paper", f"{m}_diff")]
 )
 
@@ -52,13 +52,16 @@ def refinement_flags(rows: pd.DataFrame, study_config: dict) -> dict:
     dts = rows["dt"].to_numpy()
     cont, c_slope = metrics.continuity(dts, rows["jump"].to_numpy(), threshold=ref["continuity_slope"])
     zb = float(rows["zero_base_events"].sum())
-    sing, s_slope = metrics.singularity(dts, rows["peak"].to_numpy(), zb, threshold=ref["singularity_slope"])
+    min_base = float(rows["min_neg_power_base"].min())
+    sing, s_slope = metrics.singularity(dts, rows["peak"].to_numpy(), zb, min_base,
+                                        threshold=ref["singularity_slope"], base_threshold=ref["singular_base"])
     return {
         "continuity": yes_no(cont),
         "singularity_free": yes_no(not sing),
         "continuity_slope": c_slope,
         "singularity_slope": s_slope,
         "zero_base_events": zb,
+        "min_neg_power_base": min_base,
     }
 
 

@@ -88,7 +88,8 @@ def test_table2_equals_metrics_recomputed_from_the_files(reduced):
         jumps = [metrics.jump_quantile(np.asarray(h), cfg["refinement"]["jump_quantile"]) for h in rows["du_hist"]]
         cont, slope = metrics.continuity(rows["dt"], jumps)
         peaks = rows["max_abs_u"] if "singular_term" in softsmc.get_scheme(s).absent else rows["max_singular_term"]
-        sing, _ = metrics.singularity(rows["dt"], peaks, rows["zero_base_events"].sum())
+        sing, _ = metrics.singularity(rows["dt"], peaks, rows["zero_base_events"].sum(),
+                                      rows["min_neg_power_base"].min())
         assert row["continuity"] == ("YES" if cont else "NO")
         assert row["singularity_free"] == ("NO" if sing else "YES")
         assert row["continuity_slope"] == pytest.approx(slope, rel=1e-12)
