@@ -7,6 +7,3 @@ and ``replay`` (a recorded log). :mod:`study.rig.loop` runs a softsmc controller
 any of them at a fixed rate with safety stops. See docs/experiment.md.
 """
 
-from study.rig.interface import PressureCommand, Rig, SensorSample, ValveCommand, open_rig
-
-__all__ = ["PressureCommand", "Rig", "SensorSample", "ValveCommand", "open_rig"]

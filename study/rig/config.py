@@ -13,7 +13,6 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from softsmc.params import data_dir
-
 from study.io import StudyError
 
 

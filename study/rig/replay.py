@@ -1,0 +1,63 @@
+"""The ``replay`` backend: a recorded experiment log fed back through the pipeline.
+
+It returns the logged sensor samples in order (timestamps and raw voltages as
+recorded, and the twin's true state when the log has it; the angle is recomputed from the flex voltage with the current
+calibration, so a log can be re-run with a new calibration.json). Commands are
+accepted and ignored. With the same calibration the controller sees exactly the
+logged inputs, so the replayed run reproduces the original table.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from study.io import StudyError
+from study.rig.config import TwinConfig
+from study.rig.interface import Conversion, EndOfLog, Rig, SensorSample
+from study.rig.logs import read_log
+from study.rig.sensors import AngleMap
+
+
+def log_folder(path: str | Path) -> Path:
+    """Accept a run folder (with ``logs/``) or the ``logs`` folder itself."""
+    path = Path(path)
+    if (path / "logs" / "run.json").is_file():
+        return path / "logs"
+    if (path / "run.json").is_file():
+        return path
+    raise StudyError(f"{path} is not an experiment log folder (no run.json in it or in {path / 'logs'})")
+
+
+class ReplayRig(Rig):
+    name = "replay"
+    paced = False
+
+    def __init__(self, path: str | Path, scheme: str, cfg: TwinConfig, calibration: AngleMap) -> None:
+        folder = log_folder(path) / scheme
+        if not folder.is_dir():
+            raise StudyError(f"the log {folder.parent} has no run of scheme {scheme!r}")
+        self.df = read_log(folder)
+        self.conv = Conversion(cfg, calibration)
+        self.i = 0
+        cols = ["t_us", "flex_v", "pressure_v", "flags", "valves_applied", "q_true", "qdot_true", "p_true"]
+        self._rows = list(zip(*(self.df[c].to_numpy() for c in cols), strict=True))
+
+    def start(self, rate_hz: float) -> None:
+        self.i = 0
+
+    def read(self, timeout: float = 0.0) -> SensorSample:
+        if self.i >= len(self._rows):
+            raise EndOfLog(f"log ended after {self.i} samples")
+        t_us, fv, pv, flags, valves, qt, vt, pt = self._rows[self.i]
+        self.i += 1
+        truth = {"q_true": float(qt), "qdot_true": float(vt), "p_true": float(pt)}  # NaN unless logged by the twin
+        return self.conv.from_volts(int(t_us), float(fv), float(pv), int(flags), int(valves), self.i - 1, truth)
+
+    def command(self, cmd) -> None:
+        pass
+
+    def vent(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,110 @@
+"""Sensor chain of the rig: flex sensor in a voltage divider, MPX5500DP pressure sensor
+behind a divider, 12-bit ADC. Forward models (for the twin) and the host-side
+inverses (ADC counts -> volts -> physical units).
+
+Parameters and their sources are in ``data/configs/twin.toml``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from study.rig.config import ADC, Flex, PressureSensor
+
+HALF_PI = math.pi / 2.0
+
+
+# ---------------------------------------------------------------- flex sensor
+def flex_resistance(q: float, flex: Flex) -> float:
+    """Flex sensor resistance (Ohm) at bend angle q (rad): linear between the datasheet's flat and 90 deg values."""
+    return flex.r_flat + (flex.r_90 - flex.r_flat) * q / HALF_PI
+
+
+def flex_volts(q: float, flex: Flex) -> float:
+    """Divider output (V) with the flex sensor on the ground side: V = Vs R/(R + R_fixed)."""
+    r = max(flex_resistance(q, flex), 1.0)
+    return flex.v_supply * r / (r + flex.r_fixed)
+
+
+def flex_angle_exact(v: float, flex: Flex) -> float:
+    """Exact inverse of :func:`flex_volts` (rad): the twin's true calibration (for tests and docs)."""
+    r = flex.r_fixed * v / (flex.v_supply - v)
+    return (r - flex.r_flat) / (flex.r_90 - flex.r_flat) * HALF_PI
+
+
+# ---------------------------------------------------------------- pressure sensor
+def mpx_volts(p_gauge: float, ps: PressureSensor) -> float:
+    """MPX5500DP output (V) for a gauge pressure (Pa), clipped to its 0..Vs rails, seen through the divider."""
+    v = ps.v_supply * (ps.sensitivity * (p_gauge / 1000.0) + ps.offset)
+    return min(max(v, 0.0), ps.v_supply) * ps.divider_ratio
+
+
+def mpx_pressure(v_adc: float, ps: PressureSensor) -> float:
+    """Inverse of :func:`mpx_volts`: gauge pressure (Pa) from the ADC-side voltage (V)."""
+    v = v_adc / ps.divider_ratio
+    return (v / ps.v_supply - ps.offset) / ps.sensitivity * 1000.0
+
+
+# ---------------------------------------------------------------- ADC
+def adc_counts(v: float, adc: ADC, rng: np.random.Generator | None = None) -> int:
+    """Quantise a voltage to ADC counts with optional Gaussian noise (noise_lsb rms), clipped to the range."""
+    x = v / adc.v_ref * adc.full_scale
+    if rng is not None and adc.noise_lsb > 0:
+        x += adc.noise_lsb * rng.standard_normal()
+    return int(min(max(round(x), 0), adc.full_scale))
+
+
+def counts_to_volts(counts: int, adc: ADC) -> float:
+    return counts * adc.v_ref / adc.full_scale
+
+
+# ---------------------------------------------------------------- calibration (volts -> rad)
+AngleMap = Callable[[float], float]
+
+
+class LinearCalibration:
+    """The built-in default volts -> angle map: q = slope (v - v0) (rad)."""
+
+    def __init__(self, v0: float, slope: float) -> None:
+        self.v0 = float(v0)
+        self.slope = float(slope)
+        self.description = f"linear default: q = {self.slope:g} rad/V * (v - {self.v0:g} V)"
+
+    def __call__(self, v: float) -> float:
+        return self.slope * (v - self.v0)
+
+
+class FileCalibration:
+    """A ``calibration.json`` (``calibration.model.VoltageToAngle``, volts -> deg) wrapped as volts -> rad.
+
+    Out-of-range warnings of the loader are counted rather than printed 200 times a second.
+    """
+
+    def __init__(self, path) -> None:
+        import warnings
+
+        from study.io import StudyError
+
+        try:
+            from calibration.model import VoltageToAngle
+        except ImportError as exc:  # the calibration package is another area's
+            raise StudyError(f"--calibration needs the calibration package ({exc})") from None
+        try:
+            self.model = VoltageToAngle.load(path)
+        except Exception as exc:  # CalibrationError and friends
+            raise StudyError(f"cannot load calibration {path}: {exc}") from None
+        self._warnings = warnings
+        self.out_of_range = 0
+        lo, hi = self.model.valid_volts
+        self.description = f"{path} (valid {lo:.3f}-{hi:.3f} V)"
+
+    def __call__(self, v: float) -> float:
+        with self._warnings.catch_warnings(record=True) as caught:
+            self._warnings.simplefilter("always")
+            deg = self.model(v)
+        if caught:
+            self.out_of_range += 1
+        return math.radians(float(deg))
