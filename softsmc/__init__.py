@@ -7,6 +7,7 @@ the metrics. The pipelines that read and write files live in ``study`` and
 ``calibration``.
 """
 
+from softsmc import metrics
 from softsmc.disturbances import Disturbance
 from softsmc.errata import ERRATA, Variants
 from softsmc.params import GAIN_SETS, GainSet, PlantParams, SchemeGains, load_gain_set
@@ -17,7 +18,7 @@ from softsmc.trajectories import TRAJECTORIES, Trajectory, get_trajectory
 __version__ = "0.1.0"
 
 __all__ = [
-    "Disturbance", "ERRATA", "Variants", "GAIN_SETS", "GainSet", "PlantParams", "SchemeGains",
+    "metrics", "Disturbance", "ERRATA", "Variants", "GAIN_SETS", "GainSet", "PlantParams", "SchemeGains",
     "load_gain_set", "SCHEME_NAMES", "SCHEMES", "Limits", "get_scheme", "Result", "SimConfig",
     "simulate", "TRAJECTORIES", "Trajectory", "get_trajectory", "__version__",
 ]  # fmt: skip

@@ -78,6 +78,8 @@ class CoreParams(NamedTuple):
     L_model: float
     kp_model: float
     full_gravity_model: bool
+    stiffness_model: float  # the controller's estimate of k_e (0 in the paper's model)
+    damping_model: float  # the controller's estimate of c_e (0 in the paper's model)
     # HOSM observer (8)/(9)
     k11: float
     k12: float
@@ -243,14 +245,16 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
         dz = ctl.z_rate(s, P.kzu, P.sigma_s, P.z_signed)  # (17)/(21), E5
         dxi = ctl.xi_rate(s, kp1, kp2, kp2_sign)  # (20), E6
 
-    # physical input and pressure through the controller's model: u = M tau + G, p = u / k_p
-    u = input_from_tau(tau, qm, P.m_model, P.L_model, P.g, P.full_gravity_model)
+    # physical input and pressure through the controller's model: u = M tau + G (+ k_e q + c_e qh2
+    # when the model knows the elastomer), p = u / k_p
+    elastic = P.stiffness_model * qm + P.damping_model * qh2
+    u = input_from_tau(tau, qm, P.m_model, P.L_model, P.g, P.full_gravity_model) + elastic
     p = u / P.kp_model
     tau_applied = tau
     if P.saturate and (p < P.p_min or p > P.p_max):
         p = min(max(p, P.p_min), P.p_max)
         u = P.kp_model * p
-        tau_applied = tau_from_input(u, qm, P.m_model, P.L_model, P.g, P.full_gravity_model)
+        tau_applied = tau_from_input(u - elastic, qm, P.m_model, P.L_model, P.g, P.full_gravity_model)
 
     # observers see the control that was really applied
     if scheme == STO_LSM:

@@ -157,6 +157,7 @@ def build(
         m=plant.m, L=plant.L, g=plant.g, kp=plant.kp, full_gravity=plant.full_gravity,
         stiffness=plant.stiffness, damping=plant.damping,
         m_model=model.m, L_model=model.L, kp_model=model.kp, full_gravity_model=model.full_gravity,
+        stiffness_model=model.stiffness, damping_model=model.damping,
         p1=2.0 / 3.0, p2=(1.0 / 3.0 if v.E2 == "levant" else 0.5),
         obs_sign=(-1.0 if v.E1 == "literal" else 1.0),
         sto_sign=(-1.0 if v.E10 == "literal" else 1.0),

@@ -29,7 +29,7 @@ import softsmc
 from softsmc.runtime import DiscreteController
 from study import rrd
 from study.io import StudyError, check_writable
-from study.rig.config import VALVE_MODES, load_experiment, load_twin
+from study.rig.config import CONTROLLER_MODELS, VALVE_MODES, load_experiment, load_twin
 from study.rig.interface import open_rig
 from study.rig.logs import PartLogger, read_json, read_log, write_json
 from study.rig.loop import STOP_REASONS, run_loop
@@ -40,6 +40,15 @@ from study.rig.valves import make_policy
 FTSM = "hosm-ftsm"
 FTSM_NOTE = ("excluded by default for safety, as in the paper (A8); `--scheme hosm-ftsm` runs it on "
              "the twin (--rig sim) or a replay, never on hardware")
+
+
+def controller_model(exp, twin, plant: softsmc.PlantParams) -> softsmc.PlantParams:
+    """The controller's model of the plant: (36) alone ("paper", A3) or with the twin's nominal elastomer."""
+    if exp.controller_model == "paper":
+        return plant
+    mech = twin.mechanics
+    return softsmc.PlantParams(m=mech.m, L=mech.L, kp=mech.kp, g=mech.g, stiffness=mech.stiffness,
+                               damping=mech.damping, full_gravity=mech.full_gravity)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,6 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="experiment settings (default data/configs/experiment.toml)")
     p.add_argument("--twin", help="twin / rig electronics parameters (default data/configs/twin.toml)")
     p.add_argument("--valve-mode", choices=VALVE_MODES, help="override [pressure].valve_mode")
+    p.add_argument("--controller-model", choices=CONTROLLER_MODELS,
+                   help="override [controller].model: 'paper' = (36) alone (default), 'twin' = (36) + the twin's "
+                        "nominal elastomer stiffness/damping")
     p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None,
                    help="pace the loop by the wall clock (default: on for serial, off for sim and replay)")
     p.add_argument("--seed", type=int, default=None, help="twin noise seed (default: twin.toml's)")
@@ -105,6 +117,8 @@ def run(args) -> int:
         default_schemes = exp.schemes
     if args.valve_mode:
         exp = dataclasses.replace(exp, valve_mode=args.valve_mode)
+    if getattr(args, "controller_model", None):
+        exp = dataclasses.replace(exp, controller_model=args.controller_model)
     duration = float(duration or exp.duration)
     if not duration > 0:
         raise StudyError(f"--duration must be > 0, got {duration}")
@@ -115,11 +129,12 @@ def run(args) -> int:
     gs = softsmc.load_gain_set(exp.gains)
     traj = softsmc.get_trajectory(exp.trajectory)
     limits = softsmc.Limits(p_min=0.0, p_max=exp.p_max)
+    model = controller_model(exp, twin, gs.plant)
 
     logs.mkdir(parents=True, exist_ok=True)
     meta = {
         "rig": args.rig, "schemes": schemes, "duration": duration, "rate_hz": exp.rate_hz, "p_max": exp.p_max,
-        "valve_mode": exp.valve_mode, "gains": exp.gains, "trajectory": exp.trajectory, "z0": exp.z0,
+        "valve_mode": exp.valve_mode, "controller_model": exp.controller_model, "gains": exp.gains, "trajectory": exp.trajectory, "z0": exp.z0,
         "realtime": realtime, "calibration": calibration.description, "ftsm_note": FTSM_NOTE,
         "analysis": {"savgol_window": exp.savgol_window, "savgol_polyorder": exp.savgol_polyorder},
         "experiment_config": dataclasses.asdict(exp), "twin_config": dataclasses.asdict(twin),
@@ -136,9 +151,9 @@ def run(args) -> int:
                        blueprint=blueprint(schemes)) as rec:
         rec.send_property("run", rrd.rr.AnyValues(rig=args.rig, duration=duration, rate_hz=exp.rate_hz))
         for scheme in schemes:
-            controller = DiscreteController(scheme, gs[scheme], gs.plant, trajectory=traj, limits=limits, z0=exp.z0)
+            controller = DiscreteController(scheme, gs[scheme], model, trajectory=traj, limits=limits, z0=exp.z0)
             # load the compiled law before the clock starts (a throwaway copy: the real one keeps its initial state)
-            DiscreteController(scheme, gs[scheme], gs.plant, trajectory=traj, limits=limits).step(0.0, 0.0, exp.period)
+            DiscreteController(scheme, gs[scheme], model, trajectory=traj, limits=limits).step(0.0, 0.0, exp.period)
             rig = open_rig(args.rig, exp, twin, calibration, scheme=scheme, seed=args.seed)
             logger = PartLogger(logs / scheme, rows_per_part, {"scheme": scheme, "rig": args.rig})
             recorder = LiveRecorder(rec, scheme, rows_per_part)

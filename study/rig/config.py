@@ -134,6 +134,9 @@ class ExperimentConfig:
     savgol_window: int
     savgol_polyorder: int
     part_seconds: float
+    #: "paper": the controller's model is (36) alone (A3, the paper's situation);
+    #: "twin": it also knows the twin's nominal stiffness, damping and full gravity
+    controller_model: str = "paper"
     source: str = ""
 
     @property
@@ -142,6 +145,7 @@ class ExperimentConfig:
 
 
 VALVE_MODES = ("hysteresis", "pwm", "board")
+CONTROLLER_MODELS = ("paper", "twin")
 
 
 def _read(path: Path) -> dict:
@@ -219,10 +223,13 @@ def load_experiment(path: str | Path | None = None) -> ExperimentConfig:
             link_timeout=float(sf["link_timeout"]), watchdog_ms=int(sf["watchdog_ms"]),
             late_factor=float(sf["late_factor"]), cal_v0=float(cal["v0"]), cal_slope=float(cal["slope"]),
             savgol_window=int(an["savgol_window"]), savgol_polyorder=int(an["savgol_polyorder"]),
-            part_seconds=float(lg["part_seconds"]), source=str(path),
+            part_seconds=float(lg["part_seconds"]),
+            controller_model=str(doc.get("controller", {}).get("model", "paper")), source=str(path),
         )
     except KeyError as exc:
         raise StudyError(f"{path}: missing key or table {exc.args[0]!r}") from None
+    if cfg.controller_model not in CONTROLLER_MODELS:
+        raise StudyError(f"{path} [controller].model = {cfg.controller_model!r}; valid: {list(CONTROLLER_MODELS)}")
     if cfg.valve_mode not in VALVE_MODES:
         raise StudyError(f"{path} [pressure].valve_mode = {cfg.valve_mode!r}; valid: {list(VALVE_MODES)}")
     if not cfg.p_max > 0:

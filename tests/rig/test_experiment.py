@@ -167,3 +167,18 @@ def test_ctrl_c_vents_flushes_and_closes_recording(tmp_path):
                                     is_static=False))
     assert sum(c.to_record_batch().num_rows for c in chunks) == n
     assert not (out / "analysis").exists()
+
+
+def test_controller_model_twin_tracks_far_better_than_the_paper_model(tmp_path):
+    """[controller].model: with the twin's elastomer in the model the proposed scheme tracks (docs/experiment.md)."""
+    import pandas as pd
+
+    rmse = {}
+    for model in ("paper", "twin"):
+        out = tmp_path / model
+        code = main(["experiment", "--rig", "sim", "--scheme", "proposed", "--duration", "8",
+                     "--controller-model", model, "--out", str(out)])
+        assert code == 0
+        table = pd.read_csv(out / "analysis" / "experiment_rmse.csv").set_index("scheme")
+        rmse[model] = float(table.loc["proposed", "rmse_angle_deg"])
+    assert rmse["twin"] < rmse["paper"] / 3

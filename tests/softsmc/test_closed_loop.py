@@ -179,3 +179,18 @@ def test_bad_inputs_name_the_problem():
         simulate("proposed", config=SimConfig(T=0.1), noise=np.zeros(3))
     with pytest.raises(ValueError, match="unknown errata"):
         Variants().with_(E99="literal")
+
+
+def test_a_model_that_knows_the_elastomer_cancels_it():
+    """Twin terms (A3): unmodelled stiffness degrades tracking; the same stiffness in the model restores it."""
+    gs = softsmc.load_gain_set("simulation")
+    stiff = softsmc.PlantParams(m=gs.plant.m, L=gs.plant.L, kp=gs.plant.kp, stiffness=0.013, damping=8e-4)  # the twin's values
+    cfg = SimConfig(T=10.0, decimation=10)
+    nominal = simulate("proposed", config=cfg)
+    unmodelled = simulate("proposed", config=cfg, plant=stiff)
+    modelled = simulate("proposed", config=cfg, plant=stiff, model=stiff)
+    rmse = [softsmc.metrics.tracking_rmse(r.to_pandas())[0] for r in (nominal, unmodelled, modelled)]
+    assert rmse[1] > 10 * rmse[0]  # about 26 deg against 0.7 deg over the first 10 s
+    assert rmse[2] == pytest.approx(rmse[0], rel=0.05)
+    # the pressure now also holds the elastomer: p ~ (G + k_e q)/k_p
+    assert modelled.stats["max_abs_p"] > nominal.stats["max_abs_p"] * 1.5
