@@ -1,0 +1,325 @@
+"""``make bench``: measure softsmc's speed and write docs/performance.md.
+
+Measured side by side in one run:
+
+1. closed-loop steps per second of the compiled simulator, per scheme, against the
+   plain per-step Python loop of :mod:`benchmarks.reference_loop` (and their agreement);
+2. the peer: OpenSMC 2.0.0's Simulator + super-twisting ClassicalSMC on its
+   DoubleIntegrator against the same law compiled from softsmc's kernels
+   (:mod:`benchmarks.peer_opensmc`), with trajectory agreement;
+3. the wall time of ``python -m study simulate`` and its phase split (from the
+   ``timings.json`` the command writes, when it does);
+4. the Monte Carlo study (``python -m study montecarlo``) at the reference settings,
+   and how it scales with the number of workers.
+
+Usage: ``.venv/bin/python benchmarks/run.py [--quick] [--mc-draws N] [--scaling-draws N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+import softsmc  # noqa: E402
+from benchmarks import peer_opensmc as peer  # noqa: E402
+from benchmarks import reference_loop  # noqa: E402
+from softsmc import SimConfig, simulate  # noqa: E402
+from softsmc.core import SIGNALS  # noqa: E402
+
+
+# --------------------------------------------------------------------------------------
+def machine_info() -> dict[str, str]:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import opensmc
+
+        peer_version = opensmc.__version__
+    except ImportError:
+        peer_version = "not installed"
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
+    return {
+        "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "softsmc": softsmc.__version__,
+        "opensmc": peer_version,
+        "load": "{:.2f} {:.2f} {:.2f}".format(*load),
+    }
+
+
+def best_of(fn, repeat: int) -> tuple[object, float]:
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return out, best
+
+
+# --------------------------------------------------------------------------------------
+def bench_compiled_vs_python(T_compiled: float, T_python: float, repeat: int) -> dict:
+    """Steps/s of the compiled loop (horizon T_compiled) and of the Python loop (T_python)."""
+    for s in softsmc.SCHEME_NAMES:  # compile or load from the numba cache
+        simulate(s, config=SimConfig(T=0.01))
+    cfg_c = SimConfig(T=T_compiled)  # the reference study settings: dt 1e-4, 1 kHz output
+    cfg_p = SimConfig(T=T_python)
+    rows = []
+    total = 0.0
+    for s in softsmc.SCHEME_NAMES:
+        _, tc = best_of(lambda s=s: simulate(s, config=cfg_c), repeat)
+        total += tc
+        (data, _), tp = best_of(lambda s=s: reference_loop.simulate_reference(s, config=cfg_p), 1)
+        short = simulate(s, config=cfg_p)
+        absent = softsmc.get_scheme(s).absent
+        err = 0.0
+        for i, name in enumerate(SIGNALS):
+            if name in absent:
+                continue
+            a, b = short.data[:, i], data[:, i]
+            d = np.abs(a - b) / (1.0 + np.abs(a))
+            err = max(err, float(np.nanmax(d)))
+        rows.append({"scheme": s, "compiled_s": tc, "compiled_sps": cfg_c.n_steps / tc,
+                     "python_s": tp, "python_sps": cfg_p.n_steps / tp, "agreement": err})  # fmt: skip
+    return {"rows": rows, "total_s": total, "steps": cfg_c.n_steps * len(softsmc.SCHEME_NAMES),
+            "T_compiled": T_compiled, "T_python": T_python}  # fmt: skip
+
+
+def bench_cold_start() -> float:
+    """Wall time of a fresh interpreter that imports softsmc and runs all five schemes for 50 s."""
+    code = ("import softsmc\nfor s in softsmc.SCHEME_NAMES: softsmc.simulate(s)\n")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+    return time.perf_counter() - t0
+
+
+def bench_peer(T: float, repeat: int) -> dict:
+    case = peer.STCase(T=T)
+    peer.warm()
+    a, tp = peer.timed(peer.run_opensmc, case, 1)
+    b, ts = peer.timed(peer.run_softsmc, case, repeat)
+    return {"case": case, "peer_s": tp, "softsmc_s": ts, "peer_sps": case.n_steps / tp,
+            "softsmc_sps": case.n_steps / ts, "diff": peer.compare(a, b)}  # fmt: skip
+
+
+def bench_study(tmp: Path) -> dict:
+    out = tmp / "simulation"
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "study", "simulate", "--out", str(out)], cwd=ROOT,
+                          capture_output=True, text=True)  # fmt: skip
+    wall = time.perf_counter() - t0
+    res = {"wall_s": wall, "rc": proc.returncode, "stderr": proc.stderr.strip().splitlines()[-3:]}
+    tj = out / "timings.json"
+    if proc.returncode == 0 and tj.is_file():
+        res["timings"] = json.loads(tj.read_text())
+    return res
+
+
+def bench_montecarlo(tmp: Path, draws: int, workers: int, scheduler: str = "local", T: float | None = None) -> dict:
+    out = tmp / f"mc-{scheduler}-{workers}-{draws}"
+    cmd = [sys.executable, "-m", "study", "montecarlo", "--draws", str(draws), "--workers", str(workers),
+           "--scheduler", scheduler, "--out", str(out), "--no-progress"]  # fmt: skip
+    if T is not None:
+        cmd += ["--set", f"simulation.T={T}"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        return {"wall_s": wall, "rc": proc.returncode, "stderr": proc.stderr[-2000:]}
+    timings = json.loads((out / "timings.json").read_text())
+    return {"wall_s": wall, "rc": 0, "timings": timings, "summary": (out / "summary.md").read_text(), "out": out}
+
+
+# --------------------------------------------------------------------------------------
+def _fmt_sps(x: float) -> str:
+    return f"{x / 1e6:.2f} M" if x >= 1e6 else f"{x / 1e3:.1f} k"
+
+
+def _study_split(t: dict) -> tuple[list[str], float | None]:
+    """Markdown lines for the study's phase split, and the recording + tables share (or None)."""
+    phases = {k: v for k, v in t.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+    nested = next((t[k] for k in ("timings_s", "phases") if isinstance(t.get(k), dict)), None)
+    if nested:
+        phases = {k: v for k, v in nested.items() if isinstance(v, int | float)}
+    total = phases.get("total_s") or phases.get("total") or sum(v for k, v in phases.items() if "total" not in k)
+    lines = ["| phase | wall time (s) | share |", "|---|---|---|"]
+    for k, v in phases.items():
+        if "total" in k:
+            continue
+        lines.append(f"| {k} | {v:.2f} | {v / total:.0%} |" if total else f"| {k} | {v:.2f} | |")
+    lines.append(f"| total (as reported) | {total:.2f} | |")
+    rt = sum(v for k, v in phases.items() if ("record" in k or "table" in k) and "total" not in k)
+    share = rt / total if total and rt else None
+    return lines, share
+
+
+def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict | None, st: dict | None,
+                 mc: dict | None, scaling: list[dict], quick: bool) -> None:
+    L: list[str] = []
+    L += ["# Performance", "",
+          "Written by `make bench` (`.venv/bin/python benchmarks/run.py`); do not edit by hand.",
+          "Numbers are wall times on the machine below; it is shared, so the load average at the",
+          "start of the run is given. Reproduce with `make bench` (about 8 minutes; `--quick` for a",
+          "smoke run with short horizons, `--mc-draws N --scaling-draws N` to change the sweeps).", ""]
+    if quick:
+        L += ["**Quick run (short horizons): not the reference measurements.**", ""]
+    L += ["## Machine", "", "| | |", "|---|---|"]
+    L += [f"| {k} | {v} |" for k, v in info.items()]
+    L += ["", "## 1. Compiled simulator vs plain Python loop", "",
+          "Closed-loop steps per second, explicit Euler at dt = 1e-4 s, controller every step (A4),",
+          "reference settings (simulation gains, sin(t) disturbance, 1 kHz output). Compiled: horizon",
+          f"{cvp['T_compiled']:g} s, best of several runs after the numba cache is loaded. Python:",
+          "`benchmarks/reference_loop.py`, the same closed loop written again from the paper's equations in",
+          f"plain Python floats (it does not call the numba kernels), horizon {cvp['T_python']:g} s. Agreement is",
+          "the largest |compiled - Python| / (1 + |compiled|) over every recorded signal of that horizon",
+          "(the test suite holds it to 1e-9).", "",
+          "| scheme | compiled steps/s | Python steps/s | ratio | agreement |", "|---|---|---|---|---|"]
+    for r in cvp["rows"]:
+        L.append(f"| {softsmc.get_scheme(r['scheme']).label} | {_fmt_sps(r['compiled_sps'])} | "
+                 f"{_fmt_sps(r['python_sps'])} | {r['compiled_sps'] / r['python_sps']:.0f}x | {r['agreement']:.1e} |")
+    L += ["", f"Five-scheme reference simulation ({cvp['steps'] / 1e6:.2f} M steps): "
+          f"**{cvp['total_s']:.2f} s** compiled (target: well under 5 s)."]
+    if cold is not None:
+        L += [f"In a fresh interpreter (import, numba cache load, five 50 s runs): {cold:.2f} s."]
+    L += [""]
+    if pr is not None:
+        c = pr["case"]
+        ratio = pr["softsmc_sps"] / pr["peer_sps"]
+        L += ["## 2. Peer: OpenSMC 2.0.0", "",
+              "Same law, plant, step, horizon, reference and disturbance on both sides:",
+              f"double integrator x'' = (u + d)/J with J = {c.J:g}; OpenSMC `ClassicalSMC` (linear surface",
+              f"s = c e + e', c = {c.c:g}) with its `SuperTwisting` reaching law (k1 = {c.k1:g}, k2 = {c.k2:g}),",
+              f"run by its `Simulator(method='euler', dt={c.dt:g}, T={c.T:g})`; softsmc: the same loop compiled",
+              "with numba from `softsmc.controllers.stc_output`, `xi_rate` and `softsmc.kernels.spow`, `sgn`",
+              "(`benchmarks/peer_opensmc.py`, which derives the sign mapping). Reference x_ref = 0.9 + 0.8",
+              "sin(0.2 t - pi/2), its rate given to the controller, no reference acceleration (OpenSMC's Simulator",
+              "passes only x_ref, x_ref'); disturbance d = sin(t) on the acceleration. Both record t, x, x', u",
+              "and s at all N + 1 points.", "",
+              "| | steps/s | wall time (s) |", "|---|---|---|",
+              f"| OpenSMC | {_fmt_sps(pr['peer_sps'])} | {pr['peer_s']:.2f} |",
+              f"| softsmc | {_fmt_sps(pr['softsmc_sps'])} | {pr['softsmc_s']:.4f} |", "",
+              f"Ratio: **{ratio:.0f}x** the peer's steps per second (target: at least 100x). Largest trajectory",
+              "difference over the run: " + ", ".join(f"{k} {v:.1e}" for k, v in pr["diff"].items() if k != "t") + ".",
+              ""]  # fmt: skip
+    L += ["## 3. `python -m study simulate`", ""]
+    if st is None:
+        L += ["Skipped.", ""]
+    elif st["rc"] != 0:
+        L += [f"The command failed or is not available yet (exit {st['rc']}): "
+              f"`{' '.join(st['stderr'])}`. Split unavailable.", ""]
+    else:
+        L += [f"End to end (subprocess, five schemes, 2.5 M steps, tables, figures, recording): "
+              f"**{st['wall_s']:.1f} s** wall (target: under 15 s).", ""]
+        if "timings" in st:
+            lines, share = _study_split(st["timings"])
+            L += ["Phase split from the command's `timings.json`:", ""] + lines + [""]
+            if share is not None:
+                L += [f"Recording + tables: {share:.0%} of the reported total (target: at most 30 %).", ""]
+        else:
+            L += ["The command wrote no `timings.json`: phase split unavailable.", ""]
+    L += ["## 4. Monte Carlo robustness study", ""]
+    if mc is None:
+        L += ["Skipped.", ""]
+    elif mc["rc"] != 0:
+        L += [f"Failed (exit {mc['rc']}): `{mc['stderr'][-500:]}`", ""]
+    else:
+        t = mc["timings"]
+        L += [f"`python -m study montecarlo --draws {t['draws']} --workers {t['workers']}` at T = {t['T']:g} s, "
+              f"dt = {t['dt']:g} s: {t['runs']} runs, {t['steps'] / 1e9:.2f} G steps, "
+              f"**{t['total_s']:.0f} s** end to end (sweep {t['sweep_s']:.0f} s, outputs {t['outputs_s']:.1f} s; "
+              f"target: 1000 draws x 5 schemes under 180 s). Process wall time {mc['wall_s']:.0f} s.", ""]
+    if scaling:
+        base = next((s for s in scaling if s.get("rc") == 0 and s["timings"]["workers"] == 1
+                     and s["timings"]["scheduler"] == "local"), None)  # fmt: skip
+        L += ["Scaling with workers (same draws and seed, identical results):", "",
+              "| executor | workers | draws | sweep (s) | runs/s | speed-up |", "|---|---|---|---|---|---|"]
+        for s in scaling:
+            if s.get("rc") != 0:
+                L.append(f"| failed | | | | | `{s.get('stderr', '')[-200:]}` |")
+                continue
+            t = s["timings"]
+            sp = base["timings"]["sweep_s"] / t["sweep_s"] if base else math.nan
+            L.append(f"| {t['scheduler']} | {t['workers']} | {t['draws']} | {t['sweep_s']:.1f} | "
+                     f"{t['runs'] / t['sweep_s']:.1f} | {sp:.2f}x |")
+        L += [""]
+    if mc is not None and mc["rc"] == 0:
+        summary = mc["summary"].split("\n", 2)[2]  # drop the title
+        summary = summary.replace("\n## ", "\n### ")
+        L += ["### Results of this run", "", summary.strip(), "",
+              f"Box plots: `results/montecarlo/boxplots.png` after `python -m study montecarlo --draws "
+              f"{mc['timings']['draws']} --out results/montecarlo` (this run wrote them to a temporary folder).",
+              ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(L))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "performance.md"))
+    ap.add_argument("--quick", action="store_true", help="short horizons, few draws (smoke run)")
+    ap.add_argument("--mc-draws", type=int, default=1000, help="draws of the Monte Carlo timing run (0 skips)")
+    ap.add_argument("--scaling-draws", type=int, default=100, help="draws of each scaling run (0 skips)")
+    ap.add_argument("--skip-study", action="store_true", help="do not time python -m study simulate")
+    args = ap.parse_args(argv)
+    q = args.quick
+    info = machine_info()
+    print(f"bench: {info['cpu']}, {info['cores']} cores, load {info['load']}", file=sys.stderr)
+    print("bench: compiled vs Python reference loop", file=sys.stderr)
+    cvp = bench_compiled_vs_python(5.0 if q else 50.0, 0.5 if q else 2.0, 1 if q else 3)
+    cold = None if q else bench_cold_start()
+    print("bench: OpenSMC peer", file=sys.stderr)
+    try:
+        pr = bench_peer(2.0 if q else 50.0, 1 if q else 5)
+    except ImportError as exc:
+        print(f"bench: peer skipped ({exc}); install the bench extra", file=sys.stderr)
+        pr = None
+    mc, scaling, st = None, [], None
+    with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
+        tmp = Path(tmpdir)
+        if not args.skip_study:
+            print("bench: python -m study simulate", file=sys.stderr)
+            st = bench_study(tmp)
+        T_mc = 1.0 if q else None
+        n_scale = min(args.scaling_draws, 4) if q else args.scaling_draws
+        if n_scale > 0:
+            for sched, w in (("local", 1), ("local", 2), ("dask", 2)):
+                print(f"bench: montecarlo scaling {sched} x{w} ({n_scale} draws)", file=sys.stderr)
+                scaling.append(bench_montecarlo(tmp, n_scale, w, sched, T=T_mc))
+        n_mc = min(args.mc_draws, 6) if q else args.mc_draws
+        if n_mc > 0:
+            print(f"bench: montecarlo {n_mc} draws", file=sys.stderr)
+            mc = bench_montecarlo(tmp, n_mc, os.cpu_count() or 1, "local", T=T_mc)
+    out = Path(args.out)
+    write_report(out, info, cvp, cold, pr, st, mc, scaling, q)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
