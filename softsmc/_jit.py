@@ -16,3 +16,8 @@ JIT_DISABLED: bool = bool(numba.config.DISABLE_JIT)
 def kernel(fn):
     """Compile ``fn`` with numba (cached on disk), or leave it as Python under NUMBA_DISABLE_JIT."""
     return numba.njit(cache=True, nogil=True)(fn)
+
+
+def inline_kernel(fn):
+    """Like :func:`kernel`, but inlined into its numba callers (for the per-step functions of the loop)."""
+    return numba.njit(cache=True, nogil=True, inline="always")(fn)

@@ -31,7 +31,8 @@ def adaptive_gains(
     if z < 0.0:
         nan = math.nan
         return nan, nan, nan, nan
-    return kz1 * math.sqrt(z), kz2 * z, kz3 * z, kz4 * math.pow(z, kp2_power)
+    zp = z * z if kp2_power == 2.0 else math.pow(z, kp2_power)
+    return kz1 * math.sqrt(z), kz2 * z, kz3 * z, kz4 * zp
 
 
 @kernel

@@ -20,7 +20,7 @@ import numpy as np
 
 from softsmc import controllers as ctl
 from softsmc import surfaces as srf
-from softsmc._jit import kernel
+from softsmc._jit import inline_kernel, kernel
 from softsmc.disturbances import disturbance
 from softsmc.kernels import sgn, spow
 from softsmc.observers import hosm_rhs, sto_rhs
@@ -57,8 +57,18 @@ STAT_NAMES = (
     "min_neg_power_base",
 )  # fmt: skip
 
-#: histogram of log10 |u_k - u_{k-1}| (N m): bins of width HIST_WIDTH from HIST_LO; bin 0 also holds zeros
-HIST_LO, HIST_WIDTH, HIST_BINS = -16.0, 0.05, 440
+#: histogram of the step-to-step input jump |u_k - u_{k-1}| (N m). With du = m 2^e (frexp,
+#: 0.5 <= m < 1), bin = (e - HIST_E_LO) * HIST_SUB + floor((2 m - 1) HIST_SUB): HIST_SUB bins per
+#: octave, linear in the mantissa (a bin spans at most 1/16 of an octave, 4.4 %). Bin 0 also
+#: holds zeros and everything below 2^(HIST_E_LO - 1); the last bin everything above.
+HIST_E_LO, HIST_SUB, HIST_OCTAVES = -60, 16, 80
+HIST_BINS = HIST_SUB * HIST_OCTAVES
+
+
+def hist_upper_edge(k: int) -> float:
+    """Upper edge (N m) of jump-histogram bin k."""
+    octave, sub = divmod(int(k), HIST_SUB)
+    return (0.5 + 0.5 * (sub + 1) / HIST_SUB) * 2.0 ** (octave + HIST_E_LO)
 
 
 class CoreParams(NamedTuple):
@@ -151,7 +161,7 @@ class CoreParams(NamedTuple):
     qdot_bound: float
 
 
-@kernel
+@inline_kernel
 def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
     """One evaluation of observer + surface + controller at time t.
 
@@ -291,7 +301,7 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
     return p
 
 
-@kernel
+@inline_kernel
 def disturbance_accel(t: float, q: float, P: CoreParams) -> tuple[float, float]:
     """(d1, d0): the disturbance as acceleration (rad/s^2) and as torque (N m) (A1)."""
     d = disturbance(t, P.d_amp, P.d_freq, P.d_phase, P.d_bias, P.d_step, P.d_step_t)
@@ -301,7 +311,7 @@ def disturbance_accel(t: float, q: float, P: CoreParams) -> tuple[float, float]:
     return d / M, d
 
 
-@kernel
+@inline_kernel
 def plant_rhs(t: float, y, p: float, P: CoreParams) -> tuple[float, float, float]:
     """(q', q'', d1) of the true plant (36) driven by pressure p (Pa)."""
     d1, d0 = disturbance_accel(t, y[0], P)
@@ -323,7 +333,7 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
     dt : step (s).  n_steps : number of steps.  decimation : record every k-th step.
     noise : float64[n_steps] added to the measured angle (rad), or an empty array.
     out : float64[rows, N_SIGNALS], filled row by row.
-    hist : int64[HIST_BINS], histogram of log10 |u_k - u_{k-1}|.
+    hist : int64[HIST_BINS], histogram of |u_k - u_{k-1}| (see HIST_E_LO).
 
     Returns
     -------
@@ -358,7 +368,8 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
                 stats[S_MAX_DU] = du
             b = 0
             if du > 0.0:
-                b = int((math.log10(du) - HIST_LO) / HIST_WIDTH)
+                mant, ex = math.frexp(du)
+                b = (ex - HIST_E_LO) * HIST_SUB + int((2.0 * mant - 1.0) * HIST_SUB)
                 b = min(max(b, 0), HIST_BINS - 1)
             hist[b] += 1
         u_prev = u

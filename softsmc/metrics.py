@@ -77,10 +77,10 @@ def chattering_index(t, u) -> float:
 
 
 def jump_quantile(hist, q: float) -> float:
-    """The q-quantile of the step-to-step input jump |u_k - u_{k-1}| from its log histogram.
+    """The q-quantile of the step-to-step input jump |u_k - u_{k-1}| from its histogram.
 
     Returns the upper edge of the histogram bin holding the quantile (N m), so the
-    value is exact to one bin (a factor 10^0.05 = 1.12).
+    value is exact to one bin (at most 1/16 of an octave, 4.4 %; see :mod:`softsmc.core`).
     """
     h = np.asarray(hist, dtype=float)
     if not 0.0 <= q <= 1.0:
@@ -90,7 +90,7 @@ def jump_quantile(hist, q: float) -> float:
         return math.nan
     k = int(np.searchsorted(np.cumsum(h), q * total))
     k = min(k, h.size - 1)
-    return float(10.0 ** (core.HIST_LO + (k + 1) * core.HIST_WIDTH))
+    return core.hist_upper_edge(k)
 
 
 def refinement_slope(dts, values) -> float:

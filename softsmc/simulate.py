@@ -76,7 +76,7 @@ class Result:
     ``data`` has one row per recorded sample and the columns of :data:`softsmc.core.SIGNALS`.
     ``stats`` is computed at every step (not only at recorded samples): the largest
     step-to-step input jump, total variation of u, peaks, zero-base events, divergence.
-    ``du_hist`` is the histogram of log10 |u_k - u_{k-1}| (see :mod:`softsmc.core`).
+    ``du_hist`` is the histogram of |u_k - u_{k-1}| (bins: see :mod:`softsmc.core`).
     """
 
     scheme: str
