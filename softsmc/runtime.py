@@ -55,6 +55,10 @@ class DiscreteController:
     def reset(self) -> None:
         self.state[:] = self._x0
 
+    def warm_up(self) -> None:
+        """Load (or compile) the law now, on a scratch state, so that the first real tick is on time."""
+        core.control(0.0, 0.0, self._x0.copy(), self.params, np.zeros(core.N_DIAG), np.zeros(core.N_STATE))
+
     def step(self, t: float, q_meas: float, dt: float) -> ControlOutput:
         """Compute the command at time t from the measured angle, then advance the state by dt."""
         p = float(core.control(float(t), float(q_meas), self.state, self.params, self._diag, self._dx))

@@ -12,7 +12,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import tomllib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -20,7 +19,7 @@ from pathlib import Path
 import softsmc
 from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variants
 from softsmc.params import data_dir
-from study.io import StudyError
+from study.io import StudyError, parse_value, read_toml
 
 DEFAULT_CONFIG = data_dir() / "configs" / "simulation.toml"
 
@@ -214,14 +213,6 @@ def _per_scheme(section: str, scheme: str, table: dict, res: dict) -> dict:
     return {k: _check_value(f"{section}.{scheme}.{k}", valid[k], v) for k, v in table.items()}
 
 
-def parse_value(text: str):
-    """A ``--set`` value: a TOML value (number, bool, quoted string, list); else the bare string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
 def apply_set(doc: dict, assignment: str) -> None:
     """Apply one ``section.key=VALUE`` (or ``section.<scheme>.key=VALUE``) to a raw document."""
     if "=" not in assignment:
@@ -275,13 +266,7 @@ def load(
 ) -> StudyConfig:
     """Read a config file, apply overrides, validate, and resolve it."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    if not path.is_file():
-        raise StudyError(f"config file not found: {path}")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"config {path}: {exc}") from None
+    doc = read_toml(path)
     for name in variants:
         apply_variant(doc, name)
     for s in sets:

@@ -152,8 +152,6 @@ def run(args) -> int:
         rec.send_property("run", rrd.rr.AnyValues(rig=args.rig, duration=duration, rate_hz=exp.rate_hz))
         for scheme in schemes:
             controller = DiscreteController(scheme, gs[scheme], model, trajectory=traj, limits=limits, z0=exp.z0)
-            # load the compiled law before the clock starts (a throwaway copy: the real one keeps its initial state)
-            DiscreteController(scheme, gs[scheme], model, trajectory=traj, limits=limits).step(0.0, 0.0, exp.period)
             rig = open_rig(args.rig, exp, twin, calibration, scheme=scheme, seed=args.seed)
             logger = PartLogger(logs / scheme, rows_per_part, {"scheme": scheme, "rig": args.rig})
             recorder = LiveRecorder(rec, scheme, rows_per_part)

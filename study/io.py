@@ -105,3 +105,27 @@ def _json_default(obj):
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def read_toml(path: str | Path, what: str = "config") -> dict:
+    """Parse a TOML file; a missing or malformed file raises :class:`StudyError` naming it."""
+    import tomllib
+
+    path = Path(path)
+    if not path.is_file():
+        raise StudyError(f"{what} file not found: {path}")
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{what} {path}: not valid TOML ({exc})") from None
+
+
+def parse_value(text: str):
+    """A ``--set`` value: a TOML value (number, bool, quoted string, list); else the bare string."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text

@@ -29,7 +29,6 @@ import multiprocessing as mp
 import os
 import sys
 import time
-import tomllib
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -40,7 +39,7 @@ import pandas as pd
 import softsmc
 from softsmc import Disturbance, Limits, PlantParams, SimConfig, Variants, get_scheme, load_gain_set
 from softsmc import metrics as mt
-from study.io import StudyError, atomic_dir, check_writable, write_parquet
+from study.io import StudyError, atomic_dir, check_writable, parse_value, read_toml, write_parquet
 
 #: metric columns of the per-draw table: (column, label, unit)
 METRICS: tuple[tuple[str, str, str], ...] = (
@@ -164,10 +163,7 @@ def apply_overrides(doc: dict, overrides: list[str]) -> dict:
         parts = key.strip().split(".")
         if len(parts) < 2:
             raise StudyError(f"--set {item!r}: KEY must be section.key, e.g. simulation.T")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
+        value = parse_value(raw)
         sec = doc
         for p in parts[:-1]:
             sec = sec.setdefault(p, {})
@@ -242,13 +238,7 @@ def config_from_dict(doc: dict, source: str = "montecarlo.toml") -> MonteCarloCo
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> MonteCarloConfig:
     """Read ``montecarlo.toml`` (default: ``data/configs/montecarlo.toml``) and apply overrides."""
     path = Path(path) if path is not None else default_config_path()
-    if not path.is_file():
-        raise StudyError(f"config file not found: {path}")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{path}: {exc}") from None
+    doc = read_toml(path)
     return config_from_dict(apply_overrides(doc, overrides or []), str(path))
 
 

@@ -8,12 +8,11 @@ parses and validates. Errors name the file, the table and the key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from softsmc.params import data_dir
-from study.io import StudyError
+from study.io import StudyError, read_toml
 
 
 def configs_dir() -> Path:
@@ -149,13 +148,7 @@ CONTROLLER_MODELS = ("paper", "twin")
 
 
 def _read(path: Path) -> dict:
-    if not path.is_file():
-        raise StudyError(f"config file not found: {path}")
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{path}: not valid TOML ({exc})") from None
+    return read_toml(path)
 
 
 def _section(cls, table: dict, where: str, **extra):

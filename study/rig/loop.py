@@ -115,6 +115,8 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
     t_us0 = None
     t_prev = None
     try:
+        if hasattr(controller, "warm_up"):
+            controller.warm_up()  # a cold numba cache costs seconds: never inside the watchdog window
         rig.start(exp.rate_hz)
         w0 = time.perf_counter()
         while True:
