@@ -37,7 +37,8 @@ def assumptions(c: dict) -> list[tuple[str, str, str]]:
         ("A6", "reaching time", f"first time after which \\|s\\| <= {band} until the end"),
         ("A7", "continuity / singularity columns",
          f"step refinement dt = {ref['dts']} over {ref['T']:g} s; jump quantile {ref['jump_quantile']}; "
-         f"slope thresholds {ref['continuity_slope']} / {ref['singularity_slope']}"),
+         f"slope thresholds {ref['continuity_slope']} / {ref['singularity_slope']}; "
+         f"a negative power at a base below {ref['singular_base']:g} counts as singular"),
         ("A8", "experiment trajectory", "not used by the simulation study"),
     ]  # fmt: skip
 
