@@ -43,3 +43,4 @@ calibrate-sample: $(STAMP)
 
 clean:
 	rm -rf results .pytest_cache
+	find softsmc -path "*/__pycache__/numba-*" -prune -exec rm -rf {} +

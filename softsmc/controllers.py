@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from softsmc._jit import kernel
-from softsmc.kernels import neg_pow, sgn, spow
+from softsmc.kernels import apow, neg_pow, sgn, spow
 from softsmc.plant import drift
 
 
@@ -31,7 +31,7 @@ def adaptive_gains(
     if z < 0.0:
         nan = math.nan
         return nan, nan, nan, nan
-    zp = z * z if kp2_power == 2.0 else math.pow(z, kp2_power)
+    zp = apow(z, kp2_power)
     return kz1 * math.sqrt(z), kz2 * z, kz3 * z, kz4 * zp
 
 
@@ -94,7 +94,7 @@ def ftsm_singular(
 @kernel
 def nftsm_equivalent(e1: float, e2h: float, lam31: float, lam32: float, a3: float, b3: float) -> float:
     """The surface-shaping term of (33): (1/(lam32 b3)) e2h^[2-b3] (1 + lam31 a3 |e1|^(a3-1))."""
-    return spow(e2h, 2.0 - b3) * (1.0 + lam31 * a3 * math.pow(abs(e1), a3 - 1.0)) / (lam32 * b3)
+    return spow(e2h, 2.0 - b3) * (1.0 + lam31 * a3 * apow(abs(e1), a3 - 1.0)) / (lam32 * b3)
 
 
 @kernel

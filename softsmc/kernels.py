@@ -7,11 +7,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from softsmc._jit import kernel
-
-_TWO_THIRDS = 2.0 / 3.0
 
 
 @kernel
@@ -25,26 +21,37 @@ def sgn(x: float) -> float:
 
 
 @kernel
+def apow(ax: float, a: float) -> float:
+    """``ax^a`` for ``ax >= 0``.
+
+    The exponents of the paper's laws (1/2, 3/4, 1, 3/2, 2 and the singular -1/4)
+    take exact shortcuts (square roots and products), which cost a fraction of a
+    general power in the closed loop; any other exponent uses ``math.pow``.
+    """
+    if a == 0.5:
+        return math.sqrt(ax)
+    if a == 0.75:
+        return math.sqrt(ax * math.sqrt(ax))
+    if a == 1.0:
+        return ax
+    if a == 1.5:
+        return ax * math.sqrt(ax)
+    if a == 2.0:
+        return ax * ax
+    if a == -0.25:
+        return 1.0 / math.sqrt(math.sqrt(ax))
+    return math.pow(ax, a)
+
+
+@kernel
 def spow(x: float, a: float) -> float:
     """Signed power ``x^[a] = |x|^a sign(x)`` (Notation 2), for a >= 0.
 
     ``spow(0, a) = 0`` for every a >= 0 (``0^[0] = sign(0) = 0``).
-    The exponents of the paper's laws (1/2, 2/3, 3/2) take exact shortcuts
-    (sqrt, cbrt), which cost a fraction of a general power in the closed loop.
     """
     if x == 0.0:
         return 0.0
-    ax = abs(x)
-    if a == 0.5:
-        r = math.sqrt(ax)
-    elif a == _TWO_THIRDS:
-        r = np.cbrt(ax * ax)
-    elif a == 1.5:
-        r = ax * math.sqrt(ax)
-    elif a == 0.75:
-        r = math.sqrt(ax * math.sqrt(ax))
-    else:
-        r = math.pow(ax, a)
+    r = apow(abs(x), a)
     return r if x > 0.0 else -r
 
 
@@ -59,6 +66,4 @@ def neg_pow(x: float, a: float) -> tuple[float, bool]:
     """
     if x == 0.0 and a < 0.0:
         return 0.0, True
-    if a == -0.25:  # the singular exponent a - 1 of the paper's a = a2 = 0.75
-        return 1.0 / math.sqrt(math.sqrt(abs(x))), False
-    return math.pow(abs(x), a), False
+    return apow(abs(x), a), False

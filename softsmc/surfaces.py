@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 from softsmc._jit import kernel
-from softsmc.kernels import neg_pow, spow
+from softsmc.kernels import apow, neg_pow, spow
 
 
 @kernel
@@ -75,7 +75,7 @@ def phi_slope(
     if sb == 0.0 or abs(e1) >= sigma:
         val, zb = neg_pow(e1, a - 1.0)
         return a * val, zb
-    return mu1 + mu2 * b * math.pow(abs(e1), b - 1.0), False
+    return mu1 + mu2 * b * apow(abs(e1), b - 1.0), False
 
 
 @kernel
