@@ -23,6 +23,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -271,10 +272,11 @@ def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict
     if mc is not None and mc["rc"] == 0:
         summary = mc["summary"].split("\n", 2)[2]  # drop the title
         summary = summary.replace("\n## ", "\n### ")
-        L += ["### Results of this run", "", summary.strip(), "",
-              f"Box plots: `results/montecarlo/boxplots.png` after `python -m study montecarlo --draws "
-              f"{mc['timings']['draws']} --out results/montecarlo` (this run wrote them to a temporary folder).",
-              ""]
+        L += ["### Results of this run", "", summary.strip(), ""]
+        if mc.get("figure"):
+            L += [f"![Monte Carlo distributions per scheme]({mc['figure']})", "",
+                  f"The same figure comes out of `python -m study montecarlo --draws {mc['timings']['draws']} "
+                  "--out results/montecarlo` (`boxplots.png`).", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L))
 
@@ -315,6 +317,12 @@ def main(argv: list[str] | None = None) -> int:
         if n_mc > 0:
             print(f"bench: montecarlo {n_mc} draws", file=sys.stderr)
             mc = bench_montecarlo(tmp, n_mc, os.cpu_count() or 1, "local", T=T_mc)
+            fig = mc.get("out", Path()) / "boxplots.png" if mc.get("rc") == 0 else None
+            if fig is not None and fig.is_file() and not q:
+                img = Path(args.out).parent / "img" / "montecarlo_boxplots.png"
+                img.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(fig, img)
+                mc["figure"] = f"img/{img.name}"
     out = Path(args.out)
     write_report(out, info, cvp, cold, pr, st, mc, scaling, q)
     print(f"wrote {out}")
