@@ -25,6 +25,7 @@ reproduce: $(STAMP)
 	$(VPY) -m study simulate --out results/simulation
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
 	$(VPY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
@@ -35,8 +36,7 @@ bench: $(STAMP)
 	$(VPY) benchmarks/run.py
 
 lint: $(STAMP)
-	$(VPY) -m pip install --quiet ruff
-	$(VPY) -m ruff check softsmc study calibration tests benchmarks
+	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
 
 calibrate-sample: $(STAMP)
 	$(VPY) -m calibration run data/samples/calibration/video.avi data/samples/calibration/sensor.csv --branches --out results/calibration-sample

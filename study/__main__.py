@@ -13,7 +13,8 @@ import sys
 
 #: command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("study.simulation", "run the five schemes of Table 1; regenerate Table 2, Figures 3-8, recording, report"),
+    "simulate": ("study.simulation",
+                 "run the five schemes of Table 1; regenerate Table 2, Figures 3-8, recording, report"),
     "figures": ("study.figures", "redraw Figures 3-8 from the parquet runs of a finished study"),
     "sensitivity": ("study.sensitivity", "rerun the study once per erratum/assumption alternative"),
     "experiment": ("study.experiment", "run the hardware experiment on a rig (sim twin, serial board, or replay)"),

@@ -56,8 +56,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheme", default="all",
                    help="all (the four experimental schemes; HOSM+FTSM " + FTSM_NOTE + ") or NAME[,NAME...] of "
                    + ", ".join(softsmc.SCHEME_NAMES))
-    p.add_argument("--duration", type=float, default=None, help="seconds per scheme (default 40, or the replayed log's)")
-    p.add_argument("--calibration", help="calibration.json (volts -> angle); default: the linear map of experiment.toml")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds per scheme (default 40, or the replayed log's)")
+    p.add_argument("--calibration",
+                   help="calibration.json (volts -> angle); default: the linear map of experiment.toml")
     p.add_argument("--out", default="results/experiment", help="output folder (default results/experiment)")
     p.add_argument("--config", help="experiment settings (default data/configs/experiment.toml)")
     p.add_argument("--twin", help="twin / rig electronics parameters (default data/configs/twin.toml)")
@@ -134,7 +136,8 @@ def run(args) -> int:
     logs.mkdir(parents=True, exist_ok=True)
     meta = {
         "rig": args.rig, "schemes": schemes, "duration": duration, "rate_hz": exp.rate_hz, "p_max": exp.p_max,
-        "valve_mode": exp.valve_mode, "controller_model": exp.controller_model, "gains": exp.gains, "trajectory": exp.trajectory, "z0": exp.z0,
+        "valve_mode": exp.valve_mode, "controller_model": exp.controller_model, "gains": exp.gains,
+        "trajectory": exp.trajectory, "z0": exp.z0,
         "realtime": realtime, "calibration": calibration.description, "ftsm_note": FTSM_NOTE,
         "analysis": {"savgol_window": exp.savgol_window, "savgol_polyorder": exp.savgol_polyorder},
         "experiment_config": dataclasses.asdict(exp), "twin_config": dataclasses.asdict(twin),

@@ -174,7 +174,8 @@ def figures(meta: dict, dfs: dict[str, pd.DataFrame], folder: Path) -> list[Path
             a.legend(loc="upper right", fontsize=8)
             a.grid(alpha=0.3)
         axes[-1, 0].set_xlabel("time (s)")
-        sub = "" if idx == 0 else f"\n$\\dot q_{{SG}}$: Savitzky-Golay derivative of the measured angle, window {win} samples, order {order}"
+        sub = "" if idx == 0 else (f"\n$\\dot q_{{SG}}$: Savitzky-Golay derivative of the measured angle, "
+                                   f"window {win} samples, order {order}")
         axes[0, 0].set_title(title + sub, fontsize=10)
         fig.tight_layout()
         paths.append(folder / FIGURES[idx + 1])
@@ -200,7 +201,8 @@ def summary_markdown(meta: dict, tab: pd.DataFrame, timing: pd.DataFrame) -> str
         f"(scipy.signal.savgol_filter, window {a['savgol_window']} samples, polyorder {a['savgol_polyorder']})",
         "", "## Angle RMSE (37) vs the paper", "", render_table(tab), "",
         "## Stop reasons and loop timing", "",
-        "| scheme | stop | detail | ticks | jitter std (us) | jitter p99 (us) | max (us) | deadline misses | compute mean/max (us) | dropped frames |",
+        "| scheme | stop | detail | ticks | jitter std (us) | jitter p99 (us) | max (us) | deadline misses "
+        "| compute mean/max (us) | dropped frames |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for _, r in timing.iterrows():

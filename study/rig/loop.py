@@ -81,7 +81,8 @@ def check_sample(s: SensorSample, exp: ExperimentConfig) -> str | None:
     if not exp.volts_min <= s.flex_v <= exp.volts_max:
         return f"flex voltage {s.flex_v:.3f} V outside [{exp.volts_min}, {exp.volts_max}] V (open or shorted sensor)"
     if not exp.angle_min <= s.angle_rad <= exp.angle_max:
-        return f"angle {math.degrees(s.angle_rad):.1f} deg outside [{math.degrees(exp.angle_min):.1f}, {math.degrees(exp.angle_max):.1f}] deg"
+        lo, hi = math.degrees(exp.angle_min), math.degrees(exp.angle_max)
+        return f"angle {math.degrees(s.angle_rad):.1f} deg outside [{lo:.1f}, {hi:.1f}] deg"
     if s.pressure_pa > exp.pressure_abort:
         return f"pressure {s.pressure_pa / 1e3:.1f} kPa above the abort limit {exp.pressure_abort / 1e3:.1f} kPa"
     if s.flags & proto.FLAG_ADC_FAULT:
@@ -142,7 +143,8 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
                 summ.stop_reason, summ.stop_detail = "sensor_out_of_range", f"t = {t:.3f} s: {why}"
                 break
             if s.flags & proto.FLAG_WATCHDOG:
-                summ.stop_reason, summ.stop_detail = "board_watchdog", f"t = {t:.3f} s: board vented (flags 0x{s.flags:02x})"
+                summ.stop_reason = "board_watchdog"
+                summ.stop_detail = f"t = {t:.3f} s: board vented (flags 0x{s.flags:02x})"
                 break
             dropped = rig.dropped_frames
             if dropped > exp.crc_error_limit:

@@ -184,7 +184,8 @@ def test_bad_inputs_name_the_problem():
 def test_a_model_that_knows_the_elastomer_cancels_it():
     """Twin terms (A3): unmodelled stiffness degrades tracking; the same stiffness in the model restores it."""
     gs = softsmc.load_gain_set("simulation")
-    stiff = softsmc.PlantParams(m=gs.plant.m, L=gs.plant.L, kp=gs.plant.kp, stiffness=0.013, damping=8e-4)  # the twin's values
+    # the twin's elastomer (data/configs/twin.toml)
+    stiff = softsmc.PlantParams(m=gs.plant.m, L=gs.plant.L, kp=gs.plant.kp, stiffness=0.013, damping=8e-4)
     cfg = SimConfig(T=10.0, decimation=10)
     nominal = simulate("proposed", config=cfg)
     unmodelled = simulate("proposed", config=cfg, plant=stiff)
