@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from .errors import CalibrationError
-from .files import write_text
+from .files import load_json, write_text
 
 CAMERA_SCHEMA = "softsmc.calibration.camera/1"
 PLANE_SCHEMA = "softsmc.calibration.plane/1"
@@ -78,7 +78,7 @@ class CameraModel:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> CameraModel:
         """Read ``camera.json``; raises :class:`CalibrationError` on a bad file."""
-        d = _load_json(path, CAMERA_SCHEMA)
+        d = load_json(path, CAMERA_SCHEMA)
         try:
             return cls(matrix=np.array(d["camera_matrix"], dtype=float).reshape(3, 3),
                        dist=np.array(d["dist_coeffs"], dtype=float).ravel(),
@@ -128,26 +128,12 @@ class PlaneModel:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PlaneModel:
         """Read ``plane.json``; raises :class:`CalibrationError` on a bad file."""
-        d = _load_json(path, PLANE_SCHEMA)
+        d = load_json(path, PLANE_SCHEMA)
         try:
             return cls(homography=np.array(d["homography"], dtype=float).reshape(3, 3),
                        undistorted=bool(d["undistorted"]), rms_mm=float(d.get("rms_mm", "nan")))
         except (KeyError, ValueError, TypeError) as exc:
             raise CalibrationError(f"{path}: malformed plane file ({exc})") from None
-
-
-def _load_json(path: str | os.PathLike[str], schema: str) -> dict:
-    path = Path(path)
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(d, dict) or d.get("schema") != schema:
-        raise CalibrationError(f"{path}: expected a {schema!r} file, "
-                               f"found schema {d.get('schema') if isinstance(d, dict) else None!r}")
-    return d
 
 
 def _read_gray(path: str | os.PathLike[str]) -> np.ndarray:

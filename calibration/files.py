@@ -14,6 +14,7 @@ Sensor CSV (from the sensor board)
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -146,3 +147,18 @@ def read_angles_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
     if not np.isfinite(out["angle_deg"]).any():
         raise CalibrationError(f"{path}: angles CSV has no measured angle (all NaN)")
     return out
+
+
+def load_json(path: str | os.PathLike[str], schema: str, what: str = "file") -> dict:
+    """Read a JSON file that must carry ``"schema": schema``; errors name the file and the problem."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: {what} not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(d, dict) or d.get("schema") != schema:
+        raise CalibrationError(f"{path}: expected a {schema!r} file, "
+                               f"found schema {d.get('schema') if isinstance(d, dict) else None!r}")
+    return d

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from .errors import CalibrationError, OutOfRangeWarning
-from .files import write_text
+from .files import load_json, write_text
 
 SCHEMA = "softsmc.calibration/voltage-to-angle"
 SCHEMA_VERSION = 1
@@ -152,14 +152,7 @@ class VoltageToAngle:
             Missing file, not JSON, another schema, or a newer schema version.
         """
         path = Path(path)
-        try:
-            d = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise CalibrationError(f"{path}: calibration file not found") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise CalibrationError(f"{path}: not valid JSON ({exc})") from None
-        if not isinstance(d, dict) or d.get("schema") != SCHEMA:
-            raise CalibrationError(f"{path}: not a {SCHEMA} file")
+        d = load_json(path, SCHEMA, "calibration file")
         ver = d.get("schema_version")
         if not isinstance(ver, int) or ver > SCHEMA_VERSION:
             raise CalibrationError(f"{path}: schema_version {ver!r} is not supported "
