@@ -186,7 +186,8 @@ def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict
     L += ["# Performance", "",
           "Written by `make bench` (`.venv/bin/python benchmarks/run.py`); do not edit by hand.",
           "Numbers are wall times on the machine below; it is shared, so the load average at the",
-          "start of the run is given. Reproduce with `make bench` (about 8 minutes; `--quick` for a",
+          "start of the run is given; the same code can time noticeably differently from one run to",
+          "the next. Reproduce with `make bench` (about 6 minutes; `--quick` for a",
           "smoke run with short horizons, `--mc-draws N --scaling-draws N` to change the sweeps).", ""]
     if quick:
         L += ["**Quick run (short horizons): not the reference measurements.**", ""]
