@@ -31,18 +31,23 @@ class StudyError(ValueError):
 
 
 def check_writable(out: str | Path) -> Path:
-    """Resolve ``out`` and make sure its parent folder can be written, before any work starts."""
+    """Resolve ``out`` and prove that it can be written, before any work starts.
+
+    The nearest existing folder on the way to ``out`` must accept a new entry (tried
+    for real: permission bits say nothing to root or on read-only mounts).
+    """
     out = Path(out).resolve()
-    parent = out.parent
-    probe = parent
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
-        raise StudyError(f"output folder {out} cannot be created: {probe} is not writable")
     if out.exists() and not out.is_dir():
         raise StudyError(f"output path {out} exists and is not a folder")
-    if out.exists() and not os.access(out, os.W_OK | os.X_OK):
-        raise StudyError(f"output folder {out} is not writable")
+    probe = out.parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise StudyError(f"output folder {out} cannot be created: {probe} is not a folder")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".write-test-", dir=probe))
+    except OSError as exc:
+        raise StudyError(f"output folder {out} cannot be written: {probe}: {exc.strerror or exc}") from None
     return out
 
 
@@ -53,8 +58,11 @@ def atomic_dir(out: str | Path) -> Iterator[Path]:
     On any exception the temporary folder is removed and ``out`` is left as it was.
     """
     out = check_writable(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    except OSError as exc:
+        raise StudyError(f"output folder {out} cannot be written: {exc.strerror or exc}") from None
     try:
         yield tmp
     except BaseException:

@@ -92,3 +92,11 @@ def test_a_diverged_scheme_gets_its_row_and_truncated_curves(tmp_path):
     for name in figures.FIGURES:
         assert (out / "figures" / f"{name}.png").stat().st_size > 10_000
     assert (out / "recordings" / "simulation.rrd").is_file()
+
+
+def test_read_only_mount_is_refused_before_any_simulation(monkeypatch, capsys):
+    """Permission bits mean nothing to root: writability is tried for real (/proc takes no new folder)."""
+    _no_simulation(monkeypatch)
+    rc = cli.main(["simulate", "--out", "/proc/softsmc-out", "--quiet"])
+    assert rc == 2
+    assert "cannot be written: /proc" in capsys.readouterr().err
