@@ -184,7 +184,9 @@ def fig5(st: _Style) -> Figure:
 
 
 def _tracking(st: _Style, title: str, y: str, yd: str, err: str, scale: float, unit: str, err_unit: str,
-              schemes=None, insets=((0.0, 3.5), (40.0, 44.0))) -> Figure:
+              schemes=None, insets=((0.0, 3.5), (40.0, 44.0)), inset_a_where=(0.2, 0.06, 0.28, 0.4)) -> Figure:
+    """Tracking (a) and error (b) with zoomed insets; ``inset_a_where`` puts (a)'s inset
+    (axes fractions x, y, width, height) where the reference leaves room."""
     fig = st.figure(title)
     ax_a, ax_b = fig.subplots(2, 1, sharex=True)
 
@@ -199,7 +201,7 @@ def _tracking(st: _Style, title: str, y: str, yd: str, err: str, scale: float, u
     draw_a(ax_a)
     draw_b(ax_b)
     if insets[0] is not None:
-        _inset(ax_a, st, insets[0], draw_a, where=(0.58, 0.08, 0.4, 0.45))
+        _inset(ax_a, st, insets[0], draw_a, where=inset_a_where)
     if insets[1] is not None:
         _inset(ax_b, st, insets[1], draw_b, where=(0.58, 0.5, 0.4, 0.45))
     ax_a.set_ylabel(unit)
@@ -212,6 +214,7 @@ def _tracking(st: _Style, title: str, y: str, yd: str, err: str, scale: float, u
 
 
 def fig6(st: _Style) -> Figure:
+    # inset below the crest of q_d (t = 8-24 s, where q > 0.8 rad)
     return _tracking(st, "Fig. 6  Position tracking and errors", "q", "qd", "err_q", 1.0,
                      "bending angle q (rad)", "q - q_d (deg)")
 
@@ -226,8 +229,10 @@ def fig7(st: _Style) -> Figure:
 
 
 def fig8(st: _Style) -> Figure:
+    # inset above the trough of q_d' (t = 15-33 s, where q_d' < 5 deg/s)
     return _tracking(st, "Fig. 8  Velocity tracking and errors", "qdot", "qd_dot", "err_qdot", RAD2DEG,
-                     "velocity q' (deg/s)", "q' - q_d' (deg/s)", insets=((0.0, 3.5), (40.0, 44.0)))
+                     "velocity q' (deg/s)", "q' - q_d' (deg/s)", insets=((0.0, 3.5), (40.0, 44.0)),
+                     inset_a_where=(0.33, 0.55, 0.28, 0.36))
 
 
 def draw_all(runs: dict[str, pd.DataFrame], out: str | Path, study_config: dict,
