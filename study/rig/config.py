@@ -147,10 +147,6 @@ VALVE_MODES = ("hysteresis", "pwm", "board")
 CONTROLLER_MODELS = ("paper", "twin")
 
 
-def _read(path: Path) -> dict:
-    return read_toml(path)
-
-
 def _section(cls, table: dict, where: str, **extra):
     kwargs = dict(extra)
     for f in fields(cls):
@@ -168,7 +164,7 @@ def _section(cls, table: dict, where: str, **extra):
 def load_twin(path: str | Path | None = None) -> TwinConfig:
     """Read the twin parameters (default ``data/configs/twin.toml``) and the plant of gains.toml."""
     path = Path(path) if path else configs_dir() / "twin.toml"
-    doc = _read(path)
+    doc = read_toml(path)
     from softsmc import load_gain_set
 
     plant = load_gain_set("experiment").plant
@@ -201,7 +197,7 @@ def load_twin(path: str | Path | None = None) -> TwinConfig:
 def load_experiment(path: str | Path | None = None) -> ExperimentConfig:
     """Read the experiment settings (default ``data/configs/experiment.toml``)."""
     path = Path(path) if path else configs_dir() / "experiment.toml"
-    doc = _read(path)
+    doc = read_toml(path)
     try:
         run, pr, sf, cal = doc["run"], doc["pressure"], doc["safety"], doc["calibration"]
         an, lg = doc["analysis"], doc["logging"]
