@@ -101,9 +101,16 @@ def test_truncated_frame_is_dropped_and_next_recovered(a, b, data):
     cut = data.draw(st.integers(3, len(fa) - 1))
     d = Decoder()
     out = d.feed(fa[:cut] + fb + fb)
-    assert len(out) == 2 and all(f.fields() == out[0].fields() for f in out)
-    assert out[0].type == b[0]
-    assert d.dropped >= 1
+    decoded = [bytes(encode(f.type, f.seq, f.t_us, *f.fields())) for f in out]
+    # never wrong data: every frame that comes out is byte-identical to one that was sent
+    assert all(x in (fa, fb) for x in decoded)
+    assert decoded[-1] == fb and decoded.count(fb) >= 1
+    if fa != fb and fa in decoded:
+        # only possible when the bytes that replaced the lost tail are the lost bytes themselves
+        assert fb.startswith(fa[cut:])
+    else:
+        assert decoded == [fb, fb]
+        assert d.dropped >= 1 or fa == fb
 
 
 def test_wrong_payload_size_is_malformed():
