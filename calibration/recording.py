@@ -53,9 +53,17 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TextDocumentView(name="report", origin="report"),
                 column_shares=[2, 2, 1],
             ),
-            rrb.Horizontal(
-                rrb.TimeSeriesView(name="before sync (raw clocks)", origin="series/before_sync"),
-                rrb.TimeSeriesView(name="after sync (camera clock)", origin="series/after_sync"),
+            # angle (deg) and volts (V) on separate axes: on one axis the volts would be a flat line
+            rrb.Grid(
+                rrb.TimeSeriesView(name="before sync: angle (camera clock)", origin="series/before_sync",
+                                   contents=["$origin/angle_deg"]),
+                rrb.TimeSeriesView(name="before sync: volts (sensor clock)", origin="series/before_sync",
+                                   contents=["$origin/volts"]),
+                rrb.TimeSeriesView(name="after sync: angle measured and from volts", origin="series/after_sync",
+                                   contents=["$origin/angle_deg", "$origin/angle_from_volts"]),
+                rrb.TimeSeriesView(name="after sync: volts (camera clock)", origin="series/after_sync",
+                                   contents=["$origin/volts"]),
+                grid_columns=2,
             ),
             row_shares=[3, 2],
         ),
