@@ -3,7 +3,7 @@
 Every signal of every run table is logged at ``/simulation/<scheme>/<signal>`` on the
 ``time`` timeline (integer nanoseconds) with ``send_columns``, so the recording holds
 exactly the values of the parquet tables. Series carry the scheme's label and colour
-(the same as the PNG figures); the reference signals (q_d, ...) are black. Table 2 is
+(the same as the PNG figures); the reference signals (q_d, ...) are light grey. Table 2 is
 a markdown TextDocument at ``/simulation/table2`` and the resolved configuration is a
 recording property. The default blueprint has one tab per figure of the paper.
 """
@@ -24,7 +24,7 @@ RECORDING_ID = "softsmc-simulation-study"
 ROOT = "/simulation"
 #: signals that are the same reference in every run (drawn black)
 REFERENCE = ("qd", "qd_dot", "qd_ddot", "d1")
-REFERENCE_COLOR = "#000000"
+REFERENCE_COLOR = "#b0b0b0"  # light grey: the viewer background is dark (the PNGs draw it black)
 
 
 def signals(scheme: str, df: pd.DataFrame) -> list[str]:

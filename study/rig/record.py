@@ -81,7 +81,7 @@ class LiveRecorder:
             return
         for k, vals in self._v.items():
             name = f"{self.label} {k}" if k != "reference" else "reference q_d"
-            color = "#000000" if k == "reference" else self.color
+            color = "#b0b0b0" if k == "reference" else self.color  # light grey: visible on the dark viewer
             styled = None if self._styled else (name, color)
             rrd.send_series(self.rec, entity(self.scheme, k), self._t, vals,
                             name=styled[0] if styled else None, color=styled[1] if styled else None)
