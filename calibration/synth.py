@@ -120,8 +120,8 @@ def angle_profile(spec: str, t: np.ndarray, duration: float, max_angle: float,
     if spec.startswith("list:"):
         vals = np.array([float(v) for v in spec[5:].split(",") if v.strip()])
         if frame_index is None:
-            idx = np.clip(np.floor(tt / duration * 1e9), 0, None).astype(int)  # unused path
-            return vals[idx % vals.size]
+            raise CalibrationError(f"angle profile {spec!r}: a list gives one angle per frame; "
+                                   "pass frame_index (or interpolate the per-frame angles in time)")
         return vals[np.asarray(frame_index) % vals.size]
     if spec == "staircase":
         levels = max_angle * np.array([0, .12, .3, .45, .62, .8, 1.0, .85, .66, .5, .33, .15, 0])
