@@ -52,16 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_missing", None):
         print(f"error: command {args.command!r} is not implemented yet ({args._missing})", file=sys.stderr)
         return 2
+    from study.cli import run_main
     from study.io import StudyError
 
-    try:
-        return int(args._run(args) or 0)
-    except StudyError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return run_main(lambda: args._run(args), (StudyError,))
 
 
 if __name__ == "__main__":

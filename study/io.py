@@ -1,20 +1,32 @@
-"""File helpers shared by every pipeline: atomic output folders, parquet with metadata,
-clear errors for unwritable destinations.
+"""File helpers shared by every pipeline of ``study`` and ``calibration``: output
+ownership, atomic output folders, parquet/JSON/TOML readers with one-line errors.
 
-A pipeline writes into a temporary sibling folder and swaps it into place only when
-it has finished, so an existing ``--out`` never holds a mix of old and new files and
-a failed run never leaves outputs that look complete. Files that must survive a
-crash mid-run (the experiment's raw logs) are appended in place instead.
+**The ownership rule** (one place for both command lines). A command replaces an
+output folder only if the folder is empty or carries a manifest
+(:data:`MANIFEST`) that this package wrote there, listing the files it wrote, and the
+folder holds nothing else. Anything else is refused with an error naming the folder
+and a few of the foreign entries; nothing is touched. An output that is, contains or
+lies inside the package's own source tree, or that is or contains the current git
+repository or any input of the command, is refused too (see :func:`check_out`).
+
+A folder is written into a hidden temporary sibling (``.NAME.partial-PID-*``) and
+swapped into place only when the command has finished, so an existing ``--out``
+never holds a mix of old and new files and a failed or interrupted run never leaves
+outputs that look complete. Partial folders left by a killed process (its PID no
+longer alive) are removed by the next run into the same place. Files that must
+survive a crash mid-run (the experiment's raw logs) are appended in place instead.
 """
 
 from __future__ import annotations
 
 import contextlib
+import datetime as _dt
 import json
 import os
 import shutil
+import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -24,55 +36,232 @@ import pyarrow.parquet as pq
 import softsmc
 
 META_KEY = b"softsmc"
+#: the manifest file that marks a folder as written by this package
+MANIFEST = ".softsmc-manifest.json"
+_PARTIAL = ".partial-"
+_OLD = ".old-"
 
 
 class StudyError(ValueError):
-    """A user-facing error of a pipeline (bad config, bad input, unwritable output)."""
+    """A user-facing error of a pipeline (bad config, bad input, unwritable output).
 
-
-def check_writable(out: str | Path) -> Path:
-    """Resolve ``out`` and prove that it can be written, before any work starts.
-
-    The nearest existing folder on the way to ``out`` must accept a new entry (tried
-    for real: permission bits say nothing to root or on read-only mounts).
+    Printed as one line ``error: <message>`` with exit status 2 by both command lines.
     """
-    out = Path(out).resolve()
-    if out.exists() and not out.is_dir():
-        raise StudyError(f"output path {out} exists and is not a folder")
+
+
+# ---------------------------------------------------------------- ownership
+def _source_roots() -> list[Path]:
+    """The package's own source folders (``softsmc``, ``study``, ``calibration``) and, for
+    a source checkout, its top folder (the one holding ``pyproject.toml``)."""
+    roots = [Path(__file__).resolve().parent.parent / name for name in ("softsmc", "study", "calibration")]
+    roots = [r for r in roots if r.is_dir()]
+    top = Path(__file__).resolve().parent.parent
+    if (top / "pyproject.toml").is_file():
+        roots.append(top)
+    return roots
+
+
+def _git_top(start: Path) -> Path | None:
+    for d in (start, *start.parents):
+        if (d / ".git").exists():
+            return d
+    return None
+
+
+def _inside(a: Path, b: Path) -> bool:
+    """Is ``a`` equal to ``b`` or inside it (both resolved)?"""
+    return a == b or b in a.parents
+
+
+def read_manifest(folder: Path) -> dict | None:
+    """The manifest of ``folder`` if this package wrote one there, else None."""
+    try:
+        m = json.loads((folder / MANIFEST).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(m, dict) or m.get("tool") != "softsmc" or not isinstance(m.get("files"), list):
+        return None
+    return m
+
+
+def foreign_entries(folder: Path) -> list[str]:
+    """Entries of an existing folder that this package did not write (by its manifest).
+
+    An empty folder has none. Without a manifest every entry is foreign; with one, every
+    top-level entry the manifest does not account for is (stale partial folders of this
+    package do not count).
+    """
+    entries = sorted(p.name for p in folder.iterdir() if not _is_own_scratch(p))
+    if not entries:
+        return []
+    m = read_manifest(folder)
+    if m is None:
+        return entries
+    ours = {MANIFEST} | {f.split("/", 1)[0] for f in m["files"]}
+    return [e for e in entries if e not in ours]
+
+
+def _is_own_scratch(p: Path) -> bool:
+    return p.name.startswith(".") and (_PARTIAL in p.name or _OLD in p.name) and (p / _SCRATCH_MARK).exists()
+
+
+_SCRATCH_MARK = ".softsmc-partial"
+
+
+def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str = "--out",
+              folder: bool = True) -> Path:
+    """Resolve an output path and refuse, before any work starts, what the ownership rule forbids.
+
+    Parameters
+    ----------
+    out : the requested output folder (or file, with ``folder=False``).
+    inputs : files and folders the command reads; ``out`` may not be, contain or lie
+        inside any of them (an input folder's own subfolder is allowed only when the
+        caller passes the data folder itself, e.g. ``runs/`` rather than the study folder).
+    what : how the output is named in errors (``--out``).
+    folder : the output is a folder (the ownership rule applies) or a single file.
+
+    Returns the resolved path. Raises :class:`StudyError` with a one-line message.
+    """
+    out = Path(out).expanduser().resolve()
+    for root in _source_roots():
+        if _inside(out, root) and root.name in ("softsmc", "study", "calibration"):
+            raise StudyError(f"{what} {out} lies inside the package's source tree ({root}); choose another folder")
+        if _inside(root, out):
+            raise StudyError(f"{what} {out} is or contains the package's source tree ({root}); choose another folder")
+    top = _git_top(Path.cwd().resolve())
+    if top is not None and _inside(top, out):
+        raise StudyError(f"{what} {out} is or contains the git repository {top}; choose a folder inside it "
+                         "(e.g. results/NAME) or elsewhere")
+    for inp in inputs:
+        inp = Path(inp).expanduser().resolve()
+        if _inside(out, inp) or _inside(inp, out):
+            rel = "is" if out == inp else ("lies inside" if _inside(out, inp) else "contains")
+            raise StudyError(f"{what} {out} {rel} the input {inp}; choose another folder")
+    if out.exists() and not folder and out.is_dir():
+        raise StudyError(f"{what} {out} is an existing folder; expected a file name")
+    if out.exists() and folder and not out.is_dir():
+        raise StudyError(f"{what} {out} exists and is not a folder")
+    if folder and out.is_dir():
+        foreign = foreign_entries(out)
+        if foreign:
+            shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
+            raise StudyError(f"{what} {out} holds files this package did not write ({shown}); it is never "
+                             "replaced: choose an empty or new folder")
     probe = out.parent
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir():
-        raise StudyError(f"output folder {out} cannot be created: {probe} is not a folder")
+        raise StudyError(f"{what} {out} cannot be created: {probe} is not a folder")
     try:
         os.rmdir(tempfile.mkdtemp(prefix=".write-test-", dir=probe))
     except OSError as exc:
-        raise StudyError(f"output folder {out} cannot be written: {probe}: {exc.strerror or exc}") from None
+        raise StudyError(f"{what} {out} cannot be written: {probe}: {exc.strerror or exc}") from None
     return out
 
 
+def check_writable(out: str | Path, *, inputs: Iterable[str | Path] = ()) -> Path:
+    """:func:`check_out` for an output folder (kept for callers that only check)."""
+    return check_out(out, inputs=inputs)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def normal_permissions(path: Path) -> None:
+    """Give a folder made by ``mkdtemp`` (mode 0700) the mode a plain ``mkdir`` would (umask)."""
+    os.chmod(path, 0o777 & ~_umask())
+
+
+def remove_stale(out: Path) -> list[Path]:
+    """Remove this package's partial/old siblings of ``out`` whose writing process is gone."""
+    removed = []
+    if not out.parent.is_dir():
+        return removed
+    for p in out.parent.glob(f".{out.name}.*-*"):
+        if not _is_own_scratch(p):
+            continue
+        try:
+            pid = int(p.name.rsplit("-", 2)[-2])
+        except (ValueError, IndexError):
+            continue
+        if pid != os.getpid() and _pid_alive(pid):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def list_files(folder: Path) -> list[str]:
+    """Every file under ``folder`` as a sorted list of ``/``-separated relative paths."""
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")
+                  if p.is_file() and p.name not in (MANIFEST, _SCRATCH_MARK))
+
+
+def write_manifest(folder: Path, command: str, extra: dict | None = None) -> Path:
+    """Mark ``folder`` as written by this package: command, version, time and every file in it."""
+    m = {"tool": "softsmc", "version": softsmc.__version__, "command": command,
+         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+         "files": list_files(folder), **(extra or {})}
+    path = folder / MANIFEST
+    path.write_text(json.dumps(m, indent=1) + "\n")
+    return path
+
+
+def scratch_dir(out: Path, kind: str = "partial") -> Path:
+    """A hidden sibling of ``out`` that :func:`remove_stale` recognises as this process's scratch."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{kind}-{os.getpid()}-", dir=out.parent))
+    (tmp / _SCRATCH_MARK).touch()
+    normal_permissions(tmp)
+    return tmp
+
+
 @contextlib.contextmanager
-def atomic_dir(out: str | Path) -> Iterator[Path]:
+def atomic_dir(out: str | Path, *, command: str | None = None,
+               inputs: Iterable[str | Path] = ()) -> Iterator[Path]:
     """Yield a fresh temporary folder next to ``out``; on success it replaces ``out``.
 
-    On any exception the temporary folder is removed and ``out`` is left as it was.
+    ``out`` is checked by :func:`check_out` first (nothing foreign is ever replaced).
+    On success a manifest naming ``command`` and every file written is added. On any
+    exception, Ctrl-C or SIGTERM included, the temporary folder is removed and ``out``
+    is left as it was.
     """
-    out = check_writable(out)
+    inputs = list(inputs)
+    out = check_out(out, inputs=inputs)
+    command = command or " ".join(["python -m", Path(sys.argv[0]).parent.name or "study", *sys.argv[1:2]])
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+        remove_stale(out)
+        tmp = scratch_dir(out)
     except OSError as exc:
         raise StudyError(f"output folder {out} cannot be written: {exc.strerror or exc}") from None
     try:
         yield tmp
+        (tmp / _SCRATCH_MARK).unlink(missing_ok=True)
+        write_manifest(tmp, command)
+        check_out(out, inputs=inputs)  # still ours (nothing was dropped into it meanwhile)
+        old = None
+        if out.exists():
+            old = out.parent / f".{out.name}{_OLD}{os.getpid()}-x"
+            os.replace(out, old)
+            (old / _SCRATCH_MARK).touch()
+        os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-    os.replace(tmp, out)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
 
@@ -84,7 +273,7 @@ def write_parquet(df: pd.DataFrame, path: str | Path, meta: dict) -> Path:
     table = pa.Table.from_pandas(df, preserve_index=False)
     payload = {"softsmc_version": softsmc.__version__, **meta}
     md = dict(table.schema.metadata or {})
-    md[META_KEY] = json.dumps(payload, default=_json_default).encode()
+    md[META_KEY] = json.dumps(payload, default=json_default).encode()
     table = table.replace_schema_metadata(md)
     tmp = path.with_suffix(path.suffix + ".tmp")
     pq.write_table(table, tmp)
@@ -92,18 +281,53 @@ def write_parquet(df: pd.DataFrame, path: str | Path, meta: dict) -> Path:
     return path
 
 
-def read_parquet(path: str | Path) -> tuple[pd.DataFrame, dict]:
-    """Read a table written by :func:`write_parquet`; returns (DataFrame, metadata)."""
+def read_parquet(path: str | Path, what: str = "table") -> tuple[pd.DataFrame, dict]:
+    """Read a table written by :func:`write_parquet`; returns (DataFrame, metadata).
+
+    A missing, truncated, corrupt or non-parquet file raises :class:`StudyError` naming it.
+    """
     path = Path(path)
     if not path.is_file():
-        raise StudyError(f"no such table: {path}")
-    table = pq.read_table(path)
-    raw = (table.schema.metadata or {}).get(META_KEY)
-    meta = json.loads(raw) if raw else {}
-    return table.to_pandas(), meta
+        raise StudyError(f"no such {what}: {path}")
+    try:
+        table = pq.read_table(path)
+        raw = (table.schema.metadata or {}).get(META_KEY)
+        meta = json.loads(raw) if raw else {}
+        return table.to_pandas(), meta
+    except (pa.ArrowException, OSError, ValueError) as exc:
+        raise StudyError(f"{what} {path} is not a readable parquet file ({_first_line(exc)})") from None
 
 
-def _json_default(obj):
+def read_json(path: str | Path, what: str = "file") -> dict:
+    """Read a JSON object; a missing, binary, malformed or non-object file raises :class:`StudyError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise StudyError(f"{what} not found: {path}")
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise StudyError(f"{what} {path} is not a text file") from None
+    except json.JSONDecodeError as exc:
+        raise StudyError(f"{what} {path} is not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    if not isinstance(obj, dict):
+        raise StudyError(f"{what} {path}: expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def require_columns(df: pd.DataFrame, columns: Iterable[str], where: str | Path) -> None:
+    """Refuse a table that lacks any of ``columns`` (a foreign or old file), naming it."""
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise StudyError(f"{where}: not a table of this package (missing column(s) {', '.join(missing)})")
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0][:160] if text else type(exc).__name__
+
+
+def json_default(obj):
+    """``json.dumps(default=...)`` for numpy scalars/arrays and paths."""
     import numpy as np
 
     if isinstance(obj, np.generic):
@@ -125,6 +349,8 @@ def read_toml(path: str | Path, what: str = "config") -> dict:
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
+    except UnicodeDecodeError:
+        raise StudyError(f"{what} {path} is not a text (TOML) file") from None
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{what} {path}: not valid TOML ({exc})") from None
 
@@ -137,3 +363,6 @@ def parse_value(text: str):
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+
+
+_json_default = json_default  # old private name, kept for callers being migrated

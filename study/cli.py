@@ -1,0 +1,124 @@
+"""Command-line plumbing shared by ``python -m study`` and ``python -m calibration``:
+one error style, signals that stop a run cleanly, progress bars only on a terminal.
+
+- Every user error is one line ``error: ...`` on stderr, exit status 2 (:func:`run_main`).
+- Ctrl-C (SIGINT), SIGTERM and SIGHUP all raise :class:`Interrupted` (a
+  ``KeyboardInterrupt``) in the main thread, so ``finally`` blocks and
+  :func:`study.io.atomic_dir` clean up the same way for each; the exit status is
+  128 + the signal number (130 for Ctrl-C, 143 for SIGTERM).
+- :func:`shielded` defers signals over a section that must run to its end (the
+  rig's vent, STOP and summary): a second signal during it never skips it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+
+from tqdm import tqdm
+
+#: the signals that stop a command like Ctrl-C does
+STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)) if s is not None)
+
+_state = threading.local()
+_pending: list[int] = []
+_depth = 0
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop signal arrived; ``signum`` says which (SIGINT for Ctrl-C)."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + int(self.signum)
+
+
+def exit_code(exc: BaseException) -> int:
+    """Exit status for an interrupt: 128 + signal number (130 for a plain KeyboardInterrupt)."""
+    return exc.exit_code if isinstance(exc, Interrupted) else 130
+
+
+def _handler(signum, frame) -> None:
+    if _depth > 0:
+        _pending.append(signum)
+        return
+    raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def stop_signals() -> Iterator[None]:
+    """Within this block SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    for s in STOP_SIGNALS:
+        signal.signal(s, _handler)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def shielded() -> Iterator[None]:
+    """Run the block to its end even if stop signals arrive; re-raise the first one afterwards.
+
+    Used around the rig's vent / STOP / summary, so that a second Ctrl-C (or a SIGTERM
+    after a Ctrl-C) can never skip them. Nested blocks re-raise at the outermost exit.
+    """
+    global _depth
+    _depth += 1
+    try:
+        yield
+    finally:
+        _depth -= 1
+    if _depth == 0 and _pending:
+        signum = _pending[0]
+        _pending.clear()
+        raise Interrupted(signum)
+
+
+def pending_signal() -> int | None:
+    """The first signal deferred by :func:`shielded` and not yet raised, if any."""
+    return _pending[0] if _pending else None
+
+
+def progress(iterable=None, *, quiet: bool = False, **kwargs) -> tqdm:
+    """A tqdm bar on stderr, shown only when stderr is a terminal and not ``quiet``."""
+    kwargs.setdefault("file", sys.stderr)
+    kwargs.setdefault("dynamic_ncols", True)
+    disable = quiet or not _isatty(kwargs["file"])
+    return tqdm(iterable, disable=disable, **kwargs)
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty() and os.environ.get("TERM") != "dumb"
+    except (AttributeError, ValueError):
+        return False
+
+
+def run_main(run: Callable[[], int], user_errors: tuple[type[BaseException], ...]) -> int:
+    """Run a command: user errors -> one line ``error: ...`` and exit 2; signals -> 128 + signum."""
+    try:
+        with stop_signals():
+            return int(run() or 0)
+    except user_errors as exc:
+        msg = " ".join(str(exc).split("\n")).strip() or type(exc).__name__
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        name = signal.Signals(exc.signum).name if isinstance(exc, Interrupted) else "SIGINT"
+        print(f"interrupted ({name}): partial outputs were removed; earlier complete outputs are untouched",
+              file=sys.stderr)
+        return exit_code(exc)
