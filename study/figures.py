@@ -22,7 +22,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 import softsmc  # noqa: E402
-from study.io import atomic_dir, check_writable  # noqa: E402
+from study.io import StudyError, atomic_dir, check_out  # noqa: E402
 
 RAD2DEG = 180.0 / math.pi
 FIGURES = ("fig3_pressure", "fig4_pressure_insets", "fig5_surfaces", "fig6_position",
@@ -32,16 +32,22 @@ FIGURES = ("fig3_pressure", "fig4_pressure_insets", "fig5_surfaces", "fig6_posit
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--from", dest="source", default="results/simulation",
                    help="folder of a finished study (holds runs/)")
-    p.add_argument("--out", default=None, help="figure folder (default <from>/figures, replaced atomically)")
+    p.add_argument("--out", default=None,
+                   help="figure folder (default <from>/figures). Replaced atomically if empty or written by this "
+                        "package; refused if it holds other files, or is, contains or lies inside <from>/runs")
 
 
 def run(args) -> int:
     from study.tables import load_runs, table2
 
+    source = Path(args.source)
+    out = check_out(args.out or source / "figures", inputs=[source / "runs"])
+    if args.out and Path(args.out).expanduser().resolve() == source.expanduser().resolve():
+        raise StudyError(f"--out {out} is the --from folder; figures go into a folder of their own "
+                         "(default <from>/figures)")
     runs, refinement, cfg, stats = load_runs(args.source)
-    out = check_writable(args.out or Path(args.source) / "figures")
     t2 = table2(runs, refinement, cfg, stats)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, command="python -m study figures", inputs=[source / "runs"]) as tmp:
         paths = draw_all(runs, tmp, cfg, t2)
     print(f"wrote {out}/: " + ", ".join(p.name for p in paths))
     return 0

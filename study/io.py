@@ -94,11 +94,25 @@ def foreign_entries(folder: Path) -> list[str]:
     entries = sorted(p.name for p in folder.iterdir() if not _is_own_scratch(p))
     if not entries:
         return []
-    m = read_manifest(folder)
-    if m is None:
+    listed = _listed_files(folder)
+    if listed is None:
         return entries
-    ours = {MANIFEST} | {f.split("/", 1)[0] for f in m["files"]}
+    ours = {MANIFEST} | {f.split("/", 1)[0] for f in listed}
     return [e for e in entries if e not in ours]
+
+
+def _listed_files(folder: Path) -> list[str] | None:
+    """Files under ``folder`` that a manifest of this package lists: its own, or the nearest
+    ancestor's (a study's ``figures/`` is listed by the study's manifest); None if no manifest."""
+    m = read_manifest(folder)
+    if m is not None:
+        return m["files"]
+    for anc in folder.parents:
+        m = read_manifest(anc)
+        if m is not None:
+            prefix = folder.relative_to(anc).as_posix() + "/"
+            return [f[len(prefix):] for f in m["files"] if f.startswith(prefix)] or None
+    return None
 
 
 def _is_own_scratch(p: Path) -> bool:

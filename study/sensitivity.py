@@ -27,8 +27,8 @@ from matplotlib.figure import Figure  # noqa: E402
 import softsmc  # noqa: E402
 from study import config as config_mod  # noqa: E402
 from study import tables  # noqa: E402
-from study.io import StudyError, atomic_dir, check_writable  # noqa: E402
-from study.simulation import simulate_all  # noqa: E402
+from study.io import StudyError, atomic_dir, check_out  # noqa: E402
+from study.simulation import check_study_size, simulate_all  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,9 @@ def get_alternatives(names: list[str] | None) -> list[Alternative]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="reference config (default data/configs/simulation.toml)")
-    p.add_argument("--out", default="results/sensitivity", help="output folder (replaced atomically)")
+    p.add_argument("--out", default="results/sensitivity",
+                   help="output folder (default results/sensitivity). Replaced atomically, only on success, if "
+                        "empty or written by this package; a folder holding anything else is refused")
     p.add_argument(
         "--set",
         dest="sets",
@@ -104,9 +106,12 @@ def run(args) -> int:
         return 0
     cfg = config_mod.load(args.config, args.sets)
     alts = get_alternatives(args.only)
-    out = check_writable(args.out)
+    inputs = [args.config] if args.config else []
+    out = check_out(args.out, inputs=inputs)
+    for c in [cfg] + [cfg.with_(sets=a.sets) for a in alts if not a.metrics_only]:
+        check_study_size(c, "sensitivity", quiet=True)
     t0 = time.perf_counter()
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, command="python -m study sensitivity", inputs=inputs) as tmp:
         table = run_sensitivity(cfg, alts, tmp, progress=not args.quiet)
     print(
         f"{len(alts)} alternatives x {len(cfg.schemes)} schemes in {time.perf_counter() - t0:.1f} s; "

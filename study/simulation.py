@@ -21,8 +21,9 @@ from tqdm import tqdm
 
 import softsmc
 from softsmc import metrics
+from study import budget
 from study import config as config_mod
-from study.io import atomic_dir, check_writable, write_parquet
+from study.io import atomic_dir, check_out, write_parquet
 
 #: derived columns added to every run table (the true tracking errors of Figs. 6-8)
 DERIVED = ("err_q", "err_qdot")
@@ -30,7 +31,10 @@ DERIVED = ("err_q", "err_qdot")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="study config (default data/configs/simulation.toml)")
-    p.add_argument("--out", default="results/simulation", help="output folder (replaced atomically)")
+    p.add_argument("--out", default="results/simulation",
+                   help="output folder (default results/simulation). It is replaced, atomically and only on "
+                        "success, if it is empty or was written by this package; a folder holding anything else "
+                        "is refused and left untouched")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. simulation.dt=1e-5 or variants.hosm-ftsm.E9=literal")
     p.add_argument("--variant", dest="variants", action="append", default=[], metavar="NAME",
@@ -42,8 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     cfg = config_mod.load(args.config, args.sets, args.variants, args.schemes)
-    out = check_writable(args.out)
-    summary = run_study(cfg, out, progress=not args.quiet)
+    out = check_out(args.out, inputs=[args.config] if args.config else [])
+    check_study_size(cfg, "simulate", quiet=args.quiet)
+    summary = run_study(cfg, out, progress=not args.quiet, inputs=[args.config] if args.config else [])
     print_summary(summary)
     return 0
 
@@ -122,15 +127,25 @@ def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True):
 # --------------------------------------------------------------------------------------
 # the study
 # --------------------------------------------------------------------------------------
-def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = True) -> dict:
+def check_study_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, quiet: bool = False):
+    """Refuse, before any work, a study whose runs record too few samples or cannot fit in memory."""
+    sim, ref = cfg["simulation"], cfg["refinement"]
+    n = len(cfg.schemes)
+    ref_steps = n * sum(ref["T"] / dt for dt in ref["dts"])
+    est = budget.estimate(sim["T"], sim["dt"], sim["decimation"], runs=n * repeats,
+                          refinement_steps=ref_steps * repeats, workers=cfg["execution"]["workers"] or os.cpu_count())
+    return budget.check(est, what, quiet=quiet)
+
+
+def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = True, inputs=()) -> dict:
     """Run the whole study into ``out`` (atomically). Returns a summary with the phase timings."""
     from study import figures, recording, report, tables
 
-    out = check_writable(out)
+    out = check_out(out, inputs=inputs)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     written: list[str] = []
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, command="python -m study simulate", inputs=inputs) as tmp:
         t0 = time.perf_counter()
         runs, refinement = simulate_all(cfg, progress)
         for scheme, (df, meta) in runs.items():

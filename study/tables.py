@@ -17,7 +17,7 @@ import pandas as pd
 import softsmc
 from softsmc import metrics
 from softsmc.params import data_dir
-from study.io import StudyError, read_parquet
+from study.io import StudyError, read_parquet, require_columns
 
 PAPER_TABLE2 = data_dir() / "paper" / "table2.csv"
 NUMERIC = ("reaching_time_s", "rmse_angle_deg", "rmse_velocity_deg_s")
@@ -121,13 +121,24 @@ def table2_from_dir(out: str | Path) -> pd.DataFrame:
 
 
 def load_runs(out: str | Path) -> tuple[dict[str, pd.DataFrame], pd.DataFrame, dict, dict[str, dict]]:
-    """(run tables, refinement rows, study configuration, per-scheme run statistics) of a finished study."""
+    """(run tables, refinement rows, study configuration, per-scheme run statistics) of a finished study.
+
+    A missing, corrupt or foreign table raises :class:`study.io.StudyError` naming the file.
+    """
     runs_dir = Path(out) / "runs"
-    refinement, meta = read_parquet(runs_dir / "refinement.parquet")
+    if not runs_dir.is_dir():
+        raise StudyError(f"{out} is not a finished study (no runs/ folder)")
+    refinement, meta = read_parquet(runs_dir / "refinement.parquet", "run table")
+    if meta.get("kind") != "refinement" or "study_config" not in meta:
+        raise StudyError(f"{runs_dir / 'refinement.parquet'}: not a refinement table of this package")
     cfg = meta["study_config"]
     runs, stats = {}, {}
     for s in cfg["schemes"]["run"]:
-        runs[s], m = read_parquet(runs_dir / f"{s}.parquet")
+        path = runs_dir / f"{s}.parquet"
+        runs[s], m = read_parquet(path, "run table")
+        if m.get("kind") != "run" or "stats" not in m:
+            raise StudyError(f"{path}: not a run table of this package (no run metadata)")
+        require_columns(runs[s], ("t", "q", "qd", "p"), path)
         stats[s] = m["stats"]
     return runs, refinement, cfg, stats
 

@@ -1,0 +1,195 @@
+"""Output ownership (issue 9): a command replaces only what it wrote, refuses everything else.
+
+Each case is one that destroyed data before the ownership rule of :mod:`study.io`.
+The command-line cases run ``python -m study`` as a subprocess, as a user would.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from study import budget, io
+from study.io import MANIFEST, StudyError
+
+TINY = ["--set", "simulation.T=0.2", "--set", "refinement.T=0.05", "--set", 'schemes.run=["proposed"]',
+        "--set", "output.recording=false", "--set", "output.errata_effects=false"]
+REPO = Path(__file__).resolve().parents[2]
+
+
+def study(*argv, cwd=None, timeout=120):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, "-m", "study", *map(str, argv)], cwd=cwd or REPO, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def one_error_line(proc) -> str:
+    """The run failed as a user error: exit 2 and a single ``error: ...`` line, no traceback."""
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    return lines[0]
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+# ------------------------------------------------------------------ the rule itself
+def test_foreign_folder_is_refused_and_untouched(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "thesis.tex").write_text("\\documentclass{article}")
+    (tmp_path / "sub" / "data.csv").write_text("a,b\n1,2\n")
+    before = snapshot(tmp_path)
+    line = one_error_line(study("simulate", *TINY, "--out", tmp_path))
+    assert str(tmp_path) in line and "sub" in line and "thesis.tex" in line
+    assert snapshot(tmp_path) == before
+
+
+def test_out_dot_in_a_git_clone_refuses_and_keeps_git(tmp_path):
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "init", "-q", str(clone)], check=True)
+    (clone / "notes.md").write_text("mine")
+    line = one_error_line(study("simulate", *TINY, "--out", ".", cwd=clone))
+    assert "git repository" in line
+    assert (clone / ".git" / "HEAD").is_file() and (clone / "notes.md").read_text() == "mine"
+
+
+def test_source_tree_is_refused_inside_and_around():
+    with pytest.raises(StudyError, match="source tree"):
+        io.check_out(REPO / "softsmc" / "new")
+    with pytest.raises(StudyError, match="source tree"):
+        io.check_out(REPO)
+
+
+def test_inputs_are_refused_equal_inside_or_containing(tmp_path):
+    data = tmp_path / "runs"
+    data.mkdir()
+    for out, word in ((data, "is"), (data / "x", "lies inside"), (tmp_path, "contains")):
+        with pytest.raises(StudyError, match=word):
+            io.check_out(out, inputs=[data])
+
+
+def test_owned_folder_is_replaced_but_not_after_a_foreign_file_is_added(tmp_path):
+    out = tmp_path / "study"
+    assert study("simulate", *TINY, "--out", out).returncode == 0
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert manifest["tool"] == "softsmc" and manifest["command"] == "python -m study simulate"
+    assert "table2.csv" in manifest["files"] and "runs/proposed.parquet" in manifest["files"]
+    assert study("simulate", *TINY, "--out", out).returncode == 0  # ours: replaced
+    (out / "my_notes.txt").write_text("do not delete")
+    line = one_error_line(study("simulate", *TINY, "--out", out))
+    assert "my_notes.txt" in line
+    assert (out / "my_notes.txt").read_text() == "do not delete"
+
+
+def test_figures_in_place_keeps_the_runs_and_refuses_the_study_folder(tmp_path):
+    out = tmp_path / "study"
+    assert study("simulate", *TINY, "--out", out).returncode == 0
+    runs = snapshot(out / "runs")
+    one_error_line(study("figures", "--from", out, "--out", out))
+    one_error_line(study("figures", "--from", out, "--out", out / "runs"))
+    proc = study("figures", "--from", out)  # default <from>/figures: the study's own subfolder
+    assert proc.returncode == 0, proc.stderr
+    assert snapshot(out / "runs") == runs
+    assert (out / "figures" / "fig6_position.png").is_file() and (out / "figures" / MANIFEST).is_file()
+
+
+def test_outputs_have_normal_permissions(tmp_path):
+    out = tmp_path / "study"
+    assert study("simulate", *TINY, "--out", out).returncode == 0
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~umask
+
+
+def test_stale_partial_of_a_dead_process_is_removed(tmp_path):
+    out = tmp_path / "study"
+    # a partial folder left by a process that no longer exists (pid far above pid_max is never alive)
+    stale = tmp_path / f".study.partial-{2**22 + 7}-abc"
+    stale.mkdir()
+    (stale / ".softsmc-partial").touch()
+    (stale / "big.bin").write_bytes(b"x" * 1000)
+    foreign_hidden = tmp_path / ".study.partial-notours"
+    foreign_hidden.mkdir()  # no marker: not ours, never removed
+    assert study("simulate", *TINY, "--out", out).returncode == 0
+    assert not stale.exists() and foreign_hidden.exists()
+
+
+def test_sigkill_mid_run_then_rerun_leaves_no_partial(tmp_path):
+    out = tmp_path / "study"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "study", "simulate", "--set", "simulation.T=400", "--quiet",
+                             "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".study.partial-*")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert list(tmp_path.glob(".study.partial-*")), "the run never started writing"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert not out.exists()  # a killed run never looks complete
+    assert study("simulate", *TINY, "--out", out).returncode == 0
+    assert not list(tmp_path.glob(".study.*")), list(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------ size checks before work
+@pytest.mark.parametrize("sets, words", [
+    (["simulation.T=1", "simulation.dt=1"], "only 1 sample"),
+    (["simulation.decimation=100000"], "only 5 sample"),
+    (["simulation.T=1e6", "simulation.dt=1e-6"], "TiB of memory"),
+])
+def test_size_check_refuses_before_work(tmp_path, sets, words):
+    argv = [x for s in sets for x in ("--set", s)]
+    t0 = time.monotonic()
+    line = one_error_line(study("simulate", *argv, "--out", tmp_path / "o"))
+    assert words in line
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "o").exists()
+
+
+def test_estimate_hand_values():
+    from softsmc import core
+
+    est = budget.estimate(T=2.0, dt=1e-3, decimation=10, runs=5, refinement_steps=100.0)
+    assert est.samples_per_run == 200 and est.steps == 5 * 2000 + 100
+    assert est.bytes == 200 * core.N_SIGNALS * 8 * (5 + budget.COPIES)
+
+
+# ------------------------------------------------------------------ one error style
+def test_binary_config_is_one_line(tmp_path):
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_bytes(bytes(range(256)))
+    assert str(cfg) in one_error_line(study("simulate", "--config", cfg, "--out", tmp_path / "o"))
+
+
+def test_corrupt_parquet_in_figures_is_one_line(tmp_path):
+    out = tmp_path / "study"
+    assert study("simulate", *TINY, "--out", out).returncode == 0
+    (out / "runs" / "proposed.parquet").write_bytes(b"PAR1 not really")
+    assert "proposed.parquet" in one_error_line(study("figures", "--from", out, "--out", tmp_path / "f"))
+
+
+def test_foreign_parquet_in_figures_is_one_line(tmp_path):
+    import pandas as pd
+
+    out = tmp_path / "study"
+    assert study("simulate", *TINY, "--out", out).returncode == 0
+    pd.DataFrame({"x": [1.0, 2.0]}).to_parquet(out / "runs" / "proposed.parquet")
+    assert "proposed.parquet" in one_error_line(study("figures", "--from", out, "--out", tmp_path / "f"))
+
+
+def test_cleanup_helpers_leave_no_scratch(tmp_path):
+    out = tmp_path / "o"
+    with pytest.raises(RuntimeError), io.atomic_dir(out, command="test") as tmp:
+        (tmp / "half.csv").write_text("1")
+        raise RuntimeError("boom")
+    assert not out.exists() and not list(tmp_path.iterdir())
+    shutil.rmtree(tmp_path, ignore_errors=True)
