@@ -8,10 +8,14 @@ PYTEST_ARGS ?=
 .PHONY: reproduce test test-slow bench lint calibrate-sample clean help
 
 help:
-	@echo "make reproduce   create .venv, install, regenerate the simulation study into results/"
-	@echo "make test        create or reuse .venv, run the test suite (slow tests excluded)"
-	@echo "make test-slow   the full suite including full-length end-to-end runs"
-	@echo "make bench       benchmarks -> docs/performance.md"
+	@echo "make reproduce         create .venv, install, regenerate the simulation study into results/simulation"
+	@echo "make test              create or reuse .venv, run ruff and the test suite (slow tests excluded)"
+	@echo "make test-slow         the full suite including full-length end-to-end runs"
+	@echo "make lint              ruff only"
+	@echo "make bench             benchmarks -> docs/performance.md (installs the bench extra)"
+	@echo "make calibrate-sample  calibrate the committed sample session into results/calibration-sample"
+	@echo "make clean             remove results/, .pytest_cache and the numba cache"
+	@echo "make help              this list"
 
 $(VPY):
 	$(PY) -m venv $(VENV)

@@ -12,6 +12,7 @@ one error style, signals that stop a run cleanly, progress bars only on a termin
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import signal
@@ -122,3 +123,15 @@ def run_main(run: Callable[[], int], user_errors: tuple[type[BaseException], ...
         print(f"interrupted ({name}): partial outputs were removed; earlier complete outputs are untouched",
               file=sys.stderr)
         return exit_code(exc)
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """``--help`` that states every default: appends ``(default: X)`` unless the text already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if ("default" in text or d is None or d is False or d == [] or d is argparse.SUPPRESS
+                or isinstance(action, argparse._HelpAction)):
+            return text
+        return f"{text} (default: %(default)s)"

@@ -173,14 +173,23 @@ def to_markdown(t2: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+def footnote(t2: pd.DataFrame) -> str:
+    """What the marks of :func:`to_markdown` mean, and how many this table has."""
+    n = int(sum((~t2[f"{f}_agrees"].astype(bool)).sum() for f in FLAGS))
+    marks = (f"{n} verdict(s) differ from the paper's in this table" if n
+             else "no continuity/singularity verdict differs from the paper's in this table")
+    return ("Yes/No columns: ours / paper; ✗ marks a verdict that differs from the paper's (" + marks + "). "
+            "Numeric columns: ours / paper, with ours minus paper in parentheses (no mark; see report.md for "
+            "which numbers reproduce). Reaching time (A6) and the continuity/singularity columns (A7) follow "
+            "the definitions in docs/reproduction.md.\n")
+
+
 def write(t2: pd.DataFrame, out: str | Path) -> None:
     out = Path(out)
     t2.to_csv(out / "table2.csv", index=False)
     md = (
         "# Table 2 (simulation), regenerated\n\n"
         + to_markdown(t2)
-        + "\n✗ marks a column where the reproduction disagrees with the paper. "
-        "Reaching time (A6) and the continuity/singularity columns (A7) follow the definitions in "
-        "docs/reproduction.md.\n"
+        + "\n" + footnote(t2)
     )
     (out / "table2.md").write_text(md)

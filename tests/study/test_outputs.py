@@ -193,3 +193,20 @@ def test_cleanup_helpers_leave_no_scratch(tmp_path):
         raise RuntimeError("boom")
     assert not out.exists() and not list(tmp_path.iterdir())
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_table2_footnote_counts_the_marks_it_promises():
+    import pandas as pd
+
+    from study import tables
+
+    rows = {f"{f}_agrees": [True, True] for f in tables.FLAGS}
+    assert "no continuity/singularity verdict differs" in tables.footnote(pd.DataFrame(rows))
+    rows[f"{tables.FLAGS[0]}_agrees"] = [False, True]
+    assert "1 verdict(s) differ" in tables.footnote(pd.DataFrame(rows))
+
+
+def test_help_states_defaults():
+    proc = study("simulate", "--help")
+    assert proc.returncode == 0
+    assert "default results/simulation" in proc.stdout and "written by this package" in proc.stdout
