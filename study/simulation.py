@@ -11,13 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import pandas as pd
-from tqdm import tqdm
 
 import softsmc
 from softsmc import metrics
@@ -97,17 +94,14 @@ def refine(cfg: config_mod.StudyConfig, scheme: str, dt: float) -> dict:
 
 
 def parallel_map(fn, items: list, workers: int, desc: str, progress: bool = True) -> list:
-    """``[fn(x) for x in items]`` on a thread pool (the compiled loop releases the GIL), in order."""
-    workers = workers or os.cpu_count() or 1
-    bar = tqdm(total=len(items), desc=desc, unit="run", file=sys.stderr, disable=not progress)
-    out: list = [None] * len(items)
-    with ThreadPoolExecutor(max_workers=max(1, min(workers, len(items) or 1))) as pool:
-        futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
-        for fut in as_completed(futures):
-            out[futures[fut]] = fut.result()
-            bar.update()
-    bar.close()
-    return out
+    """``[fn(x) for x in items]`` on threads (the compiled loop releases the GIL), in order.
+
+    Cancellable: one Ctrl-C or SIGTERM drops the queued runs at once (:mod:`study.parallel`).
+    """
+    from study import parallel
+
+    return parallel.pmap(fn, items, backend="threads", workers=workers or 0, desc=desc, unit="run",
+                         quiet=not progress)
 
 
 def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True):
