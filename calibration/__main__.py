@@ -4,11 +4,18 @@ Commands: ``camera`` (intrinsics), ``plane`` (bending-plane homography), ``angle
 (bend angle per video frame), ``fit`` (sync + volts->angle fit), ``run`` (angles +
 fit + report + Rerun recording), ``synth`` (synthetic session), ``accuracy``
 (accuracy tables on synthetic sessions).
+
+Every output is checked before any work starts: folders by the shared ownership rule
+(:func:`study.io.atomic_dir`), single files by :func:`calibration.files.check_file_out`.
+A user error is one line ``error: ...`` and exit status 2; Ctrl-C / SIGTERM remove
+partial outputs and exit 130 / 143 (:func:`study.cli.run_main`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import shlex
 import sys
 import time
 import warnings
@@ -16,12 +23,27 @@ from pathlib import Path
 
 from .errors import CalibrationError
 
+FILE_OUT = ("missing folders are created; an existing file is replaced only if it is empty or this "
+            "package wrote it as {kind} (otherwise refused, untouched); never an input")
+DIR_OUT = ("output folder, written completely before it replaces an existing one; an existing folder "
+           "is replaced only if it is empty or was written by this package (its .softsmc-manifest.json "
+           "lists every file); a folder holding anything else is refused, untouched")
+
+
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Show ``(default: X)`` for options that have a meaningful default (not None/False)."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
 
 def _add_angle_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", metavar="camera.json", help="intrinsics (undistortion, pnp)")
     p.add_argument("--plane", metavar="plane.json", help="bending-plane homography")
     p.add_argument("--method", choices=["aruco", "color"], default="aruco",
-                   help="ArUco markers (default) or coloured dots")
+                   help="ArUco markers or coloured dots")
     p.add_argument("--pose", choices=["auto", "plane", "pnp", "image"], default="auto",
                    help="ArUco orientation: plane homography, per-marker solvePnP, or image "
                         "(auto: plane if --plane, pnp if --camera, else image)")
@@ -30,13 +52,13 @@ def _add_angle_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flip-sign", action="store_true",
                    help="negate angles (inflation bends the other way in the image)")
     p.add_argument("--marker-mm", type=float, default=18.0,
-                   help="ArUco black-square side in mm (pnp only; default 18)")
+                   help="ArUco black-square side in mm (pnp only)")
     p.add_argument("--led-roi", metavar="X,Y,W,H",
                    help="image box (px) of a sync LED; adds an 'led' column")
 
 
 def _add_fit_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--degree", type=int, help="fixed polynomial degree (default: by CV)")
+    p.add_argument("--degree", type=int, help="fixed polynomial degree (default: chosen by CV)")
     p.add_argument("--max-degree", type=int, default=7, help="largest degree tried by CV")
     p.add_argument("--branches", action="store_true",
                    help="also fit separate inflate/deflate branches (hysteresis)")
@@ -46,71 +68,85 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--offset", type=float, default=0.0,
                    help="camera time at sensor time 0, s (with --sync fixed)")
     p.add_argument("--drift-ppm", type=float, default=0.0, help="clock drift (with --sync fixed)")
-    p.add_argument("--max-offset", type=float, default=30.0,
-                   help="largest clock offset searched, s (default 30)")
+    p.add_argument("--max-offset", type=float, default=30.0, help="largest clock offset searched, s")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--drift", dest="drift", action="store_true", default=None,
                    help="always estimate drift (default: when the overlap is >= 60 s)")
     g.add_argument("--no-drift", dest="drift", action="store_false", help="offset only")
 
 
+def _add_quiet(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars (they are only shown when stderr is a terminal)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m calibration",
         description="Camera-based flex-sensor calibration: bend angle from video, "
-                    "voltage->angle fit.")
+                    "voltage->angle fit. Errors: one line 'error: ...', exit status 2.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("camera", help="camera intrinsics from checkerboard images",
-                       description="Calibrate intrinsics with cv2.calibrateCamera.")
+    def add(name: str, help_text: str, description: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help_text, description=description, formatter_class=_Formatter)
+
+    p = add("camera", "camera intrinsics from checkerboard images",
+            "Calibrate intrinsics with cv2.calibrateCamera; writes camera.json.")
     p.add_argument("images", nargs="+", help="checkerboard images")
     p.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
     p.add_argument("--square-mm", type=float, required=True, help="square size (mm)")
-    p.add_argument("--out", required=True, help="output camera.json")
+    p.add_argument("--out", required=True, metavar="camera.json",
+                   help="output file; " + FILE_OUT.format(kind="a camera file"))
 
-    p = sub.add_parser("plane", help="bending-plane homography from a checkerboard image",
-                       description="Homography from image to the bending plane, from one image "
-                                   "of a checkerboard lying in that plane.")
+    p = add("plane", "bending-plane homography from a checkerboard image",
+            "Homography from image to the bending plane, from one image of a checkerboard lying "
+            "in that plane; writes plane.json.")
     p.add_argument("image")
     p.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
     p.add_argument("--square-mm", type=float, required=True, help="square size (mm)")
     p.add_argument("--camera", metavar="camera.json", help="undistort first (recommended)")
-    p.add_argument("--out", required=True, help="output plane.json")
+    p.add_argument("--out", required=True, metavar="plane.json",
+                   help="output file; " + FILE_OUT.format(kind="a plane file"))
 
-    p = sub.add_parser("angles", help="bend angle for every video frame",
-                       description="Bend angle per frame (timestamps from the video clock).")
+    p = add("angles", "bend angle for every video frame",
+            "Bend angle per frame (timestamps from the video clock); writes angles.csv.")
     p.add_argument("video")
     _add_angle_options(p)
-    p.add_argument("--out", required=True, help="output angles.csv")
+    p.add_argument("--out", required=True, metavar="angles.csv",
+                   help="output file; " + FILE_OUT.format(kind="an angles CSV (first line '# softsmc...')"))
+    _add_quiet(p)
 
-    p = sub.add_parser("fit", help="synchronise clocks and fit volts -> angle",
-                       description="Synchronise camera and sensor clocks, fit volts->angle.")
+    p = add("fit", "synchronise clocks and fit volts -> angle",
+            "Synchronise camera and sensor clocks, fit volts->angle; writes calibration.json.")
     p.add_argument("--angles", required=True, help="angles.csv from 'angles'")
     p.add_argument("--sensor", required=True, help="sensor CSV (t_s, volts[, led])")
     _add_fit_options(p)
-    p.add_argument("--out", required=True, help="output calibration.json")
+    p.add_argument("--out", required=True, metavar="calibration.json",
+                   help="output file; " + FILE_OUT.format(kind="a calibration file"))
 
-    p = sub.add_parser("run", help="angles + fit + report + Rerun recording",
-                       description="Both steps; writes angles.csv, calibration.json, "
-                                   "report.txt, fit.png and calibration.rrd into DIR.")
+    p = add("run", "angles + fit + report + Rerun recording",
+            "Both steps; writes angles.csv, calibration.json, report.txt, fit.png and "
+            "calibration.rrd into DIR. The inputs and DIR are checked before the video is read.")
     p.add_argument("video")
-    p.add_argument("sensor")
+    p.add_argument("sensor", help="sensor CSV (t_s, volts[, led])")
     _add_angle_options(p)
     _add_fit_options(p)
     p.add_argument("--every", type=int, default=5,
-                   help="log every k-th frame as an image in the recording (default 5)")
-    p.add_argument("--out", required=True, metavar="DIR")
+                   help="log every k-th frame as an image in the recording")
+    p.add_argument("--out", required=True, metavar="DIR", help=DIR_OUT)
+    _add_quiet(p)
 
-    p = sub.add_parser("synth", help="render a synthetic calibration session",
-                       description="Synthetic video + sensor log + ground truth.")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p = add("synth", "render a synthetic calibration session",
+            "Synthetic video + sensor log + ground truth.")
+    p.add_argument("--out", required=True, metavar="DIR", help=DIR_OUT)
     p.add_argument("--angles", default="staircase",
-                   help="profile: staircase, triangle, sine, list:A,B,... or CSV(t_s,angle_deg)")
-    p.add_argument("--duration", type=float, default=12.0, help="seconds (default 12)")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--size", default="640x480", help="WxH (default 640x480)")
-    p.add_argument("--max-angle", type=float, default=180.0, help="deg (default 180)")
-    p.add_argument("--camera-yaw", type=float, default=0.0, help="deg off square-on (default 0)")
+                   help="profile: staircase, triangle, sine, list:A,B,... (deg, one per frame) or "
+                        "a CSV with columns t_s, angle_deg")
+    p.add_argument("--duration", type=float, default=12.0, help="seconds")
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second")
+    p.add_argument("--size", default="640x480", help="WxH (px)")
+    p.add_argument("--max-angle", type=float, default=180.0, help="deg")
+    p.add_argument("--camera-yaw", type=float, default=0.0, help="deg off square-on")
     p.add_argument("--k1", type=float, default=-0.25, help="radial distortion k1")
     p.add_argument("--k2", type=float, default=0.06, help="radial distortion k2")
     p.add_argument("--noise", type=float, default=2.0, help="pixel noise sigma (grey levels)")
@@ -120,20 +156,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fraction of frames with the tip marker covered")
     p.add_argument("--offset", type=float, default=-0.837,
                    help="clock offset: t_camera = offset + (1+drift) t_sensor (s)")
-    p.add_argument("--drift-ppm", type=float, default=0.0)
+    p.add_argument("--drift-ppm", type=float, default=0.0, help="sensor clock drift (ppm)")
     p.add_argument("--hysteresis", type=float, default=3.0, help="play width (deg)")
     p.add_argument("--led", action="store_true", help="draw and log a sync LED")
-    p.add_argument("--codec", default="MJPG", help="AVI fourcc: MJPG (default) or XVID")
+    p.add_argument("--codec", default="MJPG", help="AVI fourcc: MJPG or XVID")
     p.add_argument("--calib-images", type=int, default=0,
                    help="also render N checkerboard views + a plane board image")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="random seed")
+    _add_quiet(p)
 
-    p = sub.add_parser("accuracy", help="accuracy tables on synthetic sessions",
-                       description="Angle error vs angle and camera yaw, with and without "
-                                   "undistortion/homography; clock offset and law recovery.")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p = add("accuracy", "accuracy tables on synthetic sessions",
+            "Angle error vs angle and camera yaw, with and without undistortion/homography; "
+            "clock offset and law recovery. Writes accuracy.md and accuracy.json into DIR.")
+    p.add_argument("--out", required=True, metavar="DIR", help=DIR_OUT)
     p.add_argument("--quick", action="store_true", help="fewer cases (for a smoke run)")
+    _add_quiet(p)
     return parser
+
+
+# ---------------------------------------------------------------- option checks (before any work)
+def _positive(option: str, value: float) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise CalibrationError(f"{option} {value!r}: expected a finite number > 0")
+    return value
 
 
 def _angle_settings(args):
@@ -142,9 +187,12 @@ def _angle_settings(args):
     if args.led_roi:
         try:
             roi = tuple(int(v) for v in args.led_roi.split(","))
-            assert len(roi) == 4
-        except (ValueError, AssertionError):
-            raise CalibrationError(f"--led-roi: expected X,Y,W,H, got {args.led_roi!r}") from None
+            if len(roi) != 4 or min(roi) < 0 or roi[2] < 1 or roi[3] < 1:
+                raise ValueError
+        except ValueError:
+            raise CalibrationError(f"--led-roi {args.led_roi!r}: expected X,Y,W,H in pixels "
+                                   "(integers, W and H at least 1)") from None
+    _positive("--marker-mm", args.marker_mm)
     color = ColorSettings.load(args.color_config) if args.color_config else ColorSettings()
     return AngleSettings(method=args.method, pose=args.pose, flip_sign=args.flip_sign,
                          marker_mm=args.marker_mm, color=color, led_roi=roi)
@@ -160,99 +208,144 @@ def _models(args):
 def _fit_settings(args):
     from .fit import FitSettings
     from .sync import SyncSettings
+    if args.degree is not None and args.degree < 1:
+        raise CalibrationError(f"--degree {args.degree}: expected an integer >= 1")
+    if args.max_degree < 1:
+        raise CalibrationError(f"--max-degree {args.max_degree}: expected an integer >= 1")
+    _positive("--max-offset", args.max_offset)
+    for option, value in (("--offset", args.offset), ("--drift-ppm", args.drift_ppm)):
+        if not math.isfinite(value):
+            raise CalibrationError(f"{option} {value!r}: expected a finite number")
     fs = FitSettings(degree=args.degree, max_degree=args.max_degree, branches=args.branches)
     ss = SyncSettings(method=args.sync, max_offset_s=args.max_offset, drift=args.drift,
                       offset_s=args.offset, drift_value=args.drift_ppm * 1e-6)
     return fs, ss
 
 
-def _do_angles(args, out_csv: Path):
-    from .angles import extract_angles
-    from .files import write_csv
-    cam, plane = _models(args)
-    res = extract_angles(args.video, _angle_settings(args), cam, plane)
-    write_csv(out_csv, res.table)
-    n = len(res.table)
-    print(f"angles: {n - res.n_failed} of {n} frames measured, {res.n_failed} failed "
-          f"(method {res.table['method'].iat[0]})")
-    return res
+def _inputs(*paths) -> list[Path]:
+    return [Path(p) for p in paths if p]
 
 
+def _command(args) -> str:
+    return "python -m calibration " + shlex.join(args._argv)
+
+
+# ---------------------------------------------------------------- commands
 def _cmd_camera(args) -> None:
-    from .camera import calibrate_camera, parse_board
-    cam = calibrate_camera(args.images, parse_board(args.board), args.square_mm)
-    cam.save(args.out)
+    from .camera import CAMERA_SCHEMA, calibrate_camera, parse_board
+    from .files import check_file_out
+    board = parse_board(args.board)
+    _positive("--square-mm", args.square_mm)
+    inputs = _inputs(*args.images)
+    out = check_file_out(args.out, schema=CAMERA_SCHEMA, inputs=inputs)
+    cam = calibrate_camera(args.images, board, args.square_mm)
+    cam.save(check_file_out(out, schema=CAMERA_SCHEMA, inputs=inputs))
     print(f"camera: {cam.n_images} of {len(args.images)} views used, RMS reprojection "
           f"{cam.rms_px:.3f} px, fx {cam.matrix[0, 0]:.1f} px")
-    print(f"wrote {args.out}")
+    print(f"wrote {out}")
 
 
 def _cmd_plane(args) -> None:
-    from .camera import CameraModel, calibrate_plane, parse_board
+    from .camera import PLANE_SCHEMA, CameraModel, calibrate_plane, parse_board
+    from .files import check_file_out
+    board = parse_board(args.board)
+    _positive("--square-mm", args.square_mm)
     cam = CameraModel.load(args.camera) if args.camera else None
-    pm = calibrate_plane(args.image, parse_board(args.board), args.square_mm, cam)
-    pm.save(args.out)
+    inputs = _inputs(args.image, args.camera)
+    out = check_file_out(args.out, schema=PLANE_SCHEMA, inputs=inputs)
+    pm = calibrate_plane(args.image, board, args.square_mm, cam)
+    pm.save(check_file_out(out, schema=PLANE_SCHEMA, inputs=inputs))
     print(f"plane: board residual {pm.rms_mm:.3f} mm RMS "
           f"({'undistorted' if pm.undistorted else 'raw'} pixels)")
-    print(f"wrote {args.out}")
+    print(f"wrote {out}")
+
+
+def _print_angles(res) -> None:
+    n = len(res.table)
+    print(f"angles: {n - res.n_failed} of {n} frames measured, {res.n_failed} failed "
+          f"(method {res.table['method'].iat[0]})")
 
 
 def _cmd_angles(args) -> None:
-    _do_angles(args, Path(args.out))
-    print(f"wrote {args.out}")
-
-
-def _fit_and_save(args, angles_csv, out_json, extra_sources=None):
-    from .pipeline import fit_files
-    from .report import format_report
-    fs, ss = _fit_settings(args)
-    run = fit_files(angles_csv, args.sensor, fs, ss, extra_sources)
-    run.fit.model.save(out_json)
-    text = format_report(run.fit)
-    print(text)
-    return run, text
+    from .angles import extract_angles, open_video
+    from .files import ANGLES_SCHEMA, check_file_out, write_angles_csv
+    settings = _angle_settings(args)
+    cam, plane = _models(args)
+    inputs = _inputs(args.video, args.camera, args.plane, args.color_config)
+    out = check_file_out(args.out, schema=ANGLES_SCHEMA, inputs=inputs)
+    open_video(args.video).release()
+    res = extract_angles(args.video, settings, cam, plane, quiet=args.quiet)
+    write_angles_csv(check_file_out(out, schema=ANGLES_SCHEMA, inputs=inputs), res.table)
+    _print_angles(res)
+    print(f"wrote {out}")
 
 
 def _cmd_fit(args) -> None:
-    _fit_and_save(args, args.angles, args.out)
-    print(f"wrote {args.out}")
+    from .files import check_file_out, read_angles_csv, read_sensor_csv
+    from .model import SCHEMA
+    from .pipeline import fit_tables
+    from .report import format_report
+    fs, ss = _fit_settings(args)
+    inputs = _inputs(args.angles, args.sensor)
+    out = check_file_out(args.out, schema=SCHEMA, inputs=inputs)
+    angles, sensor = read_angles_csv(args.angles), read_sensor_csv(args.sensor)
+    run = fit_tables(angles, sensor, fs, ss, {"angles": args.angles, "sensor": args.sensor},
+                     names=(args.angles, args.sensor))
+    run.fit.model.save(check_file_out(out, schema=SCHEMA, inputs=inputs))
+    print(format_report(run.fit))
+    print(f"wrote {out}")
 
 
 def _cmd_run(args) -> None:
-    from .files import write_text
+    from study.io import atomic_dir
+
+    from .angles import extract_angles, open_video
+    from .files import check_angles_table, read_sensor_csv, write_angles_csv, write_text
+    from .pipeline import fit_tables
     from .recording import write_recording
-    from .report import plot_fit
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from .report import format_report, plot_fit
     t0 = time.perf_counter()
-    res = _do_angles(args, out / "angles.csv")
-    staged = out / ".calibration.json.staged"
-    try:
-        run, text = _fit_and_save(args, out / "angles.csv", staged,
-                                  {"video": str(Path(args.video))})
-        written = [out / "angles.csv"]
-        written.append(write_text(out / "report.txt", text + "\n"))
-        written.append(plot_fit(run.fit, out / "fit.png"))
-        print("recording: writing calibration.rrd", file=sys.stderr, flush=True)
-        written.append(write_recording(out / "calibration.rrd", args.video, res, run, text,
-                                       every=max(1, args.every)))
-        # calibration.json last: its presence marks a complete run
-        staged.replace(out / "calibration.json")
-        written.append(out / "calibration.json")
-    finally:
-        if staged.exists():
-            staged.unlink()
-    print(f"done in {time.perf_counter() - t0:.1f} s; wrote:")
-    for p in written:
-        print(f"  {p}")
+    # every input and option is checked before the video is read
+    settings = _angle_settings(args)
+    cam, plane = _models(args)
+    fs, ss = _fit_settings(args)
+    if args.every < 1:
+        raise CalibrationError(f"--every {args.every}: expected an integer >= 1")
+    sensor = read_sensor_csv(args.sensor)
+    open_video(args.video).release()
+    inputs = _inputs(args.video, args.sensor, args.camera, args.plane, args.color_config)
+    names = ("angles.csv", "calibration.json", "report.txt", "fit.png", "calibration.rrd")
+    with atomic_dir(args.out, command=_command(args), inputs=inputs) as tmp:
+        out = Path(args.out).expanduser().resolve()
+        res = extract_angles(args.video, settings, cam, plane, quiet=args.quiet)
+        _print_angles(res)
+        write_angles_csv(tmp / "angles.csv", res.table)
+        angles = check_angles_table(res.table, f"{args.video} (measured angles)")
+        sources = {"angles": str(Path(args.out) / "angles.csv"), "sensor": str(Path(args.sensor)),
+                   "video": str(Path(args.video))}
+        run = fit_tables(angles, sensor, fs, ss, sources,
+                         names=(f"{args.video} (measured angles)", str(args.sensor)))
+        run.fit.model.save(tmp / "calibration.json")
+        text = format_report(run.fit)
+        print(text)
+        write_text(tmp / "report.txt", text + "\n")
+        plot_fit(run.fit, tmp / "fit.png")
+        write_recording(tmp / "calibration.rrd", args.video, res, run, text, every=args.every,
+                        quiet=args.quiet)
+    print(f"done in {time.perf_counter() - t0:.1f} s; wrote into {out}:")
+    for name in names:
+        print(f"  {out / name}")
 
 
 def _cmd_synth(args) -> None:
-    from .synth import SynthCamera, SynthSettings, VoltageLaw, synthesize
+    from study.io import atomic_dir
+
+    from .synth import SynthCamera, SynthSettings, VoltageLaw, check_profile, synthesize
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
-        raise CalibrationError(f"--size: expected WxH, got {args.size!r}") from None
+        raise CalibrationError(f"--size {args.size!r}: expected WxH in pixels, e.g. 640x480") from None
+    profile_csv = check_profile(args.angles)
     st = SynthSettings(profile=args.angles, duration_s=args.duration, fps=args.fps,
                        max_angle_deg=args.max_angle,
                        camera=SynthCamera(width=w, height=h, yaw_deg=args.camera_yaw,
@@ -262,17 +355,24 @@ def _cmd_synth(args) -> None:
                        drift_ppm=args.drift_ppm, law=VoltageLaw(hysteresis_deg=args.hysteresis),
                        led=args.led, codec=args.codec, calib_images=args.calib_images,
                        seed=args.seed)
-    files = synthesize(args.out, st)
-    print("synth: wrote")
+    with atomic_dir(args.out, command=_command(args), inputs=_inputs(profile_csv)) as tmp:
+        out = Path(args.out).expanduser().resolve()
+        files = synthesize(tmp, st, progress=not args.quiet)
+    print(f"synth: wrote into {out}:")
     for role, p in files.items():
-        print(f"  {p}  ({role})")
+        print(f"  {out / Path(p).relative_to(tmp)}  ({role})")
 
 
 def _cmd_accuracy(args) -> None:
+    from study.io import atomic_dir
+
     from .accuracy import run_accuracy
-    path = run_accuracy(args.out, quick=args.quick)
-    print(path.read_text(encoding="utf-8"))
-    print(f"wrote {path}")
+    with atomic_dir(args.out, command=_command(args)) as tmp:
+        out = Path(args.out).expanduser().resolve()
+        path = run_accuracy(tmp, quick=args.quick, quiet=args.quiet)
+        text = path.read_text(encoding="utf-8")
+    print(text)
+    print(f"wrote {out / 'accuracy.md'} and {out / 'accuracy.json'}")
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
@@ -280,25 +380,23 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from study.cli import run_main
+    from study.io import StudyError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
+    args._argv = argv
     handler = globals()[f"_cmd_{args.command}"]
     old = warnings.showwarning
     warnings.showwarning = _show_warning
     try:
-        handler(args)
-    except CalibrationError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
+        return run_main(lambda: handler(args), (CalibrationError, StudyError))
     finally:
         warnings.showwarning = old
-    return 0
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import tempfile
 import warnings
 from pathlib import Path
@@ -18,7 +17,7 @@ import pandas as pd
 
 from .angles import AngleSettings, ColorSettings, extract_angles
 from .camera import CameraModel, calibrate_camera, calibrate_plane
-from .files import write_csv, write_text
+from .files import write_angles_csv, write_text
 from .fit import FitSettings
 from .pipeline import fit_files
 from .sync import SyncSettings, sync_clocks
@@ -60,25 +59,25 @@ def angle_errors(work: Path, yaw: float, camera: CameraModel, clean: bool = True
                               *(q[1] - q[0])[::-1]))))
     truth = np.asarray(grid)
     cases = {
-        "image (raw pixels)": dict(settings=AngleSettings(pose="image", progress_every=0)),
-        "image, undistorted": dict(settings=AngleSettings(pose="image", progress_every=0),
+        "image (raw pixels)": dict(settings=AngleSettings(pose="image")),
+        "image, undistorted": dict(settings=AngleSettings(pose="image"),
                                    camera=camera),
         "homography, no undistortion": dict(settings=AngleSettings(pose="plane",
                                                                    progress_every=0),
                                             plane=plane_raw),
-        "undistortion + homography": dict(settings=AngleSettings(pose="plane", progress_every=0),
+        "undistortion + homography": dict(settings=AngleSettings(pose="plane"),
                                           camera=camera, plane=plane),
-        "solvePnP (IPPE_SQUARE)": dict(settings=AngleSettings(pose="pnp", progress_every=0),
+        "solvePnP (IPPE_SQUARE)": dict(settings=AngleSettings(pose="pnp"),
                                        camera=camera),
         "colour dots, undist. + homography": dict(
-            settings=AngleSettings(method="color", color=color, progress_every=0),
+            settings=AngleSettings(method="color", color=color),
             camera=camera, plane=plane),
     }
     out = {}
     for name, kw in cases.items():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            a = extract_angles(files["video"], **kw).table["angle_deg"].to_numpy(float)
+            a = extract_angles(files["video"], **kw, quiet=True).table["angle_deg"].to_numpy(float)
         out[name] = a - truth
     return out
 
@@ -94,9 +93,9 @@ def session_recovery(work: Path, seed: int, offset: float, led: bool,
     roi = json.loads(Path(files["truth_json"]).read_text())["led_roi"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = extract_angles(files["video"], AngleSettings(
-            led_roi=tuple(roi) if roi else None, progress_every=0))
-    write_csv(d / "angles.csv", res.table)
+        res = extract_angles(files["video"], AngleSettings(led_roi=tuple(roi) if roi else None),
+                             quiet=True)
+    write_angles_csv(d / "angles.csv", res.table)
     out: dict[str, float] = {}
     truth = pd.read_csv(files["truth_csv"])
     out["angle_rmse_deg"] = float(np.sqrt(np.nanmean((res.table["angle_deg"]
@@ -161,33 +160,48 @@ def _fmt_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def run_accuracy(out_dir: str | os.PathLike[str], quick: bool = False) -> Path:
-    """Run all accuracy experiments; returns the path of ``accuracy.md``."""
+def run_accuracy(out_dir: str | os.PathLike[str], quick: bool = False, quiet: bool = False) -> Path:
+    """Run all accuracy experiments into ``out_dir``; returns the path of ``accuracy.md``.
+
+    A progress bar over the experiments is shown on stderr when it is a terminal, unless ``quiet``.
+    """
+    from study.cli import progress
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results: dict = {}
     md: list[str] = []
-    with tempfile.TemporaryDirectory(prefix="calib-acc-") as tmp:
+    yaws = (0.0, 35.0) if quick else (0.0, 15.0, 25.0, 35.0)
+    footage = (True,) if quick else (True, False)
+    seeds = (11, 12) if quick else (11, 12, 13, 14, 15)
+    drift_seeds = (1,) if quick else (1, 2, 3)
+    bar = progress(total=1 + len(yaws) * len(footage) + len(seeds) + len(drift_seeds), quiet=quiet,
+                   desc="accuracy", unit="step")
+
+    def step(name: str) -> None:
+        bar.set_postfix_str(name)
+        bar.update(1)
+
+    with bar, tempfile.TemporaryDirectory(prefix="calib-acc-") as tmp:
         work = Path(tmp)
         # intrinsics from rendered checkerboard views (same camera for all yaws)
-        print("accuracy: camera calibration", file=sys.stderr, flush=True)
+        bar.set_postfix_str("camera calibration")
         cam_dir = work / "cam"
         synthesize(cam_dir, SynthSettings(profile="list:0", duration_s=1 / 30, calib_images=12),
                    progress=False)
         camera = calibrate_camera(sorted((cam_dir / "calib").glob("board_*.png")),
                                   INTRINSICS_BOARD, INTRINSICS_SQUARE_MM)
+        step("camera calibration")
         true = SynthCamera()
         results["camera"] = {"rms_px": camera.rms_px, "fx": camera.matrix[0, 0],
                              "fx_true": true.matrix[0, 0], "k1": camera.dist[0],
                              "k1_true": true.k1}
-        yaws = (0.0, 35.0) if quick else (0.0, 15.0, 25.0, 35.0)
         table_rows = []
         results["angles"] = {}
-        for clean in (True, False) if not quick else (True,):
+        for clean in footage:
             for yaw in yaws:
-                print(f"accuracy: angle grid yaw {yaw:g} {'clean' if clean else 'noisy'}",
-                      file=sys.stderr, flush=True)
                 errs = angle_errors(work, yaw, camera, clean)
+                step(f"angle grid yaw {yaw:g} {'clean' if clean else 'noisy'}")
                 for name, e in errs.items():
                     results["angles"][f"{name}|{yaw:g}|{clean}"] = e.tolist()
                     table_rows.append([("clean" if clean else "noisy"), f"{yaw:g}", name,
@@ -201,13 +215,12 @@ def run_accuracy(out_dir: str | os.PathLike[str], quick: bool = False) -> Path:
         md.append(_fmt_table(["footage", "yaw (deg)", "method", "RMS error (deg)",
                               "max error (deg)", "failed frames"], table_rows))
         # clock offset and law recovery
-        seeds = (11, 12) if quick else (11, 12, 13, 14, 15)
         rng = np.random.default_rng(7)
         rows, sess = [], []
         for sd in seeds:
             off = float(rng.uniform(-2.0, 2.0))
-            print(f"accuracy: session seed {sd}", file=sys.stderr, flush=True)
             r = session_recovery(work, sd, off, led=True)
+            step(f"session seed {sd}")
             r["offset_true_s"] = off
             sess.append(r)
             rows.append([str(sd), f"{off:+.3f}", f"{r['offset_error_ms_xcorr']:+.1f}",
@@ -225,8 +238,9 @@ def run_accuracy(out_dir: str | os.PathLike[str], quick: bool = False) -> Path:
                               "branches vs law RMS/max (deg)",
                               "hysteresis est. (true) (deg)"], rows))
         drows, dres = [], []
-        for sd in ((1,) if quick else (1, 2, 3)):
+        for sd in drift_seeds:
             r = drift_recovery(sd, 150.0)
+            step(f"drift seed {sd}")
             dres.append(r)
             drows.append([str(sd), "150", f"{r['offset_error_ms']:+.1f}",
                           f"{r['drift_error_ppm']:+.1f}"])

@@ -16,9 +16,7 @@ direction (:func:`calibration.geometry.chord_angle_deg`).
 
 from __future__ import annotations
 
-import json
 import os
-import sys
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -30,6 +28,7 @@ import pandas as pd
 
 from .camera import CameraModel, PlaneModel
 from .errors import CalibrationError, PartialDetectionWarning
+from .files import read_json_object
 from .geometry import chord_angle_deg, in_plane_rotation_deg, relative_rotation_deg, square_orientation
 
 COLOR_SCHEMA = "softsmc.calibration.color/1"
@@ -61,21 +60,36 @@ class ColorSettings:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ColorSettings:
-        """Read a colour config JSON (keys as the attribute names; all optional)."""
+        """Read a colour config JSON (keys as the attribute names; all optional).
+
+        Raises :class:`CalibrationError` naming the file and the key for a missing,
+        binary or malformed file, an unknown key or a value of the wrong shape.
+        """
         path = Path(path)
-        try:
-            d = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise CalibrationError(f"{path}: colour config not found") from None
-        except json.JSONDecodeError as exc:
-            raise CalibrationError(f"{path}: not valid JSON ({exc})") from None
-        d.pop("schema", None)
+        d = read_json_object(path, "colour config")
+        schema = d.pop("schema", None)
+        if schema is not None and schema != COLOR_SCHEMA:
+            raise CalibrationError(f"{path}: expected a colour config (schema {COLOR_SCHEMA!r}), "
+                                   f"found schema {str(schema)[:60]!r}")
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
-            raise CalibrationError(f"{path}: unknown colour config key(s) {sorted(unknown)}")
-        for k in ("base_lo", "base_hi", "tip_lo", "tip_hi"):
-            if k in d:
-                d[k] = tuple(int(v) for v in d[k])
+            raise CalibrationError(f"{path}: unknown colour config key(s) {sorted(unknown)}; expected "
+                                   f"{', '.join(cls.__dataclass_fields__)}")
+        for k, v in list(d.items()):
+            try:
+                if k in ("base_lo", "base_hi", "tip_lo", "tip_hi"):
+                    d[k] = tuple(int(x) for x in v)
+                    if len(d[k]) != 3:
+                        raise ValueError
+                elif k == "base_direction_plane_deg" and v is None:
+                    continue
+                elif not isinstance(v, (int, float)) or isinstance(v, bool):
+                    raise ValueError
+                else:
+                    d[k] = float(v)
+            except (TypeError, ValueError):
+                shape = "[H, S, V] (three integers)" if k.endswith(("_lo", "_hi")) else "a number"
+                raise CalibrationError(f"{path}: colour config key {k!r} = {str(v)[:40]}; expected {shape}") from None
         return cls(**d)
 
     def to_dict(self) -> dict:
@@ -108,8 +122,6 @@ class AngleSettings:
         Dot thresholds for ``method="color"``.
     led_roi : (x, y, w, h) or None
         Image region (px) of a sync LED; adds an ``led`` column (0/1).
-    progress_every : int
-        Print a progress line on stderr every this many frames (0: never).
     """
 
     method: str = "aruco"
@@ -121,7 +133,6 @@ class AngleSettings:
     wrap_lower_deg: float = -90.0
     color: ColorSettings = field(default_factory=ColorSettings)
     led_roi: tuple[int, int, int, int] | None = None
-    progress_every: int = 100
 
 
 @dataclass
@@ -253,9 +264,10 @@ def _find_dot(hsv: np.ndarray, lo, hi, min_area: float) -> np.ndarray | None:
 
 def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = AngleSettings(),
                    camera: CameraModel | None = None,
-                   plane: PlaneModel | None = None) -> AngleResult:
+                   plane: PlaneModel | None = None, quiet: bool = False) -> AngleResult:
     """Measure the bend angle in every frame of ``video``.
 
+    A progress bar is shown on stderr when it is a terminal, unless ``quiet``.
     Frames where a marker or dot is missing get ``angle_deg = NaN`` and the reason
     in ``status``; a :class:`PartialDetectionWarning` reports the counts.
 
@@ -273,11 +285,15 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     sign = -1.0 if settings.flip_sign else 1.0
     rows, detections, led_level = [], {}, []
     fps, size = float("nan"), (0, 0)
+    from study.cli import progress
+
     cap = open_video(video)
     fps = float(cap.get(cv2.CAP_PROP_FPS))
+    n_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
     cap.release()
     any_found = False
-    for i, t, frame in iter_frames(video):
+    bar = progress(iter_frames(video), quiet=quiet, total=n_frames, desc="angles", unit="frame")
+    for i, t, frame in bar:
         size = (frame.shape[1], frame.shape[0])
         angle, residual, status, det = float("nan"), float("nan"), "ok", {}
         if settings.method == "aruco":
@@ -348,8 +364,7 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
             roi = frame[y:y + h, x:x + w]
             led_level.append(float(roi.max(axis=2).mean()) if roi.size else float("nan"))
         rows.append((i, t, angle, method_name, residual, status))
-        if settings.progress_every and (i + 1) % settings.progress_every == 0:
-            print(f"angles: {i + 1} frames", file=sys.stderr, flush=True)
+    bar.close()
     table = pd.DataFrame(rows, columns=["frame", "t_s", "angle_deg", "method", "residual",
                                         "status"])
     if settings.led_roi is not None:

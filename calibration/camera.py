@@ -78,7 +78,7 @@ class CameraModel:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> CameraModel:
         """Read ``camera.json``; raises :class:`CalibrationError` on a bad file."""
-        d = load_json(path, CAMERA_SCHEMA)
+        d = load_json(path, CAMERA_SCHEMA, "camera file")
         try:
             return cls(matrix=np.array(d["camera_matrix"], dtype=float).reshape(3, 3),
                        dist=np.array(d["dist_coeffs"], dtype=float).ravel(),
@@ -128,7 +128,7 @@ class PlaneModel:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> PlaneModel:
         """Read ``plane.json``; raises :class:`CalibrationError` on a bad file."""
-        d = load_json(path, PLANE_SCHEMA)
+        d = load_json(path, PLANE_SCHEMA, "plane file")
         try:
             return cls(homography=np.array(d["homography"], dtype=float).reshape(3, 3),
                        undistorted=bool(d["undistorted"]), rms_mm=float(d.get("rms_mm", "nan")))

@@ -1,6 +1,8 @@
-"""File helpers: atomic writes, CSV reading and validation of the two CSV formats.
+"""File helpers: output ownership of single files, atomic writes, readers with one-line errors.
 
 Angles CSV (written by ``calibration angles``)
+    A first line ``# softsmc.calibration.angles/1, written by softsmc X.Y.Z`` (the mark
+    that this package wrote it; readers skip it, files without it are read too), then
     ``frame`` (int, 0-based), ``t_s`` (s, video clock from ``CAP_PROP_POS_MSEC``),
     ``angle_deg`` (deg, NaN when not measured), ``method`` (str), ``residual``
     (fit residual, units depend on the method), ``status`` (``ok`` or the reason),
@@ -9,6 +11,16 @@ Angles CSV (written by ``calibration angles``)
 Sensor CSV (from the sensor board)
     ``t_s`` (s, board clock, strictly increasing), ``volts`` (V), optional ``led`` (0/1).
     Extra columns are ignored.
+
+**Ownership of a single output file** (``camera --out camera.json``, ``plane --out``,
+``angles --out``, ``fit --out``). Checked by :func:`check_file_out` before any work: the
+output may not be, contain or lie inside an input, the source tree or the repository
+(:func:`study.io.check_out`); an existing file is replaced only if it is empty or this
+package wrote it *as the same kind of file*: a JSON object whose ``schema`` is the
+expected ``softsmc.calibration...`` schema, or a CSV whose first line is the
+``# softsmc.calibration.angles/1`` comment. Anything else is refused with one line and
+left untouched. The new file is written to a hidden temporary name next to it and
+renamed over it only when complete (:func:`atomic_path`).
 """
 
 from __future__ import annotations
@@ -25,6 +37,9 @@ import pandas as pd
 
 from .errors import CalibrationError
 
+ANGLES_SCHEMA = "softsmc.calibration.angles/1"
+#: how long a file may be for :func:`file_schema` to look inside it (bytes); longer is foreign
+_MAX_OWNED_BYTES = 50_000_000
 ANGLE_COLUMNS = ("frame", "t_s", "angle_deg", "method", "residual", "status")
 SENSOR_COLUMNS = ("t_s", "volts")
 
@@ -60,29 +75,125 @@ def write_text(path: str | os.PathLike[str], text: str) -> Path:
     return Path(path)
 
 
-def write_csv(path: str | os.PathLike[str], frame: pd.DataFrame) -> Path:
-    """Write a DataFrame as CSV atomically (no index)."""
+def write_csv(path: str | os.PathLike[str], frame: pd.DataFrame, schema: str | None = None) -> Path:
+    """Write a DataFrame as CSV atomically (no index); with ``schema``, after a ``# schema`` first line."""
+    import softsmc
+
     with atomic_path(path) as tmp:
-        frame.to_csv(tmp, index=False)  # full precision: values round-trip exactly
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            if schema is not None:
+                fh.write(f"# {schema}, written by softsmc {softsmc.__version__}\n")
+            frame.to_csv(fh, index=False)  # full precision: values round-trip exactly
     return Path(path)
+
+
+def write_angles_csv(path: str | os.PathLike[str], table: pd.DataFrame) -> Path:
+    """Write an angles table (see the module docstring) with its ownership first line."""
+    return write_csv(path, table, ANGLES_SCHEMA)
+
+
+# ---------------------------------------------------------------- single-file ownership
+def file_schema(path: Path) -> str | None:
+    """The schema this package wrote into an existing file, or None for a foreign file.
+
+    A JSON object with a ``schema`` key starting ``softsmc.``; a text file whose first line
+    is ``# softsmc.<...>`` (the angles CSV).
+    """
+    try:
+        if path.stat().st_size > _MAX_OWNED_BYTES:
+            return None
+        raw = path.read_bytes()
+    except OSError:
+        return None
+    head = raw.lstrip()[:1]
+    if head == b"{":
+        try:
+            d = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError):
+            return None
+        schema = d.get("schema") if isinstance(d, dict) else None
+        return schema if isinstance(schema, str) and schema.startswith("softsmc.") else None
+    if raw.startswith(b"# softsmc."):
+        first = raw.split(b"\n", 1)[0].decode("utf-8", "replace")
+        return first[2:].split(",", 1)[0].strip()
+    return None
+
+
+def check_file_out(out: str | os.PathLike[str], *, schema: str, inputs=(), what: str = "--out") -> Path:
+    """Resolve a single output file and refuse, before any work, what the ownership rule forbids.
+
+    Parameters
+    ----------
+    out : the requested output file.
+    schema : the schema of the file the command writes; an existing file is replaced only
+        if it is empty or carries this schema (see the module docstring).
+    inputs : the files the command reads (``out`` may not be one of them).
+    what : how the output is named in errors.
+
+    Returns the resolved path (its parent folders are created when it is written).
+    Raises :class:`study.io.StudyError` or :class:`CalibrationError` with a one-line message.
+    """
+    from study.io import check_out
+
+    inputs = [Path(p) for p in inputs if p is not None]
+    target = Path(out).expanduser()
+    for inp in inputs:  # named here as a file (check_out words it for folders); samefile catches hard links
+        same = target.resolve() == inp.expanduser().resolve()
+        with contextlib.suppress(OSError):
+            same = same or os.path.samefile(target, inp)
+        if same:
+            raise CalibrationError(f"{what} {target} is the input {inp}; it is never overwritten: "
+                                   "choose another file name")
+    path = check_out(out, inputs=inputs, what=what, folder=False)
+    if path.exists() or path.is_symlink():
+        if not path.is_file():
+            raise CalibrationError(f"{what} {path} exists and is not a regular file; expected a file name")
+        if path.stat().st_size == 0:
+            return path
+        found = file_schema(path)
+        if found is None:
+            raise CalibrationError(f"{what} {path} exists and was not written by this package; it is never "
+                                   "overwritten: choose a new file name (or remove the file yourself)")
+        if found != schema:
+            raise CalibrationError(f"{what} {path} is a {found} file; this command writes {schema}, "
+                                   "so it is not overwritten: choose another file name")
+    return path
+
+
+# ---------------------------------------------------------------- readers
+def _clip(text: str, n: int = 80) -> str:
+    text = " ".join(repr(text)[1:-1].split())
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def _read_csv(path: str | os.PathLike[str], what: str) -> pd.DataFrame:
     path = Path(path)
+    if path.is_dir():
+        raise CalibrationError(f"{path}: {what} file expected, found a folder")
     if not path.is_file():
         raise CalibrationError(f"{path}: {what} file not found")
     try:
-        return pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path}: cannot parse {what} CSV ({exc})") from None
+        with open(path, "rb") as fh:
+            first = fh.readline()
+        if b"\0" in first:
+            raise CalibrationError(f"{path}: {what} file is binary, not a CSV text file")
+        skip = 1 if first.startswith(b"#") else 0
+        return pd.read_csv(path, skiprows=skip)
+    except UnicodeDecodeError:
+        raise CalibrationError(f"{path}: {what} file is not a CSV text file (not UTF-8)") from None
+    except (ValueError, pd.errors.ParserError) as exc:  # EmptyDataError and ParserError are ValueErrors
+        raise CalibrationError(f"{path}: cannot parse {what} CSV ({_clip(str(exc), 120)})") from None
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read {what} file ({exc.strerror or exc})") from None
 
 
 def _require(path: Path, df: pd.DataFrame, columns: tuple[str, ...], what: str) -> None:
     missing = [c for c in columns if c not in df.columns]
     if missing:
+        found = _clip(", ".join(map(str, df.columns))) or "none"
         raise CalibrationError(
             f"{path}: {what} CSV is missing column(s) {', '.join(missing)} "
-            f"(found: {', '.join(map(str, df.columns)) or 'none'})")
+            f"(found: {found}); expected columns {', '.join(columns)}")
 
 
 def _numeric(path: Path, df: pd.DataFrame, col: str, what: str, allow_nan: bool) -> np.ndarray:
@@ -131,10 +242,15 @@ def read_sensor_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
 def read_angles_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
     """Read and validate an angles CSV as written by ``calibration angles``.
 
-    ``angle_deg`` may be NaN (frames without a measurement); ``t_s`` may not.
+    ``angle_deg`` may be NaN (frames without a measurement); ``t_s`` may not. The
+    ``# softsmc...`` first line is skipped; files without it are read too.
     """
-    path = Path(path)
-    df = _read_csv(path, "angles")
+    return check_angles_table(_read_csv(path, "angles"), Path(path))
+
+
+def check_angles_table(df: pd.DataFrame, where: str | os.PathLike[str]) -> pd.DataFrame:
+    """Validate an angles table (read from ``where``, or just measured); returns a numeric copy."""
+    path = where
     _require(path, df, ("frame", "t_s", "angle_deg"), "angles")
     if len(df) < 1:
         raise CalibrationError(f"{path}: angles CSV has no rows")
@@ -149,16 +265,31 @@ def read_angles_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
     return out
 
 
-def load_json(path: str | os.PathLike[str], schema: str, what: str = "file") -> dict:
-    """Read a JSON file that must carry ``"schema": schema``; errors name the file and the problem."""
+def read_json_object(path: str | os.PathLike[str], what: str = "file") -> dict:
+    """Read a JSON object; a missing, unreadable, binary, malformed or non-object file raises
+    :class:`CalibrationError` naming it."""
     path = Path(path)
+    if path.is_dir():
+        raise CalibrationError(f"{path}: {what} expected, found a folder")
     try:
-        d = json.loads(path.read_text(encoding="utf-8"))
+        d = json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise CalibrationError(f"{path}: {what} not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(d, dict) or d.get("schema") != schema:
-        raise CalibrationError(f"{path}: expected a {schema!r} file, "
-                               f"found schema {d.get('schema') if isinstance(d, dict) else None!r}")
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise CalibrationError(f"{path}: {what} is not a JSON text file (binary or not UTF-8)") from None
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg}); expected a {what}") from None
+    if not isinstance(d, dict):
+        raise CalibrationError(f"{path}: {what} must be a JSON object, found {type(d).__name__}")
+    return d
+
+
+def load_json(path: str | os.PathLike[str], schema: str, what: str = "file") -> dict:
+    """Read a JSON file that must carry ``"schema": schema``; errors name the file and the problem."""
+    d = read_json_object(path, what)
+    if d.get("schema") != schema:
+        raise CalibrationError(f"{Path(path)}: expected a {what} with schema {schema!r}, "
+                               f"found schema {_clip(str(d.get('schema')), 60)!r}")
     return d

@@ -48,6 +48,23 @@ def fit_files(angles_csv: str | os.PathLike[str], sensor_csv: str | os.PathLike[
     """
     angles = read_angles_csv(angles_csv)
     sensor = read_sensor_csv(sensor_csv)
+    sources = {"angles": str(Path(angles_csv)), "sensor": str(Path(sensor_csv))}
+    sources.update(extra_sources or {})
+    return fit_tables(angles, sensor, fit_settings, sync_settings, sources,
+                      names=(str(angles_csv), str(sensor_csv)))
+
+
+def fit_tables(angles: pd.DataFrame, sensor: pd.DataFrame,
+               fit_settings: FitSettings = FitSettings(),
+               sync_settings: SyncSettings = SyncSettings(),
+               sources: dict | None = None,
+               names: tuple[str, str] = ("angles", "sensor")) -> FitRun:
+    """Synchronise and fit validated tables (:func:`~calibration.files.check_angles_table`,
+    :func:`~calibration.files.read_sensor_csv`).
+
+    ``sources`` is recorded in the calibration; ``names`` label the two inputs in errors.
+    """
+    angles_csv, sensor_csv = names
     t_cam = angles["t_s"].to_numpy(float)
     ang = angles["angle_deg"].to_numpy(float)
     ts = sensor["t_s"].to_numpy(float)
@@ -67,10 +84,8 @@ def fit_files(angles_csv: str | os.PathLike[str], sensor_csv: str | os.PathLike[
             f"{sensor_csv} ({ts_cam[0]:.3f}-{ts_cam[-1]:.3f} s on the camera clock after "
             f"{sync.method} sync, offset {sync.offset_s:+.3f} s) do not overlap in time")
     t, v, a = pair_samples(t_cam, ang, ts_cam, volts)
-    sources = {"angles": str(Path(angles_csv)), "sensor": str(Path(sensor_csv))}
-    sources.update(extra_sources or {})
     try:
-        fit = fit_voltage_to_angle(t, v, a, fit_settings, sync=sync.to_dict(), sources=sources)
+        fit = fit_voltage_to_angle(t, v, a, fit_settings, sync=sync.to_dict(), sources=dict(sources or {}))
     except CalibrationError as exc:
         raise CalibrationError(f"{angles_csv} + {sensor_csv}: {exc}") from None
     return FitRun(fit=fit, sync=sync, angles=angles, sensor=sensor)

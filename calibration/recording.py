@@ -78,8 +78,9 @@ def _recording_id(*parts: str) -> str:
 
 def write_recording(path: str | os.PathLike[str], video: str | os.PathLike[str],
                     angles: AngleResult, run: FitRun, report_text: str,
-                    every: int = 5, jpeg_quality: int = 70, max_width: int = 640) -> Path:
-    """Write the ``.rrd`` atomically.
+                    every: int = 5, jpeg_quality: int = 70, max_width: int = 640,
+                    quiet: bool = False) -> Path:
+    """Write the ``.rrd`` atomically (a progress bar on stderr when it is a terminal, unless ``quiet``).
 
     Parameters
     ----------
@@ -153,8 +154,11 @@ def write_recording(path: str | os.PathLike[str], video: str | os.PathLike[str],
                 labels=[f"{v:.2f} V" for v in ticks_v] + [f"{a:.0f}°" for a in ticks_a],
                 radii=0.3, colors=[[120, 120, 120]]), static=True)
             # ---- video frames with overlays
+            from study.cli import progress
+
             det = angles.detections
-            for i, t, frame in iter_frames(video):
+            for i, t, frame in progress(iter_frames(video), quiet=quiet, total=len(t_cam),
+                                        desc="recording", unit="frame"):
                 if i % every:
                     continue
                 scale = min(1.0, max_width / frame.shape[1])

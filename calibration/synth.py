@@ -18,7 +18,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -107,6 +106,61 @@ def play_operator(x: np.ndarray, width: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- angle profiles
+PROFILES = ("staircase", "triangle", "sine")
+
+
+def parse_list_profile(spec: str) -> np.ndarray:
+    """The angles (deg) of a ``list:A,B,...`` profile; :class:`CalibrationError` names a bad entry."""
+    items = [v.strip() for v in spec[5:].split(",")]
+    if not any(items):
+        raise CalibrationError(f"--angles {spec!r}: the list is empty; expected list:A,B,... (deg)")
+    vals = []
+    for k, v in enumerate(items):
+        if not v:
+            continue
+        try:
+            x = float(v)
+        except ValueError:
+            raise CalibrationError(f"--angles {spec!r}: entry {k + 1} {v!r} is not a number; "
+                                   "expected list:A,B,... in degrees") from None
+        if not np.isfinite(x):
+            raise CalibrationError(f"--angles {spec!r}: entry {k + 1} {v!r} is not finite; "
+                                   "expected list:A,B,... in degrees")
+        vals.append(x)
+    return np.array(vals)
+
+
+def read_profile_csv(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_s, angle_deg)`` of a profile CSV; a bad file raises :class:`CalibrationError` naming it."""
+    from .files import _numeric, _read_csv, _require
+
+    path = Path(path)
+    d = _read_csv(path, "angle profile")
+    _require(path, d, ("t_s", "angle_deg"), "angle profile")
+    if len(d) < 1:
+        raise CalibrationError(f"{path}: angle profile CSV has no rows")
+    t = _numeric(path, d, "t_s", "angle profile", allow_nan=False)
+    a = _numeric(path, d, "angle_deg", "angle profile", allow_nan=False)
+    if np.any(np.diff(t) <= 0):
+        raise CalibrationError(f"{path}: angle profile 't_s' is not strictly increasing")
+    return t, a
+
+
+def check_profile(spec: str) -> Path | None:
+    """Validate a profile spec before any work; returns the CSV path it reads, if any."""
+    if spec.startswith("list:"):
+        parse_list_profile(spec)
+        return None
+    if spec in PROFILES:
+        return None
+    path = Path(spec)
+    if path.is_file():
+        read_profile_csv(path)
+        return path
+    raise CalibrationError(f"--angles: unknown profile {spec!r}; expected one of {', '.join(PROFILES)}, "
+                           "list:A,B,... (deg) or the path of a CSV with columns t_s, angle_deg")
+
+
 def angle_profile(spec: str, t: np.ndarray, duration: float, max_angle: float,
                   frame_index: np.ndarray | None = None) -> np.ndarray:
     """Bend angle (deg) at camera times ``t`` (s) for a profile spec.
@@ -118,7 +172,7 @@ def angle_profile(spec: str, t: np.ndarray, duration: float, max_angle: float,
     t = np.asarray(t, dtype=float)
     tt = np.clip(t, 0.0, duration)
     if spec.startswith("list:"):
-        vals = np.array([float(v) for v in spec[5:].split(",") if v.strip()])
+        vals = parse_list_profile(spec)
         if frame_index is None:
             raise CalibrationError(f"angle profile {spec!r}: a list gives one angle per frame; "
                                    "pass frame_index (or interpolate the per-frame angles in time)")
@@ -142,14 +196,9 @@ def angle_profile(spec: str, t: np.ndarray, duration: float, max_angle: float,
     if spec == "sine":
         ph = 2 * np.pi * tt / duration
         return max_angle * 0.5 * (1 - np.cos(3 * ph + 0.6 * np.sin(ph)))
-    path = Path(spec)
-    if path.is_file():
-        d = pd.read_csv(path)
-        if not {"t_s", "angle_deg"} <= set(d.columns):
-            raise CalibrationError(f"{path}: angle profile CSV needs columns t_s, angle_deg")
-        return np.interp(tt, d["t_s"].to_numpy(float), d["angle_deg"].to_numpy(float))
-    raise CalibrationError(f"--angles: unknown profile {spec!r} (staircase, triangle, sine, "
-                           "list:A,B,..., or a CSV path)")
+    path = check_profile(spec)
+    ts, angles = read_profile_csv(path)
+    return np.interp(tt, ts, angles)
 
 
 # --------------------------------------------------------------------------- camera + render
@@ -507,6 +556,30 @@ class SynthSettings:
     seed: int = 1
     scene: Scene = field(default_factory=Scene)
 
+    def __post_init__(self) -> None:
+        def need(ok: bool, option: str, value, expected: str) -> None:
+            if not ok:
+                raise CalibrationError(f"{option} {value!r}: expected {expected}")
+
+        finite = np.isfinite
+        need(finite(self.duration_s) and self.duration_s > 0, "--duration", self.duration_s, "seconds > 0")
+        need(finite(self.fps) and self.fps > 0, "--fps", self.fps, "frames per second > 0")
+        need(self.duration_s * self.fps <= 1e6, "--duration x --fps", self.duration_s * self.fps,
+             "at most 1e6 frames")
+        need(16 <= self.camera.width <= 8192 and 16 <= self.camera.height <= 8192, "--size",
+             f"{self.camera.width}x{self.camera.height}", "WxH with each side 16-8192 px")
+        need(0.0 <= self.hide_fraction <= 1.0, "--hide-fraction", self.hide_fraction, "a fraction in [0, 1]")
+        need(finite(self.noise) and self.noise >= 0, "--noise", self.noise, "grey levels >= 0")
+        need(finite(self.blur_px) and self.blur_px >= 0, "--blur", self.blur_px, "pixels >= 0")
+        need(finite(self.max_angle_deg), "--max-angle", self.max_angle_deg, "a finite angle (deg)")
+        need(finite(self.camera.yaw_deg) and abs(self.camera.yaw_deg) < 80, "--camera-yaw",
+             self.camera.yaw_deg, "degrees within (-80, 80)")
+        need(finite(self.offset_s) and finite(self.drift_ppm), "--offset/--drift-ppm",
+             (self.offset_s, self.drift_ppm), "finite numbers")
+        need(isinstance(self.codec, str) and len(self.codec) == 4, "--codec", self.codec,
+             "a four-character code such as MJPG or XVID")
+        need(self.calib_images >= 0, "--calib-images", self.calib_images, "a count >= 0")
+
 
 INTRINSICS_BOARD = (9, 6)
 INTRINSICS_SQUARE_MM = 25.0
@@ -575,11 +648,16 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
                progress: bool = True) -> dict[str, Path]:
     """Render a synthetic session into ``out_dir``; returns the written files by role.
 
+    With ``progress``, a bar over the frames is shown on stderr when it is a terminal.
+
     Writes ``video.avi``, ``sensor.csv`` (t_s, volts, adc[, led]), ``truth.csv`` (per
     frame: frame, t_s, angle_deg, tip_hidden), ``truth.json`` (clock offset and drift,
     law, camera, settings), ``color.json`` (dot thresholds and base direction) and,
     with ``calib_images``, ``calib/board_XX.png`` and ``calib/plane.png``.
     """
+    from study.cli import progress as progress_bar
+
+    check_profile(st.profile)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(st.seed)
@@ -639,14 +717,12 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
         if not writer.isOpened():
             raise CalibrationError(f"{video}: cannot open a {st.codec} video writer")
         try:
-            for i in range(n_frames):
+            for i in progress_bar(range(n_frames), quiet=not progress, desc="synth", unit="frame"):
                 tex = renderer.draw(theta[i], hide_tip=bool(hidden[i]),
                                     led_on=None if led_cam is None else bool(led_cam[i]))
                 img = render_plane(tex, maps)
                 gain = 1.0 + st.lighting * np.sin(2 * np.pi * t_cam[i] / 5.3 + 0.4)
                 writer.write(_finish(img, st, gain, vignette, noise_buf))
-                if progress and (i + 1) % 100 == 0:
-                    print(f"synth: {i + 1}/{n_frames} frames", file=sys.stderr, flush=True)
         finally:
             writer.release()
         os.replace(tmp_avi, tmp)

@@ -67,7 +67,7 @@ def session_angles(session):
     roi = json.loads(files["truth_json"].read_text())["led_roi"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = extract_angles(files["video"], AngleSettings(led_roi=tuple(roi), progress_every=0))
+        res = extract_angles(files["video"], AngleSettings(led_roi=tuple(roi)))
     path = files["video"].parent / "angles.csv"
     write_csv(path, res.table)
     return path, res

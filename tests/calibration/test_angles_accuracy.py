@@ -18,7 +18,7 @@ def _angles(files, **kw):
 
 def test_square_on_clean_under_half_degree(grid_yaw0):
     files, truth = grid_yaw0
-    t = _angles(files, settings=AngleSettings(progress_every=0))
+    t = _angles(files, settings=AngleSettings())
     assert (t["status"] == "ok").all()
     err = t["angle_deg"].to_numpy() - truth
     assert np.max(np.abs(err)) < 0.5            # stated bound: 0.5 deg, 0-180 deg
@@ -28,24 +28,24 @@ def test_square_on_clean_under_half_degree(grid_yaw0):
 
 def test_flip_sign(grid_yaw0):
     files, truth = grid_yaw0
-    t = _angles(files, settings=AngleSettings(flip_sign=True, progress_every=0))
+    t = _angles(files, settings=AngleSettings(flip_sign=True))
     assert np.max(np.abs(t["angle_deg"].to_numpy() + truth)) < 0.5
 
 
 def test_colour_dots_square_on(grid_yaw0):
     files, truth = grid_yaw0
     cs = ColorSettings.load(files["color"])
-    t = _angles(files, settings=AngleSettings(method="color", color=cs, progress_every=0))
+    t = _angles(files, settings=AngleSettings(method="color", color=cs))
     assert np.max(np.abs(t["angle_deg"].to_numpy() - truth)) < 0.5
 
 
 def test_oblique_35deg_needs_and_gets_correction(grid_yaw35, camera35):
     files, truth = grid_yaw35
     plane = calibrate_plane(files["plane_image"], PLANE_BOARD, PLANE_SQUARE_MM, camera35)
-    raw = _angles(files, settings=AngleSettings(pose="image", progress_every=0))
-    corrected = _angles(files, settings=AngleSettings(pose="plane", progress_every=0),
+    raw = _angles(files, settings=AngleSettings(pose="image"))
+    corrected = _angles(files, settings=AngleSettings(pose="plane"),
                         camera=camera35, plane=plane)
-    pnp = _angles(files, settings=AngleSettings(pose="pnp", progress_every=0), camera=camera35)
+    pnp = _angles(files, settings=AngleSettings(pose="pnp"), camera=camera35)
     e_raw = np.abs(raw["angle_deg"].to_numpy() - truth)
     e_cor = np.abs(corrected["angle_deg"].to_numpy() - truth)
     e_pnp = np.abs(pnp["angle_deg"].to_numpy() - truth)
@@ -93,4 +93,4 @@ def test_partial_detection_warns_with_counts(session):
     from calibration.errors import PartialDetectionWarning
     files, _ = session
     with pytest.warns(PartialDetectionWarning, match=r"frames without an angle .*no_tip_marker"):
-        extract_angles(files["video"], AngleSettings(progress_every=0))
+        extract_angles(files["video"], AngleSettings())

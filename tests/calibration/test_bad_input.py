@@ -40,9 +40,9 @@ def test_no_marker_in_any_frame(tmp_path):
         w.write(np.full((120, 160, 3), 100 + i, np.uint8))
     w.release()
     with pytest.raises(CalibrationError, match=r"blank\.avi: no ArUco marker .* any of 5"):
-        extract_angles(p, AngleSettings(progress_every=0))
+        extract_angles(p, AngleSettings())
     with pytest.raises(CalibrationError, match=r"blank\.avi: no colour dot"):
-        extract_angles(p, AngleSettings(method="color", progress_every=0))
+        extract_angles(p, AngleSettings(method="color"))
 
 
 def _sensor(tmp_path, df, name="sensor.csv"):

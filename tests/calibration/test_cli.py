@@ -24,7 +24,12 @@ def run_dir(session, tmp_path_factory):
 def test_run_writes_everything(run_dir, capsys):
     for name in ("angles.csv", "calibration.json", "report.txt", "fit.png", "calibration.rrd"):
         assert (run_dir / name).stat().st_size > 0
-    assert not list(run_dir.glob("*.part*")) and not list(run_dir.glob(".*"))
+    # nothing hidden but the ownership manifest, no leftover partial siblings
+    assert [p.name for p in run_dir.glob(".*")] == [".softsmc-manifest.json"]
+    assert not list(run_dir.parent.glob(f".{run_dir.name}.*"))
+    manifest = json.loads((run_dir / ".softsmc-manifest.json").read_text())
+    assert manifest["tool"] == "softsmc" and manifest["command"].startswith("python -m calibration run")
+    assert sorted(manifest["files"]) == sorted(p.name for p in run_dir.iterdir() if not p.name.startswith("."))
     d = json.loads((run_dir / "calibration.json").read_text())
     assert d["kind"] == "branches" and d["sources"]["video"].endswith("video.avi")
     assert abs(d["sync"]["offset_s"] + 0.837) < 0.015
@@ -34,7 +39,7 @@ def test_recording_matches_csv_and_has_blueprint(run_dir, session):
     from rerun.chunk import RrdReader
     reader = RrdReader(run_dir / "calibration.rrd")
     assert len(reader.blueprints()) == 1
-    angles = pd.read_csv(run_dir / "angles.csv")
+    angles = pd.read_csv(run_dir / "angles.csv", comment="#")
     ok = angles["angle_deg"].notna()
 
     def series(entity):
@@ -59,8 +64,8 @@ def test_cli_error_no_traceback(tmp_path):
     bad.write_bytes(b"\0" * 100)
     r = subprocess.run([sys.executable, "-m", "calibration", "angles", str(bad), "--out",
                         str(tmp_path / "a.csv")], capture_output=True, text=True)
-    assert r.returncode != 0
-    assert r.stderr.startswith("error: ") and "broken.avi" in r.stderr
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: ") and "broken.avi" in r.stderr and r.stderr.count("\n") == 1
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "a.csv").exists()
 
