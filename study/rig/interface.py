@@ -3,7 +3,45 @@
 Every backend (``sim``, ``serial``, ``replay``) returns :class:`SensorSample` values
 with the board's microsecond timestamp, the flex voltage turned into an angle by the
 calibration (a callable volts -> rad) and the pressure sensor voltage turned into
-gauge pressure.
+gauge pressure, plus the raw facts a host-side safety monitor needs.
+
+How the host's safety monitor uses it (protocol v2, docs/protocol.md)
+---------------------------------------------------------------------
+``rig.start(rate_hz)``
+    serial: sends START (version 2, a fresh session id, rate, watchdog, p_max,
+    p_abort) and waits up to ``ack_timeout`` (1 s) for the matching START_ACK;
+    everything received before it is discarded. Raises :class:`StartError`
+    subclasses (they are both :class:`RigError` and :class:`study.io.StudyError`):
+    :class:`ProtocolMismatch` (board speaks another version), :class:`StartTimeout`
+    (no acknowledgement), :class:`StartRefused` (the board refused or changed the
+    limits). ``rig.session`` is the session id afterwards.
+``rig.read(timeout) -> SensorSample``
+    the newest SENSOR frame of the session (older ones that piled up are skipped,
+    but still checked: their anomalies are attached to the returned sample). Raises
+    :class:`LinkLost` after ``timeout`` s without one.
+``SensorSample`` fields for checks
+    ``t_us`` (unwrapped board clock: only a true 2**32 wrap is absorbed; a backstep or
+    a jump shows in it), ``t_raw_us``, ``clock`` (``protocol.CLOCK_*`` kind of this
+    frame's step), ``t_host`` (``time.perf_counter()`` when its bytes arrived; NaN
+    for sim/replay: no host-time checks there), ``seq``, ``session``, ``ack_seq``
+    (last host SEQ the board acted on), ``flags`` (``protocol.FLAG_*``: VENTED,
+    WATCHDOG, OVERPRESSURE, HOST_VENT, CLAMPED, ...), ``valves`` (bits the board
+    drives), ``payload`` (raw SENSOR payload), ``frames`` (SENSOR frames of the
+    session received since the previous sample, >= 1: >1 means some were skipped),
+    ``anomalies`` (``protocol.Anomaly`` tuple: ``seq_gap``, ``seq_backward``,
+    ``seq_repeat``, ``seq_changed``, ``clock_backward``, ``clock_jump`` found in
+    any frame since the previous sample), ``flex_v``/``pressure_v`` (raw volts).
+``rig.command(cmd)``, ``rig.last_command_seq``
+    the SEQ of the last command frame sent (compare with ``ack_seq``).
+``rig.vent() -> bool``
+    sends VENT and waits up to ``vent_timeout`` (0.2 s) for a board frame with
+    VENTED set and ``ack_seq`` >= the VENT's SEQ; returns and stores
+    ``rig.vent_acknowledged`` (True only then; None for replay: no actuator).
+``rig.close()``
+    vent (if not yet acknowledged), STOP, release; safe to call twice.
+``rig.counters()``
+    link statistics; serial adds ``pre_ack_frames``, ``foreign_frames`` and the
+    :class:`protocol.StreamTracker` counts.
 """
 
 from __future__ import annotations
@@ -12,6 +50,7 @@ import abc
 import math
 from dataclasses import dataclass, field
 
+from study.io import StudyError
 from study.rig import protocol as proto
 from study.rig.config import ExperimentConfig, TwinConfig
 from study.rig.sensors import AngleMap, counts_to_volts, mpx_pressure
@@ -29,6 +68,30 @@ class LinkLost(RigError):
     reason = "link_lost"
 
 
+class StartError(RigError, StudyError):
+    """The board did not start a session (raised by :meth:`Rig.start`; also a StudyError: a clean exit 2)."""
+
+    reason = "start_failed"
+
+
+class ProtocolMismatch(StartError):
+    """The board speaks another protocol version than the host."""
+
+    reason = "protocol_version"
+
+
+class StartTimeout(StartError):
+    """No START_ACK for our session within the acknowledgement timeout."""
+
+    reason = "start_timeout"
+
+
+class StartRefused(StartError):
+    """The board refused START (status LIMITS) or acknowledged other values than requested."""
+
+    reason = "start_refused"
+
+
 class EndOfLog(RigError):
     """A replay ran out of recorded samples."""
 
@@ -41,14 +104,23 @@ class SensorSample:
 
     Attributes
     ----------
-    t_us : board clock (us), unwrapped, monotonic.
+    t_us : board clock (us), unwrapped: only a true 2**32 wrap is absorbed, any other
+        backward step or jump passes through (see ``clock``).
     angle_rad : bend angle from the flex voltage through the calibration (rad).
     pressure_pa : gauge pressure from the MPX5500DP voltage (Pa).
     flex_v, pressure_v : raw ADC-side voltages (V).
     flags : board status bits (``protocol.FLAG_*``).
-    valves : valve bits the board applied (``protocol.INFLATE | EXHAUST``).
-    seq : sequence number of the frame (0 for the twin).
+    valves : valve bits the board drives (``protocol.INFLATE | EXHAUST``): the valve echo.
+    seq : sequence number of the frame (sim: tick count, replay: row index, both mod 65536).
     truth : twin only: the true angle, velocity and chamber pressure.
+    ack_seq : SEQ of the last valid host frame the board acted on (serial; sim/replay: 0).
+    session : session id the frame belongs to (serial; 0 otherwise).
+    t_host : ``time.perf_counter()`` (s) when the frame's bytes arrived; NaN without a board.
+    t_raw_us : the frame's T_US field as sent (uint32).
+    clock : ``protocol.CLOCK_*`` kind of the step from the previous SENSOR frame.
+    payload : the raw SENSOR payload (to tell a duplicate from a repeated SEQ with new data).
+    frames : SENSOR frames of the session received since the previous sample (>= 1).
+    anomalies : ``protocol.Anomaly`` items found in any board frame since the previous sample.
     """
 
     t_us: int
@@ -60,6 +132,14 @@ class SensorSample:
     valves: int = 0
     seq: int = 0
     truth: dict[str, float] = field(default_factory=dict)
+    ack_seq: int = 0
+    session: int = 0
+    t_host: float = math.nan
+    t_raw_us: int = 0
+    clock: str = proto.CLOCK_OK
+    payload: bytes = b""
+    frames: int = 1
+    anomalies: tuple[proto.Anomaly, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -94,15 +174,17 @@ class Conversion:
         self.calibration = calibration
 
     def sample(self, t_us: int, flex_counts: int, pres_counts: int, flags: int = 0, valves: int = 0,
-               seq: int = 0, truth: dict | None = None) -> SensorSample:
+               seq: int = 0, truth: dict | None = None, **extra) -> SensorSample:
+        """A sample from ADC counts; ``extra`` sets the other :class:`SensorSample` fields."""
         fv = counts_to_volts(flex_counts, self.adc)
         pv = counts_to_volts(pres_counts, self.adc)
-        return self.from_volts(t_us, fv, pv, flags, valves, seq, truth)
+        return self.from_volts(t_us, fv, pv, flags, valves, seq, truth, **extra)
 
-    def from_volts(self, t_us, fv, pv, flags=0, valves=0, seq=0, truth=None) -> SensorSample:
+    def from_volts(self, t_us, fv, pv, flags=0, valves=0, seq=0, truth=None, **extra) -> SensorSample:
         angle = float(self.calibration(fv))
+        extra.setdefault("t_raw_us", int(t_us) & 0xFFFFFFFF)
         return SensorSample(int(t_us), angle, mpx_pressure(pv, self.ps), fv, pv, int(flags), int(valves),
-                            int(seq), truth or {})
+                            int(seq) & 0xFFFF, truth or {}, **extra)
 
 
 class Rig(abc.ABC):
@@ -114,10 +196,17 @@ class Rig(abc.ABC):
 
     name: str = "rig"
     paced: bool = False
+    #: True once the board confirmed the last vent (False before; None: no actuator, e.g. replay)
+    vent_acknowledged: bool | None = False
+    #: session id of the running session (serial; 0 otherwise)
+    session: int = 0
 
     @abc.abstractmethod
     def start(self, rate_hz: float) -> None:
-        """Begin a run at ``rate_hz`` (the board starts streaming, the twin resets its clock)."""
+        """Begin a run at ``rate_hz`` (the board starts streaming, the twin resets its clock).
+
+        Raises :class:`StartError` when the board does not acknowledge the session.
+        """
 
     @abc.abstractmethod
     def read(self, timeout: float) -> SensorSample:
@@ -128,8 +217,11 @@ class Rig(abc.ABC):
         """Send a valve state or pressure set-point."""
 
     @abc.abstractmethod
-    def vent(self) -> None:
-        """Exhaust open, inflate closed, pressure loop off."""
+    def vent(self) -> bool | None:
+        """Exhaust open, inflate closed, pressure loop off, latched; returns :attr:`vent_acknowledged`.
+
+        Never raises on a dead link (the board's watchdog vents then).
+        """
 
     @abc.abstractmethod
     def close(self) -> None:
@@ -154,19 +246,18 @@ class Rig(abc.ABC):
 def open_rig(spec: str, exp: ExperimentConfig, twin: TwinConfig, calibration: AngleMap, *,
              scheme: str | None = None, seed: int | None = None) -> Rig:
     """Open a backend from ``sim``, ``serial:PORT`` or ``replay:LOGDIR``."""
-    from study.io import StudyError
-
     kind, _, arg = spec.partition(":")
     if kind == "sim":
         from study.rig.twin import SimRig
 
-        return SimRig(twin, calibration, seed=seed)
+        return SimRig(twin, calibration, seed=seed, p_max_pa=exp.p_max, p_abort_pa=exp.pressure_abort)
     if kind == "serial":
         if not arg:
             raise StudyError("--rig serial needs a port, e.g. serial:/dev/ttyACM0 or serial:/dev/pts/3")
         from study.rig.serial_backend import SerialRig
 
-        return SerialRig(arg, twin, calibration, watchdog_ms=exp.watchdog_ms)
+        return SerialRig(arg, twin, calibration, watchdog_ms=exp.watchdog_ms, p_max_pa=exp.p_max,
+                         p_abort_pa=exp.pressure_abort)
     if kind == "replay":
         if not arg:
             raise StudyError("--rig replay needs a log folder, e.g. replay:results/experiment/logs")

@@ -29,7 +29,7 @@ from softsmc import plant as pk
 from study.rig import protocol as proto
 from study.rig.config import TwinConfig
 from study.rig.interface import Conversion, PressureCommand, Rig, SensorSample, ValveCommand
-from study.rig.sensors import AngleMap, adc_counts, flex_volts, mpx_volts
+from study.rig.sensors import AngleMap, adc_counts, counts_to_volts, flex_volts, mpx_pressure, mpx_volts
 
 P_ANR = 100000.0  # Pa, ISO 8778 standard reference atmosphere of the conductance C
 T_ANR = 293.15    # K
@@ -152,11 +152,25 @@ class Twin:
 
 
 class Board:
-    """What the firmware does with the twin: valve/pressure commands, venting, watchdog.
+    """What any firmware does with the twin (docs/protocol.md, state machine).
 
-    The pressure loop (PRESSURE frames) is a bang-bang hysteresis on the sensed
-    pressure evaluated every ``loop_dt`` (1 ms). The watchdog vents when no valid
-    host frame arrived for ``watchdog_ms`` (0 disables it).
+    States (``protocol.BoardState``): IDLE (vented, not streaming: after power-up,
+    STOP or a refused START), RUN (commands applied, watchdog and limits armed),
+    LATCHED (vented and latched, commands ignored until the next START). The vent is
+    exhaust open, inflate closed, pressure loop off.
+
+    Every ``loop_dt`` (1 ms) in RUN the board checks, in this order: the watchdog
+    (no valid host frame for ``watchdog_ms``, 0 disables), its measured pressure
+    against ``p_abort`` (at or above: vent and latch, ``FLAG_OVERPRESSURE``), and runs
+    the PRESSURE hysteresis loop on that measurement with the set-point clamped to
+    ``p_max``. The measurement is what the ADC sees (so a pressure-sensor fault
+    defeats the board's check too: that is the host's and the relief valve's job).
+
+    Options for fault injection (tests, the emulator): ``enforce_p_abort`` and
+    ``clamp_p_max`` (False: a board that ignores them), ``pressure_counts_fault`` /
+    ``flex_counts_fault`` (a forced ADC reading: rail or freeze).
+    Latches and trips are queued in ``events`` as ``(protocol.Event, value)`` for
+    the emulator to send.
     """
 
     LOOP_DT = 0.001
@@ -165,54 +179,108 @@ class Board:
         self.twin = Twin(cfg)
         self.cfg = cfg
         self.rng = np.random.default_rng(cfg.seed if seed is None else seed)
+        self.enforce_p_abort = True
+        self.clamp_p_max = True
+        self.pressure_counts_fault: int | None = None
+        self.flex_counts_fault: int | None = None
         self.reset()
 
     def reset(self, watchdog_ms: int = 0) -> None:
+        """Power-up: IDLE, vented (the latch set), the twin at rest."""
         self.twin.reset()
-        self.vented = False
-        self.watchdog_fired = False
+        self.state = proto.BoardState.IDLE
+        self.cause: proto.VentCause | None = None
         self.watchdog_ms = watchdog_ms
+        self.p_max: float | None = None
+        self.p_abort: float | None = None
         self.setpoint: tuple[float, float] | None = None
+        self.clamped = False
         self.last_host_us = 0
-        self.bits = 0
+        self.events: list[tuple[proto.Event, int]] = []
+        self.bits = proto.VENTED_VALVES
+        self.twin.valves = proto.VENTED_VALVES
+
+    # ------------------------------------------------------------ state
+    @property
+    def vented(self) -> bool:
+        """The vent latch is set (IDLE or LATCHED)."""
+        return self.state != proto.BoardState.RUN
+
+    @property
+    def watchdog_fired(self) -> bool:
+        return self.cause == proto.VentCause.WATCHDOG
 
     @property
     def t_us(self) -> int:
         return int(round(self.twin.t * 1e6))
+
+    def start(self, watchdog_ms: int, p_max_pa: float | None = None, p_abort_pa: float | None = None) -> None:
+        """START accepted: RUN, clock 0, latch cleared; vented valves until the first command.
+
+        ``p_max_pa``/``p_abort_pa`` None: no board-side limit (the ``sim`` backend of v1).
+        """
+        self.reset(watchdog_ms)
+        self.state = proto.BoardState.RUN
+        self.p_max = p_max_pa
+        self.p_abort = p_abort_pa
+        self.host_alive()
+
+    def stop(self) -> None:
+        """STOP: vent, latch, IDLE (streaming ends)."""
+        if self.state == proto.BoardState.RUN:
+            self.vent(proto.VentCause.HOST_STOP)
+        self.state = proto.BoardState.IDLE
 
     def host_alive(self) -> None:
         self.last_host_us = self.t_us
 
     def set_valves(self, bits: int) -> None:
         self.host_alive()
-        if self.vented:
+        if self.state != proto.BoardState.RUN:
             return
         self.setpoint = None
+        self.clamped = False
         self._drive(bits & (proto.INFLATE | proto.EXHAUST))
 
     def set_pressure(self, setpoint: float, band: float) -> None:
         self.host_alive()
-        if self.vented:
+        if self.state != proto.BoardState.RUN:
             return
-        self.setpoint = (float(setpoint), float(band))
+        sp = float(setpoint)
+        self.clamped = False
+        if self.clamp_p_max and self.p_max is not None and sp > self.p_max:
+            sp, self.clamped = self.p_max, True
+        self.setpoint = (sp, float(band))
 
-    def vent(self) -> None:
-        self.vented = True
+    def vent(self, cause: proto.VentCause = proto.VentCause.HOST_VENT) -> None:
+        """Exhaust open, inflate closed, pressure loop off; latched until the next START (RUN -> LATCHED)."""
+        if self.state == proto.BoardState.RUN:
+            self.state = proto.BoardState.LATCHED
+            self.cause = proto.VentCause(cause)
+            self.events.append((proto.Event.VENTED, int(cause)))
         self.setpoint = None
-        self._drive(proto.EXHAUST)
-
-    def start(self, watchdog_ms: int) -> None:
-        self.reset(watchdog_ms)
-        self.host_alive()
+        self.clamped = False
+        self._drive(proto.VENTED_VALVES)
 
     def _drive(self, bits: int) -> None:
         if bits != self.bits:
             self.bits = bits
             self.twin.command_valves(bits)
 
-    def _pressure_loop(self) -> None:
+    # ------------------------------------------------------------ measurement
+    def measured_pressure(self) -> float:
+        """The board's own pressure reading (Pa gauge): the sensed pressure, or the faulted ADC reading."""
+        if self.pressure_counts_fault is None:
+            return self.twin.p_sensed
+        return mpx_pressure(counts_to_volts(self.pressure_counts_fault, self.cfg.adc), self.cfg.pressure_sensor)
+
+    def noiseless_counts(self) -> tuple[int, int]:
+        """(flex, pressure) counts without ADC noise (what a frozen channel holds)."""
+        return self.twin.sample(None)
+
+    # ------------------------------------------------------------ firmware loop
+    def _pressure_loop(self, p: float) -> None:
         sp, band = self.setpoint
-        p = self.twin.p_sensed
         if p < sp - band:
             self._drive(proto.INFLATE)
         elif p > sp + band:
@@ -220,63 +288,103 @@ class Board:
         else:
             self._drive(0)
 
+    def _check(self) -> None:
+        if self.state != proto.BoardState.RUN:
+            return
+        silent_us = self.t_us - self.last_host_us
+        if self.watchdog_ms and silent_us > 1000 * self.watchdog_ms:
+            self.events.append((proto.Event.WATCHDOG, silent_us // 1000))
+            self.vent(proto.VentCause.WATCHDOG)
+            return
+        p = self.measured_pressure()
+        if self.enforce_p_abort and self.p_abort is not None and p >= self.p_abort:
+            self.events.append((proto.Event.OVERPRESSURE, int(max(p, 0.0))))
+            self.vent(proto.VentCause.OVERPRESSURE)
+            return
+        if self.setpoint is not None:
+            self._pressure_loop(p)
+
     def advance(self, duration: float) -> None:
         """Run the twin and the firmware for ``duration`` seconds."""
         steps = int(round(duration / self.cfg.dt))
         per_loop = max(1, int(round(self.LOOP_DT / self.cfg.dt)))
         for i in range(steps):
             if i % per_loop == 0:
-                if self.watchdog_ms and not self.vented and self.t_us - self.last_host_us > 1000 * self.watchdog_ms:
-                    self.watchdog_fired = True
-                    self.vent()
-                if self.setpoint is not None and not self.vented:
-                    self._pressure_loop()
+                self._check()
             self.twin.substep()
 
     def flags(self) -> int:
         f = 0
         if self.vented:
             f |= proto.FLAG_VENTED
-        if self.watchdog_fired:
+        if self.cause == proto.VentCause.WATCHDOG:
             f |= proto.FLAG_WATCHDOG
+        if self.cause == proto.VentCause.OVERPRESSURE:
+            f |= proto.FLAG_OVERPRESSURE
+        if self.cause in (proto.VentCause.HOST_VENT, proto.VentCause.HOST_STOP):
+            f |= proto.FLAG_HOST_VENT
         if self.setpoint is not None:
             f |= proto.FLAG_PRESSURE_LOOP
+        if self.clamped:
+            f |= proto.FLAG_CLAMPED
         return f
 
     def sample(self) -> tuple[int, int, int, int]:
-        """(flex counts, pressure counts, applied valve bits, flags)."""
+        """(flex counts, pressure counts, driven valve bits, flags) now, with ADC noise and any channel fault."""
         fc, pc = self.twin.sample(self.rng)
-        return fc, pc, self.twin.valves, self.flags()
+        if self.flex_counts_fault is not None:
+            fc = self.flex_counts_fault
+        if self.pressure_counts_fault is not None:
+            pc = self.pressure_counts_fault
+        return fc, pc, self.bits, self.flags()
 
     def truth(self) -> dict[str, float]:
         return {"q_true": self.twin.q, "qdot_true": self.twin.qdot, "p_true": self.twin.p}
 
 
 class SimRig(Rig):
-    """The ``sim`` backend: the twin stepped one loop period per :meth:`read` (no wall clock)."""
+    """The ``sim`` backend: the twin stepped one loop period per :meth:`read` (no wall clock).
+
+    The board logic is the firmware's (:class:`Board`): with ``p_max_pa``/``p_abort_pa``
+    it clamps PRESSURE set-points and latches the vent on over-pressure like a v2
+    board; None leaves them off. Samples carry ``seq`` = tick mod 65536, the SENSOR
+    payload the board would send (session 0), and ``t_host`` NaN (no host-time checks).
+    The watchdog is off: nothing can silence the host in a simulation.
+    """
 
     name = "sim"
     paced = False
 
-    def __init__(self, cfg: TwinConfig, calibration: AngleMap, seed: int | None = None) -> None:
+    def __init__(self, cfg: TwinConfig, calibration: AngleMap, seed: int | None = None, *,
+                 p_max_pa: float | None = None, p_abort_pa: float | None = None) -> None:
         self.board = Board(cfg, seed)
         self.conv = Conversion(cfg, calibration)
+        self.p_max_pa = p_max_pa
+        self.p_abort_pa = p_abort_pa
         self.period = 0.0
         self._started = False
         self._first = True
+        self._k = 0
+        self.vent_acknowledged = False
 
     def start(self, rate_hz: float) -> None:
         self.period = 1.0 / rate_hz
-        self.board.start(watchdog_ms=0)
+        self.board.start(0, self.p_max_pa, self.p_abort_pa)
         self._started = True
         self._first = True
+        self._k = 0
+        self.vent_acknowledged = False
 
     def read(self, timeout: float = 0.0) -> SensorSample:
         if not self._first:
             self.board.advance(self.period)
         self._first = False
+        self.board.events.clear()  # nobody to send them to
         fc, pc, valves, flags = self.board.sample()
-        return self.conv.sample(self.board.t_us, fc, pc, flags, valves, 0, self.board.truth())
+        seq = self._k & 0xFFFF
+        self._k += 1
+        payload = proto.PAYLOADS[proto.FrameType.SENSOR].pack(0, fc, pc, valves, flags, 0)
+        return self.conv.sample(self.board.t_us, fc, pc, flags, valves, seq, self.board.truth(), payload=payload)
 
     def command(self, cmd) -> None:
         if isinstance(cmd, ValveCommand):
@@ -286,8 +394,10 @@ class SimRig(Rig):
         else:
             raise TypeError(f"unknown command {cmd!r}")
 
-    def vent(self) -> None:
+    def vent(self) -> bool:
         self.board.vent()
+        self.vent_acknowledged = self.board.vented
+        return self.vent_acknowledged
 
     def close(self) -> None:
-        self.board.vent()
+        self.vent()

@@ -14,6 +14,8 @@ from study.rig.sensors import LinearCalibration
 from study.rig.serial_backend import SerialRig
 from study.rig.valves import make_policy
 
+LIMITS = {"p_max_pa": 100e3, "p_abort_pa": 130e3}
+
 
 @pytest.fixture
 def cal(exp_cfg):
@@ -28,7 +30,7 @@ def _controller(exp_cfg, scheme="proposed"):
 
 def test_session_streams_commands_and_vents(twin_cfg, cal):
     with PtyEmulator(twin_cfg, seed=1) as emu:
-        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=200)
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=200, **LIMITS)
         rig.start(200)
         first = rig.read(0.5)
         samples = [first]
@@ -52,7 +54,7 @@ def test_session_streams_commands_and_vents(twin_cfg, cal):
 
 def test_clock_wraps_around(twin_cfg, cal):
     with PtyEmulator(twin_cfg, Faults(t0_us=(1 << 32) - 100_000), seed=1) as emu:
-        rig = SerialRig(emu.port, twin_cfg, cal)
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=100, **LIMITS)
         rig.start(200)
         ts = []
         for _ in range(60):
@@ -64,7 +66,7 @@ def test_clock_wraps_around(twin_cfg, cal):
 
 def test_corrupted_frames_are_dropped_never_parsed(twin_cfg, cal, exp_cfg):
     with PtyEmulator(twin_cfg, Faults(corrupt=0.1, truncate=0.05), seed=2) as emu:
-        rig = SerialRig(emu.port, twin_cfg, cal)
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=100, **LIMITS)
         rig.start(200)
         samples = []
         for _ in range(200):
@@ -85,7 +87,7 @@ def test_loop_stops_on_crc_errors_and_vents(twin_cfg, cal, exp_cfg):
 
     exp = dataclasses.replace(exp_cfg, crc_error_limit=5)
     with PtyEmulator(twin_cfg, Faults(corrupt=0.3), seed=3) as emu:
-        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=exp.watchdog_ms)
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=exp.watchdog_ms, **LIMITS)
         summ = run_loop(rig, _controller(exp), make_policy(exp), exp, scheme="proposed", duration=3.0,
                         realtime=True)
         time.sleep(0.05)
@@ -98,7 +100,7 @@ def test_loop_stops_on_crc_errors_and_vents(twin_cfg, cal, exp_cfg):
 
 def test_link_dropped_mid_run(twin_cfg, cal, exp_cfg):
     with PtyEmulator(twin_cfg, Faults(drop_at=0.6), seed=4) as emu:
-        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=exp_cfg.watchdog_ms)
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=exp_cfg.watchdog_ms, **LIMITS)
         summ = run_loop(rig, _controller(exp_cfg), make_policy(exp_cfg), exp_cfg, scheme="proposed",
                         duration=3.0, realtime=True)
         time.sleep(0.3)
@@ -112,7 +114,7 @@ def test_link_dropped_mid_run(twin_cfg, cal, exp_cfg):
 
 def test_board_watchdog_when_commands_stop(twin_cfg, cal):
     with PtyEmulator(twin_cfg, seed=5) as emu:
-        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=50)
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=50, **LIMITS)
         rig.start(200)
         for _ in range(20):
             rig.command(ValveCommand(True, False))
@@ -128,7 +130,7 @@ def test_board_watchdog_when_commands_stop(twin_cfg, cal):
 
 def test_link_lost_raised_on_silence(twin_cfg, cal):
     with PtyEmulator(twin_cfg, seed=6) as emu:
-        rig = SerialRig(emu.port, twin_cfg, cal)
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=100, **LIMITS)
         # no START: the board never streams
         with pytest.raises(LinkLost):
             rig.read(0.1)
