@@ -45,7 +45,7 @@ def _abs_pow(x: float, a: float) -> tuple[float, bool]:
 
 def _reference(t: float, P: CoreParams) -> tuple[float, float, float]:
     """q_d, q_d', q_d'' (sections 5.2, 5.3 / A8)."""
-    c0, c1, w, c3 = P.tr0, P.tr1, P.tr2, P.tr3
+    c0, c1, w, c3 = P.traj_c0, P.traj_c1, P.traj_c2, P.traj_c3
     if P.traj_kind == 0:  # c0 + c1 sin(w t + c3)
         a = w * t + c3
         return c0 + c1 * math.sin(a), c1 * w * math.cos(a), -c1 * w * w * math.sin(a)
@@ -73,6 +73,47 @@ def _f(q1: float, q2: float) -> float:
     return q1 * q2 * q2 / (_Q2_SINGULAR - q1 * q1)
 
 
+# part codes of softsmc.core (numbers, not imports: this loop must not lean on the compiled module)
+_OBS_HOSM, _OBS_STO = 0, 1
+_SURF_LSM, _SURF_FTSM, _SURF_NFTSM, _SURF_PROPOSED = 0, 1, 2, 3
+_LAW_STC, _LAW_STC_FIXED, _LAW_NFTSM = 0, 1, 2
+
+
+def _surface(e1: float, e2h: float, qh2: float, P: CoreParams):
+    """(s, sbar, equivalent-control terms subtracted by the law, ds/de1, singular size, zero base)."""
+    nan = math.nan
+    if P.surface == _SURF_LSM:  # (23)
+        return e2h + P.lam1 * e1, nan, (P.lam1 * e2h, 0.0), P.lam1, 0.0, False
+    if P.surface == _SURF_FTSM:  # (27), (29) with E9
+        s = e2h + P.lam21 * e1 + P.lam22 * _spow(e1, P.a2)
+        if P.ftsm_literal:
+            val, zb = _abs_pow(e2h, P.a2 - 1.0)
+            term = P.a2 * P.lam22 * val * _sgn(e2h)
+        else:
+            val, zb = _abs_pow(e1, P.a2 - 1.0)
+            term = P.a2 * P.lam22 * val * e2h
+        ds = P.lam21 + P.a2 * P.lam22 * _abs_pow(e1, P.a2 - 1.0)[0]
+        return s, nan, (P.lam21 * e2h, term), ds, abs(term), zb
+    if P.surface == _SURF_NFTSM:  # (31), (33)
+        s = e1 + P.lam31 * _spow(e1, P.a3) + P.lam32 * _spow(e2h, P.b3)
+        shaping = _spow(e2h, 2.0 - P.b3) * (1.0 + P.lam31 * P.a3 * abs(e1) ** (P.a3 - 1.0)) / (P.lam32 * P.b3)
+        return s, nan, (shaping, 0.0), 1.0 + P.lam31 * P.a3 * abs(e1) ** (P.a3 - 1.0), 0.0, False
+    if P.surface == _SURF_PROPOSED:  # (10)-(16)
+        sb = e2h + P.lam13 * e1 + P.lam14 * _spow(e1, P.b2)
+        zb = False
+        if sb == 0.0 or abs(e1) >= P.sigma:
+            ph = _spow(e1, P.a)
+            val, zb = _abs_pow(e1, P.a - 1.0)
+            slope = P.a * val
+        else:
+            ph = P.mu1 * e1 + P.mu2 * _spow(e1, P.b)
+            slope = P.mu1 + P.mu2 * P.b * abs(e1) ** (P.b - 1.0)
+        s = e2h + P.lam11 * e1 + P.lam12 * ph
+        phi1 = slope * (qh2 if P.phi1_literal else e2h)
+        return s, sb, (P.lam11 * e2h, P.lam12 * phi1), P.lam11 + P.lam12 * slope, abs(P.lam12 * phi1), zb
+    return nan, nan, (nan, nan), nan, nan, False
+
+
 def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, float]:
     """One evaluation of observer, surface and controller; returns every quantity by name.
 
@@ -84,71 +125,41 @@ def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, flo
     e1 = qm - qd
     e2h = qh2 - (qd if P.e2h_literal else qd1)
     qt1 = qh1 - qm
-    # the part every HOSM-based law shares: cancel the observer injection, feed forward the model
-    cancel = P.k21 * _spow(qt1, P.p2) + P.k22 * qt1
-    ff = -_f(qm, qh2) + qd2
     nan = math.nan
-    sb, sing, zb = nan, 0.0, False
-    dz = dxi = deta = 0.0
+    # what the law takes from its observer: the HOSM's injection is cancelled; the STO's (22)
+    # injection is subtracted and integrated into eta as in (25) (E10)
+    cancel, inj, g_eta = nan, nan, nan
+    if P.observer == _OBS_HOSM:
+        cancel, inj, g_eta = P.k21 * _spow(qt1, P.p2) + P.k22 * qt1, 0.0, 0.0
+    elif P.observer == _OBS_STO:
+        cancel, inj, g_eta = 0.0, -P.k1c * _sgn(qt1) - P.k1d * qt1, P.sto_sign
+    s, sb, (L1, L2), ds_de1, sing, zb = _surface(e1, e2h, qh2, P)
+    ff = -_f(qm, qh2) + qd2
+    if P.use_q3:
+        ff -= qh3
+    tau = cancel + ff - L1 - P.sto_sign * inj - L2
+    dz = dxi = 0.0
     ks1 = ks2 = kp1 = kp2 = nan
-
-    if P.scheme == 2:  # HOSM+NFTSM: surface (31), controller (33)
-        s = e1 + P.lam31 * _spow(e1, P.a3) + P.lam32 * _spow(e2h, P.b3)
+    if P.law == _LAW_NFTSM:  # (33)
         ks1, ks2 = P.k3g, P.k3h
-        shaping = _spow(e2h, 2.0 - P.b3) * (1.0 + P.lam31 * P.a3 * abs(e1) ** (P.a3 - 1.0)) / (P.lam32 * P.b3)
-        tau = cancel + ff - qh3 - shaping - P.k3g * _spow(s, 0.5) - P.k3h * s
-    else:
+        tau = tau - P.k3g * _spow(s, 0.5) - P.k3h * s
+    elif P.law in (_LAW_STC, _LAW_STC_FIXED):
         # adaptive gains (17) (k_p2 = kz4 z^2, or z under N1)
-        if z < 0.0:
-            ks1 = ks2 = kp1 = kp2 = nan
-        else:
+        if z >= 0.0:
             ks1, ks2, kp1, kp2 = P.kz1 * math.sqrt(z), P.kz2 * z, P.kz3 * z, P.kz4 * z**P.kp2_power
-        kp2_sign = -1.0
-        if P.scheme == 0:  # STO+LSM: (23), (25) with E10
-            s = e2h + P.lam1 * e1
-            inj = -P.k1c * _sgn(qt1) - P.k1d * qt1
-            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
-            tau = -_f(qm, qh2) + qd2 - P.lam1 * e2h - P.sto_sign * inj + stc + P.sto_sign * eta
-            deta = P.lam1 * inj
-        elif P.scheme == 1:  # HOSM+LSM: (23), (35)
-            s = e2h + P.lam1 * e1
-            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
-            tau = cancel + ff - (qh3 if P.q3_in_lsm_ftsm else 0.0) - P.lam1 * e2h + stc
-        elif P.scheme == 3:  # HOSM+FTSM: (27), (29) with E9
-            s = e2h + P.lam21 * e1 + P.lam22 * _spow(e1, P.a2)
-            if P.ftsm_literal:
-                val, zb = _abs_pow(e2h, P.a2 - 1.0)
-                term = P.a2 * P.lam22 * val * _sgn(e2h)
-            else:
-                val, zb = _abs_pow(e1, P.a2 - 1.0)
-                term = P.a2 * P.lam22 * val * e2h
-            sing = abs(term)
-            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
-            tau = cancel + ff - (qh3 if P.q3_in_lsm_ftsm else 0.0) - P.lam21 * e2h - term + stc
-        else:  # proposed: (10)-(16)
-            sb = e2h + P.lam13 * e1 + P.lam14 * _spow(e1, P.b2)
-            outer = sb == 0.0 or abs(e1) >= P.sigma
-            if outer:
-                ph = _spow(e1, P.a)
-                val, zb = _abs_pow(e1, P.a - 1.0)
-                slope = P.a * val
-            else:
-                ph = P.mu1 * e1 + P.mu2 * _spow(e1, P.b)
-                slope = P.mu1 + P.mu2 * P.b * abs(e1) ** (P.b - 1.0)
-            s = e2h + P.lam11 * e1 + P.lam12 * ph
-            phi1 = slope * (qh2 if P.phi1_literal else e2h)
-            sing = abs(P.lam12 * phi1)
-            stc = -ks1 * _spow(s, 0.5) - ks2 * s + xi
-            tau = cancel + ff - qh3 - P.lam11 * e2h - P.lam12 * phi1 + stc
-            kp2_sign = P.kp2_sign
-        # adaptation (17)/(21) with E5, integral state (20) with E6
-        if abs(s) <= P.sigma_s:
+        tau = tau + (-ks1 * _spow(s, 0.5) - ks2 * s + xi)
+        # adaptation (17)/(21) with E5 (none for the fixed-gain law), integral state (20) with E6
+        if P.law == _LAW_STC_FIXED or abs(s) <= P.sigma_s:
             dz = 0.0
         elif P.z_signed:
             dz = P.kzu * _spow(s, 0.5)
         else:
             dz = P.kzu * math.sqrt(abs(s))
-        dxi = -kp1 * _sgn(s) + kp2_sign * kp2 * s
+        dxi = -kp1 * _sgn(s) + P.kp2_sign * kp2 * s
+    else:
+        tau = nan
+    tau = tau + g_eta * eta
+    deta = ds_de1 * inj
 
     # physical input through the controller's model: u = M tau + G, p = u / k_p
     u = _M(qm, P.m_model, P.L_model) * tau + _G(qm, P.m_model, P.L_model, P.g, P.full_gravity_model)
@@ -160,15 +171,17 @@ def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, flo
         tau_applied = (u - _G(qm, P.m_model, P.L_model, P.g, P.full_gravity_model)) / _M(qm, P.m_model, P.L_model)
 
     e = qh1 - qm
-    if P.scheme == 0:  # STO (22)
+    if P.observer == _OBS_STO:  # STO (22)
         d1 = -P.k1a * _spow(e, 0.5) - P.k1b * e + qh2
         d2 = -P.k1c * _sgn(e) - P.k1d * e + _f(qm, qh2) + tau_applied
         d3 = 0.0
-    else:  # HOSM (8)/(9), E1
+    elif P.observer == _OBS_HOSM:  # HOSM (8)/(9), E1
         e = P.obs_sign * e
         d1 = -P.k11 * _spow(e, P.p1) - P.k12 * e + qh2
         d2 = -P.k21 * _spow(e, P.p2) - P.k22 * e + _f(qm, qh2) + tau_applied + qh3
         d3 = -P.k31 * _sgn(e)
+    else:
+        d1 = d2 = d3 = nan
     return {
         "dx": [d1, d2, d3, dz, dxi, deta], "qd": qd, "qd_dot": qd1, "qd_ddot": qd2, "e1": e1,
         "e2hat": e2h, "s": s, "sbar": sb, "tau": tau_applied, "u": u, "p": p, "k_s1": ks1, "k_s2": ks2,
@@ -178,9 +191,9 @@ def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, flo
 
 def plant_accel(t: float, q: float, qdot: float, p: float, P: CoreParams) -> tuple[float, float]:
     """(q'', d1) of the true plant (36) under pressure p and the disturbance (A1 channel)."""
-    d = P.d_amp * math.sin(P.d_freq * t + P.d_phase) + P.d_bias
-    if P.d_step != 0.0 and t >= P.d_step_t:
-        d += P.d_step
+    d = P.dist_amplitude * math.sin(P.dist_frequency * t + P.dist_phase) + P.dist_bias
+    if P.dist_step != 0.0 and t >= P.dist_step_time:
+        d += P.dist_step
     M = _M(q, P.m, P.L)
     if P.dist_channel == 0:
         d1, d0 = d, M * d

@@ -1,19 +1,32 @@
-"""The compiled closed loop: one control step for any scheme of Table 1, and the
+"""The compiled closed loop: one control step for any scheme of the registry, and the
 fixed-step simulator built on it.
 
 Everything numeric reaches compiled code through :class:`CoreParams`, a NamedTuple
-of plain numbers built by :func:`softsmc.schemes.build` from the validated
-dataclasses; nothing here reads files or knows names. The scheme is an integer
-code; its law is a chain of the small kernels of :mod:`surfaces`,
-:mod:`controllers` and :mod:`observers`, so each equation exists once.
+of plain numbers generated from the parameter dataclasses and filled by
+:func:`softsmc.schemes.build`; nothing here reads files or knows names. A scheme is
+three integer codes, one per part, and each part is one small compiled function:
 
-Controller state ``xc`` (float64[6]): qh1, qh2, qh3, z, xi, eta.
-Plant state ``y`` (float64[2]): q, q'.
+    observer_coupling / observer_rhs   OBS_HOSM (8)/(9), OBS_STO (22)
+    surface                            SURF_LSM (23), SURF_FTSM (27), SURF_NFTSM (31), SURF_PROPOSED (10)
+    law                                LAW_STC (15)/(25)/(29)/(35), LAW_STC_FIXED, LAW_NFTSM (33)
+
+Every law has the same shape (the cancellation of the observer's injection, the
+model feedforward, the surface's equivalent terms, then the reaching law):
+
+    tau = c_obs(qt1) - f(q1, qh2) + qd'' [- qh3] - L1 - i_obs - L2 + (reaching law) + g_obs eta
+
+A code that no branch implements makes its function return NaN, which ends the run
+as diverged at its first step; :func:`softsmc.schemes.build` already refuses such a
+code, so this is the second line of defence, never another law.
+
+Controller state ``xc`` and the diagnostics are indexed by the enumerations of
+:mod:`softsmc.signals`. Plant state ``y`` (float64[2]): q, q'.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 from typing import NamedTuple
 
 import numpy as np
@@ -21,41 +34,46 @@ import numpy as np
 from softsmc import controllers as ctl
 from softsmc import surfaces as srf
 from softsmc._jit import inline_kernel, kernel
-from softsmc.disturbances import disturbance
-from softsmc.kernels import sgn, spow
+from softsmc.disturbances import CHANNELS, Disturbance, disturbance
+from softsmc.kernels import neg_pow, sgn, spow
 from softsmc.observers import hosm_rhs, sto_rhs
+from softsmc.params import GAIN_CLASSES, Limits, PlantParams
 from softsmc.plant import acceleration, inertia, input_from_tau, tau_from_input
-from softsmc.trajectories import reference
+from softsmc.signals import (
+    DIAG_NAMES,
+    N_DIAG,
+    N_FRAME,
+    N_LOOP,
+    N_SIGNALS,
+    N_STATE,
+    N_STATS,
+    SIGNAL_SOURCE,
+    SIGNALS,
+    STAT_NAMES,
+    STATE_NAMES,
+    Diag,
+    Loop,
+    Stat,
+    State,
+)
+from softsmc.trajectories import Trajectory, reference
 
-# scheme codes (the registry in softsmc.schemes maps names to these)
-STO_LSM, HOSM_LSM, HOSM_NFTSM, HOSM_FTSM, PROPOSED = 0, 1, 2, 3, 4
+__all__ = [
+    "OBS_HOSM", "OBS_STO", "SURF_LSM", "SURF_FTSM", "SURF_NFTSM", "SURF_PROPOSED", "LAW_STC", "LAW_STC_FIXED",
+    "LAW_NFTSM", "OBSERVER_CODES", "SURFACE_CODES", "LAW_CODES", "CoreParams", "RECORD_LAYOUT", "record_fields",
+    "record_values", "make_params", "control",
+    "plant_rhs", "closed_loop", "SIGNALS", "STAT_NAMES", "DIAG_NAMES", "STATE_NAMES", "N_STATE", "N_DIAG",
+    "N_SIGNALS", "N_STATS", "HIST_BINS", "hist_upper_edge",
+]  # fmt: skip
 
-# controller state indices
-QH1, QH2, QH3, Z, XI, ETA = 0, 1, 2, 3, 4, 5
-N_STATE = 6
-
-# diagnostics written by control()
-D_QD, D_QD1, D_QD2, D_E1, D_E2H, D_S, D_SBAR, D_KS1, D_KS2, D_KP1, D_KP2, D_SING, D_ZB = range(13)
-D_TAU, D_U, D_P, D_NEGBASE = 13, 14, 15, 16
-N_DIAG = 17
-
-#: recorded signals, in column order of the simulator output
-SIGNALS: tuple[str, ...] = (
-    "t", "q", "qdot", "q_meas", "qd", "qd_dot", "qd_ddot", "qh1", "qh2", "qh3",
-    "e1", "e2hat", "s", "sbar", "z", "xi", "eta", "tau", "u", "p", "d1",
-    "k_s1", "k_s2", "k_p1", "k_p2", "singular_term",
-)  # fmt: skip
-N_SIGNALS = len(SIGNALS)
-
-# in-loop statistics (full resolution, every step)
-S_STEPS, S_DIVERGED, S_T_DIV, S_MAX_DU, S_TV_U, S_MAX_U, S_MAX_P, S_MAX_SING = range(8)
-S_ZERO_BASE, S_ROWS, S_MAX_TAU, S_SATURATED, S_MIN_NEGBASE = 8, 9, 10, 11, 12
-N_STATS = 13
-STAT_NAMES = (
-    "steps", "diverged", "t_diverged", "max_du", "tv_u", "max_abs_u", "max_abs_p",
-    "max_singular_term", "zero_base_events", "rows", "max_abs_tau", "saturated_steps",
-    "min_neg_power_base",
-)  # fmt: skip
+# part codes: the registry (softsmc.parts) maps part names to these; each has one branch below
+OBS_HOSM, OBS_STO = 0, 1
+SURF_LSM, SURF_FTSM, SURF_NFTSM, SURF_PROPOSED = 0, 1, 2, 3
+LAW_STC, LAW_STC_FIXED, LAW_NFTSM = 0, 1, 2
+#: the codes this core implements (build refuses any other)
+OBSERVER_CODES = (OBS_HOSM, OBS_STO)
+SURFACE_CODES = (SURF_LSM, SURF_FTSM, SURF_NFTSM, SURF_PROPOSED)
+LAW_CODES = (LAW_STC, LAW_STC_FIXED, LAW_NFTSM)
 
 #: histogram of the step-to-step input jump |u_k - u_{k-1}| (N m). With du = m 2^e (frexp,
 #: 0.5 <= m < 1), bin = (e - HIST_E_LO) * HIST_SUB + floor((2 m - 1) HIST_SUB): HIST_SUB bins per
@@ -71,189 +89,231 @@ def hist_upper_edge(k: int) -> float:
     return (0.5 + 0.5 * (sub + 1) / HIST_SUB) * 2.0 ** (octave + HIST_E_LO)
 
 
-class CoreParams(NamedTuple):
-    """Every number the compiled loop needs. Built by :func:`softsmc.schemes.build`."""
+# --------------------------------------------------------------------------------------------
+# The compiled parameter record, generated from the dataclasses
+# --------------------------------------------------------------------------------------------
 
-    scheme: int
-    # true plant (36) and twin deviations (A3)
-    m: float
-    L: float
-    g: float
-    kp: float
-    full_gravity: bool
-    stiffness: float
-    damping: float
-    # the controller's model of the plant
-    m_model: float
-    L_model: float
-    kp_model: float
-    full_gravity_model: bool
-    stiffness_model: float  # the controller's estimate of k_e (0 in the paper's model)
-    damping_model: float  # the controller's estimate of c_e (0 in the paper's model)
-    # HOSM observer (8)/(9)
-    k11: float
-    k12: float
-    k21: float
-    k22: float
-    k31: float
-    p1: float  # 2/3
-    p2: float  # 1/2 (E2: 1/3)
-    obs_sign: float  # +1 (9), -1 literal (8) (E1)
-    # STO (22)
-    k1a: float
-    k1b: float
-    k1c: float
-    k1d: float
-    sto_sign: float  # +1 consistent with (22), -1 literal (24)/(25) (E10)
-    # surfaces
-    lam1: float
-    lam21: float
-    lam22: float
-    a2: float
-    ftsm_literal: bool  # E9
-    lam31: float
-    lam32: float
-    a3: float
-    b3: float
-    lam11: float
-    lam12: float
-    lam13: float
-    lam14: float
-    a: float
-    b: float
-    b2: float
-    sigma: float
-    mu1: float
-    mu2: float
-    phi1_literal: bool  # E4
-    e2h_literal: bool  # E3
-    # controllers
-    kz1: float
-    kz2: float
-    kz3: float
-    kz4: float
-    kzu: float
-    sigma_s: float  # boundary layer (21)
-    z_signed: bool  # E5 literal
-    kp2_sign: float  # -1 (20), +1 literal (15) (E6)
-    kp2_power: float  # 2 in (17), 1 in App. B (N1)
-    k3g: float
-    k3h: float
-    q3_in_lsm_ftsm: bool  # E11
-    # reference and disturbance
-    traj_kind: int
-    tr0: float
-    tr1: float
-    tr2: float
-    tr3: float
-    dist_channel: int  # 0 acceleration (A1), 1 torque
-    d_amp: float
-    d_freq: float
-    d_phase: float
-    d_bias: float
-    d_step: float
-    d_step_t: float
-    # input limits and divergence bound
-    saturate: bool
-    p_min: float
-    p_max: float
-    q_bound: float
-    qdot_bound: float
+#: switches that are not a dataclass field: part codes and errata readings (set by build)
+SWITCHES: tuple[tuple[str, type, str], ...] = (
+    ("observer", int, "observer code (OBS_*)"),
+    ("surface", int, "surface code (SURF_*)"),
+    ("law", int, "law code (LAW_*)"),
+    ("p1", float, "first HOSM injection exponent, 2/3 (8)"),
+    ("p2", float, "second HOSM injection exponent, 1/2 (E2: 1/3)"),
+    ("obs_sign", float, "+1 error form (9), -1 literal (8) (E1)"),
+    ("sto_sign", float, "+1 consistent with (22), -1 literal (24)/(25) (E10)"),
+    ("ftsm_literal", bool, "singular term of (28)/(29) as printed (E9)"),
+    ("phi1_literal", bool, "phi1 of (16) with qh2 (E4)"),
+    ("e2h_literal", bool, "e2hat = qh2 - qd (E3)"),
+    ("z_signed", bool, "z' = kzu s^[1/2] as printed (E5)"),
+    ("kp2_sign", float, "-1 (20), +1 literal (15) (E6)"),
+    ("kp2_power", float, "k_p2 = kz4 z^power: 2 in (17), 1 in App. B (N1)"),
+    ("use_q3", bool, "the law subtracts qh3 ((15), (33); (29), (35) only under E11 with-q3)"),
+    ("saturate", bool, "limit p to [p_min, p_max]"),
+)
+
+#: record fields taken from a dataclass: (class, prefix, suffix); names are prefix + field + suffix
+_BLOCKS: tuple[tuple[type, str, str], ...] = (
+    (PlantParams, "", ""),  # the true plant (36) and twin deviations (A3)
+    (PlantParams, "", "_model"),  # the controller's model of the plant
+    *((cls, "", "") for cls in GAIN_CLASSES),  # observer, surface and law gains
+    (Trajectory, "traj_", ""),
+    (Disturbance, "dist_", ""),
+    (Limits, "", ""),
+)
+
+#: fields whose dataclass value is not a number: how the record encodes it (kind, converter)
+_ENCODE = {
+    (Trajectory, "kind"): (int, lambda obj: obj.code),
+    (Disturbance, "channel"): (int, lambda obj: CHANNELS[obj.channel]),
+    (Limits, "p_min"): (float, lambda obj: -math.inf if obj.p_min is None else obj.p_min),
+    (Limits, "p_max"): (float, lambda obj: math.inf if obj.p_max is None else obj.p_max),
+}
+
+_KINDS = {"bool": bool, "int": int}
+
+
+def _block_fields(cls, prefix: str, suffix: str):
+    for f in fields(cls):
+        enc = _ENCODE.get((cls, f.name))
+        kind = enc[0] if enc else _KINDS.get(str(f.type), float)
+        yield prefix + f.name + suffix, kind, f.name, enc
+
+
+def _record_layout() -> tuple[tuple[str, type], ...]:
+    out: list[tuple[str, type]] = [(n, k) for n, k, _ in SWITCHES]
+    for cls, prefix, suffix in _BLOCKS:
+        out.extend((name, kind) for name, kind, _, _ in _block_fields(cls, prefix, suffix))
+    names = [n for n, _ in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise TypeError(f"CoreParams: fields defined twice: {dup}")
+    return tuple(out)
+
+
+#: (name, kind) of every CoreParams field, in order
+RECORD_LAYOUT = _record_layout()
+CoreParams = NamedTuple("CoreParams", list(RECORD_LAYOUT))
+CoreParams.__doc__ = (
+    "Every number the compiled loop needs, generated from SWITCHES and the fields of "
+    + ", ".join(sorted({c.__name__ for c, _, _ in _BLOCKS}))
+    + ". Built by softsmc.schemes.build."
+)
+
+
+def record_fields(cls: type, prefix: str = "", suffix: str = "") -> tuple[str, ...]:
+    """The CoreParams field names that hold the fields of dataclass ``cls``."""
+    return tuple(name for name, _, _, _ in _block_fields(cls, prefix, suffix))
+
+
+def record_values(obj, prefix: str = "", suffix: str = "") -> dict[str, object]:
+    """The record fields of one dataclass instance (field names with ``prefix``/``suffix``)."""
+    return {
+        name: (enc[1](obj) if enc else getattr(obj, field))
+        for name, _, field, enc in _block_fields(type(obj), prefix, suffix)
+    }
+
+
+def make_params(values: dict[str, object]) -> CoreParams:
+    """A CoreParams from a complete mapping, each value coerced to its field's kind."""
+    missing = [n for n, _ in RECORD_LAYOUT if n not in values]
+    extra = sorted(set(values) - {n for n, _ in RECORD_LAYOUT})
+    if missing or extra:
+        raise ValueError(f"CoreParams: missing fields {missing}, unknown fields {extra}")
+    return CoreParams(**{n: kind(values[n]) for n, kind in RECORD_LAYOUT})
+
+
+# --------------------------------------------------------------------------------------------
+# The parts: one compiled function each, dispatched on the part code
+# --------------------------------------------------------------------------------------------
+
+
+@inline_kernel
+def observer_coupling(qt1: float, P: CoreParams) -> tuple[float, float, float]:
+    """What the law needs from its observer: (c_obs, inj, g_obs).
+
+    HOSM (8): c_obs = k21 qt1^[p2] + k22 qt1 cancels the injection into qh2 (15), (29),
+    (33), (35); no STO terms. STO (22), as in (25) with E10: the law subtracts
+    ``sto_sign * inj`` with inj = -k1c sign(qt1) - k1d qt1, and adds ``g_obs eta`` with
+    g_obs = sto_sign. NaN for an unknown code.
+    """
+    if P.observer == OBS_HOSM:
+        return ctl.hosm_cancel(qt1, P.k21, P.k22, P.p2), 0.0, 0.0
+    if P.observer == OBS_STO:
+        return 0.0, -P.k1c * sgn(qt1) - P.k1d * qt1, P.sto_sign
+    nan = math.nan
+    return nan, nan, nan
+
+
+@inline_kernel
+def observer_rhs(qm: float, qh1: float, qh2: float, qh3: float, tau: float, P: CoreParams):
+    """(qh1', qh2', qh3') of the scheme's observer driven by the applied tau; NaN if unknown."""
+    if P.observer == OBS_HOSM:
+        return hosm_rhs(qm, qh1, qh2, qh3, tau, P.k11, P.k12, P.k21, P.k22, P.k31, P.p1, P.p2, P.obs_sign)
+    if P.observer == OBS_STO:
+        d1, d2 = sto_rhs(qm, qh1, qh2, tau, P.k1a, P.k1b, P.k1c, P.k1d, 1.0)
+        return d1, d2, 0.0
+    nan = math.nan
+    return nan, nan, nan
+
+
+@inline_kernel
+def surface(e1: float, e2h: float, qh2: float, P: CoreParams):
+    """The scheme's sliding surface and its equivalent-control terms.
+
+    Returns ``(s, sbar, L1, L2, ds_de1, sing, zero_base, neg_base)``: the surface s, the
+    switching surface s_bar (NaN if none), the two terms the law subtracts (L1 from
+    the linear part, L2 from the nonlinear one), the gain ds/de1 with which the STO
+    coupling integrates its injection (lam1 in (25)), the size of the singular term,
+    whether a negative power met a zero base, and the |base| of that power (A7).
+    NaN for an unknown code.
+    """
+    nan = math.nan
+    if P.surface == SURF_LSM:
+        s = srf.lsm(e1, e2h, P.lam1)  # (23)
+        return s, nan, P.lam1 * e2h, 0.0, P.lam1, 0.0, False, math.inf
+    if P.surface == SURF_FTSM:
+        s = srf.ftsm(e1, e2h, P.lam21, P.lam22, P.a2)  # (27)
+        term, zb = ctl.ftsm_singular(e1, e2h, P.lam22, P.a2, P.ftsm_literal)  # (29), E9
+        negbase = abs(e2h) if P.ftsm_literal else abs(e1)
+        ds = P.lam21
+        if P.observer == OBS_STO:  # only the STO coupling needs ds/de1 (saves a power per step)
+            val, _ = neg_pow(e1, P.a2 - 1.0)
+            ds += P.a2 * P.lam22 * val
+        return s, nan, P.lam21 * e2h, term, ds, abs(term), zb, negbase
+    if P.surface == SURF_NFTSM:
+        s = srf.nftsm(e1, e2h, P.lam31, P.lam32, P.a3, P.b3)  # (31)
+        eq = ctl.nftsm_equivalent(e1, e2h, P.lam31, P.lam32, P.a3, P.b3)  # (33)
+        ds = 1.0
+        if P.observer == OBS_STO:
+            ds += P.lam31 * P.a3 * abs(e1) ** (P.a3 - 1.0)
+        return s, nan, eq, 0.0, ds, 0.0, False, math.inf
+    if P.surface == SURF_PROPOSED:
+        sb = srf.sbar(e1, e2h, P.lam13, P.lam14, P.b2)  # (11), E8
+        ph = srf.phi(e1, sb, P.a, P.b, P.sigma, P.mu1, P.mu2)  # (11)
+        s = srf.proposed(e1, e2h, P.lam11, P.lam12, ph)  # (10)
+        slope, zb = srf.phi_slope(e1, sb, P.a, P.b, P.sigma, P.mu1, P.mu2)
+        phi1 = slope * (qh2 if P.phi1_literal else e2h)  # (16), E4
+        negbase = math.inf
+        if sb == 0.0 or abs(e1) >= P.sigma:
+            negbase = abs(e1)  # a |e1|^(a-1): bounded by a sigma^(a-1) unless s_bar = 0
+        return s, sb, P.lam11 * e2h, P.lam12 * phi1, P.lam11 + P.lam12 * slope, abs(P.lam12 * phi1), zb, negbase
+    return nan, nan, nan, nan, nan, nan, False, nan
+
+
+@inline_kernel
+def law(tau: float, s: float, z: float, xi: float, P: CoreParams):
+    """The reaching law added to ``tau``, its gains and the rates of z and xi.
+
+    Returns ``(tau, k_s1, k_s2, k_p1, k_p2, z', xi')``.
+
+    - LAW_STC: the adaptive STC of (15)/(25)/(29)/(35): gains (17), output (20), z' of
+      (17)/(21) (E5), xi' of (20) (E6).
+    - LAW_STC_FIXED: the same STC with z' = 0, so its gains stay at their values for z0.
+    - LAW_NFTSM: (33), -k3g s^[1/2] - k3h s with fixed gains and no integral.
+
+    NaN for an unknown code.
+    """
+    nan = math.nan
+    if P.law == LAW_NFTSM:
+        return tau - P.k3g * spow(s, 0.5) - P.k3h * s, P.k3g, P.k3h, nan, nan, 0.0, 0.0
+    if P.law == LAW_STC or P.law == LAW_STC_FIXED:
+        ks1, ks2, kp1, kp2 = ctl.adaptive_gains(z, P.kz1, P.kz2, P.kz3, P.kz4, P.kp2_power)  # (17)
+        tau = tau + ctl.stc_output(s, ks1, ks2, xi)
+        dz = 0.0
+        if P.law == LAW_STC:
+            dz = ctl.z_rate(s, P.kzu, P.sigma_s, P.z_signed)  # (17)/(21), E5
+        dxi = ctl.xi_rate(s, kp1, kp2, P.kp2_sign)  # (20), E6
+        return tau, ks1, ks2, kp1, kp2, dz, dxi
+    return nan, nan, nan, nan, nan, nan, nan
 
 
 @inline_kernel
 def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
-    """One evaluation of observer + surface + controller at time t.
+    """One evaluation of observer + surface + law at time t.
 
     Computes the additional control tau (rad/s^2), the physical input u (N m) and
     the pressure p (Pa, limited to [p_min, p_max] when ``P.saturate``), the time
     derivatives of the controller state into ``dxc`` and the diagnostics into
     ``diag``. Returns p. Nothing is mutated but ``diag`` and ``dxc``.
     """
-    qd, qd1, qd2 = reference(t, P.traj_kind, P.tr0, P.tr1, P.tr2, P.tr3)
-    qh1 = xc[QH1]
-    qh2 = xc[QH2]
-    qh3 = xc[QH3]
-    z = xc[Z]
-    xi = xc[XI]
-    eta = xc[ETA]
+    qd, qd1, qd2 = reference(t, P.traj_kind, P.traj_c0, P.traj_c1, P.traj_c2, P.traj_c3)
+    qh1 = xc[State.qh1]
+    qh2 = xc[State.qh2]
+    qh3 = xc[State.qh3]
     e1 = qm - qd
     e2h = qh2 - (qd if P.e2h_literal else qd1)  # E3
     qt1 = qh1 - qm  # (9)
-    sb = math.nan
-    sing = 0.0
-    zb = False
-    negbase = math.inf  # |base| of the law's negative power, if it has one (A7)
-    dz = 0.0
-    dxi = 0.0
-    deta = 0.0
-    scheme = P.scheme
 
-    if scheme == HOSM_NFTSM:
-        s = srf.nftsm(e1, e2h, P.lam31, P.lam32, P.a3, P.b3)  # (31)
-        ks1, ks2, kp1, kp2 = P.k3g, P.k3h, math.nan, math.nan
-        tau = (
-            ctl.hosm_cancel(qt1, P.k21, P.k22, P.p2)
-            + ctl.model_feedforward(qm, qh2, qd2, qh3, True)
-            - ctl.nftsm_equivalent(e1, e2h, P.lam31, P.lam32, P.a3, P.b3)
-            - P.k3g * spow(s, 0.5)
-            - P.k3h * s
-        )  # (33)
-    else:
-        # N1 concerns only the proposed controller: every other STC prints k_p2 ~ z^2
-        power = P.kp2_power if scheme == PROPOSED else 2.0
-        ks1, ks2, kp1, kp2 = ctl.adaptive_gains(z, P.kz1, P.kz2, P.kz3, P.kz4, power)  # (17)
-        kp2_sign = -1.0
-        if scheme == STO_LSM:
-            s = srf.lsm(e1, e2h, P.lam1)  # (23)
-            inj = -P.k1c * sgn(qt1) - P.k1d * qt1
-            tau = (
-                ctl.model_feedforward(qm, qh2, qd2, 0.0, False)
-                - P.lam1 * e2h
-                - P.sto_sign * inj
-                + ctl.stc_output(s, ks1, ks2, xi)
-                + P.sto_sign * eta
-            )  # (25), E10
-            deta = P.lam1 * inj
-        elif scheme == HOSM_LSM:
-            s = srf.lsm(e1, e2h, P.lam1)  # (23)
-            tau = (
-                ctl.hosm_cancel(qt1, P.k21, P.k22, P.p2)
-                + ctl.model_feedforward(qm, qh2, qd2, qh3, P.q3_in_lsm_ftsm)
-                - P.lam1 * e2h
-                + ctl.stc_output(s, ks1, ks2, xi)
-            )  # (35), E11
-        elif scheme == HOSM_FTSM:
-            s = srf.ftsm(e1, e2h, P.lam21, P.lam22, P.a2)  # (27)
-            term, zb = ctl.ftsm_singular(e1, e2h, P.lam22, P.a2, P.ftsm_literal)  # E9
-            sing = abs(term)
-            negbase = abs(e2h) if P.ftsm_literal else abs(e1)
-            tau = (
-                ctl.hosm_cancel(qt1, P.k21, P.k22, P.p2)
-                + ctl.model_feedforward(qm, qh2, qd2, qh3, P.q3_in_lsm_ftsm)
-                - P.lam21 * e2h
-                - term
-                + ctl.stc_output(s, ks1, ks2, xi)
-            )  # (29), E11
-        else:  # PROPOSED
-            sb = srf.sbar(e1, e2h, P.lam13, P.lam14, P.b2)  # (11), E8
-            ph = srf.phi(e1, sb, P.a, P.b, P.sigma, P.mu1, P.mu2)  # (11)
-            s = srf.proposed(e1, e2h, P.lam11, P.lam12, ph)  # (10)
-            slope, zb = srf.phi_slope(e1, sb, P.a, P.b, P.sigma, P.mu1, P.mu2)
-            phi1 = slope * (qh2 if P.phi1_literal else e2h)  # (16), E4
-            sing = abs(P.lam12 * phi1)
-            if sb == 0.0 or abs(e1) >= P.sigma:
-                negbase = abs(e1)  # a |e1|^(a-1): bounded by a sigma^(a-1) unless s_bar = 0
-            tau = (
-                ctl.hosm_cancel(qt1, P.k21, P.k22, P.p2)
-                + ctl.model_feedforward(qm, qh2, qd2, qh3, True)
-                - P.lam11 * e2h
-                - P.lam12 * phi1
-                + ctl.stc_output(s, ks1, ks2, xi)
-            )  # (15)
-            kp2_sign = P.kp2_sign  # E6
-        dz = ctl.z_rate(s, P.kzu, P.sigma_s, P.z_signed)  # (17)/(21), E5
-        dxi = ctl.xi_rate(s, kp1, kp2, kp2_sign)  # (20), E6
+    cancel, inj, g_eta = observer_coupling(qt1, P)
+    s, sb, L1, L2, ds_de1, sing, zb, negbase = surface(e1, e2h, qh2, P)
+    tau = cancel + ctl.model_feedforward(qm, qh2, qd2, qh3, P.use_q3)
+    tau -= L1
+    tau -= P.sto_sign * inj  # E10 (inj = 0 for the HOSM)
+    tau -= L2
+    tau, ks1, ks2, kp1, kp2, dz, dxi = law(tau, s, xc[State.z], xc[State.xi], P)
+    tau += g_eta * xc[State.eta]
+    deta = ds_de1 * inj  # (25): eta' = lam1 (-k1c sign(qt1) - k1d qt1); 0 for the HOSM
 
     # physical input and pressure through the controller's model: u = M tau + G (+ k_e q + c_e qh2
     # when the model knows the elastomer), p = u / k_p
@@ -267,44 +327,39 @@ def control(t: float, qm: float, xc, P: CoreParams, diag, dxc) -> float:
         tau_applied = tau_from_input(u - elastic, qm, P.m_model, P.L_model, P.g, P.full_gravity_model)
 
     # observers see the control that was really applied
-    if scheme == STO_LSM:
-        d1, d2 = sto_rhs(qm, qh1, qh2, tau_applied, P.k1a, P.k1b, P.k1c, P.k1d, 1.0)
-        d3 = 0.0
-    else:
-        d1, d2, d3 = hosm_rhs(
-            qm, qh1, qh2, qh3, tau_applied, P.k11, P.k12, P.k21, P.k22, P.k31, P.p1, P.p2, P.obs_sign
-        )
-    dxc[QH1] = d1
-    dxc[QH2] = d2
-    dxc[QH3] = d3
-    dxc[Z] = dz
-    dxc[XI] = dxi
-    dxc[ETA] = deta
+    d1, d2, d3 = observer_rhs(qm, qh1, qh2, qh3, tau_applied, P)
+    dxc[State.qh1] = d1
+    dxc[State.qh2] = d2
+    dxc[State.qh3] = d3
+    dxc[State.z] = dz
+    dxc[State.xi] = dxi
+    dxc[State.eta] = deta
 
-    diag[D_QD] = qd
-    diag[D_QD1] = qd1
-    diag[D_QD2] = qd2
-    diag[D_E1] = e1
-    diag[D_E2H] = e2h
-    diag[D_S] = s
-    diag[D_SBAR] = sb
-    diag[D_KS1] = ks1
-    diag[D_KS2] = ks2
-    diag[D_KP1] = kp1
-    diag[D_KP2] = kp2
-    diag[D_SING] = sing
-    diag[D_ZB] = 1.0 if zb else 0.0
-    diag[D_TAU] = tau_applied
-    diag[D_U] = u
-    diag[D_P] = p
-    diag[D_NEGBASE] = negbase
+    diag[Diag.qd] = qd
+    diag[Diag.qd_dot] = qd1
+    diag[Diag.qd_ddot] = qd2
+    diag[Diag.e1] = e1
+    diag[Diag.e2hat] = e2h
+    diag[Diag.s] = s
+    diag[Diag.sbar] = sb
+    diag[Diag.k_s1] = ks1
+    diag[Diag.k_s2] = ks2
+    diag[Diag.k_p1] = kp1
+    diag[Diag.k_p2] = kp2
+    diag[Diag.singular_term] = sing
+    diag[Diag.zero_base] = 1.0 if zb else 0.0
+    diag[Diag.tau] = tau_applied
+    diag[Diag.u] = u
+    diag[Diag.p] = p
+    diag[Diag.neg_power_base] = negbase
     return p
 
 
 @inline_kernel
 def disturbance_accel(t: float, q: float, P: CoreParams) -> tuple[float, float]:
     """(d1, d0): the disturbance as acceleration (rad/s^2) and as torque (N m) (A1)."""
-    d = disturbance(t, P.d_amp, P.d_freq, P.d_phase, P.d_bias, P.d_step, P.d_step_t)
+    d = disturbance(t, P.dist_amplitude, P.dist_frequency, P.dist_phase, P.dist_bias, P.dist_step,
+                    P.dist_step_time)  # fmt: skip
     M = inertia(q, P.m, P.L)
     if P.dist_channel == 0:
         return d, M * d
@@ -329,7 +384,7 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
     ----------
     P : CoreParams
     y0 : float64[2], initial q (rad), q' (rad/s).
-    xc0 : float64[6], initial controller state.
+    xc0 : float64[N_STATE], initial controller state (see softsmc.signals.STATE_NAMES).
     dt : step (s).  n_steps : number of steps.  decimation : record every k-th step.
     noise : float64[n_steps] added to the measured angle (rad), or an empty array.
     out : float64[rows, N_SIGNALS], filled row by row.
@@ -344,28 +399,30 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
     xc = xc0.copy()
     dxc = np.zeros(N_STATE)
     diag = np.zeros(N_DIAG)
+    frame = np.zeros(N_FRAME)
     has_noise = noise.shape[0] > 0
     u_prev = 0.0
     row = 0
-    stats[S_T_DIV] = math.nan
-    stats[S_MIN_NEGBASE] = math.inf
+    stats[Stat.t_diverged] = math.nan
+    stats[Stat.min_neg_power_base] = math.inf
     k = 0
     while k < n_steps:
         t = k * dt
         qm = y[0] + noise[k] if has_noise else y[0]
         p = control(t, qm, xc, P, diag, dxc)
-        u = diag[D_U]
+        u = diag[Diag.u]
         dq, ddq, d1 = plant_rhs(t, y, p, P)
-        if not (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(dxc[QH2]) and math.isfinite(dxc[Z])):
-            stats[S_DIVERGED] = 1.0
-            stats[S_T_DIV] = t
+        if not (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(dxc[State.qh2])
+                and math.isfinite(dxc[State.z])):  # fmt: skip
+            stats[Stat.diverged] = 1.0
+            stats[Stat.t_diverged] = t
             break
         # statistics at full resolution
         if k > 0:
             du = abs(u - u_prev)
-            stats[S_TV_U] += du
-            if du > stats[S_MAX_DU]:
-                stats[S_MAX_DU] = du
+            stats[Stat.tv_u] += du
+            if du > stats[Stat.max_du]:
+                stats[Stat.max_du] = du
             b = 0
             if du > 0.0:
                 mant, ex = math.frexp(du)
@@ -373,42 +430,28 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
                 b = min(max(b, 0), HIST_BINS - 1)
             hist[b] += 1
         u_prev = u
-        stats[S_MAX_U] = max(stats[S_MAX_U], abs(u))
-        stats[S_MAX_P] = max(stats[S_MAX_P], abs(p))
-        stats[S_MAX_TAU] = max(stats[S_MAX_TAU], abs(diag[D_TAU]))
-        stats[S_MAX_SING] = max(stats[S_MAX_SING], diag[D_SING])
-        stats[S_ZERO_BASE] += diag[D_ZB]
-        stats[S_MIN_NEGBASE] = min(stats[S_MIN_NEGBASE], diag[D_NEGBASE])
+        stats[Stat.max_abs_u] = max(stats[Stat.max_abs_u], abs(u))
+        stats[Stat.max_abs_p] = max(stats[Stat.max_abs_p], abs(p))
+        stats[Stat.max_abs_tau] = max(stats[Stat.max_abs_tau], abs(diag[Diag.tau]))
+        stats[Stat.max_singular_term] = max(stats[Stat.max_singular_term], diag[Diag.singular_term])
+        stats[Stat.zero_base_events] += diag[Diag.zero_base]
+        stats[Stat.min_neg_power_base] = min(stats[Stat.min_neg_power_base], diag[Diag.neg_power_base])
         if P.saturate and (p <= P.p_min or p >= P.p_max):
-            stats[S_SATURATED] += 1.0
+            stats[Stat.saturated_steps] += 1.0
         if k % decimation == 0 and row < out.shape[0]:
+            # the frame of softsmc.signals: loop quantities, state, diagnostics
+            frame[Loop.t] = t
+            frame[Loop.q] = y[0]
+            frame[Loop.qdot] = y[1]
+            frame[Loop.q_meas] = qm
+            frame[Loop.d1] = d1
+            for i in range(N_STATE):
+                frame[N_LOOP + i] = xc[i]
+            for i in range(N_DIAG):
+                frame[N_LOOP + N_STATE + i] = diag[i]
             r = out[row]
-            r[0] = t
-            r[1] = y[0]
-            r[2] = y[1]
-            r[3] = qm
-            r[4] = diag[D_QD]
-            r[5] = diag[D_QD1]
-            r[6] = diag[D_QD2]
-            r[7] = xc[QH1]
-            r[8] = xc[QH2]
-            r[9] = xc[QH3]
-            r[10] = diag[D_E1]
-            r[11] = diag[D_E2H]
-            r[12] = diag[D_S]
-            r[13] = diag[D_SBAR]
-            r[14] = xc[Z]
-            r[15] = xc[XI]
-            r[16] = xc[ETA]
-            r[17] = diag[D_TAU]
-            r[18] = u
-            r[19] = p
-            r[20] = d1
-            r[21] = diag[D_KS1]
-            r[22] = diag[D_KS2]
-            r[23] = diag[D_KP1]
-            r[24] = diag[D_KP2]
-            r[25] = diag[D_SING]
+            for j in range(N_SIGNALS):
+                r[j] = frame[SIGNAL_SOURCE[j]]
             row += 1
         # explicit Euler
         y[0] += dt * dq
@@ -417,9 +460,9 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
             xc[i] += dt * dxc[i]
         k += 1
         if not (math.isfinite(y[0]) and math.isfinite(y[1])) or abs(y[0]) > P.q_bound or abs(y[1]) > P.qdot_bound:
-            stats[S_DIVERGED] = 1.0
-            stats[S_T_DIV] = k * dt
+            stats[Stat.diverged] = 1.0
+            stats[Stat.t_diverged] = k * dt
             break
-    stats[S_STEPS] = k
-    stats[S_ROWS] = row
+    stats[Stat.steps] = k
+    stats[Stat.rows] = row
     return stats

@@ -8,23 +8,44 @@ choice per erratum; it is the single place where a reading is selected.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 
 @dataclass(frozen=True)
 class Erratum:
-    """One erratum: id, what it is about, its readings, and which is reference / literal."""
+    """One erratum: id, what it is about, its readings, which is reference / literal, and the
+    parts it concerns.
+
+    ``parts`` maps a part kind ("observer", "surface", "law") to the part names of
+    :mod:`softsmc.parts` the erratum is about; a scheme is concerned when, for every kind
+    listed, its part is one of those names (no kind listed: every scheme). This is the one
+    statement of applicability: :func:`softsmc.schemes.build` ignores the reading of an
+    erratum that does not concern the scheme, and :attr:`schemes` lists the concerned rows.
+    """
 
     id: str
     title: str
     choices: dict[str, str]
     reference: str
     literal: str
-    schemes: tuple[str, ...]
+    parts: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def concerns(self, spec) -> bool:
+        """Whether the reading of this erratum can change scheme ``spec`` (a SchemeSpec)."""
+        return all(getattr(spec, kind) in names for kind, names in self.parts.items())
+
+    @property
+    def schemes(self) -> tuple[str, ...]:
+        """Names of the registered schemes (paper rows and ablations) this erratum concerns."""
+        from softsmc.schemes import SCHEMES
+
+        return tuple(name for name, spec in SCHEMES.items() if self.concerns(spec))
 
 
-_ALL = ("sto-lsm", "hosm-lsm", "hosm-nftsm", "hosm-ftsm", "proposed")
-_HOSM = ("hosm-lsm", "hosm-nftsm", "hosm-ftsm", "proposed")
+_HOSM = {"observer": ("hosm",)}
+_ADAPTIVE = {"law": ("stc15", "stc")}  # the laws whose gains adapt through z
+_LAW15 = {"law": ("stc15", "stc15-fixed")}  # the proposed law (15), adaptive or frozen
+_PROPOSED_SURFACE = {"surface": ("proposed",)}
 
 ERRATA: dict[str, Erratum] = {
     e.id: e
@@ -40,40 +61,40 @@ ERRATA: dict[str, Erratum] = {
         Erratum("E3", "estimated velocity error e2hat",
                 {"reference": "e2hat = qh2 - qd_dot",
                  "literal": "e2hat = qh2 - qd (the printed 'qh2 - q^d' read as the position reference)"},
-                "reference", "literal", _ALL),
+                "reference", "literal"),
         Erratum("E4", "velocity in phi1 of (16)",
                 {"reference": "phi1 = slope * e2hat (e1' = q2 - qd_dot)",
                  "literal": "phi1 = slope * qh2 as printed"},
-                "reference", "literal", ("proposed",)),
+                "reference", "literal", _PROPOSED_SURFACE),
         Erratum("E5", "adaptation law (17)",
                 {"reference": "z' = kzu |s|^(1/2) (z never decreases, as Remark 3 and App. A need)",
                  "literal": "z' = kzu s^[1/2] as printed (z may decrease and turn negative)"},
-                "reference", "literal", ("sto-lsm", "hosm-lsm", "hosm-ftsm", "proposed")),
+                "reference", "literal", _ADAPTIVE),
         Erratum("E6", "integral term of (15)",
                 {"reference": "xi' = -k_p1 sign(s) - k_p2 s, tau contains +xi, as in (20)",
                  "literal": "-integral(k_p1 sign(s) - k_p2 s) as printed: xi' = -k_p1 sign(s) + k_p2 s"},
-                "reference", "literal", ("proposed",)),
+                "reference", "literal", _LAW15),
         Erratum("E7", "mu1, mu2 of the proposed surface",
                 {"reference": "mu1, mu2 from (14) with sigma (phi, phi' continuous at |e1| = sigma)",
                  "literal": "App. B's mu1, mu2 (phi jumps at |e1| = sigma)"},
-                "reference", "literal", ("proposed",)),
+                "reference", "literal", _PROPOSED_SURFACE),
         Erratum("E9", "FTSM (27)-(29) power and its derivative",
                 {"reference": "surface lam22 e1^[a2], singular term a2 lam22 |e1|^(a2-1) e2hat",
                  "literal": "singular term a2 lam22 e2hat^[a2-1] as printed in (28)/(29)"},
-                "reference", "literal", ("hosm-ftsm",)),
+                "reference", "literal", {"surface": ("ftsm",)}),
         Erratum("E10", "sign of the STO injection in (24)/(25)",
                 {"reference": "derived from (22): tau1 contains +k1c sign(qt1) + k1d qt1 and +eta, "
                               "eta' = lam1 (-k1c sign(qt1) - k1d qt1)",
                  "literal": "(25) as printed: -k1c sign(qt1) - k1d qt1 and -eta"},
-                "reference", "literal", ("sto-lsm",)),
+                "reference", "literal", {"observer": ("sto",)}),
         Erratum("E11", "-qh3 in (29) and (35)",
                 {"reference": "as printed: no -qh3 in (29), (35) (while (15), (33) have it)",
                  "with-q3": "add -qh3 to (29) and (35) like (15) and (33)"},
-                "reference", "reference", ("hosm-lsm", "hosm-ftsm")),
+                "reference", "reference", {"observer": ("hosm",), "law": ("stc",)}),
         Erratum("N1", "power of z in k_p2 of the proposed controller",
                 {"reference": "k_p2 = kz4 z^2 as in (17) (Remark 2 relies on it)",
                  "literal": "k_p2 = k_p02 z as printed in Appendix B"},
-                "reference", "literal", ("proposed",)),
+                "reference", "literal", _LAW15),
     )
 }  # fmt: skip
 

@@ -69,6 +69,36 @@ class PlantParams:
 
 
 @dataclass(frozen=True)
+class Limits:
+    """Input saturation and divergence bounds.
+
+    Attributes
+    ----------
+    p_min, p_max : pressure limits (Pa); None disables saturation (the simulation study has none, A4).
+    q_bound : |q| (rad) beyond which a run is declared diverged; must stay below the
+        zero of M(q) at 5.02 rad.
+    qdot_bound : |q'| (rad/s) beyond which a run is declared diverged.
+    """
+
+    p_min: float | None = None
+    p_max: float | None = None
+    q_bound: float = 4.5
+    qdot_bound: float = 1.0e4
+
+    def __post_init__(self) -> None:
+        from softsmc.plant import Q_SINGULAR
+
+        if (self.p_min is None) != (self.p_max is None):
+            raise ValueError("Limits: give both p_min and p_max, or neither")
+        if self.p_min is not None and not self.p_min < self.p_max:
+            raise ValueError(f"Limits: p_min = {self.p_min} must be < p_max = {self.p_max}")
+        if not 0.0 < self.q_bound < Q_SINGULAR:
+            raise ValueError(f"Limits.q_bound = {self.q_bound} violates 0 < q_bound < {Q_SINGULAR:.4f} (zero of M(q))")
+        if not self.qdot_bound > 0.0:
+            raise ValueError(f"Limits.qdot_bound = {self.qdot_bound} must be > 0")
+
+
+@dataclass(frozen=True)
 class HOSMGains:
     """HOSM observer (8) gains k11, k12, k21, k22 (1/s-type units) and k31 (rad/s^3)."""
 
@@ -264,6 +294,10 @@ class GainSet:
 #: The gain sets of Appendix B.
 GAIN_SETS = ("simulation", "experiment")
 
+#: every gain dataclass a part of :mod:`softsmc.parts` may use (the compiled record holds all their fields)
+GAIN_CLASSES = (HOSMGains, STOGains, LSMSurface, FTSMSurface, NFTSMSurface, ProposedSurface, AdaptiveSTC,
+                NFTSMController)  # fmt: skip
+
 
 def data_dir() -> Path:
     """The project's ``data/`` folder (``$SOFTSMC_DATA`` overrides)."""
@@ -290,37 +324,44 @@ def _build(cls, table: dict, where: str, **extra):
 
 
 def parse_gain_set(doc: dict, name: str, source: str = "gains.toml") -> GainSet:
-    """Build a :class:`GainSet` from the parsed TOML document ``doc``."""
+    """Build a :class:`GainSet` from the parsed TOML document ``doc``.
+
+    The layout comes from the scheme registry: every registered scheme reads its
+    observer, surface and law gains from the tables its row names
+    (:attr:`softsmc.schemes.SchemeSpec.gain_tables`), as instances of its parts' gain
+    classes. A table may hold only keys of the classes read from it.
+    """
+    from softsmc.schemes import SCHEMES
+
     if name not in doc:
         valid = [k for k in doc if isinstance(doc[k], dict) and k != "plant"]
         raise ValueError(f"{source}: no gain set [{name}]; valid: {valid}")
     plant = _build(PlantParams, doc.get("plant", {}), f"{source} [plant]")
     sec = doc[name]
     where = f"{source} [{name}]"
-    for key in ("hosm", "sto"):
-        if key not in sec:
-            raise ValueError(f"{where}: missing table [{name}.{key}]")
-    hosm = _build(HOSMGains, sec["hosm"], f"{where}.hosm")
-    sto = _build(STOGains, sec["sto"], f"{where}.sto")
-    schemes: dict[str, SchemeGains] = {}
-    layout = {
-        "sto-lsm": (sto, LSMSurface, AdaptiveSTC),
-        "hosm-lsm": (hosm, LSMSurface, AdaptiveSTC),
-        "hosm-nftsm": (hosm, NFTSMSurface, NFTSMController),
-        "hosm-ftsm": (hosm, FTSMSurface, AdaptiveSTC),
-        "proposed": (hosm, ProposedSurface, AdaptiveSTC),
-    }
-    for scheme, (obs, surf_cls, ctl_cls) in layout.items():
-        if scheme not in sec:
-            raise ValueError(f"{where}: missing table [{name}.{scheme}]")
-        t = sec[scheme]
-        known = {f.name for f in fields(surf_cls)} | {f.name for f in fields(ctl_cls)}
-        unknown = sorted(set(t) - known)
+    readers: dict[str, list[tuple[type, str]]] = {}  # table -> (class, scheme) read from it
+    for scheme, spec in SCHEMES.items():
+        for cls, table in zip(spec.gain_classes, spec.gain_tables, strict=True):
+            readers.setdefault(table, []).append((cls, scheme))
+    for table, users in readers.items():
+        if table not in sec:
+            needed = sorted({s for _, s in users})
+            raise ValueError(f"{where}: missing table [{name}.{table}] (gains of {needed})")
+        known = {f.name for cls, _ in users for f in fields(cls)}
+        unknown = sorted(set(sec[table]) - known)
         if unknown:
-            raise ValueError(f"{where}.{scheme}: unknown keys {unknown}; valid: {sorted(known)}")
-        schemes[scheme] = SchemeGains(
-            obs, _build(surf_cls, t, f"{where}.{scheme}"), _build(ctl_cls, t, f"{where}.{scheme}")
-        )
+            raise ValueError(f"{where}.{table}: unknown keys {unknown}; valid: {sorted(known)}")
+    built: dict[tuple[type, str], object] = {}
+
+    def part(cls: type, table: str):
+        if (cls, table) not in built:
+            built[cls, table] = _build(cls, sec[table], f"{where}.{table}")
+        return built[cls, table]
+
+    schemes = {
+        scheme: SchemeGains(*(part(cls, t) for cls, t in zip(spec.gain_classes, spec.gain_tables, strict=True)))
+        for scheme, spec in SCHEMES.items()
+    }
     return GainSet(name, plant, schemes)
 
 

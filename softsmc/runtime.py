@@ -14,12 +14,12 @@ import numpy as np
 from softsmc import core
 from softsmc.disturbances import Disturbance
 from softsmc.errata import Variants
-from softsmc.params import PlantParams, SchemeGains
-from softsmc.schemes import Limits, build
+from softsmc.params import Limits, PlantParams, SchemeGains
+from softsmc.schemes import build
+from softsmc.signals import DIAG_NAMES, initial_state
 from softsmc.trajectories import Trajectory
 
-DIAG_NAMES = ("qd", "qd_dot", "qd_ddot", "e1", "e2hat", "s", "sbar", "k_s1", "k_s2", "k_p1", "k_p2",
-              "singular_term", "zero_base", "tau", "u", "p", "neg_power_base")  # fmt: skip
+__all__ = ["DIAG_NAMES", "ControlOutput", "DiscreteController"]
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class DiscreteController:
         self.scheme = scheme
         self.params = build(scheme, gains, model, model=model, variants=variants, trajectory=trajectory,
                             disturbance=Disturbance.none(), limits=limits)
-        self._x0 = np.array([qh0[0], qh0[1], qh0[2], z0, 0.0, 0.0])
+        self._x0 = initial_state(qh0=qh0, z0=z0)
         self.state = self._x0.copy()
         self._dx = np.zeros(core.N_STATE)
         self._diag = np.zeros(core.N_DIAG)

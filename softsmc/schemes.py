@@ -1,12 +1,32 @@
-"""The registry of Table 1, and :func:`build`, which turns a scheme, its gains and
-the errata readings into the :class:`~softsmc.core.CoreParams` of the compiled loop.
+"""The scheme registry: Table 1 and the ablations, one row per scheme, and :func:`build`,
+which turns a scheme, its gains and the errata readings into the
+:class:`~softsmc.core.CoreParams` of the compiled loop.
 
-    name         observer   surface      controller
-    sto-lsm      STO (22)   LSM (23)     STC (25)
-    hosm-lsm     HOSM (8)   LSM (23)     STC (35)
-    hosm-nftsm   HOSM (8)   NFTSM (31)   (33)
-    hosm-ftsm    HOSM (8)   FTSM (27)    STC (29)
-    proposed     HOSM (8)   NFTSM (10)   STC (15)
+A row names one observer, one surface and one law of :mod:`softsmc.parts`, and the
+gains.toml tables its gains are read from. Everything else derives from the parts:
+the gain classes and layout (:func:`softsmc.params.parse_gain_set`), the compiled
+codes, the signals that are absent, the unit of s, and which errata concern the
+scheme (:meth:`softsmc.errata.Erratum.concerns`).
+
+    name          observer   surface      law          gains from (observer, surface, law)
+    sto-lsm       STO (22)   LSM (23)     STC (25)     sto, sto-lsm, sto-lsm
+    hosm-lsm      HOSM (8)   LSM (23)     STC (35)     hosm, hosm-lsm, hosm-lsm
+    hosm-nftsm    HOSM (8)   NFTSM (31)   (33)         hosm, hosm-nftsm, hosm-nftsm
+    hosm-ftsm     HOSM (8)   FTSM (27)    STC (29)     hosm, hosm-ftsm, hosm-ftsm
+    proposed      HOSM (8)   NFTSM (10)   STC (15)     hosm, proposed, proposed
+
+Ablations of the proposed scheme (``ablation=True``, ``parent="proposed"``), each
+changing one ingredient and taking every gain from the paper's sets (no tuning):
+
+    proposed-fixed   the STC (15) with z' = 0: gains frozen at their values for z0 (17)
+    proposed-sto     the STO (22) observer (and its coupling (25)) instead of the HOSM (8)
+    proposed-lsm     the adaptive STC (15) on the LSM (23) surface, lam1 of HOSM+LSM
+    proposed-ftsm    the adaptive STC (15) on the FTSM (27) surface of HOSM+FTSM, whose
+                     (lam21, lam22, a2) = (lam11, lam12, a): phi without its inner branch
+    proposed-no-q3   the proposed surface with the comparison STC (35): no -qh3 feedforward
+
+Adding a scheme made of existing parts is one :func:`register` call (or one entry in
+:data:`SCHEMES` below) plus its gains (its own gains.toml table, or tables it borrows).
 """
 
 from __future__ import annotations
@@ -15,64 +35,189 @@ import math
 from dataclasses import dataclass
 
 from softsmc import core
-from softsmc.disturbances import CHANNELS, Disturbance
-from softsmc.errata import Variants
+from softsmc.disturbances import Disturbance
+from softsmc.errata import ERRATA, Variants
 from softsmc.params import (
+    GAIN_CLASSES,
     AdaptiveSTC,
-    FTSMSurface,
-    HOSMGains,
-    LSMSurface,
-    NFTSMController,
-    NFTSMSurface,
+    Limits,
     PlantParams,
     ProposedSurface,
     SchemeGains,
-    STOGains,
 )
+from softsmc.parts import LAWS, OBSERVERS, PARTS, SURFACES, Law, Observer, Surface, get_part
+from softsmc.signals import SIGNALS
 from softsmc.trajectories import Trajectory
+
+__all__ = ["SchemeSpec", "SCHEMES", "SCHEME_NAMES", "get_scheme", "register", "unregister", "ablation_names",
+           "scheme_names", "Limits", "build"]  # fmt: skip
 
 
 @dataclass(frozen=True)
 class SchemeSpec:
-    """One row of Table 1."""
+    """One scheme: a row of Table 1 or an ablation.
+
+    Attributes
+    ----------
+    name : registry key (also the gains.toml table of its own gains).
+    label : display label.  color : plot colour (hex).
+    observer, surface, law : part names of :mod:`softsmc.parts`.
+    controller : display name of the law with its equation number (default: the law's).
+    ablation : an ablation of ``parent`` (excluded from :data:`SCHEME_NAMES` and Table 2).
+    parent : the scheme an ablation differs from by one ingredient.
+    gains_from : gains.toml tables of the observer, surface and law gains; None means the
+        observer's shared table (``[set.hosm]``, ``[set.sto]``) or the scheme's own table.
+    doc : one line on what the row isolates (ablations) or where it comes from.
+    """
 
     name: str
-    code: int
     label: str
+    color: str
     observer: str
     surface: str
-    controller: str
-    adaptive: bool
-    color: str
-    #: signals that do not exist for this scheme (NaN in results)
-    absent: tuple[str, ...]
+    law: str
+    controller: str = ""
+    ablation: bool = False
+    parent: str | None = None
+    gains_from: tuple[str | None, str | None, str | None] = (None, None, None)
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        for kind in PARTS:
+            get_part(kind, getattr(self, kind))
+        if self.ablation and not self.parent:
+            raise ValueError(f"scheme {self.name!r}: an ablation needs its parent scheme")
+        if len(self.gains_from) != 3:
+            raise ValueError(f"scheme {self.name!r}: gains_from must name three tables (observer, surface, law)")
+
+    @property
+    def observer_part(self) -> Observer:
+        return OBSERVERS[self.observer]
+
+    @property
+    def surface_part(self) -> Surface:
+        return SURFACES[self.surface]
+
+    @property
+    def law_part(self) -> Law:
+        return LAWS[self.law]
+
+    @property
+    def parts(self) -> tuple[Observer, Surface, Law]:
+        return self.observer_part, self.surface_part, self.law_part
+
+    @property
+    def codes(self) -> tuple[int, int, int]:
+        """(observer, surface, law) codes of the compiled core."""
+        return tuple(p.code for p in self.parts)
+
+    @property
+    def adaptive(self) -> bool:
+        return self.law_part.adaptive
+
+    @property
+    def equations(self) -> tuple[str, str, str]:
+        """Display names of the observer, surface and law (Table 1)."""
+        return self.observer_part.equation, self.surface_part.equation, self.controller or self.law_part.equation
+
+    @property
+    def gain_classes(self) -> tuple[type, type, type]:
+        return tuple(p.gains for p in self.parts)
+
+    @property
+    def gain_tables(self) -> tuple[str, str, str]:
+        """The gains.toml tables (within a gain set) of the observer, surface and law gains."""
+        o, s, c = self.gains_from
+        return (o or self.observer_part.gain_table, s or self.name, c or self.name)
+
+    @property
+    def surface_unit(self) -> str:
+        """Unit of the surface s (rad/s, or rad for NFTSM (31))."""
+        return self.surface_part.unit
+
+    @property
+    def absent(self) -> tuple[str, ...]:
+        """Signals that do not exist for this scheme (NaN in results), in SIGNALS order."""
+        gone = {n for p in self.parts for n in p.absent}
+        return tuple(n for n in SIGNALS if n in gone)
+
+    @property
+    def errata(self) -> tuple[str, ...]:
+        """Ids of the errata whose reading changes this scheme."""
+        return tuple(eid for eid, e in ERRATA.items() if e.concerns(self))
 
 
-SCHEMES: dict[str, SchemeSpec] = {
-    s.name: s
-    for s in (
-        SchemeSpec("sto-lsm", core.STO_LSM, "STO+LSM", "STO (22)", "LSM (23)", "STC (25)", True,
-                   "#d62728", ("qh3", "sbar", "singular_term")),
-        SchemeSpec("hosm-lsm", core.HOSM_LSM, "HOSM+LSM", "HOSM (8)", "LSM (23)", "STC (35)", True,
-                   "#1f77b4", ("sbar", "eta", "singular_term")),
-        SchemeSpec("hosm-nftsm", core.HOSM_NFTSM, "HOSM+NFTSM", "HOSM (8)", "NFTSM (31)", "(33)", False,
-                   "#2ca02c", ("sbar", "z", "xi", "eta", "k_p1", "k_p2", "singular_term")),
-        SchemeSpec("hosm-ftsm", core.HOSM_FTSM, "HOSM+FTSM", "HOSM (8)", "FTSM (27)", "STC (29)", True,
-                   "#ff7f0e", ("sbar", "eta")),
-        SchemeSpec("proposed", core.PROPOSED, "Proposed", "HOSM (8)", "NFTSM (10)", "STC (15)", True,
-                   "#c531c5", ("eta",)),
-    )
-}  # fmt: skip
+_PAPER = (
+    SchemeSpec("sto-lsm", "STO+LSM", "#d62728", "sto", "lsm", "stc", "STC (25)", doc="Table 1, (22)-(26)"),
+    SchemeSpec("hosm-lsm", "HOSM+LSM", "#1f77b4", "hosm", "lsm", "stc", "STC (35)", doc="Table 1, (35)"),
+    SchemeSpec("hosm-nftsm", "HOSM+NFTSM", "#2ca02c", "hosm", "nftsm", "nftsm33", doc="Table 1, (31)-(34)"),
+    SchemeSpec("hosm-ftsm", "HOSM+FTSM", "#ff7f0e", "hosm", "ftsm", "stc", "STC (29)", doc="Table 1, (27)-(30)"),
+    SchemeSpec("proposed", "Proposed", "#c531c5", "hosm", "proposed", "stc15", doc="Table 1, (8)-(21)"),
+)
 
-SCHEME_NAMES: tuple[str, ...] = tuple(SCHEMES)
+_ABLATIONS = (
+    SchemeSpec("proposed-fixed", "Proposed, fixed gains", "#8c564b", "hosm", "proposed", "stc15-fixed",
+               ablation=True, parent="proposed", gains_from=(None, "proposed", "proposed"),
+               doc="adaptation (17): the proposed gains frozen at z = z0"),
+    SchemeSpec("proposed-sto", "Proposed, STO", "#e377c2", "sto", "proposed", "stc15",
+               ablation=True, parent="proposed", gains_from=(None, "proposed", "proposed"),
+               doc="observer: the STO (22) with the gains of STO+LSM instead of the HOSM (8)"),
+    SchemeSpec("proposed-lsm", "Proposed STC on LSM", "#7f7f7f", "hosm", "lsm", "stc15",
+               ablation=True, parent="proposed", gains_from=(None, "hosm-lsm", "proposed"),
+               doc="surface: LSM (23) with lam1 of HOSM+LSM instead of NFTSM (10)"),
+    SchemeSpec("proposed-ftsm", "Proposed STC on FTSM", "#bcbd22", "hosm", "ftsm", "stc15",
+               ablation=True, parent="proposed", gains_from=(None, "hosm-ftsm", "proposed"),
+               doc="switching: FTSM (27), i.e. the outer branch of phi (11) everywhere"),
+    SchemeSpec("proposed-no-q3", "Proposed without qh3", "#17becf", "hosm", "proposed", "stc", "STC (35)",
+               ablation=True, parent="proposed", gains_from=(None, "proposed", "proposed"),
+               doc="disturbance feedforward: the law (35) without -qh3 (E11 reference)"),
+)  # fmt: skip
+
+#: every registered scheme (paper rows first, then ablations and any registered later)
+SCHEMES: dict[str, SchemeSpec] = {s.name: s for s in _PAPER + _ABLATIONS}
+
+#: the five schemes of Table 1 (what the paper's tables and the study's defaults iterate over)
+SCHEME_NAMES: tuple[str, ...] = tuple(s.name for s in _PAPER)
 
 
 def get_scheme(name: str) -> SchemeSpec:
-    """Look up a scheme of Table 1 by name; the error lists the valid names."""
+    """Look up a registered scheme by name; the error lists the valid names."""
     try:
         return SCHEMES[name]
     except KeyError:
         raise ValueError(f"unknown scheme {name!r}; valid: {list(SCHEMES)}") from None
+
+
+def scheme_names(*, ablations: bool = False) -> tuple[str, ...]:
+    """The paper's five schemes, followed by every other registered row when ``ablations``."""
+    if not ablations:
+        return SCHEME_NAMES
+    return SCHEME_NAMES + tuple(n for n in SCHEMES if n not in SCHEME_NAMES)
+
+
+def ablation_names() -> tuple[str, ...]:
+    """The registered ablations, in registration order."""
+    return tuple(n for n, s in SCHEMES.items() if s.ablation)
+
+
+def register(spec: SchemeSpec) -> SchemeSpec:
+    """Add a scheme row; its parts must exist (checked by :class:`SchemeSpec`) and its name be new."""
+    if not isinstance(spec, SchemeSpec):
+        raise TypeError(f"register: expected a SchemeSpec, got {type(spec).__name__}")
+    if spec.name in SCHEMES:
+        raise ValueError(f"scheme {spec.name!r} is already registered")
+    if spec.parent is not None:
+        get_scheme(spec.parent)
+    SCHEMES[spec.name] = spec
+    return spec
+
+
+def unregister(name: str) -> None:
+    """Remove a row added by :func:`register` (the paper's rows and the ablations stay)."""
+    if name in SCHEME_NAMES or name in {s.name for s in _ABLATIONS}:
+        raise ValueError(f"scheme {name!r} is built in and cannot be removed")
+    get_scheme(name)
+    del SCHEMES[name]
 
 
 def _expect(scheme: str, part: str, obj, cls) -> None:
@@ -80,34 +225,14 @@ def _expect(scheme: str, part: str, obj, cls) -> None:
         raise ValueError(f"scheme {scheme!r} needs {part} of type {cls.__name__}, got {type(obj).__name__}")
 
 
-@dataclass(frozen=True)
-class Limits:
-    """Input saturation and divergence bounds.
-
-    Attributes
-    ----------
-    p_min, p_max : pressure limits (Pa); None disables saturation (the simulation study has none, A4).
-    q_bound : |q| (rad) beyond which a run is declared diverged; must stay below the
-        zero of M(q) at 5.02 rad.
-    qdot_bound : |q'| (rad/s) beyond which a run is declared diverged.
-    """
-
-    p_min: float | None = None
-    p_max: float | None = None
-    q_bound: float = 4.5
-    qdot_bound: float = 1.0e4
-
-    def __post_init__(self) -> None:
-        from softsmc.plant import Q_SINGULAR
-
-        if (self.p_min is None) != (self.p_max is None):
-            raise ValueError("Limits: give both p_min and p_max, or neither")
-        if self.p_min is not None and not self.p_min < self.p_max:
-            raise ValueError(f"Limits: p_min = {self.p_min} must be < p_max = {self.p_max}")
-        if not 0.0 < self.q_bound < Q_SINGULAR:
-            raise ValueError(f"Limits.q_bound = {self.q_bound} violates 0 < q_bound < {Q_SINGULAR:.4f} (zero of M(q))")
-        if not self.qdot_bound > 0.0:
-            raise ValueError(f"Limits.qdot_bound = {self.qdot_bound} must be > 0")
+def _check_codes(spec: SchemeSpec) -> None:
+    for kind, part in zip(PARTS, spec.parts, strict=True):
+        implemented = PARTS[kind][1]
+        if part.code not in implemented:
+            raise ValueError(
+                f"scheme {spec.name!r}: {kind} {part.name!r} has code {part.code}, which the compiled core "
+                f"does not implement (codes: {list(implemented)})"
+            )
 
 
 def build(
@@ -130,71 +255,58 @@ def build(
     gains : its :class:`SchemeGains` (e.g. ``load_gain_set("simulation")[scheme]``).
     plant : the true plant (36), possibly with twin deviations.
     model : the controller's model of the plant; defaults to ``plant`` without the twin terms.
-    variants : errata readings (reference by default).
+    variants : errata readings (reference by default). A reading of an erratum that does not
+        concern the scheme (:attr:`SchemeSpec.errata`) is ignored, so it cannot change the run.
     strict_condition : raise instead of warning when the gain condition (18) fails.
+
+    Raises
+    ------
+    ValueError : unknown scheme, a part code the compiled core does not implement, or gains
+        of the wrong classes.
     """
     spec = get_scheme(scheme)
+    _check_codes(spec)
     v = variants or Variants()
     lim = limits or Limits()
     if model is None:
         model = PlantParams(m=plant.m, L=plant.L, kp=plant.kp, g=plant.g)
     obs, surf, ctrl = gains.observer, gains.surface, gains.controller
-    if spec.observer.startswith("STO"):
-        _expect(scheme, "observer", obs, STOGains)
-    else:
-        _expect(scheme, "observer", obs, HOSMGains)
-    surface_cls = {"lsm": LSMSurface, "ftsm": FTSMSurface, "nftsm": NFTSMSurface, "proposed": ProposedSurface}
-    key = {"LSM (23)": "lsm", "FTSM (27)": "ftsm", "NFTSM (31)": "nftsm", "NFTSM (10)": "proposed"}[spec.surface]
-    _expect(scheme, "surface", surf, surface_cls[key])
-    _expect(scheme, "controller", ctrl, AdaptiveSTC if spec.adaptive else NFTSMController)
-    if spec.adaptive:
+    for part, obj, cls in zip(("observer", "surface", "controller"), (obs, surf, ctrl), spec.gain_classes,
+                              strict=True):  # fmt: skip
+        _expect(scheme, part, obj, cls)
+    if isinstance(ctrl, AdaptiveSTC):
         ctrl.check_condition(strict=strict_condition)
 
-    nan = math.nan
-    P = dict.fromkeys(core.CoreParams._fields, 0.0)
-    P.update(
-        scheme=spec.code,
-        m=plant.m, L=plant.L, g=plant.g, kp=plant.kp, full_gravity=plant.full_gravity,
-        stiffness=plant.stiffness, damping=plant.damping,
-        m_model=model.m, L_model=model.L, kp_model=model.kp, full_gravity_model=model.full_gravity,
-        stiffness_model=model.stiffness, damping_model=model.damping,
-        p1=2.0 / 3.0, p2=(1.0 / 3.0 if v.E2 == "levant" else 0.5),
-        obs_sign=(-1.0 if v.E1 == "literal" else 1.0),
-        sto_sign=(-1.0 if v.E10 == "literal" else 1.0),
-        ftsm_literal=v.E9 == "literal", phi1_literal=v.E4 == "literal", e2h_literal=v.E3 == "literal",
-        z_signed=v.E5 == "literal", kp2_sign=(1.0 if v.E6 == "literal" else -1.0),
-        kp2_power=(1.0 if v.N1 == "literal" else 2.0), q3_in_lsm_ftsm=v.E11 == "with-q3",
-        sigma=nan, lam13=nan, lam14=nan,
-        traj_kind=trajectory.code, tr0=trajectory.c0, tr1=trajectory.c1, tr2=trajectory.c2, tr3=trajectory.c3,
-        dist_channel=CHANNELS[disturbance.channel], d_amp=disturbance.amplitude, d_freq=disturbance.frequency,
-        d_phase=disturbance.phase, d_bias=disturbance.bias, d_step=disturbance.step,
-        d_step_t=disturbance.step_time,
+    def reading(eid: str) -> str:
+        e = ERRATA[eid]
+        return getattr(v, eid) if e.concerns(spec) else e.reference
+
+    values: dict[str, object] = {}
+    for cls in GAIN_CLASSES:  # gains of parts the scheme does not have: NaN, never read
+        values.update(dict.fromkeys(core.record_fields(cls), math.nan))
+    for obj in (obs, surf, ctrl):
+        values.update(core.record_values(obj))
+    if isinstance(surf, ProposedSurface):
+        mu1, mu2 = surf.mu(literal=reading("E7") == "literal")  # (14), E7
+        lam13, lam14 = surf.sbar_gains  # E8
+        values.update(mu1=mu1, mu2=mu2, lam13=lam13, lam14=lam14)
+    values.update(core.record_values(plant))
+    values.update(core.record_values(model, suffix="_model"))
+    values.update(core.record_values(trajectory, prefix="traj_"))
+    values.update(core.record_values(disturbance, prefix="dist_"))
+    values.update(core.record_values(lim))
+    o, s, c = spec.parts
+    q3 = c.q3 == "always" or (c.q3 == "E11" and reading("E11") == "with-q3")
+    values.update(
+        observer=o.code, surface=s.code, law=c.code,
+        p1=2.0 / 3.0, p2=(1.0 / 3.0 if reading("E2") == "levant" else 0.5),
+        obs_sign=(-1.0 if reading("E1") == "literal" else 1.0),
+        sto_sign=(-1.0 if reading("E10") == "literal" else 1.0),
+        ftsm_literal=reading("E9") == "literal", phi1_literal=reading("E4") == "literal",
+        e2h_literal=reading("E3") == "literal", z_signed=reading("E5") == "literal",
+        kp2_sign=(1.0 if reading("E6") == "literal" else -1.0),
+        kp2_power=(1.0 if reading("N1") == "literal" else 2.0),
+        use_q3=q3 and o.estimates_disturbance,
         saturate=lim.p_min is not None,
-        p_min=(lim.p_min if lim.p_min is not None else -math.inf),
-        p_max=(lim.p_max if lim.p_max is not None else math.inf),
-        q_bound=lim.q_bound, qdot_bound=lim.qdot_bound,
     )  # fmt: skip
-    if isinstance(obs, HOSMGains):
-        P.update(k11=obs.k11, k12=obs.k12, k21=obs.k21, k22=obs.k22, k31=obs.k31)
-    else:
-        P.update(k1a=obs.k1a, k1b=obs.k1b, k1c=obs.k1c, k1d=obs.k1d)
-    if isinstance(surf, LSMSurface):
-        P.update(lam1=surf.lam1)
-    elif isinstance(surf, FTSMSurface):
-        P.update(lam21=surf.lam21, lam22=surf.lam22, a2=surf.a2)
-    elif isinstance(surf, NFTSMSurface):
-        P.update(lam31=surf.lam31, lam32=surf.lam32, a3=surf.a3, b3=surf.b3)
-    else:
-        mu1, mu2 = surf.mu(literal=v.E7 == "literal")
-        lam13, lam14 = surf.sbar_gains
-        P.update(lam11=surf.lam11, lam12=surf.lam12, lam13=lam13, lam14=lam14, a=surf.a, b=surf.b,
-                 b2=surf.b2, sigma=surf.sigma, mu1=mu1, mu2=mu2)
-    if isinstance(ctrl, AdaptiveSTC):
-        P.update(kz1=ctrl.kz1, kz2=ctrl.kz2, kz3=ctrl.kz3, kz4=ctrl.kz4, kzu=ctrl.kzu, sigma_s=ctrl.sigma_s)
-    else:
-        P.update(k3g=ctrl.k3g, k3h=ctrl.k3h)
-    ints = {"scheme", "traj_kind", "dist_channel"}
-    bools = {"full_gravity", "full_gravity_model", "ftsm_literal", "phi1_literal", "e2h_literal",
-             "z_signed", "q3_in_lsm_ftsm", "saturate"}
-    typed = {k: (int(v_) if k in ints else bool(v_) if k in bools else float(v_)) for k, v_ in P.items()}
-    return core.CoreParams(**typed)
+    return core.make_params(values)

@@ -18,6 +18,7 @@ from softsmc.disturbances import Disturbance
 from softsmc.errata import Variants
 from softsmc.params import GainSet, PlantParams, SchemeGains, load_gain_set
 from softsmc.schemes import Limits, build, get_scheme
+from softsmc.signals import initial_state
 from softsmc.trajectories import Trajectory, get_trajectory
 
 
@@ -140,11 +141,12 @@ def simulate(
     noise: np.ndarray | None = None,
     strict_condition: bool = False,
 ) -> Result:
-    """Simulate one scheme of Table 1 in closed loop with the PneuNet plant (36).
+    """Simulate one registered scheme in closed loop with the PneuNet plant (36).
 
     Parameters
     ----------
-    scheme : "sto-lsm", "hosm-lsm", "hosm-nftsm", "hosm-ftsm" or "proposed".
+    scheme : a name of :data:`softsmc.SCHEMES`: the paper's "sto-lsm", "hosm-lsm", "hosm-nftsm",
+        "hosm-ftsm", "proposed", or an ablation (:func:`softsmc.ablation_names`).
     gains : gain-set name ("simulation", "experiment"), a GainSet, or one scheme's SchemeGains.
     variants : errata readings; reference by default.
     config : SimConfig (A4 defaults: T = 50 s, dt = 1e-4 s, 1 kHz output).
@@ -178,7 +180,7 @@ def simulate(
         if noise_arr.shape != (n,):
             raise ValueError(f"noise must have shape ({n},) = config.n_steps, got {noise_arr.shape}")
     y0 = np.array([cfg.q0, cfg.qdot0])
-    xc0 = np.array([cfg.qh0[0], cfg.qh0[1], cfg.qh0[2], cfg.z0, cfg.xi0, 0.0])
+    xc0 = initial_state(qh0=cfg.qh0, z0=cfg.z0, xi0=cfg.xi0)
     out = np.empty((cfg.n_rows, core.N_SIGNALS))
     hist = np.zeros(core.HIST_BINS, dtype=np.int64)
     raw = core.closed_loop(P, y0, xc0, cfg.dt, n, cfg.decimation, noise_arr, out, hist)

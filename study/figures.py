@@ -179,7 +179,7 @@ def fig5(st: _Style) -> Figure:
             if np.isfinite(tr):
                 ax.axvline(tr, color="k", ls="--", lw=1)
             if j == 0:
-                unit = "rad" if softsmc.get_scheme(scheme).surface.startswith("NFTSM (31)") else "rad/s"
+                unit = softsmc.get_scheme(scheme).surface_unit
                 ax.set_ylabel(f"s ({unit})")
                 ax.legend(loc="upper right", fontsize=9)
     axes[0, 0].set_title("(a) whole run")

@@ -135,10 +135,13 @@ def test_reference_runs_are_healthy_and_track():
 
 @pytest.mark.parametrize("eid", sorted(ERRATA))
 def test_every_erratum_switch_changes_its_schemes(eid):
-    """Each erratum is a real switch: its non-reference reading changes the runs of its schemes."""
+    """Each erratum is a real switch: its non-reference reading changes the runs of its schemes.
+
+    z0 = 1.5, not 1: with z = 1 the frozen gains of proposed-fixed make k_p2 = kz4 z^2 = kz4 z (N1).
+    """
     err = ERRATA[eid]
     alt = next(c for c in err.choices if c != err.reference)
-    cfg = SimConfig(T=2.0, decimation=100)
+    cfg = SimConfig(T=2.0, decimation=100, z0=1.5)
     for scheme in err.schemes:
         ref = simulate(scheme, config=cfg)
         var = simulate(scheme, config=cfg, variants=Variants().with_(**{eid: alt}))
