@@ -10,28 +10,44 @@ pressure command p = u/k_p is limited to [0, p_max].
 HOSM+FTSM is excluded by default for safety, as in the paper (A8); ``--scheme
 hosm-ftsm`` runs it on the twin (or a replay) only.
 
-Outputs under ``--out``::
+Outputs: ``--out`` is a folder of run folders; every run gets a new one and never
+touches the others (docs/experiment.md, "Run folders")::
 
-    logs/run.json, logs/<scheme>/part-*.parquet, logs/<scheme>/summary.json,
-    logs/experiment.rrd           written during the run, survive a failure
-    analysis/                     table, Figures 10-12, summary (atomically, only if every scheme completed)
+    OUT/latest -> 20261214T172326Z-sim       the most recently started run
+    OUT/20261214T172326Z-sim/
+        .softsmc-running                    while the run is written (a crashed run keeps it)
+        .softsmc-manifest.json              written when the run ends (status, schemes, files)
+        logs/run.json, logs/run_summary.json
+        logs/<scheme>/part-*.parquet, summary.json, recording.rrd
+        analysis/                           only if every scheme completed (or by analyze-experiment)
+
+Nothing is written before the rig has opened. SIGINT, SIGTERM and SIGHUP stop the
+run the same way (vent, STOP, flush the logs, close the recording, write the
+summary) and the closing sequence is shielded from a second signal.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import datetime as _dt
+import json
+import math
+import os
+import signal
 import sys
-
-from tqdm import tqdm
+from pathlib import Path
 
 import softsmc
 from softsmc.runtime import DiscreteController
 from study import rrd
-from study.io import StudyError, check_writable
+from study.cli import STOP_SIGNALS, progress, shielded, stop_signals
+from study.io import StudyError, check_out, write_manifest
+from study.rig import logs as runlogs
 from study.rig.config import CONTROLLER_MODELS, VALVE_MODES, load_experiment, load_twin
 from study.rig.interface import open_rig
-from study.rig.logs import PartLogger, read_json, read_log, write_json
+from study.rig.logs import LATEST, RUN_KIND, RUN_MARKER, PartLogger, log_folder, read_log, read_run_json, write_json
 from study.rig.loop import STOP_REASONS, run_loop
 from study.rig.record import LiveRecorder, blueprint
 from study.rig.sensors import FileCalibration, LinearCalibration
@@ -40,6 +56,13 @@ from study.rig.valves import make_policy
 FTSM = "hosm-ftsm"
 FTSM_NOTE = ("excluded by default for safety, as in the paper (A8); `--scheme hosm-ftsm` runs it on "
              "the twin (--rig sim) or a replay, never on hardware")
+COMMAND = "python -m study experiment"
+APPLICATION_ID = "softsmc-experiment"
+#: stop reasons this command adds when the loop itself could not return a summary
+HOST_STOPS = {
+    "interrupted": "a stop signal (SIGINT/Ctrl-C, SIGTERM or SIGHUP)",
+    "host_error": "the host program failed (see stop_detail)",
+}
 
 
 def controller_model(exp, twin, plant: softsmc.PlantParams) -> softsmc.PlantParams:
@@ -52,18 +75,23 @@ def controller_model(exp, twin, plant: softsmc.PlantParams) -> softsmc.PlantPara
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rig", default="sim", help="sim | serial:PORT | replay:LOGDIR (default sim)")
+    p.add_argument("--rig", default="sim", help="sim | serial:PORT | replay:RUN (a run folder, its logs/ or an "
+                   "--out folder of runs: its latest run) (default sim)")
     p.add_argument("--scheme", default="all",
                    help="all (the four experimental schemes; HOSM+FTSM " + FTSM_NOTE + ") or NAME[,NAME...] of "
-                   + ", ".join(softsmc.SCHEME_NAMES))
+                   + ", ".join(softsmc.SCHEME_NAMES) + " (default all)")
     p.add_argument("--duration", type=float, default=None,
-                   help="seconds per scheme (default 40, or the replayed log's)")
+                   help="seconds per scheme, a positive finite number (default: experiment.toml's 40, or the "
+                        "replayed log's)")
     p.add_argument("--calibration",
                    help="calibration.json (volts -> angle); default: the linear map of experiment.toml")
-    p.add_argument("--out", default="results/experiment", help="output folder (default results/experiment)")
+    p.add_argument("--out", default="results/experiment",
+                   help="folder of run folders (default results/experiment). Each run goes into a NEW folder "
+                        "OUT/<UTC time>-<rig>/ and OUT/latest points to it; earlier runs are never touched. An "
+                        "--out holding anything but this command's run folders is refused")
     p.add_argument("--config", help="experiment settings (default data/configs/experiment.toml)")
     p.add_argument("--twin", help="twin / rig electronics parameters (default data/configs/twin.toml)")
-    p.add_argument("--valve-mode", choices=VALVE_MODES, help="override [pressure].valve_mode")
+    p.add_argument("--valve-mode", choices=VALVE_MODES, help="override [pressure].valve_mode (default: the config's)")
     p.add_argument("--controller-model", choices=CONTROLLER_MODELS,
                    help="override [controller].model: 'paper' = (36) alone (default), 'twin' = (36) + the twin's "
                         "nominal elastomer stiffness/damping")
@@ -76,6 +104,8 @@ def resolve_schemes(text: str, default: tuple[str, ...], rig_kind: str) -> list[
     if text == "all":
         return list(default)
     names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise StudyError(f"--scheme {text!r} names no scheme")
     for n in names:
         try:
             softsmc.get_scheme(n)
@@ -86,8 +116,129 @@ def resolve_schemes(text: str, default: tuple[str, ...], rig_kind: str) -> list[
     return names
 
 
+def check_duration(value: float | None) -> float | None:
+    """``--duration``: None (the default) or a positive finite number of seconds."""
+    if value is None:
+        return None
+    if not (math.isfinite(value) and value > 0):
+        raise StudyError(f"--duration must be a positive finite number of seconds, got {value:g}")
+    return float(value)
+
+
+# ---------------------------------------------------------------- run folders
+def _ignorable(p: Path) -> bool:
+    """Transient entries of a runs folder: the latest pointer being replaced, check_out's write probes."""
+    return p.name.startswith((f".{LATEST}.tmp-", ".write-test-"))
+
+
+def check_runs_folder(out: str | Path) -> Path:
+    """Resolve ``--out`` (a folder of run folders) and refuse it by the ownership rule of :mod:`study.io`.
+
+    Allowed: a new or empty folder, or one holding only run folders of this command and its
+    ``latest`` pointer. Refused (nothing touched): anything else in it, the source tree,
+    the git repository or a folder containing it, an unwritable place.
+    """
+    out = Path(out).expanduser().resolve()
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"--out {out} exists and is not a folder")
+    entries = [p for p in out.iterdir() if not _ignorable(p)] if out.is_dir() else []
+    foreign = [p.name for p in entries if not (runlogs.is_run_dir(p) or (p.name == LATEST and p.is_symlink())
+                                               or (p.name == runlogs.LATEST_FILE and p.is_file()))]
+    if foreign or not entries:
+        check_out(out)  # source tree, git repository, foreign files (study.io's messages), writability
+    if foreign:  # a folder another command of this package owns (its manifest) is not a folder of runs either
+        shown = ", ".join(sorted(foreign)[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
+        hint = (" (an experiment folder of the old layout, logs/ directly inside: give a new --out)"
+                if (out / "logs" / "run.json").is_file() else "")
+        raise StudyError(f"--out {out} holds entries that are not run folders of this command ({shown}){hint}; "
+                         "choose an empty or new folder")
+    if entries:
+        check_out(out / "new-run")  # what a new run folder in it must pass (source tree, git top, writable)
+    return out
+
+
+def new_run_folder(root: Path, kind: str) -> Path:
+    """Create ``root/<UTC time>-<kind>`` (never an existing name), mark it as running, point ``latest`` at it."""
+    root.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    for i in range(1, 1000):
+        run = root / (f"{stamp}-{kind}" if i == 1 else f"{stamp}-{kind}-{i}")
+        try:
+            run.mkdir()
+        except FileExistsError:
+            continue
+        break
+    else:
+        raise StudyError(f"--out {root}: could not find a new run folder name for {stamp}-{kind}")
+    marker = {"kind": RUN_KIND, "pid": os.getpid(), "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+              "command": " ".join([COMMAND, *sys.argv[2:]])}
+    (run / RUN_MARKER).write_text(json.dumps(marker) + "\n")
+    runlogs.set_latest(root, run)
+    return run
+
+
+# ---------------------------------------------------------------- signals
+class SignalLog:
+    """Remember every stop signal that arrives (the first one sets the exit status), then hand it on
+    to :mod:`study.cli`'s handler (which raises :class:`study.cli.Interrupted`, or defers it inside
+    :func:`study.cli.shielded`)."""
+
+    def __init__(self) -> None:
+        self.seen: list[int] = []
+
+    def __enter__(self) -> SignalLog:
+        self._old = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+
+        def handler(signum, frame):
+            self.seen.append(signum)
+            old = self._old.get(signum)
+            if callable(old):
+                old(signum, frame)
+            else:
+                raise KeyboardInterrupt(signal.Signals(signum).name)
+
+        for s in STOP_SIGNALS:
+            signal.signal(s, handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+    @property
+    def first(self) -> int | None:
+        return self.seen[0] if self.seen else None
+
+    def names(self) -> list[str]:
+        return [signal.Signals(s).name for s in self.seen]
+
+
+# ---------------------------------------------------------------- one scheme
+@dataclasses.dataclass
+class Plan:
+    """Everything a run needs, resolved before the rig opens."""
+
+    rig_spec: str
+    kind: str
+    exp: object
+    twin: object
+    calibration: object
+    schemes: list[str]
+    duration: float
+    realtime: bool
+    seed: int | None
+    gains: object
+    trajectory: object
+    limits: object
+    model: object
+
+    @property
+    def rows_per_part(self) -> int:
+        return max(1, round(self.exp.part_seconds * self.exp.rate_hz))
+
+
 class _Progress:
-    def __init__(self, bar: tqdm, every: int) -> None:
+    def __init__(self, bar, every: int) -> None:
         self.bar, self.every, self.n = bar, every, 0
 
     def append(self, row) -> None:
@@ -96,22 +247,135 @@ class _Progress:
             self.bar.update(self.every)
 
 
-def run(args) -> int:
+def _guard(errors: list[str], what: str, fn, *a) -> None:
+    """Run one step of the closing sequence; a failure is recorded, never skips the next steps."""
+    try:
+        fn(*a)
+    except Exception as exc:  # noqa: BLE001 - every closing step must run
+        errors.append(f"{what} failed: {type(exc).__name__}: {exc}")
+
+
+def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
+               signals: SignalLog) -> tuple[dict, BaseException | None]:
+    """One scheme on an open rig; the rig is closed on return. Returns (summary, a host error to re-raise).
+
+    Stop signals never escape: a signal stops the loop (vent), and the closing sequence
+    (vent again if the loop could not, close the rig (STOP), flush the logs, close the
+    recording segment, write summary.json) runs shielded, so a second signal is deferred.
+    """
+    exp = plan.exp
+    folder = logs / scheme
+    n_ticks = int(round(plan.duration * exp.rate_hz))
+    summ = None
+    error: BaseException | None = None
+    stopped_by_signal = False
+    try:
+        with shielded():  # the rig is open: set up everything the closing sequence needs, in one piece
+            logger = PartLogger(folder, plan.rows_per_part, {"scheme": scheme, "rig": plan.rig_spec})
+            segment = rrd.recording(folder / "recording.rrd", APPLICATION_ID, recording_id=recording_id,
+                                    blueprint=blueprint(plan.schemes))
+            rec = segment.__enter__()
+            recorder = LiveRecorder(rec, scheme, plan.rows_per_part)
+            bar = progress(total=n_ticks, desc=scheme, unit="tick", leave=False)
+    except KeyboardInterrupt:
+        stopped_by_signal = True  # deferred to the end of the set-up: go straight to the closing sequence
+    except BaseException:
+        with shielded():
+            rig.close()
+        raise
+    if not stopped_by_signal:
+        try:
+            rec.send_property("run", rrd.rr.AnyValues(rig=plan.rig_spec, scheme=scheme, duration=plan.duration,
+                                                      rate_hz=exp.rate_hz))
+            controller = DiscreteController(scheme, plan.gains[scheme], plan.model, trajectory=plan.trajectory,
+                                            limits=plan.limits, z0=exp.z0)
+            summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme, duration=plan.duration,
+                            realtime=plan.realtime, sinks=(logger, recorder, _Progress(bar, 200)))
+        except KeyboardInterrupt:
+            stopped_by_signal = True  # the loop may not have vented (a second signal inside its own stop)
+        except Exception as exc:  # noqa: BLE001 - a host bug still vents, closes and records
+            error = exc
+    d: dict = {}
+    try:
+        with shielded():
+            d = _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, segment, bar,
+                              stopped_by_signal, error, signals)
+    except KeyboardInterrupt:
+        pass  # deferred signal(s): already counted by ``signals``; the run stops after this scheme
+    return d, error
+
+
+def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, segment, bar, stopped_by_signal, error,
+                  signals) -> dict:
+    errors: list[str] = []
+    _guard(errors, "progress bar", bar.close)
+    if summ is None:  # the loop did not return: vent here (the loop's own vent may have been skipped)
+        _guard(errors, "vent", rig.vent)
+    counters = {}
+    with contextlib.suppress(Exception):
+        counters = rig.counters()
+    _guard(errors, "rig close (vent, STOP)", rig.close)
+    rig_ack = getattr(rig, "vent_acknowledged", None)
+    _guard(errors, "log flush", logger.close)
+    _guard(errors, "recording flush", recorder.close)
+    if logger.rows:
+        _guard(errors, "velocity-error series", _send_velocity_error, plan, recorder, folder)
+    _guard(errors, "recording close", segment.__exit__, None, None, None)
+
+    if summ is not None:
+        d = summ.as_dict()
+    else:
+        reason = "interrupted" if stopped_by_signal or signals.seen else "host_error"
+        d = {"scheme": scheme, "rig": rig.name, "stop_reason": reason,
+             "stop_detail": (f"{type(error).__name__}: {error}" if error is not None else
+                             "a stop signal arrived while the loop was stopping; its summary was lost, "
+                             "counts are from the logs"),
+             "ticks": logger.rows, "duration_s": logger.rows / plan.exp.rate_hz, "rate_hz": plan.exp.rate_hz,
+             "realtime": plan.realtime or rig.paced, "paced_by_board": rig.paced, "counters": counters,
+             "stop_meaning": HOST_STOPS[reason]}
+    if d.get("stop_reason") == "interrupted":
+        d["stop_meaning"] = HOST_STOPS["interrupted"]
+        if signals.seen:
+            d["stop_detail"] = "signal " + ", then ".join(signals.names())
+    # acknowledged if the loop's vent or the close's (serial: VENT, STOP) was confirmed by the board
+    if d.get("vent_acknowledged") is True or rig_ack is True:
+        d["vent_acknowledged"] = True
+    else:
+        d["vent_acknowledged"] = None if plan.kind == "replay" else False
+    d["signals"] = signals.names()
+    d["log_rows"], d["log_parts"] = logger.rows, logger.parts
+    d["recording"] = "recording.rrd"
+    if errors:
+        d["closing_errors"] = errors
+    _guard(errors, "summary write", write_json, folder / "summary.json", d)
+    return d
+
+
+def _send_velocity_error(plan, recorder, folder) -> None:
+    import numpy as np
+
+    from study.experiment_analysis import sg_velocity
+
+    df = read_log(folder)
+    exp = plan.exp
+    v = sg_velocity(df["t"].to_numpy(), df["angle"].to_numpy(), exp.savgol_window, exp.savgol_polyorder)
+    recorder.send_velocity_error(df["t"].to_numpy(), np.degrees(df["qh2"].to_numpy() - v))
+
+
+# ---------------------------------------------------------------- the command
+def plan_run(args) -> tuple[Plan, list[Path]]:
+    """Resolve settings, schemes and the replay source; raises StudyError before anything is opened."""
     exp = load_experiment(args.config)
     twin = load_twin(args.twin)
     kind = args.rig.partition(":")[0]
     if kind not in ("sim", "serial", "replay"):
-        raise StudyError(f"unknown rig {args.rig!r}; use sim, serial:PORT or replay:LOGDIR")
-    out = check_writable(args.out)
-    logs = out / "logs"
-    duration = args.duration
+        raise StudyError(f"unknown rig {args.rig!r}; use sim, serial:PORT or replay:RUN")
+    duration = check_duration(args.duration)
+    inputs: list[Path] = []
     if kind == "replay":
-        from study.rig.replay import log_folder
-
         src = log_folder(args.rig.partition(":")[2])
-        if src.resolve() == logs.resolve():
-            raise StudyError(f"--out {out} would overwrite the log being replayed; choose another folder")
-        src_meta = read_json(src / "run.json")
+        inputs.append(src.resolve())
+        src_meta = read_run_json(src)
         exp = dataclasses.replace(exp, rate_hz=float(src_meta["rate_hz"]), p_max=float(src_meta["p_max"]))
         duration = duration or float(src_meta["duration"])
         default_schemes = tuple(src_meta["schemes"])
@@ -121,83 +385,170 @@ def run(args) -> int:
         exp = dataclasses.replace(exp, valve_mode=args.valve_mode)
     if getattr(args, "controller_model", None):
         exp = dataclasses.replace(exp, controller_model=args.controller_model)
-    duration = float(duration or exp.duration)
-    if not duration > 0:
-        raise StudyError(f"--duration must be > 0, got {duration}")
+    duration = check_duration(float(duration or exp.duration))
     schemes = resolve_schemes(args.scheme, default_schemes, kind)
     realtime = args.realtime if args.realtime is not None else kind == "serial"
     calibration = (FileCalibration(args.calibration) if args.calibration
                    else LinearCalibration(exp.cal_v0, exp.cal_slope))
     gs = softsmc.load_gain_set(exp.gains)
-    traj = softsmc.get_trajectory(exp.trajectory)
-    limits = softsmc.Limits(p_min=0.0, p_max=exp.p_max)
-    model = controller_model(exp, twin, gs.plant)
+    plan = Plan(rig_spec=args.rig, kind=kind, exp=exp, twin=twin, calibration=calibration, schemes=schemes,
+                duration=duration, realtime=realtime, seed=args.seed, gains=gs,
+                trajectory=softsmc.get_trajectory(exp.trajectory), limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max),
+                model=controller_model(exp, twin, gs.plant))
+    return plan, inputs
 
-    logs.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "rig": args.rig, "schemes": schemes, "duration": duration, "rate_hz": exp.rate_hz, "p_max": exp.p_max,
-        "valve_mode": exp.valve_mode, "controller_model": exp.controller_model, "gains": exp.gains,
-        "trajectory": exp.trajectory, "z0": exp.z0,
-        "realtime": realtime, "calibration": calibration.description, "ftsm_note": FTSM_NOTE,
+
+def run(args) -> int:
+    plan, inputs = plan_run(args)
+    root = check_runs_folder(args.out)
+    for inp in inputs:  # a new run folder may sit beside the replayed run, never inside its logs
+        if inp == root or inp in root.parents:
+            raise StudyError(f"--out {root} lies inside the replayed log {inp}; choose another folder")
+    with stop_signals(), SignalLog() as signals:
+        return _run(plan, root, signals)
+
+
+def _open(plan: Plan, scheme: str):
+    return open_rig(plan.rig_spec, plan.exp, plan.twin, plan.calibration, scheme=scheme, seed=plan.seed)
+
+
+def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
+    exp = plan.exp
+    rig = _open(plan, plan.schemes[0])  # nothing is written before the rig has opened
+    try:
+        with shielded():
+            run_dir = new_run_folder(root, plan.kind)
+            logs = run_dir / "logs"
+            logs.mkdir()
+            write_json(logs / "run.json", _meta(plan, run_dir))
+    except KeyboardInterrupt:
+        pass  # deferred until the run folder was complete: the scheme loop below stops at once
+    except BaseException:
+        with shielded():
+            rig.close()
+        raise
+    print(f"experiment on {plan.rig_spec} into {run_dir}: {', '.join(plan.schemes)}; {plan.duration:g} s each at "
+          f"{exp.rate_hz:g} Hz{' (real time)' if plan.realtime else ''}; HOSM+FTSM {FTSM_NOTE}", file=sys.stderr)
+    summaries: dict[str, dict] = {}
+    error: BaseException | None = None
+    try:
+        for i, scheme in enumerate(plan.schemes):
+            if signals.seen:
+                if i == 0:
+                    with shielded():
+                        rig.close()
+                break
+            if i > 0:
+                try:
+                    rig = _open(plan, scheme)
+                except StudyError as exc:
+                    summaries[scheme] = {"scheme": scheme, "stop_reason": "rig_error", "ticks": 0,
+                                         "stop_detail": f"opening the rig failed: {exc}",
+                                         "stop_meaning": STOP_REASONS.get("rig_error", "")}
+                    break
+            d, error = run_scheme(plan, rig, scheme, logs, f"experiment-{run_dir.name}", signals)
+            summaries[scheme] = d
+            print(f"  {scheme}: {_scheme_line(d)}", file=sys.stderr)
+            if error is not None or d.get("stop_reason") != "completed":
+                break
+    except KeyboardInterrupt:
+        pass  # a signal between schemes (the rig of the last scheme is closed); recorded by ``signals``
+    status = _status(plan, summaries, signals, error)
+    try:
+        with shielded():
+            write_json(logs / "run_summary.json", {"status": status, "signals": signals.names(),
+                                                   "schemes": summaries})
+            extra = {"kind": RUN_KIND, "status": status, "rig": plan.rig_spec, "schemes": plan.schemes}
+            write_manifest(run_dir, COMMAND, extra=extra)  # at every moment the marker or a manifest says "ours"
+            (run_dir / RUN_MARKER).unlink(missing_ok=True)
+            write_manifest(run_dir, COMMAND, extra=extra)
+    except KeyboardInterrupt:
+        pass
+    if error is not None:
+        raise error
+    return _report(plan, run_dir, summaries, status, signals)
+
+
+def _meta(plan: Plan, run_dir: Path) -> dict:
+    exp, twin = plan.exp, plan.twin
+    return {
+        "run": run_dir.name, "rig": plan.rig_spec, "schemes": plan.schemes, "duration": plan.duration,
+        "rate_hz": exp.rate_hz, "p_max": exp.p_max, "valve_mode": exp.valve_mode,
+        "controller_model": exp.controller_model, "gains": exp.gains, "trajectory": exp.trajectory, "z0": exp.z0,
+        "realtime": plan.realtime, "calibration": plan.calibration.description, "ftsm_note": FTSM_NOTE,
         "analysis": {"savgol_window": exp.savgol_window, "savgol_polyorder": exp.savgol_polyorder},
         "experiment_config": dataclasses.asdict(exp), "twin_config": dataclasses.asdict(twin),
         "softsmc_version": softsmc.__version__,
+        "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }  # fmt: skip
-    write_json(logs / "run.json", meta)
-    for old in logs.glob("*/summary.json"):
-        old.unlink()
-    rows_per_part = max(1, round(exp.part_seconds * exp.rate_hz))
-    summaries: dict[str, dict] = {}
-    print(f"experiment on {args.rig}: {', '.join(schemes)}; {duration:g} s each at {exp.rate_hz:g} Hz"
-          f"{' (real time)' if realtime else ''}; HOSM+FTSM {FTSM_NOTE}", file=sys.stderr)
-    with rrd.recording(logs / "experiment.rrd", "softsmc-experiment", recording_id=f"experiment-{kind}",
-                       blueprint=blueprint(schemes)) as rec:
-        rec.send_property("run", rrd.rr.AnyValues(rig=args.rig, duration=duration, rate_hz=exp.rate_hz))
-        for scheme in schemes:
-            controller = DiscreteController(scheme, gs[scheme], model, trajectory=traj, limits=limits, z0=exp.z0)
-            rig = open_rig(args.rig, exp, twin, calibration, scheme=scheme, seed=args.seed)
-            logger = PartLogger(logs / scheme, rows_per_part, {"scheme": scheme, "rig": args.rig})
-            recorder = LiveRecorder(rec, scheme, rows_per_part)
-            n_ticks = int(round(duration * exp.rate_hz))
-            bar = tqdm(total=n_ticks, desc=scheme, unit="tick", file=sys.stderr, leave=False,
-                       disable=None)
-            try:
-                summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme, duration=duration,
-                                realtime=realtime, sinks=(logger, recorder, _Progress(bar, 200)))
-            finally:
-                bar.close()
-                logger.close()
-                recorder.close()
-                rig.close()
-            summaries[scheme] = summ.as_dict()
-            write_json(logs / scheme / "summary.json", summaries[scheme])
-            if logger.rows:
-                import numpy as np
 
-                from study.experiment_analysis import sg_velocity
 
-                df = read_log(logs / scheme)
-                v = sg_velocity(df["t"].to_numpy(), df["angle"].to_numpy(), exp.savgol_window, exp.savgol_polyorder)
-                recorder.send_velocity_error(df["t"].to_numpy(), np.degrees(df["qh2"].to_numpy() - v))
-            print(f"  {scheme}: {summ.stop_reason} after {summ.ticks} ticks ({summ.duration_s:.2f} s)"
-                  f"{': ' + summ.stop_detail if summ.stop_detail else ''}", file=sys.stderr)
-            if not summ.completed:
-                break
-    write_json(logs / "run_summary.json", {"schemes": summaries})
-    done = [s for s in schemes if summaries.get(s, {}).get("stop_reason") == "completed"]
-    if len(done) == len(schemes):
+def _status(plan, summaries, signals, error) -> str:
+    if error is not None:
+        return "failed"
+    if signals.seen or any(d.get("stop_reason") == "interrupted" for d in summaries.values()):
+        return "interrupted"
+    if len(summaries) == len(plan.schemes) and all(d.get("stop_reason") == "completed" for d in summaries.values()):
+        return "completed"
+    return "stopped"
+
+
+def _durations(d: dict) -> str:
+    board, host = d.get("duration_board_s"), d.get("duration_host_s")
+    parts = []
+    if isinstance(board, int | float) and math.isfinite(board):
+        parts.append(f"board time {board:.2f} s")
+    if isinstance(host, int | float) and math.isfinite(host):
+        parts.append(f"host time {host:.2f} s")
+    if not parts:
+        parts.append(f"{d.get('duration_s', 0.0):.2f} s")
+    return ", ".join(parts)
+
+
+def _scheme_line(d: dict) -> str:
+    detail = d.get("stop_detail") or ""
+    return f"{d.get('stop_reason')} after {d.get('ticks', 0)} ticks ({_durations(d)}){': ' + detail if detail else ''}"
+
+
+def _vent_line(plan: Plan, d: dict) -> str:
+    ack = d.get("vent_acknowledged")
+    if plan.kind == "replay":
+        return "replay: there is no actuator to vent"
+    if ack is True:
+        return "the actuator was vented (the board acknowledged the vent)" if plan.kind == "serial" else \
+            "the twin's actuator was vented"
+    return ("a VENT was sent but the board did NOT acknowledge it: check by hand that the actuator is "
+            "depressurised (close the supply, open the exhaust)")
+
+
+def _report(plan: Plan, run_dir: Path, summaries: dict, status: str, signals: SignalLog) -> int:
+    logs = run_dir / "logs"
+    parts = sum(d.get("log_parts", 0) for d in summaries.values())
+    wrote = (f"wrote run {run_dir} ({run_dir.parent / LATEST} points to it): logs/run.json, run_summary.json and, "
+             f"per scheme, parquet parts ({parts} in all), summary.json, recording.rrd (open all with "
+             f"`rerun {logs}/*/recording.rrd`)")
+    if status == "completed":
         import pandas as pd
 
         from study.experiment_analysis import TABLE, analyze, render_table
 
-        written = analyze(logs, out / "analysis")
-        print(render_table(pd.read_csv(out / "analysis" / TABLE)))
-        print(f"wrote logs to {logs} (parquet parts, summaries, experiment.rrd) and "
-              f"{len(written)} files to {out / 'analysis'}: " + ", ".join(p.name for p in written))
+        try:
+            written = analyze(logs, run_dir / "analysis")
+        except KeyboardInterrupt:
+            print(f"{wrote}\ninterrupted during the analysis: no analysis was written; the run itself is complete "
+                  f"(`python -m study analyze-experiment {run_dir}`)")
+            return 128 + (signals.first or signal.SIGINT)
+        print(render_table(pd.read_csv(run_dir / "analysis" / TABLE)))
+        print(f"{wrote}; and {len(written)} files to {run_dir / 'analysis'}: " + ", ".join(p.name for p in written))
         return 0
-    last = summaries[list(summaries)[-1]]
-    reason = last["stop_reason"]
-    print(f"run STOPPED: {reason} ({STOP_REASONS.get(reason, '')}): {last['stop_detail']}\n"
-          f"the actuator was vented; logs and recording are in {logs}; no analysis was written "
-          f"(run `python -m study analyze-experiment {logs}` to analyse the partial logs)")
-    return 130 if reason == "interrupted" else 1
+    last = summaries[list(summaries)[-1]] if summaries else {"stop_reason": "interrupted", "stop_detail": ""}
+    reason = last.get("stop_reason", "?")
+    meaning = last.get("stop_meaning") or STOP_REASONS.get(reason) or HOST_STOPS.get(reason, "")
+    word = "INTERRUPTED" if status == "interrupted" else "STOPPED"
+    print(f"run {word}: {last.get('scheme', '')}: {reason} ({meaning}): {last.get('stop_detail', '')}")
+    print(_vent_line(plan, last) + f"; {_durations(last)} of {plan.duration:g} s ran")
+    print(f"{wrote}\nno analysis was written (`python -m study analyze-experiment {run_dir}` analyses the partial "
+          "logs, marked INCOMPLETE)")
+    if status == "interrupted":
+        return 128 + (signals.first or signal.SIGINT)
+    return 1

@@ -1,4 +1,4 @@
-"""``python -m study analyze-experiment LOGDIR``: the experiment table and Figures 10-12 from logs alone.
+"""``python -m study analyze-experiment RUN``: the experiment table and Figures 10-12 from logs alone.
 
 The same code analyses the logs of ``python -m study experiment`` on any rig (twin,
 board, replay), so a real rig's logs are treated exactly like the twin's.
@@ -12,11 +12,21 @@ board, replay), so a real rig's logs are treated exactly like the twin's.
   is the Savitzky-Golay derivative (``scipy.signal.savgol_filter``, window and
   polynomial order from ``[analysis]`` of experiment.toml, recorded in the outputs)
   of the measured angle.
+
+Recording integrity: before analysing, every recording segment of the run
+(``logs/<scheme>/recording.rrd``) is checked with ``rerun rrd verify``; one left
+without its footer by a SIGKILLed run is repaired (``study.rig.record.repair``).
+
+Usage: ``analyze-experiment RUN [--out DIR]``, RUN being a run folder, its ``logs/``
+folder or an experiment ``--out`` folder (then its latest run). The default output is
+``RUN/analysis``, replaced atomically under the ownership rule of :mod:`study.io`;
+an ``--out`` that is, contains or lies inside the logs is refused.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -25,32 +35,57 @@ import pandas as pd
 import softsmc
 from softsmc.metrics import rmse
 from softsmc.params import data_dir
-from study.io import StudyError, atomic_dir
-from study.rig.logs import read_json, read_log, write_json
-from study.rig.replay import log_folder
+from study.io import StudyError, atomic_dir, check_out
+from study.rig.logs import log_folder, read_json, read_log, read_run_json, run_writer, write_json
 
 TABLE = "experiment_rmse.csv"
 FIGURES = ("fig10_angle_tracking.png", "fig11_observer_angle_error.png", "fig12_observer_velocity_error.png")
+COMMAND = "python -m study analyze-experiment"
 
 
 def add_arguments(p) -> None:
-    p.add_argument("logdir", help="an experiment's output folder (or its logs/ folder)")
-    p.add_argument("--out", help="where to write the table and figures (default: <run>/analysis)")
+    p.add_argument("logdir", metavar="RUN",
+                   help="a run folder of `python -m study experiment`, its logs/ folder, or the experiment's --out "
+                        "folder (then its latest run)")
+    p.add_argument("--out", help="where to write the table and figures (default: RUN/analysis). An existing folder "
+                                 "is replaced only if this package wrote it (its manifest); one that is, contains or "
+                                 "lies inside the run's logs is refused")
 
 
 def run(args) -> int:
-    logs = log_folder(args.logdir)
+    logs = log_folder(args.logdir).resolve()
+    writer = run_writer(logs.parent)
+    if writer is not None and writer != os.getpid():
+        raise StudyError(f"{logs.parent} is still being written by process {writer}; analyse it when the run ends")
     out = Path(args.out) if args.out else logs.parent / "analysis"
+    check_out(out, inputs=[logs])  # refuse before anything (the recording repair included) is done
+    for note in repair_recordings(logs):
+        print(f"recording: {note}")
     written = analyze(logs, out)
-    print(render_table(pd.read_csv(out / TABLE)))
-    print(f"wrote {len(written)} files to {out}: " + ", ".join(p.name for p in written))
+    print(render_table(pd.read_csv(Path(out) / TABLE)))
+    print(f"wrote {len(written)} files to {Path(out).resolve()}: " + ", ".join(p.name for p in written))
     return 0
+
+
+def repair_recordings(logs: Path) -> list[str]:
+    """Verify each scheme's recording segment; repair one a killed run left without its footer."""
+    from study.rig.record import repair
+
+    notes = []
+    for seg in sorted(Path(logs).glob("*/recording.rrd")):
+        note = repair(seg)
+        if note:
+            notes.append(note)
+    return notes
 
 
 # ---------------------------------------------------------------- loading
 def load_run(logs: Path) -> tuple[dict, dict[str, pd.DataFrame], dict[str, dict]]:
-    """(run.json, {scheme: log rows}, {scheme: summary}) of the schemes that have logs."""
-    meta = read_json(logs / "run.json")
+    """(run.json, {scheme: log rows}, {scheme: summary}) of the schemes that have logs.
+
+    Corrupt, truncated, foreign or binary files raise :class:`StudyError` naming the file.
+    """
+    meta = read_run_json(logs)
     dfs, sums = {}, {}
     for scheme in meta["schemes"]:
         folder = logs / scheme
@@ -58,8 +93,8 @@ def load_run(logs: Path) -> tuple[dict, dict[str, pd.DataFrame], dict[str, dict]
             continue
         dfs[scheme] = read_log(folder)
         summ = folder / "summary.json"
-        sums[scheme] = read_json(summ) if summ.is_file() else {"stop_reason": "crashed",
-                                                               "stop_detail": "no summary.json: the run died"}
+        sums[scheme] = read_json(summ, "summary") if summ.is_file() else {
+            "stop_reason": "crashed", "stop_detail": "no summary.json: the run died (SIGKILL or power loss)"}
     if not dfs:
         raise StudyError(f"{logs}: no scheme has any logged data")
     return meta, dfs, sums
@@ -218,17 +253,18 @@ def summary_markdown(meta: dict, tab: pd.DataFrame, timing: pd.DataFrame) -> str
 
 
 def analyze(logs: str | Path, out: str | Path) -> list[Path]:
-    """Write the table, the timing table, Figures 10-12 and summary.md into ``out`` (atomically)."""
+    """Write the table, the timing table, Figures 10-12 and summary.md into ``out`` (atomically; ``out`` may not
+    be, contain or lie inside ``logs``)."""
     logs = log_folder(logs)
     meta, dfs, sums = load_run(logs)
     tab = experiment_table(meta, dfs, sums)
     timing = timing_table(sums)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, command=COMMAND, inputs=[logs]) as tmp:
         tab.to_csv(tmp / TABLE, index=False, float_format="%.6g")
         timing.to_csv(tmp / "run_summary.csv", index=False)
         (tmp / "summary.md").write_text(summary_markdown(meta, tab, timing))
         write_json(tmp / "run_summary.json", {"run": meta, "schemes": sums})
         figures(meta, dfs, tmp)
-        names = sorted(p.name for p in tmp.iterdir())
+        names = sorted(p.name for p in tmp.iterdir() if not p.name.startswith("."))
     out = Path(out)
     return [out / n for n in names]

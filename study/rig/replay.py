@@ -5,6 +5,10 @@ recorded, and the twin's true state when the log has it; the angle is recomputed
 calibration, so a log can be re-run with a new calibration.json). Commands are
 accepted and ignored. With the same calibration the controller sees exactly the
 logged inputs, so the replayed run reproduces the original table.
+
+``replay:PATH`` takes a run folder, its ``logs`` folder, or a ``--out`` folder of
+runs (its latest run); a corrupt or foreign log part is refused with one line
+naming the file.
 """
 
 from __future__ import annotations
@@ -14,23 +18,16 @@ from pathlib import Path
 from study.io import StudyError
 from study.rig.config import TwinConfig
 from study.rig.interface import Conversion, EndOfLog, Rig, SensorSample
-from study.rig.logs import read_log
+from study.rig.logs import log_folder, read_log
 from study.rig.sensors import AngleMap
 
-
-def log_folder(path: str | Path) -> Path:
-    """Accept a run folder (with ``logs/``) or the ``logs`` folder itself."""
-    path = Path(path)
-    if (path / "logs" / "run.json").is_file():
-        return path / "logs"
-    if (path / "run.json").is_file():
-        return path
-    raise StudyError(f"{path} is not an experiment log folder (no run.json in it or in {path / 'logs'})")
+__all__ = ["ReplayRig", "log_folder"]
 
 
 class ReplayRig(Rig):
     name = "replay"
     paced = False
+    vent_acknowledged = None  # no actuator
 
     def __init__(self, path: str | Path, scheme: str, cfg: TwinConfig, calibration: AngleMap) -> None:
         folder = log_folder(path) / scheme
@@ -57,7 +54,7 @@ class ReplayRig(Rig):
         pass
 
     def vent(self) -> None:
-        pass
+        return None  # no actuator: nothing to vent, nothing acknowledged
 
     def close(self) -> None:
         pass
