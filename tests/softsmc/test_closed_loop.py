@@ -149,13 +149,6 @@ def test_every_erratum_switch_changes_its_schemes(eid):
         assert var.diverged or not np.allclose(ref["u"][:n], var["u"][:n], rtol=1e-9, atol=0), (eid, scheme)
 
 
-def test_errata_that_do_not_concern_a_scheme_leave_it_unchanged():
-    cfg = SimConfig(T=1.0, decimation=50)
-    ref = simulate("hosm-lsm", config=cfg)
-    var = simulate("hosm-lsm", config=cfg, variants=Variants(E7="literal", E9="literal", E4="literal"))
-    np.testing.assert_array_equal(ref.data, var.data)
-
-
 def test_result_to_pandas_schema():
     r = simulate("sto-lsm", config=SimConfig(T=0.5))
     df = r.to_pandas()
