@@ -141,19 +141,24 @@ def check_runs_folder(out: str | Path) -> Path:
     out = Path(out).expanduser().resolve()
     if out.exists() and not out.is_dir():
         raise StudyError(f"--out {out} exists and is not a folder")
+    probe = out / "new-run"
+    try:  # what a new run folder inside it must pass: not in the source tree, writable
+        check_out(probe)
+    except StudyError as exc:
+        raise StudyError(str(exc).replace(str(probe), str(out))) from None
+    top = next((d for d in (Path.cwd().resolve(), *Path.cwd().resolve().parents) if (d / ".git").exists()), None)
+    if top is not None and (top == out or out in top.parents):
+        raise StudyError(f"--out {out} is or contains the git repository {top}; choose a folder inside it "
+                         "(e.g. results/experiment) or elsewhere")
     entries = [p for p in out.iterdir() if not _ignorable(p)] if out.is_dir() else []
     foreign = [p.name for p in entries if not (runlogs.is_run_dir(p) or (p.name == LATEST and p.is_symlink())
                                                or (p.name == runlogs.LATEST_FILE and p.is_file()))]
-    if foreign or not entries:
-        check_out(out)  # source tree, git repository, foreign files (study.io's messages), writability
     if foreign:  # a folder another command of this package owns (its manifest) is not a folder of runs either
         shown = ", ".join(sorted(foreign)[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
         hint = (" (an experiment folder of the old layout, logs/ directly inside: give a new --out)"
                 if (out / "logs" / "run.json").is_file() else "")
         raise StudyError(f"--out {out} holds entries that are not run folders of this command ({shown}){hint}; "
-                         "choose an empty or new folder")
-    if entries:
-        check_out(out / "new-run")  # what a new run folder in it must pass (source tree, git top, writable)
+                         "nothing in it is touched: choose an empty or new folder")
     return out
 
 
