@@ -1,0 +1,290 @@
+"""Protocol v2 over the real pty path (pyserial on the slave of os.openpty, the emulator on the master).
+
+Session start (ack wait, pre-START frames, version, refusals), session filtering, the
+board's own limits (p_abort latch, p_max clamp) on a stiff actuator, and one check per
+emulator fault that the fault really shows on the serial path.
+"""
+
+import os
+import time
+
+import pytest
+
+from study.io import StudyError
+from study.rig import protocol as proto
+from study.rig.emulator import Faults
+from study.rig.interface import LinkLost, PressureCommand, ProtocolMismatch, StartRefused, StartTimeout, ValveCommand
+
+INFLATE = ValveCommand(True, False)
+HOLD = ValveCommand(False, False)
+#: documented margin of the board's p_abort latch (docs/protocol.md, Safety)
+ABORT_MARGIN = 5e3
+
+
+def _run(rig, seconds, cmd=HOLD, emu=None):
+    """Command ``cmd`` every sample for ``seconds`` of board time; samples (and the true pressure if emu)."""
+    out, truth = [], []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        rig.command(cmd)
+        out.append(rig.read(0.5))
+        if emu is not None:
+            truth.append(emu.emulator.board.twin.p)
+    return out, truth
+
+
+def _anomalies(samples):
+    return [a for s in samples for a in s.anomalies]
+
+
+# ---------------------------------------------------------------- session start
+def test_start_waits_for_ack_and_ignores_a_stale_stream(emulator, serial_rig):
+    """A board left streaming by a dead session (clock at 601 s, 3 ms latency): none of it is data."""
+    emu = emulator(Faults(stale_session=0x5EED, stale_rate_hz=1000, latency=0.003))
+    time.sleep(0.2)  # the dead session's stream is flowing
+    rig = serial_rig(emu)
+    rig.start(200)
+    assert rig.counters()["pre_ack_frames"] >= 1  # frames in flight behind START were seen and dropped
+    samples, _ = _run(rig, 0.3)
+    assert rig.session != 0x5EED and emu.emulator.session == rig.session
+    assert all(s.session == rig.session for s in samples)
+    assert samples[0].seq == 1 and samples[0].t_raw_us == 5000  # START resets SEQ and clock; ack is SEQ 0
+    assert all(s.t_us < 1_000_000 for s in samples)  # never the dead session's 601 s
+    assert _anomalies(samples) == []
+    assert rig.ack == (2, 0, rig.session, 200, 100, 100_000, 130_000)
+
+
+def test_board_of_another_version_is_refused_with_both_versions(emulator, serial_rig):
+    emu = emulator(Faults(version=3))
+    rig = serial_rig(emu)
+    with pytest.raises(ProtocolMismatch, match="speaks protocol v3; this host speaks v2") as err:
+        rig.start(200)
+    assert isinstance(err.value, StudyError) and err.value.reason == "protocol_version"
+    assert "\n" not in str(err.value)
+    time.sleep(0.05)
+    assert not emu.emulator.streaming and emu.emulator.board.vented  # the board stays IDLE
+
+
+def test_silent_board_times_out(emulator, serial_rig):
+    from study.rig.emulator import PtyEmulator
+
+    emu = PtyEmulator()  # nobody serves the master: like a v1 board dropping the v2 START
+    try:
+        rig = serial_rig(emu, ack_timeout=0.3)
+        t0 = time.perf_counter()
+        with pytest.raises(StartTimeout, match="no START_ACK"):
+            rig.start(200)
+        assert 0.3 <= time.perf_counter() - t0 < 0.6
+        with pytest.raises(LinkLost):
+            rig.read(0.05)  # no session: nothing is data
+    finally:
+        emu.close()
+
+
+def test_limits_outside_the_firmware_bounds_are_refused(emulator, serial_rig):
+    emu = emulator()
+    rig = serial_rig(emu, p_abort_pa=250e3)  # the emulated firmware's ceiling is 200 kPa
+    with pytest.raises(StartRefused, match="refused START"):
+        rig.start(200)
+    with pytest.raises(StudyError, match="watchdog_ms"):
+        serial_rig(emu, watchdog_ms=0)  # a v2 board always has a watchdog
+
+
+def test_frames_of_another_session_are_ignored(emulator, serial_rig):
+    emu = emulator()
+    rig = serial_rig(emu)
+    rig.start(200)
+    _run(rig, 0.05)
+    other = (rig.session + 1) & 0xFFFF or 1
+    for k in range(5):  # another board/session on the same line: 601 s clock, full-scale flex
+        os.write(emu.master, proto.encode(proto.FrameType.SENSOR, 900 + k, 601_000_000, other, 4000, 4000, 1, 0, 0))
+    samples, _ = _run(rig, 0.1)
+    assert rig.counters()["foreign_frames"] >= 5
+    assert all(s.session == rig.session and s.t_us < 1_000_000 and s.flex_v < 3.0 for s in samples)
+
+
+def test_restart_after_stop_is_a_new_session(emulator, serial_rig):
+    emu = emulator()
+    rig = serial_rig(emu)
+    rig.start(200)
+    first = rig.session
+    a, _ = _run(rig, 0.1, INFLATE)
+    assert a[-1].flags & proto.FLAG_VENTED == 0
+    rig._send(proto.FrameType.STOP)
+    time.sleep(0.05)
+    assert not emu.emulator.streaming and emu.emulator.board.flags() & proto.FLAG_VENTED
+    rig.start(200)
+    s0 = rig.read(0.5)  # no command yet
+    assert s0.t_us < 20_000 and not s0.flags & proto.FLAG_VENTED  # START cleared the latch
+    assert s0.valves == proto.EXHAUST  # vented (not latched) until the first command
+    b, _ = _run(rig, 0.1, INFLATE)
+    assert rig.session != first and all(s.session == rig.session for s in b)
+    assert b[-1].valves == proto.INFLATE
+
+
+# ---------------------------------------------------------------- vent
+def test_vent_is_acknowledged_only_by_the_board(emulator, serial_rig):
+    emu = emulator()
+    rig = serial_rig(emu)
+    rig.start(200)
+    _run(rig, 0.1, INFLATE)
+    assert rig.vent() is True and rig.vent_acknowledged
+    s = rig.read(0.5)
+    assert s.flags & proto.FLAG_VENTED and s.flags & proto.FLAG_HOST_VENT and s.valves == proto.EXHAUST
+    assert (proto.Event.VENTED, proto.VentCause.HOST_VENT) in rig.events
+
+
+def test_vent_over_a_dead_link_is_not_acknowledged(emulator, serial_rig):
+    emu = emulator(Faults(drop_at=0.1))
+    rig = serial_rig(emu, vent_timeout=0.1)
+    rig.start(200)
+    with pytest.raises(LinkLost):
+        _run(rig, 0.5, INFLATE)
+    assert rig.vent() is False and rig.vent_acknowledged is False
+
+
+# ---------------------------------------------------------------- board-side limits
+def test_board_latches_at_p_abort_whatever_the_host_does(emulator, serial_rig):
+    """A stiff actuator and a host that keeps inflating: the board vents at p_abort on its own."""
+    emu = emulator(stiff=True)
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, truth = _run(rig, 1.6, INFLATE, emu)
+    latched = [s for s in samples if s.flags & proto.FLAG_OVERPRESSURE]
+    assert latched, f"no latch: max measured {max(s.pressure_pa for s in samples):.0f} Pa"
+    assert all(s.flags & proto.FLAG_VENTED and s.valves == proto.EXHAUST for s in latched)  # inflate ignored
+    assert max(emu.emulator.max_p_true, *truth) <= 130e3 + ABORT_MARGIN
+    assert max(truth) > 125e3  # it did get there: the test is not vacuous
+    assert truth[-1] < max(truth) - 5e3  # and is going down
+    codes = [c for c, _ in rig.events]
+    assert proto.Event.OVERPRESSURE in codes and (proto.Event.VENTED, proto.VentCause.OVERPRESSURE) in rig.events
+
+
+def test_board_ignoring_p_abort_lets_the_supply_through(emulator, serial_rig):
+    """The fault host-side checks are tested with: without the board's latch the chamber passes p_abort."""
+    emu = emulator(Faults(ignore_p_abort=True), stiff=True)
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, truth = _run(rig, 1.6, INFLATE, emu)
+    assert max(truth) > 130e3 + ABORT_MARGIN
+    assert not any(s.flags & proto.FLAG_VENTED for s in samples)
+
+
+@pytest.mark.parametrize("ignore", [False, True])
+def test_pressure_setpoint_clamped_to_p_max(emulator, serial_rig, ignore):
+    emu = emulator(Faults(ignore_p_max=ignore), stiff=True)
+    rig = serial_rig(emu, p_max_pa=40e3)
+    rig.start(200)
+    samples, truth = _run(rig, 0.8, PressureCommand(1e9, 1e3), emu)
+    late = samples[len(samples) // 2:]
+    if ignore:
+        assert max(truth) > 60e3 and not any(s.flags & proto.FLAG_CLAMPED for s in late)
+    else:
+        assert all(s.flags & proto.FLAG_CLAMPED and s.flags & proto.FLAG_PRESSURE_LOOP for s in late)
+        assert max(truth) <= 40e3 + 1e3 + ABORT_MARGIN
+
+
+# ---------------------------------------------------------------- every fault shows on the serial path
+def test_pressure_rail(emulator, serial_rig):
+    emu = emulator(Faults(pressure_rail_at=0.2))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, truth = _run(rig, 0.5, INFLATE, emu)
+    after = [s for s in samples if s.t_us > 220_000]
+    assert after and all(s.pressure_v == 0.0 and s.pressure_pa < -20e3 for s in after)  # 0 V: -22 kPa
+    assert truth[-1] > 30e3  # while the chamber really fills
+
+
+def test_pressure_freeze(emulator, serial_rig):
+    emu = emulator(Faults(pressure_freeze_at=0.2))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, truth = _run(rig, 0.5, INFLATE, emu)
+    after = [s.pressure_v for s in samples if s.t_us > 220_000]
+    assert len(set(after)) == 1 and len(after) > 20
+    assert truth[-1] > mpx_of(rig, after[0]) + 20e3
+
+
+def mpx_of(rig, volts):
+    from study.rig.sensors import mpx_pressure
+
+    return mpx_pressure(volts, rig.conv.ps)
+
+
+def test_flex_freeze(emulator, serial_rig):
+    emu = emulator(Faults(flex_freeze_at=0.1))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, _ = _run(rig, 0.5, INFLATE, emu)
+    after = [s for s in samples if s.t_us > 120_000]
+    assert len({s.flex_v for s in after}) == 1
+    assert emu.emulator.board.twin.q > after[0].angle_rad + 0.2  # the actuator bent on
+
+
+@pytest.mark.parametrize("step_us, kind", [(2_210_000_000, "clock_jump"), (-1_000_000, "clock_backward")])
+def test_clock_step(emulator, serial_rig, step_us, kind):
+    # t0 = 10 s: a 1 s backstep from 0.1 s would wrap below zero and look like a forward jump (also flagged)
+    emu = emulator(Faults(clock_step_at=0.1, clock_step_us=step_us, t0_us=10_000_000))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, _ = _run(rig, 0.3)
+    found = [a for a in _anomalies(samples) if a.kind.startswith("clock")]
+    assert [a.kind for a in found] == [kind]
+    steps = [b.t_us - a.t_us for a, b in zip(samples, samples[1:], strict=False)]
+    assert min(steps) < 0 if step_us < 0 else max(steps) > 2_200_000_000  # visible in t_us, not absorbed
+
+
+def test_clock_glitch_is_not_a_wrap(emulator, serial_rig):
+    emu = emulator(Faults(clock_glitch_at=0.1, t0_us=3_000_000_000))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, _ = _run(rig, 0.3)
+    kinds = [a.kind for a in _anomalies(samples) if a.kind.startswith("clock")]
+    assert kinds == ["clock_backward", "clock_jump"]
+    assert 3_000_250_000 < samples[-1].t_us < 3_000_400_000  # the clock is right afterwards (v1: +71.6 min)
+    assert rig.counters()["stream_clock_wraps"] == 0
+
+
+@pytest.mark.parametrize("factor", [10.0, 0.2])
+def test_stream_rate(emulator, serial_rig, factor):
+    emu = emulator(Faults(rate_factor=factor, rate_at=0.1))
+    rig = serial_rig(emu)
+    rig.start(200)
+    _run(rig, 0.15)
+    samples, _ = _run(rig, 0.6)
+    span = samples[-1].t_host - samples[0].t_host
+    rate = sum(s.frames for s in samples[1:]) / span
+    assert rate == pytest.approx(200 * factor, rel=0.25)
+    board_rate = sum(s.frames for s in samples[1:]) / ((samples[-1].t_us - samples[0].t_us) * 1e-6)
+    assert board_rate == pytest.approx(200 * factor, rel=0.25)  # the board clock is right, the rate is not
+
+
+def test_reordered_pairs(emulator, serial_rig):
+    emu = emulator(Faults(reorder_at=0.1))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, _ = _run(rig, 0.3)
+    kinds = {a.kind for a in _anomalies(samples)}
+    assert {"seq_backward", "clock_backward"} <= kinds
+
+
+def test_repeated_seq_with_new_data(emulator, serial_rig):
+    emu = emulator(Faults(repeat_seq_at=0.1))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, _ = _run(rig, 0.3, INFLATE)
+    found = [a for a in _anomalies(samples) if a.kind == "seq_changed"]
+    assert len(found) == 1 and "different data" in found[0].detail
+
+
+def test_self_vent(emulator, serial_rig):
+    emu = emulator(Faults(self_vent_at=0.2))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, _ = _run(rig, 0.4, INFLATE)
+    after = [s for s in samples if s.flags & proto.FLAG_VENTED]
+    assert after and after[0].t_us >= 200_000
+    cause_bits = proto.FLAG_WATCHDOG | proto.FLAG_OVERPRESSURE | proto.FLAG_HOST_VENT
+    assert all(not s.flags & cause_bits and s.valves == proto.EXHAUST for s in after)
+    assert ((rig.last_command_seq - samples[-1].ack_seq) & 0xFFFF) <= 2  # host frames are still acknowledged
+    assert (proto.Event.VENTED, proto.VentCause.INTERNAL) in rig.events
