@@ -135,3 +135,18 @@ def test_link_lost_raised_on_silence(twin_cfg, cal):
         with pytest.raises(LinkLost):
             rig.read(0.1)
         rig.close()
+
+
+def test_fault_command_line_parsing():
+    from study.rig.emulator import parse_fault
+
+    assert parse_fault("pressure_rail_at=1.5") == ("pressure_rail_at", 1.5)
+    assert parse_fault("clock_step_us=-1000000") == ("clock_step_us", -1_000_000)
+    assert parse_fault("ignore_p_abort=true") == ("ignore_p_abort", True)
+    assert parse_fault("drop_at=none") == ("drop_at", None)
+    import argparse
+
+    with pytest.raises(argparse.ArgumentTypeError, match="NAME one of"):
+        parse_fault("no_such_fault=1")
+    with pytest.raises(argparse.ArgumentTypeError, match="not a number"):
+        parse_fault("latency=soon")

@@ -125,3 +125,98 @@ def test_board_pressure_loop_and_watchdog(twin_cfg):
     assert b.flags() & proto.FLAG_WATCHDOG and b.flags() & proto.FLAG_VENTED
     b.advance(3.0)
     assert b.twin.p < 1e3  # vented: exhaust open
+
+
+# ---------------------------------------------------------------- the firmware's state machine (protocol v2)
+def test_board_powers_up_vented_and_ignores_commands_until_start(twin_cfg):
+    b = Board(twin_cfg, seed=0)
+    assert b.state == proto.BoardState.IDLE and b.vented and b.bits == proto.EXHAUST
+    b.set_valves(proto.INFLATE)
+    b.set_pressure(50e3, 1e3)
+    assert b.bits == proto.EXHAUST and b.setpoint is None
+    b.start(100, 100e3, 130e3)
+    assert b.state == proto.BoardState.RUN and not b.vented
+    assert b.bits == proto.EXHAUST and b.flags() == 0  # vented valves, no latch, until the first command
+    b.set_valves(proto.INFLATE)
+    assert b.bits == proto.INFLATE
+
+
+def test_board_latches_at_p_abort_on_its_measurement(twin_cfg):
+    b = Board(twin_cfg, seed=0)
+    b.start(0, 50e3, 60e3)
+    b.set_valves(proto.INFLATE)
+    peak = 0.0
+    for _ in range(400):  # 2 s, the host insisting every 5 ms
+        b.advance(0.005)
+        b.set_valves(proto.INFLATE)
+        peak = max(peak, b.twin.p)
+    assert b.state == proto.BoardState.LATCHED and b.bits == proto.EXHAUST
+    assert b.flags() & proto.FLAG_OVERPRESSURE and b.flags() & proto.FLAG_VENTED
+    assert 60e3 <= peak <= 60e3 + 5e3  # the documented margin
+    codes = [c for c, _ in b.events]
+    assert codes == [proto.Event.OVERPRESSURE, proto.Event.VENTED]
+    assert b.events[0][1] >= 60e3 and b.events[1][1] == proto.VentCause.OVERPRESSURE
+    assert b.twin.p < 30e3  # vented ever since
+
+
+def test_board_without_p_abort_and_with_a_railed_sensor_is_blind(twin_cfg):
+    """What the Safety section leaves to the host and the relief valve."""
+    for setup in ("ignore", "rail"):
+        b = Board(twin_cfg, seed=0)
+        b.start(0, 50e3, 60e3)
+        if setup == "ignore":
+            b.enforce_p_abort = False
+        else:
+            b.pressure_counts_fault = 0  # 0 V: the board reads -22 kPa
+            assert b.measured_pressure() == pytest.approx(-22.2e3, abs=0.1e3)
+        b.set_valves(proto.INFLATE)
+        b.advance(2.0)
+        assert b.state == proto.BoardState.RUN and b.twin.p > 100e3, setup
+
+
+def test_board_clamps_pressure_setpoints_to_p_max(twin_cfg):
+    b = Board(twin_cfg, seed=0)
+    b.start(0, 30e3, 60e3)
+    b.set_pressure(1e9, 1e3)
+    assert b.setpoint == (30e3, 1e3) and b.flags() & proto.FLAG_CLAMPED
+    b.advance(1.5)
+    assert b.twin.p == pytest.approx(30e3, abs=6e3)
+    b.set_pressure(20e3, 1e3)
+    assert not b.flags() & proto.FLAG_CLAMPED
+    b.clamp_p_max = False
+    b.set_pressure(1e9, 1e3)
+    assert b.setpoint[0] == 1e9
+
+
+def test_board_stop_and_watchdog_latch_with_their_causes(twin_cfg):
+    b = Board(twin_cfg, seed=0)
+    b.start(50, 100e3, 130e3)
+    b.set_valves(proto.INFLATE)
+    b.advance(0.2)
+    assert b.state == proto.BoardState.LATCHED and b.flags() & proto.FLAG_WATCHDOG
+    (code, silent_ms), (vcode, cause) = b.events
+    assert code == proto.Event.WATCHDOG and 50 < silent_ms <= 52  # ms since the last host frame
+    assert (vcode, cause) == (proto.Event.VENTED, proto.VentCause.WATCHDOG)
+    b.set_valves(proto.INFLATE)
+    assert b.bits == proto.EXHAUST  # latched: ignored
+    b.start(50, 100e3, 130e3)
+    b.stop()
+    assert b.state == proto.BoardState.IDLE and b.vented and b.flags() & proto.FLAG_HOST_VENT
+
+
+def test_simrig_samples_and_board_limits(twin_cfg, exp_cfg):
+    from study.rig.interface import ValveCommand
+    from study.rig.twin import SimRig
+
+    rig = SimRig(twin_cfg, LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope), seed=0, p_max_pa=40e3,
+                 p_abort_pa=45e3)
+    rig.start(200)
+    samples = []
+    for _ in range(300):
+        rig.command(ValveCommand(True, False))
+        samples.append(rig.read())
+    assert [s.seq for s in samples[:3]] == [0, 1, 2] and len({s.payload for s in samples}) > 1
+    assert all(math.isnan(s.t_host) for s in samples)  # no host-time checks without a board
+    assert samples[-1].flags & proto.FLAG_OVERPRESSURE  # the sim board latches like a v2 firmware
+    assert max(s.truth["p_true"] for s in samples) <= 45e3 + 5e3
+    assert rig.vent() is True and rig.vent_acknowledged
