@@ -13,7 +13,7 @@ from softsmc.disturbances import Disturbance
 from softsmc.errata import ERRATA, Variants
 from softsmc.params import GAIN_SETS, GainSet, PlantParams, SchemeGains, load_gain_set
 from softsmc.schemes import SCHEME_NAMES, SCHEMES, Limits, ablation_names, get_scheme, scheme_names
-from softsmc.simulate import Result, SimConfig, simulate
+from softsmc.simulation import Result, SimConfig, simulate
 from softsmc.trajectories import TRAJECTORIES, Trajectory, get_trajectory
 
 __version__ = "0.1.0"

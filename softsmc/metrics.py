@@ -2,7 +2,7 @@
 and singularity indicators computed from data by step refinement (A7).
 
 None of these knows about schemes: they take arrays (or the statistics of a
-:class:`~softsmc.simulate.Result`) and apply one definition to every scheme.
+:class:`~softsmc.simulation.Result`) and apply one definition to every scheme.
 """
 
 from __future__ import annotations

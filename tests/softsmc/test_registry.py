@@ -337,3 +337,11 @@ def test_core_params_are_generated_from_the_dataclasses():
     assert P.kz1 == 2.0 and P.lam11 == 14.0 and math.isnan(P.lam1) and math.isnan(P.k1a)
     assert (P.observer, P.surface, P.law) == softsmc.get_scheme("proposed").codes
     assert P.traj_c1 == 0.8 and P.dist_amplitude == 1.0 and P.p_max == math.inf and not P.saturate
+
+
+def test_simulate_is_a_function_and_simulation_its_module():
+    import importlib
+
+    mod = importlib.import_module("softsmc.simulation")
+    assert callable(softsmc.simulate) and mod.simulate is softsmc.simulate
+    assert mod.SimConfig is softsmc.SimConfig and mod.Result is softsmc.Result

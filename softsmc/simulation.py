@@ -1,6 +1,9 @@
 """Fixed-step closed-loop simulation of one scheme, and its labelled result.
 
->>> from softsmc import simulate
+The module is ``softsmc.simulation``; its function :func:`simulate` is re-exported as
+``softsmc.simulate`` (the module was once ``softsmc/simulate.py`` and clashed with it).
+
+>>> from softsmc import SimConfig, simulate
 >>> res = simulate("proposed", config=SimConfig(T=1.0))      # doctest: +SKIP
 >>> df = res.to_pandas()                                     # doctest: +SKIP
 """
