@@ -32,7 +32,11 @@ How the host's safety monitor uses it (protocol v2, docs/protocol.md)
     ``seq_repeat``, ``seq_changed``, ``clock_backward``, ``clock_jump`` found in
     any frame since the previous sample), ``flex_v``/``pressure_v`` (raw volts).
 ``rig.command(cmd)``, ``rig.last_command_seq``
-    the SEQ of the last command frame sent (compare with ``ack_seq``).
+    the SEQ of the last command frame sent (compare with ``ack_seq``: the echo in
+    ``valves`` reflects the commands up to ``ack_seq``; sim acknowledges at once).
+``rig.ack`` (serial)
+    the ``protocol.StartAck`` the board answered (version, status, session, rate_hz,
+    watchdog_ms, p_max_pa, p_abort_pa): what the board runs with.
 ``rig.vent() -> bool``
     sends VENT and waits up to ``vent_timeout`` (0.2 s) for a board frame with
     VENTED set and ``ack_seq`` >= the VENT's SEQ; returns and stores
@@ -200,6 +204,8 @@ class Rig(abc.ABC):
     vent_acknowledged: bool | None = False
     #: session id of the running session (serial; 0 otherwise)
     session: int = 0
+    #: SEQ of the last command frame sent (compare with SensorSample.ack_seq); None before the first
+    last_command_seq: int | None = None
 
     @abc.abstractmethod
     def start(self, rate_hz: float) -> None:

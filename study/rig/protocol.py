@@ -28,6 +28,7 @@ import binascii
 import enum
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 #: the protocol version this host and the emulator speak (START / START_ACK byte 0)
 PROTOCOL_VERSION = 2
@@ -130,6 +131,18 @@ class BoardState(enum.IntEnum):
     IDLE = 0      # vented, not streaming (after power-up, STOP, or a refused START)
     RUN = 1       # streaming, commands applied, watchdog and p_abort armed
     LATCHED = 2   # streaming, vent latched, commands ignored until the next START
+
+
+class StartAck(NamedTuple):
+    """START_ACK fields (the board's version, the status, the session and the values it runs with)."""
+
+    version: int
+    status: int
+    session: int
+    rate_hz: int
+    watchdog_ms: int
+    p_max_pa: int
+    p_abort_pa: int
 
 
 # ---------------------------------------------------------------- CRC
@@ -338,7 +351,8 @@ class StreamTracker:
     ``clock`` (the :class:`Unwrapper` kind). SEQ is checked over all board frames
     (the board numbers EVENTs too); the clock over SENSOR frames only (an EVENT
     carries the T_US of the SENSOR that follows it). The last ``memory`` frames are
-    remembered to tell a duplicate from a repeated SEQ with new data.
+    remembered to tell a duplicate from a repeated SEQ with new data. ``counts`` has one
+    entry per anomaly kind, ``clock_wraps`` and ``missing_frames`` (the sum of the gaps).
     """
 
     def __init__(self, max_step_us: int = MAX_CLOCK_STEP_US, memory: int = 256) -> None:
@@ -350,7 +364,7 @@ class StreamTracker:
         self.t_us = 0
         self.clock = CLOCK_FIRST
         self.counts = {"seq_gap": 0, "seq_backward": 0, "seq_repeat": 0, "seq_changed": 0,
-                       "clock_backward": 0, "clock_jump": 0, "clock_wraps": 0}
+                       "clock_backward": 0, "clock_jump": 0, "clock_wraps": 0, "missing_frames": 0}
 
     def frame(self, f: Frame) -> list[Anomaly]:
         out: list[Anomaly] = []
@@ -367,6 +381,7 @@ class StreamTracker:
                 out.append(Anomaly("seq_backward", seq, f.t_us, f"SEQ went back from {self._last_seq} to {seq}"))
             elif step > 1:
                 out.append(Anomaly("seq_gap", seq, f.t_us, f"{step - 1} frame(s) missing before SEQ {seq}"))
+                self.counts["missing_frames"] += step - 1
         if seq not in self._seen:
             self._order.append(seq)
             if len(self._order) > self.memory:

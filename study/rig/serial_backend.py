@@ -87,7 +87,7 @@ class SerialRig(Rig):
         self.seq = 0
         self.session = 0
         self.started = False
-        self.ack: tuple | None = None
+        self.ack: proto.StartAck | None = None
         self.last_command_seq: int | None = None
         self.vent_seq: int | None = None
         self.vent_acknowledged = False
@@ -128,6 +128,7 @@ class SerialRig(Rig):
         self.skipped = self.pre_ack_frames = self.foreign_frames = 0
         self.started = False
         self.vent_seq, self.vent_acknowledged = None, False
+        self.last_command_seq = None
         try:
             self.ser.reset_input_buffer()
         except (serial.SerialException, OSError) as exc:
@@ -153,7 +154,7 @@ class SerialRig(Rig):
                 if tuple(echo) != request:
                     raise StartRefused(f"the board on {self.port} acknowledged (rate, watchdog_ms, p_max, p_abort) = "
                                        f"{tuple(echo)}, not the requested {request}")
-                self.ack = f.fields()
+                self.ack = proto.StartAck(*f.fields())
                 self.started = True
                 self.tracker.frame(f)  # START_ACK is board SEQ 0 of the session
                 self._pending = frames[i + 1:]
@@ -266,6 +267,10 @@ class SerialRig(Rig):
 
     def counters(self) -> dict[str, int]:
         c = self.decoder.counters()
+        # SEQ statistics of the session only (the decoder's span pre-ack frames too)
+        tc = self.tracker.counts
+        c["seq_gaps"] = tc["missing_frames"]
+        c["seq_repeats"] = tc["seq_backward"] + tc["seq_repeat"] + tc["seq_changed"]
         c["dropped"] = self.decoder.dropped  # CRC failures + malformed headers, since START
         c["skipped_frames"] = self.skipped
         c["events"] = len(self.events)

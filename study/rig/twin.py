@@ -366,6 +366,7 @@ class SimRig(Rig):
         self._first = True
         self._k = 0
         self.vent_acknowledged = False
+        self.last_command_seq = None
 
     def start(self, rate_hz: float) -> None:
         self.period = 1.0 / rate_hz
@@ -374,6 +375,7 @@ class SimRig(Rig):
         self._first = True
         self._k = 0
         self.vent_acknowledged = False
+        self.last_command_seq = None
 
     def read(self, timeout: float = 0.0) -> SensorSample:
         if not self._first:
@@ -383,10 +385,14 @@ class SimRig(Rig):
         fc, pc, valves, flags = self.board.sample()
         seq = self._k & 0xFFFF
         self._k += 1
-        payload = proto.PAYLOADS[proto.FrameType.SENSOR].pack(0, fc, pc, valves, flags, 0)
-        return self.conv.sample(self.board.t_us, fc, pc, flags, valves, seq, self.board.truth(), payload=payload)
+        ack = self.last_command_seq or 0
+        payload = proto.PAYLOADS[proto.FrameType.SENSOR].pack(0, fc, pc, valves, flags, ack)
+        return self.conv.sample(self.board.t_us, fc, pc, flags, valves, seq, self.board.truth(), payload=payload,
+                                ack_seq=ack)
 
     def command(self, cmd) -> None:
+        # the twin's board acts on a command at once: it is acknowledged by the next sample
+        self.last_command_seq = 0 if self.last_command_seq is None else (self.last_command_seq + 1) & 0xFFFF
         if isinstance(cmd, ValveCommand):
             self.board.set_valves(cmd.bits)
         elif isinstance(cmd, PressureCommand):
