@@ -23,18 +23,18 @@ from pathlib import Path
 
 from .errors import CalibrationError
 
-FILE_OUT = ("missing folders are created; an existing file is replaced only if it is empty or this "
-            "package wrote it as {kind} (otherwise refused, untouched); never an input")
+FILE_OUT = ("missing folders are created; an existing file is replaced only if it is empty or was written "
+            "by this package as {kind} (otherwise refused, untouched); never an input")
 DIR_OUT = ("output folder, written completely before it replaces an existing one; an existing folder "
            "is replaced only if it is empty or was written by this package (its .softsmc-manifest.json "
            "lists every file); a folder holding anything else is refused, untouched")
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Show ``(default: X)`` for options that have a meaningful default (not None/False)."""
+    """Show ``(default: X)`` for options that take a value and have a default."""
 
     def _get_help_string(self, action):
-        if action.default in (None, False) or action.default is argparse.SUPPRESS:
+        if action.default is None or action.default is argparse.SUPPRESS or action.nargs == 0:
             return action.help
         return super()._get_help_string(action)
 

@@ -6,8 +6,9 @@ from __future__ import annotations
 class CalibrationError(ValueError):
     """A user-facing problem with the input (file, data or option).
 
-    The command line prints ``error: <message>`` for it and exits non-zero,
-    without a traceback. The message names the file and the problem.
+    The command line prints it as one line ``error: <message>`` and exits with status 2,
+    without a traceback (:func:`study.cli.run_main`, the same as ``python -m study``). The
+    message names the file, key or value and what is expected.
     """
 
 

@@ -174,11 +174,13 @@ def _read_csv(path: str | os.PathLike[str], what: str) -> pd.DataFrame:
         raise CalibrationError(f"{path}: {what} file not found")
     try:
         with open(path, "rb") as fh:
-            first = fh.readline()
-        if b"\0" in first:
-            raise CalibrationError(f"{path}: {what} file is binary, not a CSV text file")
-        skip = 1 if first.startswith(b"#") else 0
-        return pd.read_csv(path, skiprows=skip)
+            head = fh.read(4096)
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read {what} file ({exc.strerror or exc})") from None
+    if b"\0" in head:
+        raise CalibrationError(f"{path}: {what} file is binary, not a CSV text file")
+    try:
+        return pd.read_csv(path, skiprows=1 if head.startswith(b"#") else 0)
     except UnicodeDecodeError:
         raise CalibrationError(f"{path}: {what} file is not a CSV text file (not UTF-8)") from None
     except (ValueError, pd.errors.ParserError) as exc:  # EmptyDataError and ParserError are ValueErrors
