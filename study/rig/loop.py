@@ -1,38 +1,61 @@
 """The fixed-rate control loop on a rig, with safety stops and timing statistics.
 
-Each tick: read a sample; check it; step the softsmc controller
+Each tick: read a sample; show it to the :class:`study.rig.safety.SafetyMonitor`
+(every host plausibility check, before the controller is stepped: a stop never lets
+a faulty sample reach the controller); step the softsmc controller
 (:class:`softsmc.runtime.DiscreteController`, the compiled law of the simulation
-study) at the measured angle; turn its pressure p = u/k_p, limited to [0, p_max],
-into valve action; log the row. Pacing: a board (``rig.paced``) clocks the loop with
-its sensor stream; otherwise ``realtime=True`` sleeps to a fixed wall-clock
-schedule and ``realtime=False`` runs as fast as possible (the twin's own clock
-still advances exactly one period per tick).
+study) at the measured angle with a dt the monitor bounds (``max_dt``); turn its
+pressure p = u/k_p, limited to [0, p_max], into valve action; log the row. Pacing:
+a board (``rig.paced``) clocks the loop with its sensor stream; otherwise
+``realtime=True`` sleeps to a fixed wall-clock schedule and ``realtime=False`` runs
+as fast as possible (the twin's own clock still advances exactly one period per tick).
 
-Stop reasons (:data:`STOP_REASONS`): the loop always vents the rig before it
-returns, whatever the reason.
+Stop reasons (:data:`STOP_REASONS`, one line each; the checks and their bounds are
+documented in :mod:`study.rig.safety`). Whatever the reason (a stop signal and a
+host error included) the loop vents the rig before it returns, inside
+:func:`study.cli.shielded`: a second signal during the vent and the summary is
+deferred, never skips them.
 """
 
 from __future__ import annotations
 
 import math
+import signal
 import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from study.rig import protocol as proto
-from study.rig.config import ExperimentConfig
-from study.rig.interface import PressureCommand, Rig, RigError, SensorSample, ValveCommand
+from study.cli import Interrupted, shielded
+from study.rig.config import ExperimentConfig, TwinConfig
+from study.rig.interface import PressureCommand, Rig, RigError, ValveCommand
+from study.rig.safety import SafetyMonitor
 from study.rig.valves import limit_pressure
 
 STOP_REASONS = {
     "completed": "ran for the full duration",
-    "sensor_out_of_range": "a sensor reading left its safe range",
+    "sensor_out_of_range": "a flex reading or the angle left its safe range, or a reading was not finite",
+    "pressure_abort": "the measured pressure exceeded the abort limit",
+    "pressure_below_floor": "the pressure reading fell below the sensor's output floor (sensor or wiring fault)",
+    "overpressure": "the measured pressure stayed above p_max for longer than the grace",
+    "pressure_unresponsive": "the pressure did not follow an open valve as the chamber model requires",
+    "flex_frozen": "the flex reading stayed bit-identical while the pressure moved",
+    "clock_backwards": "the board clock did not strictly increase",
+    "clock_jump": "the board clock jumped ahead (of the host clock)",
+    "clock_drift": "board-time and host-time durations of the stream disagree",
+    "stream_rate": "the board's frame rate left its tolerance",
+    "seq_conflict": "a repeated SEQ carried different data",
+    "seq_reorder": "a frame arrived with an older SEQ than its predecessor (reordered or replayed)",
+    "foreign_session": "a sample of another session reached the loop",
+    "board_vented": "the board vented and latched although the host did not vent",
+    "board_overpressure": "the board vented on its own p_abort check",
+    "board_adc_fault": "the board reports an ADC fault",
+    "board_mismatch": "the board's valve echo or mode flags contradict the host's commands",
     "crc_errors": "too many corrupted frames",
     "link_lost": "no sensor frame within the link timeout",
     "board_watchdog": "the board's watchdog vented the actuator",
     "nonfinite_control": "the controller produced a non-finite command",
-    "interrupted": "Ctrl-C",
+    "interrupted": "a stop signal (Ctrl-C, SIGTERM, SIGHUP)",
     "end_of_log": "the replayed log ended",
     "rig_error": "the rig backend failed",
 }
@@ -40,7 +63,16 @@ STOP_REASONS = {
 
 @dataclass
 class RunSummary:
-    """How a run went: why it stopped, how long, timing and link statistics."""
+    """How a run went: why it stopped, how long, timing and link statistics.
+
+    ``duration_s`` is the board-time duration (``duration_board_s``): from the first
+    sample to the last on the board's clock, plus one period (each sample stands for
+    one period, so n healthy ticks give n/rate_hz). ``duration_host_s`` is the same on
+    the host's clock (receipt times of a board's frames; the loop's wall clock
+    otherwise, so an unpaced ``sim`` run shows its compute time). ``vent_acknowledged``
+    is True only when the rig reports that the board confirmed the vent
+    (``rig.vent_acknowledged``); None for a replay (no actuator).
+    """
 
     scheme: str
     rig: str
@@ -48,9 +80,12 @@ class RunSummary:
     stop_detail: str = ""
     ticks: int = 0
     duration_s: float = 0.0
+    duration_board_s: float = 0.0
+    duration_host_s: float = 0.0
     rate_hz: float = 0.0
     realtime: bool = False
     paced_by_board: bool = False
+    vent_acknowledged: bool | None = False
     interval_mean_us: float = math.nan
     jitter_std_us: float = math.nan
     jitter_p99_us: float = math.nan
@@ -61,7 +96,17 @@ class RunSummary:
     compute_max_us: float = math.nan
     board_interval_max_us: float = math.nan
     p_ref_max_pa: float = 0.0
+    #: ticks whose commanded pressure sat at a limit (0 or p_max)
     saturated_ticks: int = 0
+    #: ticks whose controller dt was clamped to max_dt
+    dt_clamped_ticks: int = 0
+    #: board frames missing between returned samples (lost, dropped or skipped)
+    seq_gaps: int = 0
+    #: exact duplicate frames dropped
+    duplicate_frames: int = 0
+    #: smallest (observed / required) pressure change of the response check, per valve (NaN: never checked)
+    response_margin_inflate: float = math.nan
+    response_margin_exhaust: float = math.nan
     counters: dict = field(default_factory=dict)
 
     @property
@@ -74,22 +119,6 @@ class RunSummary:
         return d
 
 
-def check_sample(s: SensorSample, exp: ExperimentConfig) -> str | None:
-    """Why the sample is unsafe (or None)."""
-    if not (math.isfinite(s.angle_rad) and math.isfinite(s.pressure_pa)):
-        return f"non-finite reading (angle {s.angle_rad}, pressure {s.pressure_pa})"
-    if not exp.volts_min <= s.flex_v <= exp.volts_max:
-        return f"flex voltage {s.flex_v:.3f} V outside [{exp.volts_min}, {exp.volts_max}] V (open or shorted sensor)"
-    if not exp.angle_min <= s.angle_rad <= exp.angle_max:
-        lo, hi = math.degrees(exp.angle_min), math.degrees(exp.angle_max)
-        return f"angle {math.degrees(s.angle_rad):.1f} deg outside [{lo:.1f}, {hi:.1f}] deg"
-    if s.pressure_pa > exp.pressure_abort:
-        return f"pressure {s.pressure_pa / 1e3:.1f} kPa above the abort limit {exp.pressure_abort / 1e3:.1f} kPa"
-    if s.flags & proto.FLAG_ADC_FAULT:
-        return "board reports an ADC fault"
-    return None
-
-
 def _sleep_until(target: float) -> None:
     while True:
         left = target - time.perf_counter()
@@ -98,19 +127,42 @@ def _sleep_until(target: float) -> None:
         time.sleep(left - 0.0005 if left > 0.002 else 0)  # coarse sleep, then spin the last half ms
 
 
+def _signal_name(exc: BaseException) -> str:
+    if isinstance(exc, Interrupted):
+        return signal.Signals(exc.signum).name
+    return str(exc) or "SIGINT"
+
+
+def _twin_of(rig: Rig) -> TwinConfig:
+    """The twin config a rig was built with, else the default twin.toml (its chamber and sensor model)."""
+    board = getattr(rig, "board", None)
+    cfg = getattr(board, "cfg", None)
+    if isinstance(cfg, TwinConfig):
+        return cfg
+    from study.rig.config import load_twin
+
+    return load_twin()
+
+
 def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str, duration: float,
-             realtime: bool, sinks=(), max_ticks: int | None = None) -> RunSummary:
+             realtime: bool, sinks=(), max_ticks: int | None = None, twin: TwinConfig | None = None,
+             monitor: SafetyMonitor | None = None) -> RunSummary:
     """Run one scheme on ``rig`` for ``duration`` seconds; returns the summary (the rig is vented).
 
     ``sinks`` receive every logged row (``append(row)``): the parquet logger, the live recording.
+    ``twin`` is the chamber/valve/sensor model the safety bounds derive from (default: the rig's own,
+    else data/configs/twin.toml); ``monitor`` replaces the default :class:`SafetyMonitor`.
     """
     period = exp.period
     n_ticks = int(round(duration * exp.rate_hz)) if max_ticks is None else max_ticks
     summ = RunSummary(scheme=scheme, rig=rig.name, rate_hz=exp.rate_hz, realtime=realtime or rig.paced,
                       paced_by_board=rig.paced)
+    if monitor is None:
+        monitor = SafetyMonitor.from_configs(exp, twin if twin is not None else _twin_of(rig))
     walls: list[float] = []
     computes: list[float] = []
     t_board: list[int] = []
+    hosts: list[float] = []
     p_max = exp.p_max
     k = 0
     t_us0 = None
@@ -119,6 +171,7 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
         if hasattr(controller, "warm_up"):
             controller.warm_up()  # a cold numba cache costs seconds: never inside the watchdog window
         rig.start(exp.rate_hz)
+        monitor.begin(getattr(rig, "session", 0))
         w0 = time.perf_counter()
         while True:
             if k >= n_ticks:
@@ -131,41 +184,39 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             except RigError as exc:
                 summ.stop_reason, summ.stop_detail = exc.reason, str(exc)
                 break
+            if monitor.duplicate(s):
+                continue  # an exact copy of the previous frame: nothing new to act on
             wall = time.perf_counter()
             if t_us0 is None:
                 t_us0 = s.t_us
             t = (s.t_us - t_us0) * 1e-6
-            dt = period if t_prev is None else t - t_prev
-            if dt <= 0:
-                dt = period
-            why = check_sample(s, exp)
-            if why:
-                summ.stop_reason, summ.stop_detail = "sensor_out_of_range", f"t = {t:.3f} s: {why}"
-                break
-            if s.flags & proto.FLAG_WATCHDOG:
-                summ.stop_reason = "board_watchdog"
-                summ.stop_detail = f"t = {t:.3f} s: board vented (flags 0x{s.flags:02x})"
+            stop = monitor.check(s, t)
+            if stop is not None:
+                summ.stop_reason, summ.stop_detail = stop.reason, stop.detail
                 break
             dropped = rig.dropped_frames
             if dropped > exp.crc_error_limit:
                 summ.stop_reason = "crc_errors"
                 summ.stop_detail = f"t = {t:.3f} s: {dropped} corrupted/malformed frames > limit {exp.crc_error_limit}"
                 break
+            dt = monitor.controller_dt(period if t_prev is None else t - t_prev)
             state = np.array(controller.state, dtype=float)  # controller state at t (before the step)
             out = controller.step(t, s.angle_rad, dt)
             if not (math.isfinite(out.p) and math.isfinite(out.u)):
                 summ.stop_reason, summ.stop_detail = "nonfinite_control", f"t = {t:.3f} s: p = {out.p}, u = {out.u}"
                 break
             p_ref = limit_pressure(out.p, p_max)
-            if p_ref != out.p:
+            if p_ref <= 0.0 or p_ref >= p_max:
                 summ.saturated_ticks += 1
             assert 0.0 <= p_ref <= p_max
             cmd = policy(p_ref, s.pressure_pa)
             rig.command(cmd)
+            monitor.commanded(cmd, s.t_us)
             done = time.perf_counter()
             walls.append(wall)
             computes.append(done - wall)
             t_board.append(s.t_us)
+            hosts.append(getattr(s, "t_host", math.nan))
             summ.p_ref_max_pa = max(summ.p_ref_max_pa, p_ref)
             d = out.diag
             row = {
@@ -186,18 +237,51 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
                 sink.append(row)
             t_prev = t
             k += 1
-    except KeyboardInterrupt:
-        summ.stop_reason, summ.stop_detail = "interrupted", "Ctrl-C"
+    except KeyboardInterrupt as exc:  # study.cli.Interrupted for SIGINT, SIGTERM, SIGHUP
+        summ.stop_reason, summ.stop_detail = "interrupted", f"signal {_signal_name(exc)}"
     finally:
         try:
-            rig.vent()
-        except Exception as exc:  # noqa: BLE001 - venting must not hide the stop reason
-            summ.stop_detail += f" (vent failed: {exc})"
-    summ.ticks = k
-    summ.duration_s = k * period
-    summ.counters = rig.counters()
-    _timing(summ, walls, computes, t_board, period, exp.late_factor, realtime or rig.paced)
+            with shielded():  # a second signal waits until the vent and the summary are done
+                _vent(rig, monitor, summ)
+                _finish(summ, rig, monitor, k, period, walls, computes, t_board, hosts, exp.late_factor,
+                        realtime or rig.paced)
+        except KeyboardInterrupt as exc:  # deferred during the vent: it is done; the run must still stop
+            if summ.stop_reason == "completed":
+                summ.stop_reason = "interrupted"
+            summ.stop_detail += f"{'; ' if summ.stop_detail else ''}signal {_signal_name(exc)} during the vent"
     return summ
+
+
+def _vent(rig: Rig, monitor: SafetyMonitor, summ: RunSummary) -> None:
+    monitor.vented()
+    try:
+        rig.vent()
+    except Exception as exc:  # noqa: BLE001 - venting must not hide the stop reason
+        summ.stop_detail += f" (vent failed: {exc})"
+    summ.vent_acknowledged = getattr(rig, "vent_acknowledged", False)
+
+
+def _finish(summ: RunSummary, rig: Rig, monitor: SafetyMonitor, k, period, walls, computes, t_board, hosts,
+            late_factor, timed) -> None:
+    summ.ticks = k
+    if t_board:
+        summ.duration_board_s = (t_board[-1] - t_board[0]) * 1e-6 + period
+        h = np.asarray(hosts, dtype=float)
+        if np.isfinite(h).all():
+            summ.duration_host_s = float(h[-1] - h[0]) + period
+        else:
+            summ.duration_host_s = float(walls[-1] - walls[0]) + period
+    summ.duration_s = summ.duration_board_s
+    mc = monitor.counters()
+    summ.dt_clamped_ticks, summ.seq_gaps, summ.duplicate_frames = mc["dt_clamped"], mc["seq_gaps"], mc["duplicates"]
+    st = monitor.state
+    summ.response_margin_inflate = st.min_margin_inflate if math.isfinite(st.min_margin_inflate) else math.nan
+    summ.response_margin_exhaust = st.min_margin_exhaust if math.isfinite(st.min_margin_exhaust) else math.nan
+    try:
+        summ.counters = rig.counters()
+    except Exception:  # noqa: BLE001 - statistics only
+        summ.counters = {}
+    _timing(summ, walls, computes, t_board, period, late_factor, timed)
 
 
 def _timing(summ: RunSummary, walls, computes, t_board, period, late_factor, timed) -> None:
