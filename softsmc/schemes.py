@@ -50,7 +50,7 @@ from softsmc.signals import SIGNALS
 from softsmc.trajectories import Trajectory
 
 __all__ = ["SchemeSpec", "SCHEMES", "SCHEME_NAMES", "get_scheme", "register", "unregister", "ablation_names",
-           "scheme_names", "Limits", "build"]  # fmt: skip
+           "scheme_names", "scheme_table", "Limits", "build"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -198,6 +198,20 @@ def scheme_names(*, ablations: bool = False) -> tuple[str, ...]:
 def ablation_names() -> tuple[str, ...]:
     """The registered ablations, in registration order."""
     return tuple(n for n, s in SCHEMES.items() if s.ablation)
+
+
+def scheme_table(names: tuple[str, ...] | None = None):
+    """The registry as a table (one row per scheme: label, parts with equation numbers, ablation, parent, doc)."""
+    import pandas as pd
+
+    rows = []
+    for name in names if names is not None else tuple(SCHEMES):
+        spec = get_scheme(name)
+        obs, surf, law = spec.equations
+        rows.append({"scheme": name, "label": spec.label, "observer": obs, "surface": surf, "law": law,
+                     "adaptive": spec.adaptive, "ablation": spec.ablation, "parent": spec.parent or "",
+                     "surface_unit": spec.surface_unit, "errata": " ".join(spec.errata), "doc": spec.doc})  # fmt: skip
+    return pd.DataFrame(rows).set_index("scheme")
 
 
 def register(spec: SchemeSpec) -> SchemeSpec:

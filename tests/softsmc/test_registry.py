@@ -121,6 +121,14 @@ def test_every_row_has_its_gains_in_both_sets(gain_set):
     assert gs["proposed-no-q3"].surface == gs["proposed"].surface
 
 
+def test_scheme_table_lists_every_row():
+    t = schemes.scheme_table()
+    assert list(t.index) == list(PAPER + ABLATIONS)
+    assert t.loc["proposed-sto", "observer"] == "STO (22)" and t.loc["proposed-sto", "parent"] == "proposed"
+    assert t.loc["hosm-nftsm", "surface_unit"] == "rad" and not t.loc["proposed", "ablation"]
+    assert list(schemes.scheme_table(softsmc.ablation_names()).index) == list(ABLATIONS)
+
+
 def test_register_rejects_bad_rows():
     with pytest.raises(ValueError, match="unknown surface 'sliding'"):
         SchemeSpec("x", "X", "#000000", "hosm", "sliding", "stc")
