@@ -50,10 +50,12 @@ def test_plant_hand_values():
 
 
 def test_full_gravity_is_the_taylor_extension_of_36():
-    # both agree to first order in q: G_full/G_36 -> 1 as q -> 0
+    # G_full / G_36 = (15 - q^2) / 15 = 1 - q^2/15: equal to first order in q, apart by q^2/15 at second
     m, L, g = 0.04, 0.1, 9.81
-    for q in (1e-3, 1e-2):
-        assert plant.gravity(q, m, g, L, True) / plant.gravity(q, m, g, L, False) == pytest.approx(1.0, abs=q)
+    for q in (1e-3, 1e-2, 0.5):
+        ratio = plant.gravity(q, m, g, L, True) / plant.gravity(q, m, g, L, False)
+        assert ratio == pytest.approx(1.0 - q * q / 15.0, rel=1e-14)
+        assert 1.0 - ratio == pytest.approx(q * q / 15.0, rel=1e-6)  # the effect itself, not lost in a loose bound
 
 
 @given(angles, st.floats(-20, 20), st.floats(-500, 500))
