@@ -80,13 +80,24 @@ class CameraModel:
         """Read ``camera.json``; raises :class:`CalibrationError` on a bad file."""
         d = load_json(path, CAMERA_SCHEMA, "camera file")
         try:
-            return cls(matrix=np.array(d["camera_matrix"], dtype=float).reshape(3, 3),
-                       dist=np.array(d["dist_coeffs"], dtype=float).ravel(),
-                       image_size=tuple(int(v) for v in d["image_size"]),
-                       rms_px=float(d.get("rms_px", float("nan"))),
-                       n_images=int(d.get("n_images", 0)))
-        except (KeyError, ValueError, TypeError) as exc:
-            raise CalibrationError(f"{path}: malformed camera file ({exc})") from None
+            cam = cls(matrix=np.array(d["camera_matrix"], dtype=float).reshape(3, 3),
+                      dist=np.array(d["dist_coeffs"], dtype=float).ravel(),
+                      image_size=tuple(int(v) for v in d["image_size"]),
+                      rms_px=float(d.get("rms_px", float("nan"))),
+                      n_images=int(d.get("n_images", 0)))
+        except KeyError as exc:
+            raise CalibrationError(f"{path}: camera file lacks the key {exc}") from None
+        except (ValueError, TypeError) as exc:
+            raise CalibrationError(f"{path}: malformed camera file ({exc}); expected camera_matrix 3x3, "
+                                   "dist_coeffs, image_size [W, H]") from None
+        # OpenCV accepts 4, 5, 8, 12 or 14 distortion coefficients; anything else fails mid-video
+        if not np.isfinite(cam.matrix).all() or not np.isfinite(cam.dist).all():
+            raise CalibrationError(f"{path}: camera_matrix and dist_coeffs must be finite numbers")
+        if cam.dist.size not in (4, 5, 8, 12, 14):
+            raise CalibrationError(f"{path}: dist_coeffs has {cam.dist.size} values; expected 4, 5, 8, 12 or 14")
+        if len(cam.image_size) != 2 or min(cam.image_size) < 1:
+            raise CalibrationError(f"{path}: image_size {list(cam.image_size)}; expected [W, H] in pixels")
+        return cam
 
 
 @dataclass(frozen=True)
@@ -130,10 +141,16 @@ class PlaneModel:
         """Read ``plane.json``; raises :class:`CalibrationError` on a bad file."""
         d = load_json(path, PLANE_SCHEMA, "plane file")
         try:
-            return cls(homography=np.array(d["homography"], dtype=float).reshape(3, 3),
-                       undistorted=bool(d["undistorted"]), rms_mm=float(d.get("rms_mm", "nan")))
-        except (KeyError, ValueError, TypeError) as exc:
-            raise CalibrationError(f"{path}: malformed plane file ({exc})") from None
+            pm = cls(homography=np.array(d["homography"], dtype=float).reshape(3, 3),
+                     undistorted=bool(d["undistorted"]), rms_mm=float(d.get("rms_mm", "nan")))
+        except KeyError as exc:
+            raise CalibrationError(f"{path}: plane file lacks the key {exc}") from None
+        except (ValueError, TypeError) as exc:
+            raise CalibrationError(f"{path}: malformed plane file ({exc}); expected homography 3x3 "
+                                   "and undistorted true/false") from None
+        if not np.isfinite(pm.homography).all():
+            raise CalibrationError(f"{path}: homography must be finite numbers")
+        return pm
 
 
 def _read_gray(path: str | os.PathLike[str]) -> np.ndarray:

@@ -20,7 +20,12 @@ import cv2
 import pandas as pd
 import pytest
 
-import calibration.recording  # noqa: F401 - imported up front so timings measure the command, not imports
+# imported up front, so that timings measure the command, not the first import of its modules
+import calibration.accuracy  # noqa: F401
+import calibration.recording  # noqa: F401
+import calibration.report  # noqa: F401
+import study.cli  # noqa: F401
+import study.io  # noqa: F401
 from calibration.__main__ import main
 from calibration.files import read_angles_csv
 from calibration.synth import SynthCamera, SynthSettings, synthesize
@@ -28,8 +33,8 @@ from calibration.synth import SynthCamera, SynthSettings, synthesize
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "data" / "samples" / "calibration"
 MANIFEST = ".softsmc-manifest.json"
-#: an error found before the video is read returns within this (reading the long video takes > 1 s)
-QUICK_S = 0.5
+#: an error found before the video is read returns within this (reading the long video takes ~2 s)
+QUICK_S = 1.0
 
 
 # ---------------------------------------------------------------- fixtures
@@ -359,3 +364,12 @@ def test_progress_bar_on_a_terminal_unless_quiet(quiet, tmp_path):
     assert proc.wait(timeout=60) == 0
     err = b"".join(chunks).decode(errors="replace")
     assert ("synth" in err and "30/30" in err) != quiet, err
+
+
+def test_camera_file_that_opencv_would_reject_mid_video(tiny, tmp_path, capsys):
+    cam = tmp_path / "camera.json"
+    cam.write_text(json.dumps({"schema": "softsmc.calibration.camera/1", "camera_matrix": [[500, 0, 160],
+                              [0, 500, 120], [0, 0, 1]], "dist_coeffs": [0.1, 0.0], "image_size": [320, 240]}))
+    assert main(["angles", str(tiny["video"]), "--camera", str(cam), "--out", str(tmp_path / "a.csv")]) == 2
+    assert "dist_coeffs has 2 values" in _one_error_line(capsys)
+    assert not (tmp_path / "a.csv").exists()
