@@ -161,11 +161,12 @@ class Emulator:
         self._clock0 = 0
         self._held: bytes | None = None
         self._last_sensor_seq: int | None = None
+        self._boot = time.monotonic()
         self._next = time.monotonic()
         self._next_status = time.monotonic()
         self.board.twin.substep()  # load the compiled plant kernels now, not in the first real-time period
         self.board.reset()
-        self._send(T.EVENT, 0, int(proto.Event.BOOT), faults.version)
+        self._emit(self._frame(T.EVENT, 0, int(proto.Event.BOOT), faults.version, t_us=0))
         if faults.stale_session is not None:
             self._begin(faults.stale_session, faults.stale_rate_hz, 0, None, None, clock0=faults.stale_t0_us)
 
@@ -352,8 +353,9 @@ class Emulator:
             if not self.streaming:
                 if now >= self._next_status:
                     self._next_status = now + STATUS_PERIOD
-                    self._send(T.STATUS, self.session, int(self.board.state), self.faults.version,
-                               self.board.flags())
+                    since_boot = int((now - self._boot) * 1e6)  # IDLE: the clock since power-up
+                    self._emit(self._frame(T.STATUS, self.session, int(self.board.state), self.faults.version,
+                                           self.board.flags(), t_us=since_boot & 0xFFFFFFFF))
                 continue
             while self.streaming and now >= self._next:
                 # catching up after a stall: still read the host between frames, as an interrupt-driven UART would

@@ -288,3 +288,51 @@ def test_self_vent(emulator, serial_rig):
     assert all(not s.flags & cause_bits and s.valves == proto.EXHAUST for s in after)
     assert ((rig.last_command_seq - samples[-1].ack_seq) & 0xFFFF) <= 2  # host frames are still acknowledged
     assert (proto.Event.VENTED, proto.VentCause.INTERNAL) in rig.events
+
+
+# ---------------------------------------------------------------- the board side, byte by byte
+def _frames(port, seconds):
+    """Every frame a raw pyserial reader gets from the board in ``seconds``."""
+    t_end, d, out = time.monotonic() + seconds, proto.Decoder(), []
+    while time.monotonic() < t_end:
+        out += d.feed(port.read(4096))
+    return out
+
+
+def test_board_state_machine_on_the_wire(emulator):
+    import select
+
+    import serial
+
+    emu = emulator()
+    # BOOT was sent at power-up, before any host opened the port (pyserial flushes input on open): read it raw
+    assert select.select([emu._slave], [], [], 1.0)[0]
+    boot = proto.Decoder().feed(os.read(emu._slave, 4096))[0]
+    assert (boot.type, boot.seq, boot.fields()) == (proto.FrameType.EVENT, 0, (0, proto.Event.BOOT, 2))
+    with serial.Serial(emu.port, timeout=0.02) as port:
+        idle = _frames(port, 0.6)
+        status = [f for f in idle if f.type == proto.FrameType.STATUS]
+        assert status and all(f.fields() == (0, proto.BoardState.IDLE, 2, proto.FLAG_VENTED) for f in status)
+        assert not any(f.type == proto.FrameType.SENSOR for f in idle)  # silent but for STATUS: no stream
+        # START: the ack is SEQ 0 at T_US 0, then SENSOR from SEQ 1 one period later, all tagged
+        port.write(proto.encode(proto.FrameType.START, 0, 0, 2, 0, 0x4242, 200, 100, 100_000, 130_000))
+        run = _frames(port, 0.15)
+        ack = run[0]
+        assert (ack.type, ack.seq, ack.t_us) == (proto.FrameType.START_ACK, 0, 0)
+        assert ack.fields() == (2, proto.AckStatus.OK, 0x4242, 200, 100, 100_000, 130_000)
+        sensors = [f for f in run[1:] if f.type == proto.FrameType.SENSOR]
+        assert [f.seq for f in sensors[:3]] == [1, 2, 3] and [f.t_us for f in sensors[:3]] == [5000, 10_000, 15_000]
+        assert all(f.session == 0x4242 for f in run[1:])  # every board frame after the ack is the session's
+        assert sensors[0].fields()[3:5] == (proto.EXHAUST, 0)  # vented valves, not latched, before any command
+        # silence: the watchdog fires once, with the silence in ms, then VENTED cause 3; streaming goes on
+        events = [f.fields() for f in run + _frames(port, 0.1) if f.type == proto.FrameType.EVENT]
+        assert events[0][:2] == (0x4242, proto.Event.WATCHDOG) and 100 <= events[0][2] <= 106
+        assert events[1] == (0x4242, proto.Event.VENTED, proto.VentCause.WATCHDOG)
+        # STOP: streaming ends, the latch stays, STATUS resumes with the session's flags
+        port.write(proto.encode(proto.FrameType.STOP, 1, 0))
+        after = _frames(port, 0.2)  # STOP sends a STATUS at once, then one every 0.5 s
+        last_sensor = max((i for i, f in enumerate(after) if f.type == proto.FrameType.SENSOR), default=-1)
+        tail = after[last_sensor + 1:]  # (frames in flight when STOP arrived come first)
+        st = [f.fields() for f in tail if f.type == proto.FrameType.STATUS]
+        assert st and st[-1][:2] == (0x4242, proto.BoardState.IDLE) and st[-1][3] & proto.FLAG_VENTED
+        assert not any(f.type == proto.FrameType.SENSOR for f in tail)
