@@ -336,3 +336,14 @@ def test_board_state_machine_on_the_wire(emulator):
         st = [f.fields() for f in tail if f.type == proto.FrameType.STATUS]
         assert st and st[-1][:2] == (0x4242, proto.BoardState.IDLE) and st[-1][3] & proto.FLAG_VENTED
         assert not any(f.type == proto.FrameType.SENSOR for f in tail)
+
+
+def test_latency_and_stiffness_faults(emulator, serial_rig, stiff_twin_cfg):
+    emu = emulator(Faults(latency=0.05, stiffness=0.06))
+    assert emu.emulator.board.cfg.mechanics == stiff_twin_cfg.mechanics  # Faults.stiffness = the stiff twin
+    rig = serial_rig(emu)
+    t0 = time.perf_counter()
+    rig.start(200)
+    assert time.perf_counter() - t0 >= 0.05  # the ack came through the 50 ms delivery delay
+    samples, _ = _run(rig, 0.2)
+    assert len(samples) > 20 and all(s.session == rig.session for s in samples)
