@@ -165,6 +165,8 @@ class AngleResult:
 def open_video(path: str | os.PathLike[str]) -> cv2.VideoCapture:
     """Open a video with OpenCV; :class:`CalibrationError` if missing or unreadable."""
     path = Path(path)
+    if path.is_dir():
+        raise CalibrationError(f"{path}: is a folder; expected a video file")
     if not path.is_file():
         raise CalibrationError(f"{path}: video file not found")
     cap = cv2.VideoCapture(str(path))

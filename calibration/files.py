@@ -100,23 +100,22 @@ def file_schema(path: Path) -> str | None:
     is ``# softsmc.<...>`` (the angles CSV).
     """
     try:
-        if path.stat().st_size > _MAX_OWNED_BYTES:
-            return None
-        raw = path.read_bytes()
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+            if head.startswith(b"# softsmc."):
+                first = head.split(b"\n", 1)[0].decode("utf-8", "replace")
+                return first[2:].split(",", 1)[0].strip()
+            if head.lstrip()[:1] != b"{" or path.stat().st_size > _MAX_OWNED_BYTES:
+                return None
+            raw = head + fh.read()
     except OSError:
         return None
-    head = raw.lstrip()[:1]
-    if head == b"{":
-        try:
-            d = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
-            return None
-        schema = d.get("schema") if isinstance(d, dict) else None
-        return schema if isinstance(schema, str) and schema.startswith("softsmc.") else None
-    if raw.startswith(b"# softsmc."):
-        first = raw.split(b"\n", 1)[0].decode("utf-8", "replace")
-        return first[2:].split(",", 1)[0].strip()
-    return None
+    try:
+        d = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        return None
+    schema = d.get("schema") if isinstance(d, dict) else None
+    return schema if isinstance(schema, str) and schema.startswith("softsmc.") else None
 
 
 def check_file_out(out: str | os.PathLike[str], *, schema: str, inputs=(), what: str = "--out") -> Path:

@@ -249,6 +249,21 @@ def test_signal_during_run_leaves_no_partial_folder(sig, code, long_video, compl
     assert _snapshot(out) == before
 
 
+def test_killed_run_leaves_a_partial_folder_that_the_next_run_removes(long_video, tiny, tmp_path):
+    out = tmp_path / "cal"
+    proc = subprocess.Popen([sys.executable, "-m", "calibration", "run", str(long_video),
+                             str(SAMPLE / "sensor.csv"), "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 30
+    while not _siblings(out) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.kill()                                      # SIGKILL: no chance to clean up
+    proc.wait(timeout=30)
+    assert len(_siblings(out)) == 1 and not out.exists()
+    assert main(_run_args(tiny, out)) == 0
+    assert _siblings(out) == [] and (out / "calibration.json").is_file()
+
+
 # ---------------------------------------------------------------- one error style
 def _bad_inputs(tmp_path: Path, tiny) -> dict[str, Path]:
     binary = tmp_path / "binary.json"
@@ -261,8 +276,10 @@ def _bad_inputs(tmp_path: Path, tiny) -> dict[str, Path]:
     binary_csv.write_bytes(b"\x89PNG\r\n\x1a\n\0\0\0" + bytes(range(256)))
     corrupt = tmp_path / "corrupt.avi"
     corrupt.write_bytes(b"not a video" * 50)
-    return {"binary": binary, "listjson": listjson, "nocols": nocols, "binary_csv": binary_csv,
-            "corrupt": corrupt, "video": tiny["video"], "sensor": tiny["sensor"], "out": tmp_path / "out"}
+    (tmp_path / "folder").mkdir()
+    return {"folder": tmp_path / "folder", "binary": binary, "listjson": listjson, "nocols": nocols,
+            "binary_csv": binary_csv, "corrupt": corrupt, "video": tiny["video"], "sensor": tiny["sensor"],
+            "out": tmp_path / "out"}
 
 
 CASES = {
@@ -280,6 +297,8 @@ CASES = {
     "sensor without columns": (["run", "{video}", "{nocols}", "--out", "{out}"], "volts"),
     "binary sensor": (["run", "{video}", "{binary_csv}", "--out", "{out}"], "binary.csv: sensor file is binary"),
     "missing video": (["run", "{out}.avi", "{sensor}", "--out", "{out}"], "out.avi"),
+    "video is a folder": (["angles", "{folder}", "--out", "{out}"], "expected a video file"),
+    "sensor is a folder": (["run", "{video}", "{folder}", "--out", "{out}"], "found a folder"),
     "bad --every": (["run", "{video}", "{sensor}", "--every", "0", "--out", "{out}"], "--every"),
     "bad --degree": (["fit", "--angles", "{nocols}", "--sensor", "{sensor}", "--degree", "0",
                       "--out", "{out}"], "--degree"),
