@@ -47,7 +47,7 @@ from study.io import StudyError, check_out, write_manifest
 from study.rig import logs as runlogs
 from study.rig.config import CONTROLLER_MODELS, VALVE_MODES, load_experiment, load_twin
 from study.rig.interface import open_rig
-from study.rig.logs import LATEST, RUN_KIND, RUN_MARKER, PartLogger, log_folder, read_log, read_run_json, write_json
+from study.rig.logs import LATEST, RUN_KIND, RUN_MARKER, PartLogger, log_folder, read_run_json, write_json
 from study.rig.loop import STOP_REASONS, run_loop
 from study.rig.record import LiveRecorder, blueprint
 from study.rig.sensors import FileCalibration, LinearCalibration
@@ -242,6 +242,20 @@ class Plan:
         return max(1, round(self.exp.part_seconds * self.exp.rate_hz))
 
 
+class _Columns:
+    """A row sink keeping the columns the velocity-error series needs (no re-reading of the logs when closing)."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.angle: list[float] = []
+        self.qh2: list[float] = []
+
+    def append(self, row) -> None:
+        self.t.append(row["t"])
+        self.angle.append(row["angle"])
+        self.qh2.append(row["qh2"])
+
+
 class _Progress:
     def __init__(self, bar, every: int) -> None:
         self.bar, self.every, self.n = bar, every, 0
@@ -281,6 +295,7 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
                                     blueprint=blueprint(plan.schemes))
             rec = segment.__enter__()
             recorder = LiveRecorder(rec, scheme, plan.rows_per_part)
+            columns = _Columns()
             bar = progress(total=n_ticks, desc=scheme, unit="tick", leave=False)
     except KeyboardInterrupt:
         stopped_by_signal = True  # deferred to the end of the set-up: go straight to the closing sequence
@@ -295,7 +310,7 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
             controller = DiscreteController(scheme, plan.gains[scheme], plan.model, trajectory=plan.trajectory,
                                             limits=plan.limits, z0=exp.z0)
             summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme, duration=plan.duration,
-                            realtime=plan.realtime, sinks=(logger, recorder, _Progress(bar, 200)))
+                            realtime=plan.realtime, sinks=(logger, recorder, columns, _Progress(bar, 200)))
         except KeyboardInterrupt:
             stopped_by_signal = True  # the loop may not have vented (a second signal inside its own stop)
         except Exception as exc:  # noqa: BLE001 - a host bug still vents, closes and records
@@ -303,15 +318,15 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
     d: dict = {}
     try:
         with shielded():
-            d = _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, segment, bar,
+            d = _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, segment, bar,
                               stopped_by_signal, error, signals)
     except KeyboardInterrupt:
         pass  # deferred signal(s): already counted by ``signals``; the run stops after this scheme
     return d, error
 
 
-def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, segment, bar, stopped_by_signal, error,
-                  signals) -> dict:
+def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, segment, bar, stopped_by_signal,
+                  error, signals) -> dict:
     errors: list[str] = []
     _guard(errors, "progress bar", bar.close)
     if summ is None:  # the loop did not return: vent here (the loop's own vent may have been skipped)
@@ -323,8 +338,8 @@ def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, segment, ba
     rig_ack = getattr(rig, "vent_acknowledged", None)
     _guard(errors, "log flush", logger.close)
     _guard(errors, "recording flush", recorder.close)
-    if logger.rows:
-        _guard(errors, "velocity-error series", _send_velocity_error, plan, recorder, folder)
+    if columns.t:
+        _guard(errors, "velocity-error series", _send_velocity_error, plan, recorder, columns)
     _guard(errors, "recording close", segment.__exit__, None, None, None)
 
     if summ is not None:
@@ -356,15 +371,14 @@ def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, segment, ba
     return d
 
 
-def _send_velocity_error(plan, recorder, folder) -> None:
+def _send_velocity_error(plan, recorder, columns: _Columns) -> None:
     import numpy as np
 
     from study.experiment_analysis import sg_velocity
 
-    df = read_log(folder)
-    exp = plan.exp
-    v = sg_velocity(df["t"].to_numpy(), df["angle"].to_numpy(), exp.savgol_window, exp.savgol_polyorder)
-    recorder.send_velocity_error(df["t"].to_numpy(), np.degrees(df["qh2"].to_numpy() - v))
+    t, angle, qh2 = (np.asarray(c, dtype=float) for c in (columns.t, columns.angle, columns.qh2))
+    v = sg_velocity(t, angle, plan.exp.savgol_window, plan.exp.savgol_polyorder)
+    recorder.send_velocity_error(t, np.degrees(qh2 - v))
 
 
 # ---------------------------------------------------------------- the command
@@ -396,6 +410,9 @@ def plan_run(args) -> tuple[Plan, list[Path]]:
     calibration = (FileCalibration(args.calibration) if args.calibration
                    else LinearCalibration(exp.cal_v0, exp.cal_slope))
     gs = softsmc.load_gain_set(exp.gains)
+    import scipy.signal  # noqa: F401 - the velocity-error series needs it; seconds to import, never when closing
+
+    import study.experiment_analysis  # noqa: F401 - likewise
     plan = Plan(rig_spec=args.rig, kind=kind, exp=exp, twin=twin, calibration=calibration, schemes=schemes,
                 duration=duration, realtime=realtime, seed=args.seed, gains=gs,
                 trajectory=softsmc.get_trajectory(exp.trajectory), limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max),
