@@ -348,10 +348,11 @@ def test_no_progress_output_when_stderr_is_not_a_terminal(tmp_path):
 
 @pytest.mark.parametrize("command, default", [("run", "(default: 5)"), ("synth", "(default: 640x480)"),
                                              ("angles", "(default: aruco)"), ("fit", "(default: 7)")])
-def test_help_shows_defaults_and_what_happens_to_out(command, default):
-    r = subprocess.run([sys.executable, "-m", "calibration", command, "--help"], capture_output=True, text=True)
-    assert r.returncode == 0
-    text = " ".join(r.stdout.split())
+def test_help_shows_defaults_and_what_happens_to_out(command, default, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
     assert default in text
     assert "refused, untouched" in text and "written by this package" in text
 
