@@ -1,25 +1,36 @@
-"""The one place that decides how kernels are compiled.
+"""The one place that decides how kernels are compiled, and where their cache lives.
 
-Every numeric kernel of softsmc is decorated with :func:`kernel`: numba's
-``njit(cache=True)``, so an on-disk cache keeps compile time out of repeated runs.
-``NUMBA_DISABLE_JIT=1`` makes numba return the plain Python function, which is the
-reference for tests and coverage.
+Every numeric kernel of softsmc is decorated with :func:`kernel` (or
+:func:`inline_kernel`): numba's ``njit``, with an on-disk cache that keeps compile
+time out of repeated runs. ``NUMBA_DISABLE_JIT=1`` makes numba return the plain
+Python function, which is the reference for tests and coverage.
+
+Importing softsmc does no I/O. numba picks (and creates) a function's cache folder
+when caching is enabled, so the decorators do not enable it; :func:`enable_cache`
+does, for every kernel at once, the first time a scheme is built
+(:func:`softsmc.schemes.build`, which every run goes through) or when a caller asks.
 
 numba invalidates a cached function only when its *own* source file changes, not
 when a kernel it calls (in another module) does. The cache therefore lives in a
 folder named after a hash of every softsmc source file: any edit of the library
-starts a fresh cache, and a stale compiled loop can never run.
+starts a fresh cache, and a stale compiled loop can never run. ``NUMBA_CACHE_DIR``
+overrides the folder.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import threading
 from pathlib import Path
 
 import numba
 
 JIT_DISABLED: bool = bool(numba.config.DISABLE_JIT)
+
+_pending: list = []  # dispatchers whose caching is not enabled yet
+_lock = threading.Lock()
+_cache_dir_chosen: str | None = None
 
 
 def _source_hash() -> str:
@@ -46,16 +57,41 @@ def _cache_dir() -> str:
     return str(here / name)
 
 
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    numba.config.CACHE_DIR = _cache_dir()
-CACHE_DIR: str = numba.config.CACHE_DIR
+def enable_cache() -> str | None:
+    """Choose the on-disk cache folder (once per process) and enable caching for every kernel.
+
+    Returns the folder, or None under ``NUMBA_DISABLE_JIT``. Safe to call from any thread,
+    any number of times; kernels defined later are cached from their definition on.
+    """
+    global _cache_dir_chosen
+    if JIT_DISABLED:
+        return None
+    with _lock:
+        if _cache_dir_chosen is None:
+            if not os.environ.get("NUMBA_CACHE_DIR"):
+                numba.config.CACHE_DIR = _cache_dir()
+            _cache_dir_chosen = numba.config.CACHE_DIR
+        while _pending:
+            _pending.pop().enable_caching()
+        return _cache_dir_chosen
+
+
+def _register(disp):
+    if hasattr(disp, "enable_caching"):  # not under NUMBA_DISABLE_JIT (a plain function)
+        with _lock:
+            if _cache_dir_chosen is None:
+                _pending.append(disp)
+            else:
+                disp.enable_caching()
+    return disp
 
 
 def kernel(fn):
-    """Compile ``fn`` with numba (cached on disk), or leave it as Python under NUMBA_DISABLE_JIT."""
-    return numba.njit(cache=True, nogil=True)(fn)
+    """Compile ``fn`` with numba (cached on disk once :func:`enable_cache` ran), or leave it as Python
+    under NUMBA_DISABLE_JIT."""
+    return _register(numba.njit(nogil=True)(fn))
 
 
 def inline_kernel(fn):
     """Like :func:`kernel`, but inlined into its numba callers (for the per-step functions of the loop)."""
-    return numba.njit(cache=True, nogil=True, inline="always")(fn)
+    return _register(numba.njit(nogil=True, inline="always")(fn))

@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass
 
 from softsmc import core
+from softsmc._jit import enable_cache
 from softsmc.disturbances import Disturbance
 from softsmc.errata import ERRATA, Variants
 from softsmc.params import (
@@ -280,6 +281,7 @@ def build(
     """
     spec = get_scheme(scheme)
     _check_codes(spec)
+    enable_cache()  # the numba cache policy runs here, before the loop first compiles, not at import
     v = variants or Variants()
     lim = limits or Limits()
     if model is None:
