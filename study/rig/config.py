@@ -148,6 +148,8 @@ class ExperimentConfig:
     flex_frozen_time: float
     #: Pa: ... while the pressure moves by more than this stops the run
     flex_frozen_dp: float
+    #: s: a bit-identical flex reading for longer than this stops the run whatever the pressure (0: off)
+    flex_frozen_time_max: float
     #: periods: the board clock running ahead of the host's by more than this (in one step) is a clock jump
     clock_step_periods: float
     #: s: the controller is never stepped with a larger dt (clamped, counted)
@@ -277,8 +279,8 @@ _EXPERIMENT_KEYS: dict[str, dict[str, tuple[str, type]]] = {
                for k in ("angle_min", "angle_max", "pressure_abort", "volts_min", "volts_max", "crc_error_limit",
                          "link_timeout", "watchdog_ms", "late_factor", "pressure_floor_margin", "p_max_grace",
                          "p_max_margin", "response_safety_factor", "response_time", "exhaust_check_min",
-                         "flex_frozen_time", "flex_frozen_dp", "clock_step_periods", "max_dt", "rate_window",
-                         "rate_tolerance", "echo_grace")},
+                         "flex_frozen_time", "flex_frozen_dp", "flex_frozen_time_max", "clock_step_periods",
+                         "max_dt", "rate_window", "rate_tolerance", "echo_grace")},
     "calibration": {"v0": ("cal_v0", float), "slope": ("cal_slope", float)},
     "analysis": {"savgol_window": ("savgol_window", int), "savgol_polyorder": ("savgol_polyorder", int)},
     "logging": {"part_seconds": ("part_seconds", float)},
@@ -347,6 +349,8 @@ def _validate_experiment(cfg: ExperimentConfig, path: Path) -> None:
     need(0 < cfg.exhaust_check_min < cfg.p_max, "safety", "exhaust_check_min", f"in (0, p_max = {cfg.p_max:g}) Pa")
     need(cfg.flex_frozen_time > 0, "safety", "flex_frozen_time", "> 0 s")
     need(cfg.flex_frozen_dp > 0, "safety", "flex_frozen_dp", "> 0 Pa")
+    need(cfg.flex_frozen_time_max == 0 or cfg.flex_frozen_time_max > cfg.flex_frozen_time, "safety",
+         "flex_frozen_time_max", f"0 (off) or > flex_frozen_time = {cfg.flex_frozen_time:g} s")
     need(cfg.clock_step_periods >= 1, "safety", "clock_step_periods", ">= 1 period")
     need(cfg.period <= cfg.max_dt <= 1.0, "safety", "max_dt", f"in [1/rate_hz = {cfg.period:g}, 1] s")
     need(cfg.rate_window >= 10 * cfg.period, "safety", "rate_window", f">= 10 periods = {10 * cfg.period:g} s")

@@ -190,7 +190,7 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             if t_us0 is None:
                 t_us0 = s.t_us
             t = (s.t_us - t_us0) * 1e-6
-            stop = monitor.check(s, t)
+            stop = monitor.check(s)
             if stop is not None:
                 summ.stop_reason, summ.stop_detail = stop.reason, stop.detail
                 break

@@ -99,20 +99,27 @@ the stop.
     within t_d + response_time [75 ms] of continuous inflation.
 ``flex_frozen``
     A bit-identical flex reading for longer than ``flex_frozen_time`` [0.1 s] while
-    the measured pressure moved by more than ``flex_frozen_dp`` [5 kPa]. Near rest the
-    twin's static compliance is k_p / (k_e + m g L / 12) = 3.8e-5 rad/Pa, so 5 kPa
-    bends it by about 0.19 rad, some 200 ADC counts of flex signal (0.88 V/rad), and
-    its mechanical time constant is 1/omega_n = 35 ms; with 1 LSB of ADC noise a live
-    sensor never repeats a count that long while the pressure moves that much. The
-    controller's adaptive gain climbs while the angle is frozen (1.35 -> 5.35 in 20 s
-    in the issue); the stop comes within 0.1 s.
+    the measured pressure moved by more than ``flex_frozen_dp`` [1.5 kPa], or for
+    longer than ``flex_frozen_time_max`` [1 s] whatever the pressure. Near rest the
+    twin's static compliance is k_p / (k_e + m g L / 12) = 3.8e-5 rad/Pa, so 1.5 kPa
+    bends it by about 0.057 rad, some 50 ADC counts of flex signal (0.88 V/rad,
+    1241 counts/V), and its mechanical time constant is 1/omega_n = 35 ms; 1.5 kPa is
+    also three times the range of 20 samples of the pressure channel's 1 LSB
+    (134 Pa) rms noise, so noise alone does not make the pressure "move". The second
+    bound rests on the flex channel's own ADC noise (1 LSB rms in the twin, inside
+    the STM32F103's +-2 LSB): a live channel repeats a count with a probability well
+    below 1/2 per conversion, never 200 times in a row; set it to 0 on a rig whose
+    ADC is quieter. The controller's adaptive gain climbs while the angle is frozen
+    (1.35 -> 5.35 in 20 s in the issue); the stop comes within 0.1-1 s.
 ``stream_rate``, ``clock_drift``
-    Over a sliding window of ``rate_window`` s of host time [0.5 s, 100 frames], the
-    board's SENSOR frames (all of them, skipped ones included) per host second must be
-    rate_hz x (1 +- ``rate_tolerance``) [160-240 Hz], and the board-clock duration of
-    the window over its host-time duration 1 +- ``rate_tolerance``. Ten times the
-    rate, a fifth of it, or a board clock that runs fast or slow all trip it at the
-    first full window.
+    Over a sliding window of ``rate_window`` s of host time or rate_window x rate_hz
+    frames, whichever fills first [0.5 s, 100 frames], the board's SENSOR frames (all
+    of them, skipped ones included) per host second must be rate_hz x (1 +-
+    ``rate_tolerance``) [160-240 Hz], and the board-clock duration of the window over
+    its host-time duration 1 +- ``rate_tolerance``. The frame count matters: at ten
+    times the rate the loop (paced by the stream) would finish its ticks before 0.5 s
+    of host time; 100 frames arrive within 50 ms and trip it. A fifth of the rate, or
+    a board clock that runs fast or slow, trip it at the first full 0.5 s.
 ``board_mismatch``
     The valve echo contradicts the commands: each valve's echoed state must be its
     state in one of the commands of the last valve_delay + ``echo_grace`` s [15 +
@@ -135,6 +142,9 @@ from study.rig.config import Chamber, ExperimentConfig, TwinConfig
 from study.rig.interface import PressureCommand, SensorSample, ValveCommand
 from study.rig.sensors import counts_to_volts, mpx_pressure
 from study.rig.twin import P_ANR, T_ANR, sonic_flow
+
+#: stops whose faulty sample carries a meaningless board time
+CLOCK_STOPS = ("clock_backwards", "clock_jump", "seq_reorder", "seq_conflict")
 
 #: ADC noise allowance of the pressure-response check, in LSB of the pressure channel
 NOISE_LSB = 3
@@ -186,6 +196,8 @@ class SafetyLimits:
     noise_pa: float
     flex_frozen_time: float
     flex_frozen_dp: float
+    #: s, a bit-identical flex reading longer than this stops whatever the pressure (0: off)
+    flex_frozen_time_max: float
     #: us, largest gain of the board clock on the host clock (clock_step_periods periods)
     clock_step_us: float
     #: s, the controller's dt is clamped to this
@@ -210,6 +222,7 @@ class SafetyLimits:
             dead_time=max(ch.valve_delay_on, ch.valve_delay_off) + 5 * ps.time_constant + exp.period,
             response_time=exp.response_time, exhaust_check_min=exp.exhaust_check_min, noise_pa=noise_pa,
             flex_frozen_time=exp.flex_frozen_time, flex_frozen_dp=exp.flex_frozen_dp,
+            flex_frozen_time_max=exp.flex_frozen_time_max,
             clock_step_us=exp.clock_step_periods * exp.period * 1e6, max_dt=exp.max_dt, rate_hz=exp.rate_hz,
             rate_window=exp.rate_window, rate_tolerance=exp.rate_tolerance,
             echo_window=max(ch.valve_delay_on, ch.valve_delay_off) + exp.echo_grace,
@@ -245,6 +258,8 @@ class MonitorState:
 
     samples: int = 0
     prev: SensorSample | None = None
+    #: board time (us) of the first sample
+    t0_us: int | None = None
     session: int = 0
     host_vented: bool = False
     #: board time (us) since which the reading is above p_max + margin
@@ -333,17 +348,23 @@ class SafetyMonitor:
             return lim.max_dt
         return dt
 
-    def check(self, s: SensorSample, t: float | None = None) -> Stop | None:
-        """The first check that ``s`` fails, or None; ``t`` (s since the first sample) prefixes the detail."""
+    def check(self, s: SensorSample) -> Stop | None:
+        """The first check that ``s`` fails, or None. The detail starts with the time since the first
+        sample (``t = ... s``); for a clock fault it is the last good sample's time (the faulty one's is
+        meaningless)."""
         st = self.state
         prev = st.prev
+        if st.t0_us is None:
+            st.t0_us = s.t_us
         stop = (self._stream(s, prev) or self._flags(s) or self._ranges(s) or self._clock(s, prev)
                 or self._overpressure(s) or self._echo(s) or self._response(s, prev) or self._flex(s)
                 or self._rate(s))
+        if stop is not None:
+            clock = stop.reason in CLOCK_STOPS and prev is not None
+            t = ((prev if clock else s).t_us - st.t0_us) * 1e-6
+            stop = Stop(stop.reason, f"t = {t:.3f} s{' (last good sample)' if clock else ''}: {stop.detail}")
         st.prev = s
         st.samples += 1
-        if stop is not None and t is not None:
-            stop = Stop(stop.reason, f"t = {t:.3f} s: {stop.detail}")
         return stop
 
     # ------------------------------------------------------------ the checks
@@ -538,10 +559,14 @@ class SafetyMonitor:
         st.flex_p_lo, st.flex_p_hi = min(st.flex_p_lo, s.pressure_pa), max(st.flex_p_hi, s.pressure_pa)
         held = (s.t_us - st.flex_since_us) * 1e-6
         dp = st.flex_p_hi - st.flex_p_lo
+        frozen = (f"flex reading frozen at {s.flex_v:.4f} V ({math.degrees(s.angle_rad):.1f} deg) "
+                  f"for {held * 1e3:.0f} ms")
         if held > lim.flex_frozen_time and dp > lim.flex_frozen_dp:
-            return Stop("flex_frozen", f"flex reading frozen at {s.flex_v:.4f} V ({math.degrees(s.angle_rad):.1f} "
-                                       f"deg) for {held * 1e3:.0f} ms > {lim.flex_frozen_time * 1e3:.0f} ms while "
-                                       f"the pressure moved by {dp / 1e3:.1f} kPa > {lim.flex_frozen_dp / 1e3:.1f} kPa")
+            return Stop("flex_frozen", f"{frozen} > {lim.flex_frozen_time * 1e3:.0f} ms while the pressure moved by "
+                                       f"{dp / 1e3:.1f} kPa > {lim.flex_frozen_dp / 1e3:.1f} kPa")
+        if lim.flex_frozen_time_max and held > lim.flex_frozen_time_max:
+            return Stop("flex_frozen", f"{frozen} > {lim.flex_frozen_time_max * 1e3:.0f} ms (a live channel's ADC "
+                                       f"noise changes its count; the pressure moved by {dp / 1e3:.1f} kPa)")
         return None
 
     def _rate(self, s: SensorSample) -> Stop | None:
@@ -552,11 +577,16 @@ class SafetyMonitor:
         st.frames += max(1, int(getattr(s, "frames", 1)))
         win = st.window
         win.append((t_host, st.frames, s.t_us))
-        while len(win) > 2 and t_host - win[1][0] >= lim.rate_window:
+        n_window = lim.rate_window * lim.rate_hz  # frames a full window holds at the nominal rate
+
+        def full(entry) -> bool:  # the stretch from entry to now spans the window's time or its frames
+            return t_host - entry[0] >= lim.rate_window or st.frames - entry[1] >= n_window
+
+        while len(win) > 2 and full(win[1]):
             win.popleft()
         h0, n0, b0 = win[0]
         span = t_host - h0
-        if span < lim.rate_window:
+        if not full(win[0]) or span <= 0:
             return None
         rate = (st.frames - n0) / span
         tol = lim.rate_tolerance

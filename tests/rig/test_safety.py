@@ -165,14 +165,24 @@ def test_board_mode_uses_the_valve_echo(mon, twin_cfg):
 # ---------------------------------------------------------------- flex
 def test_frozen_flex_while_pressure_moves(mon, twin_cfg):
     # flex bit-identical from tick 10 while p ramps 0.5 kPa/tick: held 5(k-10) ms > 100 ms from k = 31,
-    # pressure moved 0.5(k-10) kPa > 5 kPa from k = 21: trips at 31
+    # pressure moved 0.5(k-10) kPa > 1.5 kPa from k = 14: trips at 31
     ss = [sample(k, twin_cfg, p=500.0 * k, flex_v=FLAT_V + (0.001 * k if k < 10 else 0.010)) for k in range(60)]
     k, stop = run(mon, ss)
     assert (k, stop.reason) == (31, "flex_frozen")
 
 
-def test_constant_flex_at_constant_pressure_is_fine(mon, twin_cfg):
+def test_live_flex_at_constant_pressure_is_fine(mon, twin_cfg):
     assert run(mon, [sample(k, twin_cfg, p=3e3) for k in range(400)]) == (None, None)
+
+
+def test_frozen_flex_at_noisy_constant_pressure(mon, twin_cfg):
+    # the pressure reading only wobbles by 2 LSB (0.27 kPa < 1.5 kPa): the time-only bound trips,
+    # held 5(k - 10) ms > 1 s first at k = 211
+    lsb = 134.2
+    ss = [sample(k, twin_cfg, p=3e3 + lsb * (k % 3), flex_v=FLAT_V + (0.0 if k >= 10 else 0.001 * k))
+          for k in range(300)]
+    k, stop = run(mon, ss)
+    assert (k, stop.reason) == (211, "flex_frozen") and "> 1000 ms" in stop.detail
 
 
 # ---------------------------------------------------------------- clock
@@ -223,10 +233,11 @@ def test_controller_dt_is_clamped(mon):
 
 # ---------------------------------------------------------------- stream rate
 def test_ten_times_the_rate(mon, twin_cfg):
-    # 10 frames per 5 ms of host time = 2000 Hz; the window is full at t_host = 0.5 s (sample 100)
+    # 10 frames per 5 ms of host time = 2000 Hz: the window fills on its 100 frames (0.5 s x 200 Hz) at
+    # sample 10, 50 ms after sample 0 (a stream-paced loop would otherwise finish its ticks early)
     ss = [sample(k, twin_cfg, t_us=k * PERIOD_US, t_host=k * 0.005, frames=10) for k in range(150)]
     k, stop = run(mon, ss)
-    assert (k, stop.reason) == (100, "stream_rate") and "2000 Hz" in stop.detail
+    assert (k, stop.reason) == (10, "stream_rate") and "2000 Hz" in stop.detail
 
 
 def test_a_fifth_of_the_rate(mon, twin_cfg):
@@ -372,3 +383,61 @@ def test_healthy_twin_pressure_steps_keep_a_wide_margin(exp_cfg, twin_cfg, mode,
                     realtime=False, twin=twin_cfg)
     assert summ.stop_reason == "completed", summ.stop_detail
     assert summ.response_margin_inflate > 3.0 and summ.response_margin_exhaust > 3.0
+
+
+# ---------------------------------------------------------------- settings: bounds and unknown keys
+def _edited(tmp_path, name, old, new):
+    from study.rig.config import configs_dir
+
+    text = (configs_dir() / name).read_text()
+    assert old in text, old
+    path = tmp_path / name
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("max_dt = 0.025", "max_dt = 0.001", "[safety].max_dt = 0.001 must be in [1/rate_hz = 0.005, 1] s"),
+    ("rate_tolerance = 0.2", "rate_tolerance = 1.5", "[safety].rate_tolerance = 1.5 must be in (0, 1)"),
+    ("p_max_grace = 0.05", "p_max_grace = -1.0", "[safety].p_max_grace = -1.0 must be >= 0 s"),
+    ("p_max_margin = 5000.0", "p_max_margin = 40000.0", "[safety].p_max_margin = 40000.0 must be in [0, "
+                                                         "pressure_abort - p_max = 30000) Pa"),
+    ("watchdog_ms = 100", "watchdog_ms = 0", "[safety].watchdog_ms = 0 must be in [1, 65535] ms"),
+    ("flex_frozen_time_max = 1.0", "flex_frozen_time_max = 0.05", "[safety].flex_frozen_time_max = 0.05 must be"),
+    ("p_max = 100000.0", 'p_max = "100 kPa"', "[pressure].p_max must be a number, got '100 kPa'"),
+    ("crc_error_limit = 20", "crc_error_limit = 2.5", "[safety].crc_error_limit must be an integer, got 2.5"),
+    ("echo_grace = 0.05", "echo_grace = 0.05\nresponse_tim = 0.05", "[safety]: unknown key 'response_tim'"),
+    ("[logging]", "[loging]", "unknown table 'loging'"),
+    ("max_dt = 0.025", "", "[safety]: missing key 'max_dt'"),
+])
+def test_experiment_settings_are_validated(tmp_path, old, new, message):
+    from study.io import StudyError
+    from study.rig.config import load_experiment
+
+    path = _edited(tmp_path, "experiment.toml", old, new)
+    with pytest.raises(StudyError) as exc:
+        load_experiment(path)
+    text = str(exc.value)
+    assert message in text and str(path) in text and "\n" not in text
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("volume = 2.0e-5", "volume = 2.0e-5\nvolumes = 1.0", "[chamber]: unknown key 'volumes'"),
+    ("seed = 12345", "seed = 12345\nsubsteps = 2", "[integration]: unknown key 'substeps'"),
+    ("[adc]", "[adc2]", "unknown table 'adc2'"),
+    ("bits = 12", "bits = 12.5", "[adc].bits must be an integer, got 12.5"),
+    ("full_gravity = true", "full_gravity = 1", "[mechanics].full_gravity must be true or false"),
+])
+def test_twin_settings_refuse_unknown_keys(tmp_path, old, new, message):
+    from study.io import StudyError
+    from study.rig.config import load_twin
+
+    path = _edited(tmp_path, "twin.toml", old, new)
+    with pytest.raises(StudyError) as exc:
+        load_twin(path)
+    assert message in str(exc.value) and str(path) in str(exc.value)
+
+
+def test_shipped_settings_load(exp_cfg, twin_cfg):
+    assert exp_cfg.max_dt == 0.025 and exp_cfg.flex_frozen_dp == 1500.0 and exp_cfg.rate_window == 0.5
+    assert twin_cfg.chamber.p_supply == 150000.0

@@ -1,0 +1,156 @@
+"""Every board/sensor fault of issue 10 over the real pty path: the firmware emulator (its ``Faults``) on a
+pty, ``SerialRig`` on the slave, the real control loop and controller. Each run must stop with the named
+reason, vent (the board latched and acknowledged it), and keep the twin's true chamber pressure below
+p_abort; three of them also run through ``python -m study experiment`` for the exit status and summary.
+
+The actuator is the stiff one of the emulator's ``stiffness`` option where over-pressure must be
+physically reachable (a 0.08 N m/rad actuator stays inside the angle limits up to the 150 kPa supply),
+and the controller's model is "twin" so that the pressure moves within a 1-2 s run. Fault times are
+seconds after START on the board's clock. The stale pre-START stream, version and session faults are
+tested at the backend level (tests/rig/test_serial_v2.py).
+"""
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+import softsmc
+from softsmc.runtime import DiscreteController
+from study.__main__ import main
+from study.rig.emulator import Faults, PtyEmulator
+from study.rig.logs import read_log
+from study.rig.loop import STOP_REASONS, run_loop
+from study.rig.sensors import LinearCalibration
+from study.rig.serial_backend import SerialRig
+from study.rig.valves import make_policy
+
+STIFF = 0.08  # N m/rad: 150 kPa holds kp*150e3/0.08 = 1.16 rad, inside the 2.2 rad angle limit
+
+
+def _controller(exp, twin):
+    gs = softsmc.load_gain_set("experiment")
+    m = twin.mechanics
+    plant = softsmc.PlantParams(m=m.m, L=m.L, kp=m.kp, g=m.g, stiffness=m.stiffness, damping=m.damping,
+                                full_gravity=m.full_gravity)
+    return DiscreteController("proposed", gs["proposed"], plant, trajectory=softsmc.get_trajectory("experiment"),
+                              limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max), z0=exp.z0)
+
+
+def run_fault(exp, twin, faults, duration=1.5, seed=2, monitor=None):
+    """One run of the loop against the emulator with ``faults``; (summary, board vented, peak true pressure)."""
+    rows = []
+
+    class Rows:
+        def append(self, r):
+            rows.append(r)
+
+    cal = LinearCalibration(exp.cal_v0, exp.cal_slope)
+    with PtyEmulator(twin, faults, seed=seed) as emu:
+        rig = SerialRig(emu.port, twin, cal, watchdog_ms=exp.watchdog_ms, p_max_pa=exp.p_max,
+                        p_abort_pa=exp.pressure_abort)
+        try:
+            summ = run_loop(rig, _controller(exp, twin), make_policy(exp), exp, scheme="proposed",
+                            duration=duration, realtime=True, sinks=(Rows(),), twin=twin, monitor=monitor)
+        finally:
+            rig.close()
+        time.sleep(0.05)  # let the emulator finish its last period
+        board = emu.emulator.board
+        return summ, board.vented, emu.emulator.max_p_true, rows
+
+
+# fault, expected stop reason, where its detail must say why
+FAULTS = {
+    "pressure_rail_0V": (Faults(pressure_rail_at=0.4, stiffness=STIFF, ignore_p_abort=True),
+                         "pressure_below_floor", "-22.2 kPa"),
+    "pressure_rail_in_range": (Faults(pressure_rail_at=0.4, pressure_rail_v=0.3, stiffness=STIFF,
+                                      ignore_p_abort=True), "pressure_unresponsive", "valve was open"),
+    "pressure_freeze": (Faults(pressure_freeze_at=0.6, stiffness=STIFF, ignore_p_abort=True),
+                        "pressure_unresponsive", "valve was open"),
+    "flex_freeze": (Faults(flex_freeze_at=0.4), "flex_frozen", "flex reading frozen"),
+    "clock_jump_2210s": (Faults(clock_step_at=0.4), "clock_jump", "jumped by 2210005000 us"),
+    "clock_jump_30ms": (Faults(clock_step_at=0.4, clock_step_us=30_000), "clock_jump", "on the host clock"),
+    "clock_glitch": (Faults(clock_glitch_at=0.4), "clock_jump", "(last good sample)"),
+    # at 1.1 s: a 1 s backstep earlier would take the uint32 clock below 0, which is a forward jump by 2**32
+    "clock_backstep_1s": (Faults(clock_step_at=1.1, clock_step_us=-1_000_000), "clock_backwards", "-995000 us"),
+    "rate_x10": (Faults(rate_factor=10, rate_at=0.2), "stream_rate", "outside 200 Hz"),
+    "rate_div5": (Faults(rate_factor=0.2, rate_at=0.2), "stream_rate", "outside 200 Hz"),
+    "reorder": (Faults(reorder_at=0.4), "seq_reorder", "SEQ went back"),
+    "repeated_seq_new_data": (Faults(repeat_seq_at=0.4), "seq_conflict", "different data"),
+    "self_vent": (Faults(self_vent_at=0.4), "board_vented", "host never vented"),
+}
+
+
+@pytest.mark.parametrize("name", list(FAULTS))
+def test_fault_stops_vents_and_bounds_the_pressure(exp_cfg, twin_cfg, name):
+    faults, reason, says = FAULTS[name]
+    summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, faults)
+    assert summ.stop_reason == reason, (summ.stop_reason, summ.stop_detail)
+    assert reason in STOP_REASONS and says in summ.stop_detail, summ.stop_detail
+    assert vented and summ.vent_acknowledged is True
+    assert p_true_max < exp_cfg.pressure_abort
+    assert summ.ticks < 1.5 * exp_cfg.rate_hz  # stopped, not completed
+    assert all(abs(r["z"]) < 10 for r in rows)  # the adaptive gain never ran away (623 in the issue)
+
+
+def test_without_host_checks_the_rail_overpressurises(exp_cfg, twin_cfg):
+    """The control experiment: the same 0 V rail with a monitor that never stops reaches p_abort (the board
+    is blind to it too), so the bound asserted above is a real one."""
+    from study.rig.safety import SafetyMonitor
+
+    class Blind(SafetyMonitor):
+        def check(self, s):
+            super().check(s)
+            return None
+
+    faults = Faults(pressure_rail_at=0.4, stiffness=STIFF, ignore_p_abort=True)
+    summ, vented, p_true_max, _ = run_fault(exp_cfg, twin_cfg, faults, duration=1.6,
+                                            monitor=Blind.from_configs(exp_cfg, twin_cfg))
+    assert summ.stop_reason == "completed"
+    assert p_true_max > exp_cfg.pressure_abort
+
+
+def test_pressure_rail_is_caught_by_the_response_check_too(exp_cfg, twin_cfg):
+    """Defence in depth: with the floor check out of the way the 0 V rail still stops before p_abort."""
+    import dataclasses
+
+    exp = dataclasses.replace(exp_cfg, pressure_floor_margin=1e6)
+    faults = Faults(pressure_rail_at=0.4, stiffness=STIFF, ignore_p_abort=True)
+    summ, vented, p_true_max, _ = run_fault(exp, twin_cfg, faults)
+    assert summ.stop_reason == "pressure_unresponsive", summ.stop_detail
+    assert vented and p_true_max < 0.5 * exp.p_max  # stopped within ~75 ms of inflation
+
+
+def test_healthy_board_with_latency_completes(exp_cfg, twin_cfg):
+    summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, Faults(latency=0.003, stiffness=STIFF),
+                                               duration=1.5)
+    assert summ.stop_reason == "completed", summ.stop_detail
+    assert vented and summ.vent_acknowledged is True
+    assert summ.duration_host_s == pytest.approx(summ.duration_board_s, rel=0.05)
+
+
+def _latest(out: Path) -> Path:
+    return out / (out / "latest").readlink()
+
+
+@pytest.mark.parametrize(("faults", "reason"), [
+    (Faults(pressure_rail_at=0.4, stiffness=STIFF, ignore_p_abort=True), "pressure_below_floor"),
+    (Faults(clock_step_at=0.4), "clock_jump"),
+    (Faults(self_vent_at=0.4), "board_vented"),
+], ids=["pressure_rail", "clock_jump", "self_vent"])
+def test_fault_through_the_command_exits_non_zero(tmp_path, exp_cfg, faults, reason):
+    out = tmp_path / "run"
+    with PtyEmulator(faults=faults, seed=0) as emu:
+        rc = main(["experiment", "--rig", f"serial:{emu.port}", "--scheme", "proposed", "--duration", "1.5",
+                   "--controller-model", "twin", "--out", str(out)])
+        time.sleep(0.05)
+        vented, p_true_max = emu.emulator.board.vented, emu.emulator.max_p_true
+    assert rc == 1
+    run = _latest(out)
+    summ = json.loads((run / "logs" / "proposed" / "summary.json").read_text())
+    assert summ["stop_reason"] == reason and summ["vent_acknowledged"] is True
+    assert vented and p_true_max < exp_cfg.pressure_abort
+    assert not (run / "analysis").exists()
+    df = read_log(run / "logs" / "proposed")
+    assert len(df) == summ["ticks"] and df["z"].abs().max() < 10
