@@ -345,14 +345,17 @@ def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, se
     if summ is not None:
         d = summ.as_dict()
     else:
-        reason = "interrupted" if stopped_by_signal or signals.seen else "host_error"
+        if error is not None:  # e.g. the board refused or never acknowledged START (a StartError's reason)
+            reason = str(getattr(error, "reason", "host_error"))
+        else:
+            reason = "interrupted"
         d = {"scheme": scheme, "rig": rig.name, "stop_reason": reason,
              "stop_detail": (f"{type(error).__name__}: {error}" if error is not None else
                              "a stop signal arrived while the loop was stopping; its summary was lost, "
                              "counts are from the logs"),
              "ticks": logger.rows, "duration_s": logger.rows / plan.exp.rate_hz, "rate_hz": plan.exp.rate_hz,
              "realtime": plan.realtime or rig.paced, "paced_by_board": rig.paced, "counters": counters,
-             "stop_meaning": HOST_STOPS[reason]}
+             "stop_meaning": HOST_STOPS.get(reason) or STOP_REASONS.get(reason, reason)}
     if d.get("stop_reason") == "interrupted":
         d["stop_meaning"] = HOST_STOPS["interrupted"]
         if signals.seen:
@@ -486,6 +489,8 @@ def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
             write_manifest(run_dir, COMMAND, extra=extra)
     except KeyboardInterrupt:
         pass
+    if isinstance(error, StudyError):  # e.g. the board never acknowledged START: one line, exit 2
+        raise StudyError(f"{error} (recorded as a failed run in {run_dir})") from None
     if error is not None:
         raise error
     return _report(plan, run_dir, summaries, status, signals)
@@ -506,13 +511,15 @@ def _meta(plan: Plan, run_dir: Path) -> dict:
 
 
 def _status(plan, summaries, signals, error) -> str:
+    """completed | stopped (a safety or rig stop: the headline even if a signal followed) | interrupted | failed."""
     if error is not None:
         return "failed"
-    if signals.seen or any(d.get("stop_reason") == "interrupted" for d in summaries.values()):
+    reasons = [d.get("stop_reason") for d in summaries.values()]
+    if any(r not in ("completed", "interrupted") for r in reasons):
+        return "stopped"
+    if "interrupted" in reasons or signals.seen:
         return "interrupted"
-    if len(summaries) == len(plan.schemes) and all(d.get("stop_reason") == "completed" for d in summaries.values()):
-        return "completed"
-    return "stopped"
+    return "completed" if len(reasons) == len(plan.schemes) else "stopped"
 
 
 def _durations(d: dict) -> str:

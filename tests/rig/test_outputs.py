@@ -228,3 +228,31 @@ def test_replay_beside_its_source_run(two_runs):
     assert len(list(out.iterdir())) == n + 1 and latest(out).name.endswith("-replay")
     assert snapshot(first) == before
     assert main(["experiment", "--rig", f"replay:{first}", "--out", str(first / "logs" / "x")]) == 2
+
+
+def test_silent_board_is_one_line_and_a_failed_run(two_runs, capsys):
+    """A port that opens but never acknowledges START: exit 2 with one line; the attempt is a 'failed' run
+    folder (the rig had opened), the earlier runs are untouched."""
+    import os
+    import tty
+
+    out, first, _ = two_runs
+    before = snapshot(first)
+    master, slave = os.openpty()
+    try:
+        tty.setraw(slave)
+        rc = main(["experiment", "--rig", f"serial:{os.ttyname(slave)}", "--scheme", "proposed", "--duration", "1",
+                   "--out", str(out)])
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert rc == 2
+    err = capsys.readouterr().err.splitlines()
+    errors = [ln for ln in err if ln.startswith("error: ")]
+    assert len(errors) == 1 and err[-1] == errors[0] and "Traceback" not in "\n".join(err)  # after the progress lines
+    assert "START" in errors[0] and "failed run" in errors[0]
+    run = latest(out)
+    assert run.name.endswith("-serial") and not (run / "analysis").exists()
+    assert json.loads((run / "logs" / "run_summary.json").read_text())["status"] == "failed"
+    assert json.loads((run / "logs" / "proposed" / "summary.json").read_text())["stop_reason"] == "start_timeout"
+    assert snapshot(first) == before
