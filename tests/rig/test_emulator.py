@@ -34,13 +34,13 @@ def test_session_streams_commands_and_vents(twin_cfg, cal):
         rig.start(200)
         first = rig.read(0.5)
         samples = [first]
-        for _ in range(120):  # 0.6 s, inflating
+        while samples[-1].t_us < 600_000:  # 0.6 s of board time, inflating
             rig.command(ValveCommand(True, False))
             samples.append(rig.read(0.5))
         assert samples[-1].pressure_pa > 20e3
         assert samples[-1].valves & proto.INFLATE
         dts = [b.t_us - a.t_us for a, b in zip(samples, samples[1:], strict=False)]
-        assert min(dts) >= 5000 and sum(dts) / len(dts) < 5600  # board clock at 200 Hz (some frames skipped)
+        assert all(dt == 5000 * s.frames for dt, s in zip(dts, samples[1:], strict=True))  # 200 Hz board clock
         for _ in range(40):
             rig.command(PressureCommand(10e3, 1e3))  # the board's own pressure loop
             s = rig.read(0.5)

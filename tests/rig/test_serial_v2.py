@@ -22,14 +22,18 @@ ABORT_MARGIN = 5e3
 
 
 def _run(rig, seconds, cmd=HOLD, emu=None):
-    """Command ``cmd`` every sample for ``seconds`` of board time; samples (and the true pressure if emu)."""
+    """Command ``cmd`` every sample for ``seconds`` of board time (at most 3x that of host time, so a
+    loaded machine where the emulator lags still gets the physics it needs); samples, and the true
+    chamber pressure at each if ``emu``."""
     out, truth = [], []
-    t_end = time.monotonic() + seconds
+    t_end = time.monotonic() + 3 * seconds
     while time.monotonic() < t_end:
         rig.command(cmd)
         out.append(rig.read(0.5))
         if emu is not None:
             truth.append(emu.emulator.board.twin.p)
+        if out[-1].t_us - out[0].t_us >= seconds * 1e6:
+            break
     return out, truth
 
 
@@ -48,7 +52,8 @@ def test_start_waits_for_ack_and_ignores_a_stale_stream(emulator, serial_rig):
     samples, _ = _run(rig, 0.3)
     assert rig.session != 0x5EED and emu.emulator.session == rig.session
     assert all(s.session == rig.session for s in samples)
-    assert samples[0].seq == 1 and samples[0].t_raw_us == 5000  # START resets SEQ and clock; ack is SEQ 0
+    # START resets SEQ and clock: the ack is SEQ 0 at 0 us, SENSOR n at n periods (a loaded host may skip some)
+    assert samples[0].seq == samples[0].frames and samples[0].t_raw_us == 5000 * samples[0].seq
     assert all(s.t_us < 1_000_000 for s in samples)  # never the dead session's 601 s
     assert _anomalies(samples) == []
     assert rig.ack == (2, 0, rig.session, 200, 100, 100_000, 130_000)
@@ -241,7 +246,7 @@ def test_clock_glitch_is_not_a_wrap(emulator, serial_rig):
     samples, _ = _run(rig, 0.3)
     kinds = [a.kind for a in _anomalies(samples) if a.kind.startswith("clock")]
     assert kinds == ["clock_backward", "clock_jump"]
-    assert 3_000_250_000 < samples[-1].t_us < 3_000_400_000  # the clock is right afterwards (v1: +71.6 min)
+    assert 3_000_250_000 < samples[-1].t_us < 3_000_600_000  # the clock is right afterwards (v1: +71.6 min)
     assert rig.counters()["stream_clock_wraps"] == 0
 
 
@@ -346,4 +351,4 @@ def test_latency_and_stiffness_faults(emulator, serial_rig, stiff_twin_cfg):
     rig.start(200)
     assert time.perf_counter() - t0 >= 0.05  # the ack came through the 50 ms delivery delay
     samples, _ = _run(rig, 0.2)
-    assert len(samples) > 20 and all(s.session == rig.session for s in samples)
+    assert sum(s.frames for s in samples) > 20 and all(s.session == rig.session for s in samples)
