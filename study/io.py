@@ -91,7 +91,7 @@ def foreign_entries(folder: Path) -> list[str]:
     top-level entry the manifest does not account for is (stale partial folders of this
     package do not count).
     """
-    entries = sorted(p.name for p in folder.iterdir() if not _is_own_scratch(p))
+    entries = sorted(p.name for p in folder.iterdir() if not _is_own_scratch(p) and p.name != _SCRATCH_MARK)
     if not entries:
         return []
     listed = _listed_files(folder)
@@ -138,11 +138,12 @@ def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str =
     Returns the resolved path. Raises :class:`StudyError` with a one-line message.
     """
     out = Path(out).expanduser().resolve()
+    other = "choose another folder" if folder else "choose another file name"
     for root in _source_roots():
         if _inside(out, root) and root.name in ("softsmc", "study", "calibration"):
-            raise StudyError(f"{what} {out} lies inside the package's source tree ({root}); choose another folder")
+            raise StudyError(f"{what} {out} lies inside the package's source tree ({root}); {other}")
         if _inside(root, out):
-            raise StudyError(f"{what} {out} is or contains the package's source tree ({root}); choose another folder")
+            raise StudyError(f"{what} {out} is or contains the package's source tree ({root}); {other}")
     top = _git_top(Path.cwd().resolve())
     if top is not None and _inside(top, out):
         raise StudyError(f"{what} {out} is or contains the git repository {top}; choose a folder inside it "
@@ -151,7 +152,7 @@ def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str =
         inp = Path(inp).expanduser().resolve()
         if _inside(out, inp) or _inside(inp, out):
             rel = "is" if out == inp else ("lies inside" if _inside(out, inp) else "contains")
-            raise StudyError(f"{what} {out} {rel} the input {inp}; choose another folder")
+            raise StudyError(f"{what} {out} {rel} the input {inp}; {other}")
     if out.exists() and not folder and out.is_dir():
         raise StudyError(f"{what} {out} is an existing folder; expected a file name")
     if out.exists() and folder and not out.is_dir():
@@ -191,22 +192,36 @@ def normal_permissions(path: Path) -> None:
 
 
 def remove_stale(out: Path) -> list[Path]:
-    """Remove this package's partial/old siblings of ``out`` whose writing process is gone."""
+    """Remove this package's partial/old siblings of ``out`` whose writing process is gone.
+
+    A previous output caught mid-swap by a kill (``.NAME.old-PID-x`` without a scratch
+    mark, and no ``NAME``) is put back in place instead of removed.
+    """
     removed = []
     if not out.parent.is_dir():
         return removed
+    if not out.exists():
+        for p in out.parent.glob(f".{out.name}{_OLD}*-x"):
+            pid = _pid_of(p)
+            if pid is not None and not _pid_alive(pid) and not (p / _SCRATCH_MARK).exists() and read_manifest(p):
+                os.replace(p, out)
+                break
     for p in out.parent.glob(f".{out.name}.*-*"):
         if not _is_own_scratch(p):
             continue
-        try:
-            pid = int(p.name.rsplit("-", 2)[-2])
-        except (ValueError, IndexError):
-            continue
-        if pid != os.getpid() and _pid_alive(pid):
+        pid = _pid_of(p)
+        if pid is None or (pid != os.getpid() and _pid_alive(pid)):
             continue
         shutil.rmtree(p, ignore_errors=True)
         removed.append(p)
     return removed
+
+
+def _pid_of(p: Path) -> int | None:
+    try:
+        return int(p.name.rsplit("-", 2)[-2])
+    except (ValueError, IndexError):
+        return None
 
 
 def _pid_alive(pid: int) -> bool:
@@ -262,22 +277,29 @@ def atomic_dir(out: str | Path, *, command: str | None = None,
         tmp = scratch_dir(out)
     except OSError as exc:
         raise StudyError(f"output folder {out} cannot be written: {exc.strerror or exc}") from None
+    from study.cli import shielded
+
     try:
         yield tmp
-        (tmp / _SCRATCH_MARK).unlink(missing_ok=True)
         write_manifest(tmp, command)
         check_out(out, inputs=inputs)  # still ours (nothing was dropped into it meanwhile)
         old = None
-        if out.exists():
-            old = out.parent / f".{out.name}{_OLD}{os.getpid()}-x"
-            os.replace(out, old)
-            (old / _SCRATCH_MARK).touch()
-        os.replace(tmp, out)
+        # The swap runs to its end whatever signal arrives. Killed in the middle (SIGKILL), the
+        # previous output waits unmarked in .NAME.old-PID-x and the next run puts it back.
+        try:
+            with shielded():
+                if out.exists():
+                    old = out.parent / f".{out.name}{_OLD}{os.getpid()}-x"
+                    os.replace(out, old)
+                os.replace(tmp, out)
+                (out / _SCRATCH_MARK).unlink(missing_ok=True)
+        finally:
+            if old is not None and out.is_dir():
+                (old / _SCRATCH_MARK).touch()
+                shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_parquet(df: pd.DataFrame, path: str | Path, meta: dict) -> Path:

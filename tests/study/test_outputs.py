@@ -210,3 +210,35 @@ def test_help_states_defaults():
     proc = study("simulate", "--help")
     assert proc.returncode == 0
     assert "default results/simulation" in proc.stdout and "written by this package" in proc.stdout
+
+
+def test_output_caught_mid_swap_by_a_kill_is_put_back(tmp_path):
+    out = tmp_path / "study"
+    with io.atomic_dir(out, command="test") as tmp:
+        (tmp / "table.csv").write_text("1\n")
+    # a kill between the two renames of the swap leaves the previous output unmarked in .NAME.old-PID-x
+    dead = tmp_path / f".study.old-{2**22 + 9}-x"
+    os.replace(out, dead)
+    io.remove_stale(out)
+    assert (out / "table.csv").read_text() == "1\n" and not dead.exists()
+
+
+def test_swap_survives_a_signal_raised_inside_it(tmp_path, monkeypatch):
+    """A stop signal during the swap is deferred to its end: the new output is in place, nothing lost."""
+    from study import cli
+
+    out = tmp_path / "study"
+    with io.atomic_dir(out, command="test") as tmp:
+        (tmp / "v").write_text("old")
+    real_replace = os.replace
+
+    def replace_then_signal(a, b):
+        real_replace(a, b)
+        cli._handler(signal.SIGTERM, None)  # what the installed handler does when SIGTERM arrives
+
+    monkeypatch.setattr(io.os, "replace", replace_then_signal)
+    with pytest.raises(cli.Interrupted), io.atomic_dir(out, command="test") as tmp:
+        (tmp / "v").write_text("new")
+    monkeypatch.undo()
+    assert (out / "v").read_text() == "new"
+    assert [p.name for p in tmp_path.iterdir()] == ["study"]
