@@ -211,7 +211,7 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             assert 0.0 <= p_ref <= p_max
             cmd = policy(p_ref, s.pressure_pa)
             rig.command(cmd)
-            monitor.commanded(cmd, s.t_us)
+            monitor.commanded(cmd, s.t_us, getattr(rig, "last_command_seq", None))
             done = time.perf_counter()
             walls.append(wall)
             computes.append(done - wall)

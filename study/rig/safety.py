@@ -121,11 +121,13 @@ the stop.
     of host time; 100 frames arrive within 50 ms and trip it. A fifth of the rate, or
     a board clock that runs fast or slow, trip it at the first full 0.5 s.
 ``board_mismatch``
-    The valve echo contradicts the commands: each valve's echoed state must be its
+    The board's echo contradicts the commands: each valve's echoed state must be its
     state in one of the commands of the last valve_delay + ``echo_grace`` s [15 +
     50 ms] (the echo may lag by the board's latency, and in the twin by the valve's
-    switching delay); in ``board`` mode the PRESSURE_LOOP flag must be set, and
-    CLAMPED must never be (the host never asks for more than p_max).
+    switching delay); the board's ``ack_seq`` must have reached the SEQ of the command
+    sent that long ago (else the commands do not reach it); in ``board`` mode the
+    PRESSURE_LOOP flag must be set, and CLAMPED must never be (the host never asks
+    for more than p_max).
 
 All host-time checks need ``t_host`` (a board's stream); on ``sim`` and ``replay``
 they are off (``t_host`` is NaN).
@@ -275,7 +277,7 @@ class MonitorState:
     #: (t_host, SENSOR frames so far, t_us) of recent samples, for the rate window
     window: collections.deque = field(default_factory=collections.deque)
     frames: int = 0
-    #: recent commands (board time of the sample they answered, ValveCommand bits or None for PRESSURE)
+    #: recent commands (board time of the sample they answered, ValveCommand bits or None for PRESSURE, SEQ)
     commands: collections.deque = field(default_factory=collections.deque)
     #: counters
     seq_gaps: int = 0
@@ -312,16 +314,17 @@ class SafetyMonitor:
         """A new run: forget everything; ``session`` is the run's session id (0: none)."""
         self.state = MonitorState(session=int(session or 0))
         # after START the board drives the vented valves until the first command
-        self.state.commands.append((-math.inf, proto.VENTED_VALVES))
+        self.state.commands.append((-math.inf, proto.VENTED_VALVES, None))
 
     def vented(self) -> None:
         """The host vented: the board's vent latch is expected from now on."""
         self.state.host_vented = True
 
-    def commanded(self, cmd: ValveCommand | PressureCommand, t_us: int) -> None:
-        """The host sent ``cmd`` in answer to the sample at board time ``t_us``."""
+    def commanded(self, cmd: ValveCommand | PressureCommand, t_us: int, seq: int | None = None) -> None:
+        """The host sent ``cmd`` (its frame's SEQ ``seq``, if the rig numbers them) in answer to the sample at
+        board time ``t_us``."""
         bits = cmd.bits if isinstance(cmd, ValveCommand) else None
-        self.state.commands.append((t_us, bits))
+        self.state.commands.append((t_us, bits, seq))
 
     def counters(self) -> dict[str, int]:
         st = self.state
@@ -474,30 +477,36 @@ class SafetyMonitor:
             cmds.popleft()
         if st.prev is None:
             return None
-        kinds = {bits is None for _, bits in cmds}
+        kinds = {bits is None for _, bits, _ in cmds}
         names = proto.flag_names(s.flags) if hasattr(proto, "flag_names") else f"0x{s.flags:02x}"
+        window_ms = f"{lim.echo_window * 1e3:.0f} ms"
+        old_seq = cmds[0][2] if cmds[0][0] <= horizon else None  # the command in force since >= the window
+        ack = getattr(s, "ack_seq", None)
+        if old_seq is not None and ack is not None and ((ack - old_seq) & 0xFFFF) >= 0x8000:
+            return Stop("board_mismatch", f"the board acknowledges host SEQ {ack} only, but SEQ {old_seq} was sent "
+                                          f"more than {window_ms} ago (its commands do not reach the board)")
         clamped = getattr(proto, "FLAG_CLAMPED", 0)
         if clamped and s.flags & clamped:
             return Stop("board_mismatch", f"the board clamped a set-point the host sent within p_max "
                                           f"(flags {names})")
         if kinds == {True}:  # only PRESSURE commands in the window: the board's loop must be on
             if not s.flags & proto.FLAG_PRESSURE_LOOP:
-                return Stop("board_mismatch", f"PRESSURE commands for {lim.echo_window * 1e3:.0f} ms but the "
-                                              f"board's pressure loop is off (flags {names})")
+                return Stop("board_mismatch", f"PRESSURE commands for {window_ms} but the board's pressure loop "
+                                              f"is off (flags {names})")
             return None
         if kinds == {False} and s.flags & proto.FLAG_PRESSURE_LOOP:
-            return Stop("board_mismatch", f"VALVES commands for {lim.echo_window * 1e3:.0f} ms but the board "
-                                          f"runs its pressure loop (flags {names})")
+            return Stop("board_mismatch", f"VALVES commands for {window_ms} but the board runs its pressure loop "
+                                          f"(flags {names})")
+        if True in kinds:
+            return None  # a mode change in the window: either valve state is plausible
         for bit, name in ((proto.INFLATE, "inflate"), (proto.EXHAUST, "exhaust")):
-            allowed = {bool(bits & bit) for _, bits in cmds if bits is not None}
-            if None in {bits for _, bits in cmds}:
-                continue  # a mode change in the window: either state is plausible
+            allowed = {bool(bits & bit) for _, bits, _ in cmds}
             echoed = bool(s.valves & bit)
             if echoed not in allowed:
                 want = "open" if allowed == {True} else "closed"
                 return Stop("board_mismatch", f"the board drives the {name} valve {'open' if echoed else 'closed'}"
                                               f" (valves 0x{s.valves:02x}) although every command of the last "
-                                              f"{lim.echo_window * 1e3:.0f} ms had it {want}")
+                                              f"{window_ms} had it {want}")
         return None
 
     def _response(self, s: SensorSample, prev: SensorSample | None) -> Stop | None:

@@ -2,12 +2,16 @@
 
 import dataclasses
 import math
+import os
+import signal
+import time
 
 import numpy as np
 import pytest
 
 import softsmc
 from softsmc.runtime import ControlOutput, DiscreteController
+from study.cli import Interrupted, stop_signals
 from study.rig.interface import PressureCommand, ValveCommand
 from study.rig.loop import run_loop
 from study.rig.sensors import LinearCalibration
@@ -141,3 +145,135 @@ def test_valve_policies():
     assert limit_pressure(-5.0, 1e5) == 0.0 and limit_pressure(2e5, 1e5) == 1e5 and limit_pressure(math.nan, 1e5) == 0.0
     assert isinstance(make_policy(__import__("study.rig.config", fromlist=["x"]).load_experiment(), "board")(1.0, 0.0),
                       PressureCommand)
+
+
+# ---------------------------------------------------------------- summary, dt bound, signals (issue 10)
+def test_saturated_ticks_count_ticks_at_the_limits(rig, exp_cfg, twin_cfg):
+    # the library law saturates itself (Limits), so p_ref == p_ctrl: ticks at 0 or p_max must still count
+    exp = dataclasses.replace(exp_cfg, p_max=3000.0)
+    gs = softsmc.load_gain_set("experiment")
+    m = twin_cfg.mechanics
+    plant = softsmc.PlantParams(m=m.m, L=m.L, kp=m.kp, g=m.g, stiffness=m.stiffness, damping=m.damping,
+                                full_gravity=m.full_gravity)  # this model asks for far more than 3 kPa
+    ctl = DiscreteController("proposed", gs["proposed"], plant, trajectory=softsmc.get_trajectory("experiment"),
+                             limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max))
+    rows = Rows()
+    summ = run_loop(rig, ctl, make_policy(exp), exp, scheme="proposed", duration=2.0, realtime=False,
+                    sinks=(rows,))
+    assert summ.stop_reason == "completed" and all(r["p_ref"] == r["p_ctrl"] for r in rows.rows)
+    at_limit = sum(r["p_ref"] in (0.0, 3000.0) for r in rows.rows)
+    assert at_limit > 100 and summ.saturated_ticks == at_limit
+
+
+def test_forced_limit_counts_every_tick(rig, exp_cfg):
+    summ = run_loop(rig, Forced(0.0), make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=0.5,
+                    realtime=False)
+    assert summ.saturated_ticks == 100
+
+
+def test_durations_vent_acknowledgement(rig, exp_cfg):
+    summ = run_loop(rig, _ctl(exp_cfg), make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=1.0,
+                    realtime=False)
+    assert summ.duration_s == summ.duration_board_s == pytest.approx(1.0)  # 200 ticks of the twin's clock
+    assert 0 < summ.duration_host_s < 1.0  # unpaced: the host ran faster than real time
+    assert summ.vent_acknowledged is True and rig.board.vented
+    d = summ.as_dict()
+    assert {"duration_board_s", "duration_host_s", "vent_acknowledged", "dt_clamped_ticks"} <= set(d)
+
+
+class Recording:
+    """Wraps a controller and records every dt it is stepped with."""
+
+    def __init__(self, inner):
+        self.inner, self.dts = inner, []
+
+    @property
+    def state(self):
+        return self.inner.state
+
+    def step(self, t, q, dt):
+        self.dts.append(dt)
+        return self.inner.step(t, q, dt)
+
+
+class ClockJump(SimRig):
+    """The twin with its clock shifted by ``jump_us`` from tick ``at`` on."""
+
+    def __init__(self, *a, at=20, jump_us=2_210_000_000, **kw):
+        super().__init__(*a, **kw)
+        self.at, self.jump_us, self.n = at, jump_us, 0
+
+    def read(self, timeout=0.0):
+        s = super().read(timeout)
+        self.n += 1
+        return dataclasses.replace(s, t_us=s.t_us + self.jump_us) if self.n > self.at else s
+
+
+def test_clock_jump_stops_before_the_controller_sees_it(twin_cfg, exp_cfg):
+    rig = ClockJump(twin_cfg, LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope), seed=0)
+    ctl = Recording(_ctl(exp_cfg))
+    summ = run_loop(rig, ctl, make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=1.0, realtime=False)
+    assert summ.stop_reason == "clock_jump" and summ.ticks == 20 and rig.board.vented
+    assert max(ctl.dts) == pytest.approx(0.005)  # the 2210 s step never reached the controller
+    assert "t = 0.095 s (last good sample)" in summ.stop_detail
+
+
+def test_controller_dt_is_clamped_when_a_step_passes(twin_cfg, exp_cfg):
+    # checks loosened so a 0.3 s step passes them: the controller still never sees more than max_dt
+    exp = dataclasses.replace(exp_cfg, clock_step_periods=1000.0, max_dt=0.01)
+    rig = ClockJump(twin_cfg, LinearCalibration(exp.cal_v0, exp.cal_slope), seed=0, jump_us=300_000)
+    ctl = Recording(_ctl(exp))
+    summ = run_loop(rig, ctl, make_policy(exp), exp, scheme="proposed", duration=0.5, realtime=False)
+    assert summ.stop_reason == "completed"
+    assert max(ctl.dts) == 0.01 and summ.dt_clamped_ticks == 1
+    assert summ.duration_board_s == pytest.approx(0.5 + 0.3)  # the board's clock says what happened
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT], ids=lambda s: s.name)
+def test_stop_signal_stops_vents_and_names_the_signal(twin_cfg, exp_cfg, signum):
+    """A real signal under study.cli.stop_signals: stop reason interrupted, the signal named, vented."""
+
+    class Signalling(SimRig):
+        n = 0
+
+        def read(self, timeout=0.0):
+            self.n += 1
+            if self.n == 31:
+                os.kill(os.getpid(), signum)
+                time.sleep(0.05)  # the handler raises here
+            return super().read(timeout)
+
+    rig = Signalling(twin_cfg, LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope))
+    with stop_signals():
+        summ = run_loop(rig, _ctl(exp_cfg), make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=2.0,
+                        realtime=False)
+    assert summ.stop_reason == "interrupted" and summ.stop_detail == f"signal {signum.name}"
+    assert summ.ticks == 30 and rig.board.vented and summ.vent_acknowledged is True
+
+
+def test_second_signal_during_the_vent_never_skips_it(twin_cfg, exp_cfg):
+    """SIGINT stops the loop; a SIGTERM arriving while the rig vents is deferred until the vent and the
+    summary are complete (study.cli.shielded), then recorded in the detail."""
+
+    class SlowVent(SimRig):
+        n = 0
+
+        def read(self, timeout=0.0):
+            self.n += 1
+            if self.n == 31:
+                raise Interrupted(signal.SIGINT)
+            return super().read(timeout)
+
+        def vent(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)  # the signal arrives mid-vent
+            return super().vent()
+
+    rig = SlowVent(twin_cfg, LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope))
+    with stop_signals():
+        summ = run_loop(rig, _ctl(exp_cfg), make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=2.0,
+                        realtime=False)
+    assert summ.stop_reason == "interrupted"
+    assert summ.stop_detail == "signal SIGINT; signal SIGTERM during the vent"
+    assert rig.board.vented and summ.vent_acknowledged is True and summ.ticks == 30
+    assert summ.duration_board_s == pytest.approx(0.15)  # the summary was completed after the deferred signal

@@ -441,3 +441,15 @@ def test_twin_settings_refuse_unknown_keys(tmp_path, old, new, message):
 def test_shipped_settings_load(exp_cfg, twin_cfg):
     assert exp_cfg.max_dt == 0.025 and exp_cfg.flex_frozen_dp == 1500.0 and exp_cfg.rate_window == 0.5
     assert twin_cfg.chamber.p_supply == 150000.0
+
+
+def test_commands_not_reaching_the_board(mon, twin_cfg):
+    # command k is host SEQ k, sent after sample k (t = 5k ms); the board's ack_seq sticks at 5. At sample j
+    # the command in force since the 65 ms window is j - 13, first > 5 at j = 19
+    for j in range(40):
+        s = dataclasses.replace(sample(j, twin_cfg), ack_seq=min(j, 5))
+        stop = mon.check(s)
+        if stop is not None:
+            break
+        mon.commanded(ValveCommand(False, False), s.t_us, seq=j)
+    assert (j, stop.reason) == (19, "board_mismatch") and "acknowledges host SEQ 5 only" in stop.detail
