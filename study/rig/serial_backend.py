@@ -11,8 +11,9 @@ The board paces the loop: it streams SENSOR frames at the rate sent in START, an
 counted as skipped, but every frame goes through the :class:`protocol.StreamTracker`
 (SEQ continuity, repeated SEQ with new data, clock steps; only a true 2**32 wrap is
 absorbed), and what it finds is attached to the returned sample as ``anomalies``.
-Corrupted or truncated frames are dropped by the decoder and counted per run (the
-counters restart at START); the loop stops when their number exceeds the limit.
+Corrupted or truncated frames are dropped by the decoder and counted per run
+(``dropped``: since the session's START_ACK; before it: ``pre_ack_dropped``); the loop
+stops when their number exceeds the limit.
 """
 
 from __future__ import annotations
@@ -98,6 +99,7 @@ class SerialRig(Rig):
         self._pending: list[tuple[proto.Frame, float]] = []  # frames read but not yet consumed
         self._anomalies: list[proto.Anomaly] = []
         self._n_sensor = 0  # SENSOR frames of the session since the last sample
+        self._dropped_before_ack = 0
         self._closed = False
         self._t0 = time.monotonic()
 
@@ -120,6 +122,7 @@ class SerialRig(Rig):
         while self.session in (0, old):
             self.session = secrets.randbelow(0xFFFF) + 1
         self.decoder = proto.Decoder()  # link counters are per run
+        self._dropped_before_ack = 0
         self.tracker = proto.StreamTracker(self.max_clock_step_us)
         self._pending.clear()
         self._anomalies.clear()
@@ -156,6 +159,7 @@ class SerialRig(Rig):
                                        f"{tuple(echo)}, not the requested {request}")
                 self.ack = proto.StartAck(*f.fields())
                 self.started = True
+                self._dropped_before_ack = self.decoder.dropped  # garbage of a dead session is not this run's
                 self.tracker.frame(f)  # START_ACK is board SEQ 0 of the session
                 self._pending = frames[i + 1:]
                 return
@@ -271,7 +275,9 @@ class SerialRig(Rig):
         tc = self.tracker.counts
         c["seq_gaps"] = tc["missing_frames"]
         c["seq_repeats"] = tc["seq_backward"] + tc["seq_repeat"] + tc["seq_changed"]
-        c["dropped"] = self.decoder.dropped  # CRC failures + malformed headers, since START
+        # CRC failures + malformed headers since the session's START_ACK (the run's; before it: pre_ack_dropped)
+        c["dropped"] = self.decoder.dropped - self._dropped_before_ack
+        c["pre_ack_dropped"] = self._dropped_before_ack
         c["skipped_frames"] = self.skipped
         c["events"] = len(self.events)
         c["pre_ack_frames"] = self.pre_ack_frames
