@@ -13,8 +13,11 @@ Host safety checks
 ------------------
 Numbers in brackets are the values of the shipped configs (200 Hz, p_max = 100 kPa,
 p_abort = 130 kPa, the twin's 20 mL chamber behind a C = 0.02 dm^3/(s bar) needle
-valve on a 150 kPa supply). Checks run in the order below; the first that trips names
-the stop.
+valve on a 150 kPa supply). The first check that trips names the stop; they run in
+this order: the backend's stream anomalies (session, SEQ, its clock verdict), the
+board's flags, the reading ranges (angle, flex volts, p_abort, floor), the clock
+against the host, p_max with its grace, the board's echo, the pressure response, the
+frozen flex, the stream rate.
 
 ``foreign_session``
     A sample whose ``session`` differs from the run's (the backend already drops
@@ -36,7 +39,7 @@ the stop.
     latency, never rise; a rise of more than ``clock_step_periods`` periods [5 x 5 ms
     = 25 ms] over its running maximum is a jump (a late host read lowers the offset,
     so host stalls never trip it). Without a host clock (``sim``, ``replay``) a board
-    step of more than ``clock_step_periods`` periods is a jump. Whatever passes, the
+    step of more than ``clock_step_periods`` periods per frame is a jump. Whatever passes, the
     loop clamps the controller's dt to ``max_dt`` [25 ms] and counts the clamped
     ticks: the adaptive gain never sees a 2210 s step.
 ``board_watchdog``, ``board_overpressure``, ``board_vented``, ``board_adc_fault``
@@ -60,11 +63,13 @@ the stop.
 ``overpressure``
     A measured pressure above p_max + ``p_max_margin`` for longer than
     ``p_max_grace`` [100 + 5 kPa for 50 ms]. The hysteresis policy stops inflating at
-    p_ref - band <= p_max - 1 kPa, but the inflate valve closes 15 ms later
-    (``valve_delay_off``) while the chamber fills at up to 176 kPa/s near p_max: an
-    overshoot of about 3.6 kPa, inside the margin. A reading that stays above it (a
-    reading of 120 kPa, or a pressure that the exhaust does not bring down) stops the
-    run well before it could reach p_abort by a slow drift.
+    p_ref - band <= p_max - 1 kPa, but it decides once per 5 ms period and the inflate
+    valve closes 15 ms later (``valve_delay_off``), while the chamber fills at up to
+    176 kPa/s near p_max: up to 20 ms x 176 kPa/s = 3.5 kPa past p_max - 1 kPa, a peak
+    near p_max + 2.5 kPa (103.1 kPa measured on the twin, above p_max for at most 8
+    ticks), inside the margin. A reading that stays above it (a reading of 120 kPa,
+    or a pressure that the exhaust does not bring down) stops the run well before it
+    could reach p_abort by a slow drift.
 ``pressure_unresponsive``
     The pressure must follow the valves (the valve echo of the board: the bits it
     drives, so the check also works in ``board`` mode). Chamber model of twin.toml
@@ -102,7 +107,7 @@ the stop.
     the measured pressure moved by more than ``flex_frozen_dp`` [1.5 kPa], or for
     longer than ``flex_frozen_time_max`` [1 s] whatever the pressure. Near rest the
     twin's static compliance is k_p / (k_e + m g L / 12) = 3.8e-5 rad/Pa, so 1.5 kPa
-    bends it by about 0.057 rad, some 50 ADC counts of flex signal (0.88 V/rad,
+    bends it by about 0.057 rad, some 60 ADC counts of flex signal (0.88 V/rad,
     1241 counts/V), and its mechanical time constant is 1/omega_n = 35 ms; 1.5 kPa is
     also three times the range of 20 samples of the pressure channel's 1 LSB
     (134 Pa) rms noise, so noise alone does not make the pressure "move". The second
@@ -131,6 +136,13 @@ the stop.
 
 All host-time checks need ``t_host`` (a board's stream); on ``sim`` and ``replay``
 they are off (``t_host`` is NaN).
+
+What these checks cannot see: a pressure reading that is wrong but plausible and
+moving (an offset inside the 12.5 kPa margin, a gain error), a frozen pressure
+channel while both valves hold (harmless until a valve opens), a flex channel
+frozen at rest with a noise-free ADC (``flex_frozen_time_max`` = 0). The board's own
+p_abort check uses the same sensor; a mechanical relief valve below the actuator's
+burst pressure is the only protection that does not depend on any sensor.
 """
 
 from __future__ import annotations
