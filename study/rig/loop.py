@@ -171,7 +171,9 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
         if hasattr(controller, "warm_up"):
             controller.warm_up()  # a cold numba cache costs seconds: never inside the watchdog window
         rig.start(exp.rate_hz)
-        monitor.begin(getattr(rig, "session", 0))
+        # a rig without an actuator (replay: vent_acknowledged None) does not answer this run's commands
+        monitor.begin(getattr(rig, "session", 0),
+                      commands_reach_board=getattr(rig, "vent_acknowledged", False) is not None)
         w0 = time.perf_counter()
         while True:
             if k >= n_ticks:

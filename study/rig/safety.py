@@ -132,7 +132,7 @@ frozen flex, the stream rate.
     switching delay); the board's ``ack_seq`` must have reached the SEQ of the command
     sent that long ago (else the commands do not reach it); in ``board`` mode the
     PRESSURE_LOOP flag must be set, and CLAMPED must never be (the host never asks
-    for more than p_max).
+    for more than p_max). Off for a replay (its echo answers the recorded run).
 
 All host-time checks need ``t_host`` (a board's stream); on ``sim`` and ``replay``
 they are off (``t_host`` is NaN).
@@ -272,6 +272,8 @@ class MonitorState:
 
     samples: int = 0
     prev: SensorSample | None = None
+    #: the board answers this run's commands (False for a replay): echo and ack_seq are checked
+    echo: bool = True
     #: board time (us) of the first sample
     t0_us: int | None = None
     session: int = 0
@@ -322,9 +324,13 @@ class SafetyMonitor:
         return cls(SafetyLimits.from_configs(exp, twin), valve_mode=exp.valve_mode)
 
     # ------------------------------------------------------------ lifecycle
-    def begin(self, session: int = 0) -> None:
-        """A new run: forget everything; ``session`` is the run's session id (0: none)."""
-        self.state = MonitorState(session=int(session or 0))
+    def begin(self, session: int = 0, *, commands_reach_board: bool = True) -> None:
+        """A new run: forget everything; ``session`` is the run's session id (0: none).
+
+        ``commands_reach_board`` False (a replay: the echo and ``ack_seq`` are the recorded run's, not
+        answers to this run's commands) turns the echo and acknowledgement checks off.
+        """
+        self.state = MonitorState(session=int(session or 0), echo=bool(commands_reach_board))
         # after START the board drives the vented valves until the first command
         self.state.commands.append((-math.inf, proto.VENTED_VALVES, None))
 
@@ -487,7 +493,7 @@ class SafetyMonitor:
         horizon = s.t_us - lim.echo_window * 1e6
         while len(cmds) > 1 and cmds[1][0] <= horizon:  # keep the last command older than the window
             cmds.popleft()
-        if st.prev is None:
+        if st.prev is None or not st.echo:
             return None
         kinds = {bits is None for _, bits, _ in cmds}
         names = proto.flag_names(s.flags) if hasattr(proto, "flag_names") else f"0x{s.flags:02x}"

@@ -453,3 +453,10 @@ def test_commands_not_reaching_the_board(mon, twin_cfg):
             break
         mon.commanded(ValveCommand(False, False), s.t_us, seq=j)
     assert (j, stop.reason) == (19, "board_mismatch") and "acknowledges host SEQ 5 only" in stop.detail
+
+
+def test_replay_echo_is_not_checked_against_this_runs_commands(mon, twin_cfg):
+    # a replay's echo answers the recorded run: commands computed now (another calibration) may differ
+    mon.begin(commands_reach_board=False)
+    ss = [sample(k, twin_cfg, valves=INFLATE if k >= 10 else HOLD, p=2e3 * max(0, k - 10)) for k in range(30)]
+    assert run(mon, ss, commands=[HOLD] * 30) == (None, None)
