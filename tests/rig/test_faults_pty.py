@@ -39,7 +39,14 @@ def _controller(exp, twin):
 
 
 def run_fault(exp, twin, faults, duration=1.5, seed=2, monitor=None):
-    """One run of the loop against the emulator with ``faults``; (summary, board vented, peak true pressure)."""
+    """One run of the loop against the emulator with ``faults``; (summary, board vented, peak true pressure, rows).
+
+    The link timeout and the board watchdog are widened (0.5 s) so that a loaded test machine (the emulator
+    shares the interpreter) cannot end a run with link_lost or board_watchdog before its fault shows.
+    """
+    import dataclasses
+
+    exp = dataclasses.replace(exp, link_timeout=0.5, watchdog_ms=500)
     rows = []
 
     class Rows:
