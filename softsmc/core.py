@@ -136,6 +136,8 @@ _KINDS = {"bool": bool, "int": int}
 def _block_fields(cls, prefix: str, suffix: str):
     for f in fields(cls):
         enc = _ENCODE.get((cls, f.name))
+        if enc is None and str(f.type) not in ("float", "float | None", "int", "bool"):
+            raise TypeError(f"CoreParams: {cls.__name__}.{f.name} ({f.type}) needs an entry in core._ENCODE")
         kind = enc[0] if enc else _KINDS.get(str(f.type), float)
         yield prefix + f.name + suffix, kind, f.name, enc
 
