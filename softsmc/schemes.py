@@ -19,7 +19,8 @@ Ablations of the proposed scheme (``ablation=True``, ``parent="proposed"``), eac
 changing one ingredient and taking every gain from the paper's sets (no tuning):
 
     proposed-fixed   the STC (15) with z' = 0: gains frozen at their values for z0 (17)
-    proposed-sto     the STO (22) observer (and its coupling (25)) instead of the HOSM (8)
+    proposed-sto     the STO (22) observer (and its coupling (25)) instead of the HOSM (8); eta integrates
+                     (ds/de1) times the STO injection, which is (25)'s lam1 on the LSM (assumption)
     proposed-lsm     the adaptive STC (15) on the LSM (23) surface, lam1 of HOSM+LSM
     proposed-ftsm    the adaptive STC (15) on the FTSM (27) surface of HOSM+FTSM, whose
                      (lam21, lam22, a2) = (lam11, lam12, a): phi without its inner branch
