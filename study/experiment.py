@@ -184,9 +184,10 @@ def new_run_folder(root: Path, kind: str) -> Path:
 
 # ---------------------------------------------------------------- signals
 class SignalLog:
-    """Remember every stop signal that arrives (the first one sets the exit status), then hand it on
-    to :mod:`study.cli`'s handler (which raises :class:`study.cli.Interrupted`, or defers it inside
-    :func:`study.cli.shielded`)."""
+    """Remember every stop signal that arrives; hand the **first** on to :mod:`study.cli`'s handler
+    (which raises :class:`study.cli.Interrupted`, or defers it inside :func:`study.cli.shielded`)
+    and sets the exit status. Later signals are only recorded: once a stop is under way nothing
+    may interrupt its vent, STOP, flush and summary, not even between two shielded sections."""
 
     def __init__(self) -> None:
         self.seen: list[int] = []
@@ -196,6 +197,8 @@ class SignalLog:
 
         def handler(signum, frame):
             self.seen.append(signum)
+            if len(self.seen) > 1:
+                return  # a stop is already under way: a second signal is recorded, never raised into it
             old = self._old.get(signum)
             if callable(old):
                 old(signum, frame)
@@ -276,59 +279,85 @@ def _guard(errors: list[str], what: str, fn, *a) -> None:
 
 def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
                signals: SignalLog) -> tuple[dict, BaseException | None]:
-    """One scheme on an open rig; the rig is closed on return. Returns (summary, a host error to re-raise).
+    """One scheme on ``rig`` (an open rig, or a callable that opens it); the rig is closed on return.
+    Returns (summary, a host error to re-raise).
 
     Stop signals never escape: a signal stops the loop (vent), and the closing sequence
     (vent again if the loop could not, close the rig (STOP), flush the logs, close the
-    recording segment, write summary.json) runs shielded, so a second signal is deferred.
+    recording segment, write summary.json) runs in a ``finally`` under
+    :func:`study.cli.shielded`; :class:`SignalLog` never raises a second signal, so
+    nothing can cut the closing short.
     """
     exp = plan.exp
     folder = logs / scheme
     n_ticks = int(round(plan.duration * exp.rate_hz))
     summ = None
     error: BaseException | None = None
-    stopped_by_signal = False
-    try:
-        with shielded():  # the rig is open: set up everything the closing sequence needs, in one piece
-            logger = PartLogger(folder, plan.rows_per_part, {"scheme": scheme, "rig": plan.rig_spec})
-            segment = rrd.recording(folder / "recording.rrd", APPLICATION_ID, recording_id=recording_id,
-                                    blueprint=blueprint(plan.schemes))
-            rec = segment.__enter__()
-            recorder = LiveRecorder(rec, scheme, plan.rows_per_part)
-            columns = _Columns()
-            bar = progress(total=n_ticks, desc=scheme, unit="tick", leave=False)
-    except KeyboardInterrupt:
-        stopped_by_signal = True  # deferred to the end of the set-up: go straight to the closing sequence
-    except BaseException:
-        with shielded():
-            rig.close()
-        raise
-    if not stopped_by_signal:
-        try:
-            rec.send_property("run", rrd.rr.AnyValues(rig=plan.rig_spec, scheme=scheme, duration=plan.duration,
-                                                      rate_hz=exp.rate_hz))
-            controller = DiscreteController(scheme, plan.gains[scheme], plan.model, trajectory=plan.trajectory,
-                                            limits=plan.limits, z0=exp.z0)
-            summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme, duration=plan.duration,
-                            realtime=plan.realtime, sinks=(logger, recorder, columns, _Progress(bar, 200)))
-        except KeyboardInterrupt:
-            stopped_by_signal = True  # the loop may not have vented (a second signal inside its own stop)
-        except Exception as exc:  # noqa: BLE001 - a host bug still vents, closes and records
-            error = exc
+    stopped_by_signal = bool(signals.seen)  # a stop already under way: set up, then straight to the closing
+    logger = recorder = segment = bar = None
+    columns = _Columns()
     d: dict = {}
+    opener, rig = (rig, None) if callable(rig) else (None, rig)
     try:
-        with shielded():
-            d = _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, segment, bar,
-                              stopped_by_signal, error, signals)
+        if opener is not None:
+            try:
+                with shielded():
+                    rig = opener()
+            except StudyError as exc:  # e.g. the port vanished between two schemes: a rig stop, not a crash
+                d = {"scheme": scheme, "stop_reason": "rig_error", "ticks": 0,
+                     "stop_detail": f"opening the rig failed: {exc}", "stop_meaning": STOP_REASONS.get("rig_error", ""),
+                     "vent_acknowledged": False, "signals": signals.names()}
+                write_json(_mkdir(folder) / "summary.json", d)
+                return d, None
+        try:
+            with shielded():  # the rig is open: set up everything the closing sequence needs, in one piece
+                logger = PartLogger(folder, plan.rows_per_part, {"scheme": scheme, "rig": plan.rig_spec})
+                segment = rrd.recording(folder / "recording.rrd", APPLICATION_ID, recording_id=recording_id,
+                                        blueprint=blueprint(plan.schemes))
+                recorder = LiveRecorder(segment.__enter__(), scheme, plan.rows_per_part)
+                bar = progress(total=n_ticks, desc=scheme, unit="tick", leave=False)
+        except KeyboardInterrupt:
+            stopped_by_signal = True  # deferred to the end of the set-up: go straight to the closing sequence
+        except Exception as exc:  # noqa: BLE001 - closed below, then re-raised
+            error = exc
+        if not stopped_by_signal and error is None:
+            try:
+                recorder.rec.send_property("run", rrd.rr.AnyValues(rig=plan.rig_spec, scheme=scheme,
+                                                                   duration=plan.duration, rate_hz=exp.rate_hz))
+                controller = DiscreteController(scheme, plan.gains[scheme], plan.model, trajectory=plan.trajectory,
+                                                limits=plan.limits, z0=exp.z0)
+                summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme, duration=plan.duration,
+                                realtime=plan.realtime, sinks=(logger, recorder, columns, _Progress(bar, 200)))
+            except KeyboardInterrupt:
+                stopped_by_signal = True  # the loop may not have vented: the closing sequence vents
+            except Exception as exc:  # noqa: BLE001 - a host bug still vents, closes and records
+                error = exc
     except KeyboardInterrupt:
-        pass  # deferred signal(s): already counted by ``signals``; the run stops after this scheme
+        stopped_by_signal = True  # a first signal between the steps above
+    finally:
+        try:
+            with shielded():
+                if rig is not None:
+                    d = _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, segment, bar,
+                                      stopped_by_signal, error, signals)
+        except KeyboardInterrupt:
+            pass  # a signal deferred over the closing: counted by ``signals``; the run stops after this scheme
     return d, error
+
+
+def _mkdir(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, segment, bar, stopped_by_signal,
                   error, signals) -> dict:
+    """The closing sequence of one scheme, safety first: vent, close the rig (STOP), then logs, recording, summary.
+
+    Every step runs even if an earlier one fails (the failures go into ``closing_errors``);
+    parts that the set-up never created (None) are skipped.
+    """
     errors: list[str] = []
-    _guard(errors, "progress bar", bar.close)
     if summ is None:  # the loop did not return: vent here (the loop's own vent may have been skipped)
         _guard(errors, "vent", rig.vent)
     counters = {}
@@ -336,11 +365,17 @@ def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, se
         counters = rig.counters()
     _guard(errors, "rig close (vent, STOP)", rig.close)
     rig_ack = getattr(rig, "vent_acknowledged", None)
-    _guard(errors, "log flush", logger.close)
-    _guard(errors, "recording flush", recorder.close)
-    if columns.t:
-        _guard(errors, "velocity-error series", _send_velocity_error, plan, recorder, columns)
-    _guard(errors, "recording close", segment.__exit__, None, None, None)
+    if bar is not None:
+        _guard(errors, "progress bar", bar.close)
+    if logger is not None:
+        _guard(errors, "log flush", logger.close)
+    if recorder is not None:
+        _guard(errors, "recording flush", recorder.close)
+        if columns.t:
+            _guard(errors, "velocity-error series", _send_velocity_error, plan, recorder, columns)
+    if segment is not None:
+        _guard(errors, "recording close", segment.__exit__, None, None, None)
+    rows, parts = (logger.rows, logger.parts) if logger is not None else (0, 0)
 
     if summ is not None:
         d = summ.as_dict()
@@ -353,7 +388,7 @@ def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, se
              "stop_detail": (f"{type(error).__name__}: {error}" if error is not None else
                              "a stop signal arrived while the loop was stopping; its summary was lost, "
                              "counts are from the logs"),
-             "ticks": logger.rows, "duration_s": logger.rows / plan.exp.rate_hz, "rate_hz": plan.exp.rate_hz,
+             "ticks": rows, "duration_s": rows / plan.exp.rate_hz, "rate_hz": plan.exp.rate_hz,
              "realtime": plan.realtime or rig.paced, "paced_by_board": rig.paced, "counters": counters,
              "stop_meaning": HOST_STOPS.get(reason) or STOP_REASONS.get(reason, reason)}
     if d.get("stop_reason") == "interrupted":
@@ -366,7 +401,7 @@ def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, se
     else:
         d["vent_acknowledged"] = None if plan.kind == "replay" else False
     d["signals"] = signals.names()
-    d["log_rows"], d["log_parts"] = logger.rows, logger.parts
+    d["log_rows"], d["log_parts"] = rows, parts
     d["recording"] = "recording.rrd"
     if errors:
         d["closing_errors"] = errors
@@ -439,18 +474,21 @@ def _open(plan: Plan, scheme: str):
 
 def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
     exp = plan.exp
-    rig = _open(plan, plan.schemes[0])  # nothing is written before the rig has opened
+    rig = run_dir = None
     try:
-        with shielded():
+        with shielded():  # a signal here is deferred: never a rig left open, never half a run folder
+            rig = _open(plan, plan.schemes[0])  # nothing is written before the rig has opened
             run_dir = new_run_folder(root, plan.kind)
             logs = run_dir / "logs"
             logs.mkdir()
             write_json(logs / "run.json", _meta(plan, run_dir))
     except KeyboardInterrupt:
-        pass  # deferred until the run folder was complete: the scheme loop below stops at once
+        if run_dir is None:  # not reached: the shield defers signals until the block is done
+            raise
     except BaseException:
-        with shielded():
-            rig.close()
+        if rig is not None:
+            with shielded():
+                rig.close()
         raise
     print(f"experiment on {plan.rig_spec} into {run_dir}: {', '.join(plan.schemes)}; {plan.duration:g} s each at "
           f"{exp.rate_hz:g} Hz{' (real time)' if plan.realtime else ''}; HOSM+FTSM {FTSM_NOTE}", file=sys.stderr)
@@ -458,26 +496,17 @@ def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
     error: BaseException | None = None
     try:
         for i, scheme in enumerate(plan.schemes):
-            if signals.seen:
-                if i == 0:
-                    with shielded():
-                        rig.close()
-                break
-            if i > 0:
-                try:
-                    rig = _open(plan, scheme)
-                except StudyError as exc:
-                    summaries[scheme] = {"scheme": scheme, "stop_reason": "rig_error", "ticks": 0,
-                                         "stop_detail": f"opening the rig failed: {exc}",
-                                         "stop_meaning": STOP_REASONS.get("rig_error", "")}
-                    break
-            d, error = run_scheme(plan, rig, scheme, logs, f"experiment-{run_dir.name}", signals)
+            if signals.seen and i > 0:
+                break  # (a signal before the first scheme still goes through its closing sequence: vent, STOP)
+            opener = None if i == 0 else (lambda s=scheme: _open(plan, s))
+            d, error = run_scheme(plan, rig if i == 0 else opener, scheme, logs, f"experiment-{run_dir.name}",
+                                  signals)
             summaries[scheme] = d
             print(f"  {scheme}: {_scheme_line(d)}", file=sys.stderr)
             if error is not None or d.get("stop_reason") != "completed":
                 break
     except KeyboardInterrupt:
-        pass  # a signal between schemes (the rig of the last scheme is closed); recorded by ``signals``
+        pass  # a first signal between schemes (every rig opened so far is closed); recorded by ``signals``
     status = _status(plan, summaries, signals, error)
     try:
         with shielded():

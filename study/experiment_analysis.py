@@ -141,9 +141,9 @@ def experiment_table(meta: dict, dfs: dict[str, pd.DataFrame], sums: dict[str, d
 
 
 def timing_table(sums: dict[str, dict]) -> pd.DataFrame:
-    keys = ["stop_reason", "stop_detail", "ticks", "realtime", "paced_by_board", "interval_mean_us",
-            "jitter_std_us", "jitter_p99_us", "jitter_max_us", "deadline_misses", "compute_mean_us",
-            "compute_p99_us", "compute_max_us", "saturated_ticks"]
+    keys = ["stop_reason", "stop_detail", "ticks", "duration_board_s", "duration_host_s", "vent_acknowledged",
+            "realtime", "paced_by_board", "interval_mean_us", "jitter_std_us", "jitter_p99_us", "jitter_max_us",
+            "deadline_misses", "compute_mean_us", "compute_p99_us", "compute_max_us", "saturated_ticks"]
     rows = []
     for scheme, s in sums.items():
         r = {"scheme": scheme, **{k: s.get(k) for k in keys}}

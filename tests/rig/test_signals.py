@@ -46,7 +46,7 @@ def wait_parts(out, n, proc, timeout=60):
 def stop_with(proc, *signums, gap=0.002):
     t0 = time.monotonic()
     for i, s in enumerate(signums):
-        if i:
+        if i and gap:
             time.sleep(gap)
         proc.send_signal(s)
     stdout, stderr = proc.communicate(timeout=30)
@@ -97,11 +97,12 @@ def test_double_sigint_2ms_apart_still_closes_everything(tmp_path):
 
 
 def test_signal_storm_never_skips_the_summary(tmp_path):
-    """SIGINT, then nine SIGTERMs 1 ms apart: exit status of the first signal, everything closed."""
+    """SIGINT, then nine SIGTERMs back to back (all inside the closing sequence): the first signal sets the exit
+    status, everything is closed."""
     out = tmp_path / "storm"
     proc = start(out)
     run = wait_parts(out, 2, proc)
-    stdout, stderr, took = stop_with(proc, signal.SIGINT, *[signal.SIGTERM] * 9, gap=0.001)
+    stdout, stderr, took = stop_with(proc, signal.SIGINT, *[signal.SIGTERM] * 9, gap=0)
     assert proc.returncode == 130, stderr
     summ = check_closed_run(run)
     assert summ["signals"][0] == "SIGINT" and len(summ["signals"]) >= 2  # the kernel merges pending repeats
