@@ -24,7 +24,7 @@ def test_unwritable_out_fails_before_any_simulation(tmp_path, monkeypatch, capsy
     blocker.write_text("x")
     rc = cli.main(["simulate", "--out", str(blocker / "sub"), "--quiet"])
     assert rc == 2
-    assert "error: output folder" in capsys.readouterr().err
+    assert "cannot be created" in capsys.readouterr().err
 
 
 def test_out_that_is_a_file_is_refused(tmp_path, monkeypatch):
@@ -50,19 +50,20 @@ def test_bad_set_on_the_command_line(tmp_path, monkeypatch, capsys):
 
 
 def test_rerun_replaces_the_old_output(tmp_path, tiny_sets):
+    """An output folder this package wrote (manifest) is replaced whole: files of the old run go."""
     out = tmp_path / "sim"
-    out.mkdir()
-    (out / "stale.txt").write_text("old")
+    simulation.run_study(config.load(sets=tiny_sets + ["output.recording=true"]), out, progress=False)
+    assert (out / "recordings" / "simulation.rrd").is_file()
     simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
-    assert not (out / "stale.txt").exists()
+    assert not (out / "recordings").exists()
     assert (out / "table2.csv").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
 
 
 def test_a_failed_run_leaves_the_old_output_untouched(tmp_path, tiny_sets, monkeypatch):
     out = tmp_path / "sim"
-    out.mkdir()
-    (out / "stale.txt").write_text("old")
+    simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
 
     def broken(*a, **k):
         raise RuntimeError("figures broke")
@@ -70,7 +71,7 @@ def test_a_failed_run_leaves_the_old_output_untouched(tmp_path, tiny_sets, monke
     monkeypatch.setattr(figures, "draw_all", broken)
     with pytest.raises(RuntimeError, match="figures broke"):
         simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
-    assert sorted(p.name for p in out.iterdir()) == ["stale.txt"]
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
 
 

@@ -128,7 +128,8 @@ def test_figures_command_redraws_from_the_files(reduced, tmp_path, capsys):
     out, _, _ = reduced
     dest = tmp_path / "figs"
     assert cli.main(["figures", "--from", str(out), "--out", str(dest)]) == 0
-    assert sorted(p.name for p in dest.iterdir()) == sorted(f"{n}.png" for n in figures.FIGURES)
+    assert sorted(p.name for p in dest.iterdir()) == sorted([".softsmc-manifest.json"]
+                                                            + [f"{n}.png" for n in figures.FIGURES])
     assert "wrote" in capsys.readouterr().out
 
 
