@@ -23,10 +23,10 @@ def latest(out: Path) -> Path:
     return out / (out / "latest").readlink()
 
 
-def start(out, rig="sim", *extra):
+def start(out, rig="sim", *extra, schemes="proposed", duration="30"):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-m", "study", "experiment", "--rig", rig, "--realtime",
-                             "--scheme", "proposed", "--duration", "30", "--out", str(out), *extra],
+                             "--scheme", schemes, "--duration", duration, "--out", str(out), *extra],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
@@ -129,8 +129,9 @@ def test_double_sigint_over_the_pty_vents_and_stops_the_board(tmp_path):
 
 def test_sigkill_then_analyze_repairs_the_recording(tmp_path, capsys):
     out = tmp_path / "kill"
-    proc = start(out)
+    proc = start(out, schemes="sto-lsm,proposed", duration="5")  # killed during the second scheme
     run = wait_parts(out, 2, proc)
+    first = run / "logs" / "sto-lsm" / "recording.rrd"
     # a run that is still being written is not analysed (nor its open recording "repaired")
     assert main(["analyze-experiment", str(out)]) == 2
     assert "still being written" in capsys.readouterr().err
@@ -138,6 +139,8 @@ def test_sigkill_then_analyze_repairs_the_recording(tmp_path, capsys):
     proc.wait()
     seg = run / "logs" / "proposed" / "recording.rrd"
     assert verify(seg) is not None  # the open segment has no footer
+    assert verify(first) is None and count_rows(first, "/experiment/sto-lsm/angle") == 1000  # closed: intact
+    before_first = first.read_bytes()
     df = read_log(run / "logs" / "proposed")  # every renamed part is a complete parquet file
     assert len(df) >= 400 and len(df) % 200 == 0
     assert not (run / "analysis").exists() and (run / ".softsmc-running").exists()
@@ -148,6 +151,7 @@ def test_sigkill_then_analyze_repairs_the_recording(tmp_path, capsys):
     assert verify(seg) is None
     assert count_rows(seg, "/experiment/proposed/angle") > 0
     assert (seg.parent / "recording.rrd.unrepaired").is_file()  # the original is kept
+    assert first.read_bytes() == before_first and not (first.parent / "recording.rrd.unrepaired").exists()
     assert "INCOMPLETE" in (run / "analysis" / "summary.md").read_text()
     assert main(["analyze-experiment", str(run)]) == 0  # again: nothing left to repair
     assert "repaired" not in capsys.readouterr().out
