@@ -235,10 +235,11 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
                 "q_true": s.truth.get("q_true", math.nan), "qdot_true": s.truth.get("qdot_true", math.nan),
                 "p_true": s.truth.get("p_true", math.nan),
             }  # fmt: skip
-            for sink in sinks:
-                sink.append(row)
-            t_prev = t
-            k += 1
+            with shielded():  # a tick is logged whole: a signal never leaves one sink with a row another lacks
+                for sink in sinks:
+                    sink.append(row)
+                t_prev = t
+                k += 1
     except KeyboardInterrupt as exc:  # study.cli.Interrupted for SIGINT, SIGTERM, SIGHUP
         summ.stop_reason, summ.stop_detail = "interrupted", f"signal {_signal_name(exc)}"
     finally:

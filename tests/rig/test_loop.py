@@ -277,3 +277,21 @@ def test_second_signal_during_the_vent_never_skips_it(twin_cfg, exp_cfg):
     assert summ.stop_detail == "signal SIGINT; signal SIGTERM during the vent"
     assert rig.board.vented and summ.vent_acknowledged is True and summ.ticks == 30
     assert summ.duration_board_s == pytest.approx(0.15)  # the summary was completed after the deferred signal
+
+
+def test_a_signal_never_splits_a_tick_between_sinks(rig, exp_cfg):
+    """SIGTERM inside the first sink's append: the second sink still gets that row, and ticks == rows."""
+
+    class Signalling(Rows):
+        def append(self, r):
+            super().append(r)
+            if len(self.rows) == 50:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)  # the handler runs here, mid-tick
+
+    first, second = Signalling(), Rows()
+    with stop_signals():
+        summ = run_loop(rig, _ctl(exp_cfg), make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=2.0,
+                        realtime=False, sinks=(first, second))
+    assert summ.stop_reason == "interrupted" and summ.stop_detail == "signal SIGTERM"
+    assert len(first.rows) == len(second.rows) == summ.ticks == 50 and rig.board.vented
