@@ -54,7 +54,14 @@ from typing import Any
 
 from study.cli import progress as progress_bar
 from study.cli import shielded
-from study.io import StudyError
+
+
+def _study_error(msg: str) -> Exception:
+    # imported here: study.io pulls in pandas, pyarrow and softsmc, which a spawned worker of an
+    # unrelated task should not pay for
+    from study.io import StudyError
+
+    return StudyError(msg)
 
 #: backend names accepted by :func:`pmap` (``"tcp://HOST:PORT"`` is accepted too)
 BACKENDS = ("threads", "processes", "dask")
@@ -83,11 +90,11 @@ class Executor:
     def __post_init__(self) -> None:
         b = _ALIASES.get(self.backend, self.backend)
         if not isinstance(b, str) or not (b in BACKENDS or (b.startswith("tcp://") and len(b) > 6)):
-            raise StudyError(f"scheduler {self.backend!r}: expected threads, local (processes), dask or "
+            raise _study_error(f"scheduler {self.backend!r}: expected threads, local (processes), dask or "
                              "tcp://HOST:PORT")
         object.__setattr__(self, "backend", b)
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
-            raise StudyError(f"workers = {self.workers!r} must be an integer >= 1 (0 = all cores)")
+            raise _study_error(f"workers = {self.workers!r} must be an integer >= 1 (0 = all cores)")
 
     @property
     def n_workers(self) -> int:
@@ -160,6 +167,7 @@ def _run_threads(fn, items, n, done) -> list:
             try:
                 results.put((i, True, fn(x)))
             except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                stop.set()  # before the caller sees it: no queued task may start after a failure
                 results.put((i, False, exc))
 
     # daemon threads, not ThreadPoolExecutor: its atexit hook joins every running task
@@ -198,6 +206,18 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="study.parallel-watchdog", daemon=True).start()
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def _worker_main(conn, parent: int) -> None:
     """A worker process: run ``(i, fn, x)`` tasks from the pipe until ``None`` or EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
@@ -226,7 +246,12 @@ class _Worker:
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True,
                                 name="study.parallel-worker")
-        self.proc.start()
+        # SIGINT ignored in the child from its first instruction (an ignored disposition survives exec,
+        # a blocked mask does not): a Ctrl-C on the terminal reaches the whole process group, and a
+        # worker still importing must not print a KeyboardInterrupt traceback. The parent ignores it
+        # only while the child is created (milliseconds).
+        with _sigint_ignored():
+            self.proc.start()
         child.close()
         self.task: int | None = None
 
@@ -242,35 +267,39 @@ def _run_processes(fn, items, n, done) -> list:
         todo = iter(range(len(items)))
         remaining = len(items)
 
+        def died(w: _Worker) -> RuntimeError:
+            w.proc.join(KILL_AFTER_S)
+            return RuntimeError(f"worker process {w.proc.pid} died (exit code {w.proc.exitcode}) while running "
+                                f"task {w.task}")
+
         def feed(w: _Worker) -> None:
             i = next(todo, None)
             w.task = i
             if i is not None:
-                w.conn.send((i, fn, items[i]))
+                try:
+                    w.conn.send((i, fn, items[i]))
+                except (BrokenPipeError, ConnectionResetError):
+                    raise died(w) from None
 
         for w in workers:
             feed(w)
         while remaining:
-            by_conn = {w.conn: w for w in workers if w.task is not None}
-            by_sentinel = {w.proc.sentinel: w for w in workers if w.task is not None}
-            for ready in mp_wait([*by_conn, *by_sentinel], timeout=POLL_S):
-                w = by_conn.get(ready)
-                if w is None:
-                    w = by_sentinel[ready]
-                    if w.conn.poll():  # its answer arrived just before it died
-                        continue
-                    raise RuntimeError(f"worker process {w.proc.pid} died (exit code {w.proc.exitcode}) while "
-                                       f"running task {w.task}")
-                try:
-                    i, ok, value = w.conn.recv()
-                except EOFError:
-                    continue  # its sentinel reports the death
-                if not ok:
-                    raise value
-                out[i] = value
-                remaining -= 1
-                done(i)
-                feed(w)
+            busy = [w for w in workers if w.task is not None]
+            ready = set(mp_wait([w.conn for w in busy] + [w.proc.sentinel for w in busy], timeout=POLL_S))
+            for w in busy:
+                if w.conn in ready:
+                    try:
+                        i, ok, value = w.conn.recv()
+                    except EOFError:
+                        raise died(w) from None
+                    if not ok:
+                        raise value
+                    out[i] = value
+                    remaining -= 1
+                    done(i)
+                    feed(w)
+                elif w.proc.sentinel in ready:  # exited without an answer: never a normal end
+                    raise died(w)
         ok_end = True
         return out
     finally:
@@ -311,20 +340,23 @@ def _run_dask(fn, items, ex: Executor, n, done) -> list:
     try:
         from distributed import Client, LocalCluster, wait
     except ImportError:  # pragma: no cover - dask is an optional dependency
-        raise StudyError("the dask scheduler needs dask[distributed] (pip install 'dask[distributed]')") from None
+        raise _study_error("the dask scheduler needs dask[distributed] (pip install 'dask[distributed]')") from None
     cluster = client = None
     futures: list = []
     ok_end = False
     try:
         if ex.backend == "dask":
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=ex.dask_processes,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
-            client = Client(cluster)
+            # a signal during start-up is deferred to its end: a cluster half-built when the
+            # exception flew could be closed by nobody (its atexit hook then prints a traceback)
+            with shielded():
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=ex.dask_processes,
+                                       dashboard_address=None, silence_logs=logging.ERROR)
+                client = Client(cluster)
         else:
             try:
                 client = Client(ex.backend, timeout="10s")
             except OSError as exc:
-                raise StudyError(f"cannot connect to the Dask scheduler at {ex.backend}: {exc}") from None
+                raise _study_error(f"cannot connect to the Dask scheduler at {ex.backend}: {exc}") from None
         futures = [client.submit(_dask_call, fn, x, pure=False) for x in items]
         index = {f.key: i for i, f in enumerate(futures)}
         out: list = [None] * len(items)

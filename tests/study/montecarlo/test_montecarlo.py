@@ -1,6 +1,7 @@
 """Monte Carlo study: determinism across seeds, executors and worker counts; divergence counted.
 
 Tiny sweeps only (a few draws, T = 0.3-0.5 s); the 1000-draw run is a benchmark (make bench).
+The command line (bad arguments, size checks, outputs) is in ``test_command.py``.
 """
 
 from __future__ import annotations
@@ -51,6 +52,10 @@ def test_draw_parameters_depend_only_on_seed_and_draw_id(cfg):
     a = mc.make_draws(11, 8, cfg)
     b = mc.make_draws(11, 3, cfg)
     assert a[:3] == b
+    assert mc.make_draws(11, 3, cfg, start=5) == a[5:]  # a worker generates its own range
+    # the documented stream: draw d of seed S is SeedSequence(S).spawn(N)[d]
+    child = np.random.SeedSequence(11).spawn(8)[6]
+    assert mc.sample_draw(np.random.default_rng(child), cfg) == replace(a[6], draw=-1)
     assert [d.draw for d in a] == list(range(8))
     assert mc.make_draws(12, 3, cfg) != b
     # ranges respected
@@ -78,6 +83,10 @@ def test_same_results_under_dask_local_cluster(local2, cfg):
     pytest.importorskip("distributed")
     dk = mc.run_sweep(cfg, 4, seed=7, scheduler="dask", workers=2, dask_processes=False)
     pd.testing.assert_frame_equal(dk, local2)
+
+
+def test_same_results_on_threads(local2, cfg):
+    pd.testing.assert_frame_equal(mc.run_sweep(cfg, 4, seed=7, scheduler="threads", workers=2), local2)
 
 
 def test_same_seed_same_results_and_different_seed_different_results(cfg):
@@ -127,5 +136,3 @@ def test_command_end_to_end(tmp_path):
     assert len(df) == 3 * len(SCHEMES) and meta["seed"] == 2 and meta["config"]["T"] == 0.3
     text = (out / "summary.md").read_text()
     assert "ranking hold" in text and "Proposed" in text
-    assert main(["montecarlo", "--draws", "0", "--out", str(tmp_path / "x")]) == 2
-    assert main(["montecarlo", "--draws", "1", "--scheduler", "yarn", "--out", str(tmp_path / "y")]) == 2

@@ -1,0 +1,157 @@
+"""Stop signals on real command lines (subprocesses): fast exits, clean folders, no stray workers.
+
+Each test starts a command that would run for minutes, waits until it is really working
+(its partial output folder exists; for Monte Carlo its worker processes run), then
+signals it. Checked: the exit status (130 for SIGINT, 143 for SIGTERM), the latency
+(generous bound: about a second is the goal, the machine may be busy), no traceback,
+no partial folder, an earlier complete ``--out`` byte-identical, and every child
+process gone (read from ``/proc`` before the signal).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from study.__main__ import main
+from study.io import write_manifest
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+
+#: seconds from the signal to the exit; the goal is about one
+LATENCY_S = 3.0
+LONG_SIMULATE = ["simulate", "--set", "simulation.T=200", "--quiet"]
+LONG_MONTECARLO = ["montecarlo", "--draws", "1000", "--workers", "2", "--no-progress"]
+
+
+def _children(pid: int) -> set[int]:
+    kids: set[int] = set()
+    for f in Path(f"/proc/{pid}/task").glob("*/children"):
+        try:
+            kids |= {int(x) for x in f.read_text().split()}
+        except OSError:
+            pass
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited (its new parent reaps it)
+
+
+def _wait_gone(pids, timeout: float) -> list[int]:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and any(_alive(p) for p in pids):
+        time.sleep(0.05)
+    return sorted(p for p in pids if _alive(p))
+
+
+def _previous_output(out: Path) -> bytes:
+    """A complete earlier output of this package (manifest and all)."""
+    out.mkdir()
+    (out / "table2.csv").write_text("scheme,rmse\nproposed,0.1\n")
+    write_manifest(out, "python -m study simulate")
+    return (out / "table2.csv").read_bytes()
+
+
+def _start(args: list[str], out: Path, workers: int = 0, settle: float = 0.5) -> subprocess.Popen:
+    """Start ``python -m study ARGS --out OUT``; return once it is working (and its workers run)."""
+    proc = subprocess.Popen([sys.executable, "-m", "study", *args, "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 90
+    while time.monotonic() < end and proc.poll() is None:
+        partial = list(out.parent.glob(f".{out.name}.partial-*"))
+        if partial and len(_children(proc.pid)) >= workers:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    time.sleep(settle)  # inside the compiled loops by now
+    return proc
+
+
+def _stop(proc: subprocess.Popen, sig: int, times: int = 1) -> tuple[float, str]:
+    t0 = time.monotonic()
+    for _ in range(times):
+        proc.send_signal(sig)
+        time.sleep(0.05)
+    try:
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+        pytest.fail(f"still running 30 s after {signal.Signals(sig).name}")
+    return time.monotonic() - t0, err
+
+
+def _assert_clean(tmp_path: Path, out: Path, old: bytes) -> None:
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no .NAME.partial-* left
+    assert (out / "table2.csv").read_bytes() == old
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_one_signal_stops_a_long_simulate(tmp_path, sig, code):
+    out = tmp_path / "sim"
+    old = _previous_output(out)
+    proc = _start(LONG_SIMULATE, out)
+    latency, err = _stop(proc, sig)
+    assert proc.returncode == code, err
+    assert latency < LATENCY_S
+    assert "Traceback" not in err and f"interrupted ({signal.Signals(sig).name})" in err
+    _assert_clean(tmp_path, out, old)
+
+
+def test_repeated_ctrl_c_never_shows_a_traceback(tmp_path):
+    out = tmp_path / "sim"
+    old = _previous_output(out)
+    proc = _start(LONG_SIMULATE, out)
+    latency, err = _stop(proc, signal.SIGINT, times=3)
+    # 130, or killed by the third SIGINT once run_main has restored the default handlers at exit
+    assert proc.returncode in (130, -signal.SIGINT), err
+    assert latency < LATENCY_S
+    assert "Traceback" not in err
+    _assert_clean(tmp_path, out, old)
+
+
+@pytest.mark.parametrize("sig, code, scheduler", [
+    (signal.SIGINT, 130, "local"), (signal.SIGTERM, 143, "local"), (signal.SIGINT, 130, "dask"),
+])  # fmt: skip
+def test_one_signal_stops_montecarlo_and_its_workers(tmp_path, sig, code, scheduler):
+    out = tmp_path / "mc"
+    old = _previous_output(out)
+    # Dask's worker processes appear while the cluster still starts (a signal then waits for it)
+    proc = _start([*LONG_MONTECARLO, "--scheduler", scheduler], out, workers=2,
+                  settle=2.0 if scheduler == "dask" else 0.5)
+    kids = _children(proc.pid)
+    assert len(kids) >= 2
+    latency, err = _stop(proc, sig)
+    assert proc.returncode == code, err
+    assert latency < LATENCY_S
+    assert "Traceback" not in err
+    assert _wait_gone(kids, 1.0) == []
+    _assert_clean(tmp_path, out, old)
+
+
+@pytest.mark.parametrize("scheduler", ["local", "dask"])
+def test_sigkill_of_montecarlo_takes_its_workers_and_a_rerun_cleans_up(tmp_path, scheduler):
+    out = tmp_path / "mc"
+    proc = _start([*LONG_MONTECARLO, "--scheduler", scheduler], out, workers=2)
+    kids = _children(proc.pid)
+    assert len(kids) >= 2
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()
+    assert _wait_gone(kids, 5.0) == []  # workers (and the resource tracker) exit with their parent
+    assert list(tmp_path.glob(".mc.partial-*"))  # what SIGKILL leaves behind...
+    assert main(["montecarlo", "--draws", "1", "--workers", "1", "--no-progress", "--out", str(out),
+                 "--set", "simulation.T=0.3", "--set", "simulation.decimation=10"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mc"]  # ...the next run into the same --out removes
+    assert (out / "metrics.parquet").is_file()
+    assert os.getpid() not in kids
