@@ -58,6 +58,11 @@ STOP_REASONS = {
     "interrupted": "a stop signal (Ctrl-C, SIGTERM, SIGHUP)",
     "end_of_log": "the replayed log ended",
     "rig_error": "the rig backend failed",
+    # raised by rig.start (StartError: also a StudyError, a one-line exit 2); listed for summaries that name them
+    "start_failed": "the board did not start a session",
+    "protocol_version": "the board speaks another protocol version",
+    "start_timeout": "no START acknowledgement from the board",
+    "start_refused": "the board refused START or acknowledged other limits",
 }
 
 

@@ -460,3 +460,23 @@ def test_replay_echo_is_not_checked_against_this_runs_commands(mon, twin_cfg):
     mon.begin(commands_reach_board=False)
     ss = [sample(k, twin_cfg, valves=INFLATE if k >= 10 else HOLD, p=2e3 * max(0, k - 10)) for k in range(30)]
     assert run(mon, ss, commands=[HOLD] * 30) == (None, None)
+
+
+def test_every_stop_reason_is_listed_and_documented():
+    """Each reason the monitor or a backend can stop with has a one-line meaning, and each check of the
+    monitor is described in the module's "Host safety checks" section."""
+    import inspect
+    import re
+
+    from study.rig import interface, safety
+
+    src = inspect.getsource(safety)
+    reasons = set(re.findall(r'Stop\("([a-z_]+)"', src))
+    assert len(reasons) == 18
+    doc = safety.__doc__
+    for r in reasons:
+        assert r in STOP_REASONS and STOP_REASONS[r], r
+        assert f"``{r}``" in doc, r
+    for cls in (interface.RigError, *interface.RigError.__subclasses__(), interface.StartError,
+                *interface.StartError.__subclasses__()):
+        assert cls.reason in STOP_REASONS, cls
