@@ -154,7 +154,7 @@ class ExperimentConfig:
     clock_step_periods: float
     #: s: the controller is never stepped with a larger dt (clamped, counted)
     max_dt: float
-    #: s of host time over which the stream rate is measured
+    #: s of host time (or rate_window x rate_hz frames, whichever fills first) over which the rate is measured
     rate_window: float
     #: relative: the stream rate and the board/host duration ratio must stay within 1 +- this
     rate_tolerance: float
