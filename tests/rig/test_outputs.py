@@ -256,3 +256,34 @@ def test_silent_board_is_one_line_and_a_failed_run(two_runs, capsys):
     assert json.loads((run / "logs" / "run_summary.json").read_text())["status"] == "failed"
     assert json.loads((run / "logs" / "proposed" / "summary.json").read_text())["stop_reason"] == "start_timeout"
     assert snapshot(first) == before
+
+
+def test_latest_pointer_text_file_and_crashed_runs_are_resolved(tmp_path):
+    """Where symlinks fail the pointer is a LATEST text file; a run with only its running marker is ours."""
+    from study.rig.logs import RUN_MARKER, is_run_dir, latest_run, log_folder
+
+    root = tmp_path / "runs"
+    for name in ("20260101T000000Z-sim", "20260102T000000Z-serial"):
+        (root / name / "logs").mkdir(parents=True)
+        (root / name / RUN_MARKER).write_text(json.dumps({"kind": "experiment-run", "pid": 1 << 30}) + "\n")
+        (root / name / "logs" / "run.json").write_text("{}")
+    (root / "LATEST").write_text("20260101T000000Z-sim\n")
+    assert is_run_dir(root / "20260102T000000Z-serial")  # crashed (a dead PID in its marker): still ours
+    assert latest_run(root) == root / "20260101T000000Z-sim"  # the pointer, not the newest name
+    assert log_folder(root) == root / "20260101T000000Z-sim" / "logs"
+    (root / "LATEST").unlink()
+    assert latest_run(root) == root / "20260102T000000Z-serial"  # no pointer: the newest run by name
+    (root / "stray").mkdir()
+    assert not is_run_dir(root / "stray")
+
+
+def test_help_states_defaults_and_what_happens_to_out(capsys):
+    with pytest.raises(SystemExit):
+        main(["experiment", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "default results/experiment" in text and "NEW folder" in text and "earlier runs are never touched" in text
+    assert "default sim" in text and "default all" in text and "experiment.toml's 40" in text
+    with pytest.raises(SystemExit):
+        main(["analyze-experiment", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "default: RUN/analysis" in text and "inside the run's logs is refused" in text
