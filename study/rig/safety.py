@@ -554,13 +554,13 @@ class SafetyMonitor:
             if p >= lim.p_max:
                 return None
             rate = lim.inflate_rate(ep.p_hi)
-            change, want = "rise", "rose"
+            change = "rise"
             moved = p - ep.p0
         else:
             if p <= lim.exhaust_check_min:
                 return None
             rate = lim.exhaust_rate(ep.p_lo)
-            change, want = "fall", "fell"
+            change = "fall"
             moved = ep.p0 - p
         required = rate / lim.response_safety_factor * t_eff - lim.noise_pa
         margin = (moved + lim.noise_pa) / (required + lim.noise_pa)
@@ -570,11 +570,11 @@ class SafetyMonitor:
             st.min_margin_exhaust = min(st.min_margin_exhaust, margin)
         if moved < required:
             return Stop("pressure_unresponsive",
-                        f"the {ep.valve} valve was open for {ep.open_us / 1e3:.0f} ms but the pressure reading "
-                        f"{want} by only {moved / 1e3:.2f} kPa ({ep.p0 / 1e3:.1f} -> {p / 1e3:.1f} kPa); the "
-                        f"chamber model's slowest {change} there is {rate / 1e3:.0f} kPa/s, so at least "
-                        f"{required / 1e3:.2f} kPa was due (1/{lim.response_safety_factor:g} of it, after "
-                        f"{lim.dead_time * 1e3:.0f} ms dead time, less {lim.noise_pa / 1e3:.2f} kPa noise)")
+                        f"the {ep.valve} valve was open for {ep.open_us / 1e3:.0f} ms but the pressure reading went "
+                        f"from {ep.p0 / 1e3:.1f} to {p / 1e3:.1f} kPa, a {change} of {moved / 1e3:.2f} kPa; at least "
+                        f"{required / 1e3:.2f} kPa was due (1/{lim.response_safety_factor:g} of the chamber model's "
+                        f"slowest {change} there, {rate / 1e3:.0f} kPa/s, after {lim.dead_time * 1e3:.0f} ms dead "
+                        f"time, less {lim.noise_pa / 1e3:.2f} kPa noise)")
         return None
 
     def _flex(self, s: SensorSample) -> Stop | None:

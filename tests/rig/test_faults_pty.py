@@ -38,7 +38,7 @@ def _controller(exp, twin):
                               limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max), z0=exp.z0)
 
 
-def run_fault(exp, twin, faults, duration=1.5, seed=2, monitor=None):
+def run_fault(exp, twin, faults, duration=2.0, seed=2, monitor=None):
     """One run of the loop against the emulator with ``faults``; (summary, board vented, peak true pressure, rows).
 
     The link timeout and the board watchdog are widened (0.5 s) so that a loaded test machine (the emulator
@@ -67,25 +67,26 @@ def run_fault(exp, twin, faults, duration=1.5, seed=2, monitor=None):
         return summ, board.vented, emu.emulator.max_p_true, rows
 
 
-# fault, expected stop reason, where its detail must say why
+# fault, expected stop reason, what its detail must say. Faults strike at 1 s, when the actuator is
+# pressurised and moving (a 1 s backstep needs the clock past 1 s: earlier it would take the uint32 clock
+# below 0, a forward jump by 2**32); a run that does not stop would complete at 2 s.
 FAULTS = {
-    "pressure_rail_0V": (Faults(pressure_rail_at=0.4, stiffness=STIFF, ignore_p_abort=True),
+    "pressure_rail_0V": (Faults(pressure_rail_at=1.0, stiffness=STIFF, ignore_p_abort=True),
                          "pressure_below_floor", "-22.2 kPa"),
-    "pressure_rail_in_range": (Faults(pressure_rail_at=0.4, pressure_rail_v=0.3, stiffness=STIFF,
+    "pressure_rail_in_range": (Faults(pressure_rail_at=1.0, pressure_rail_v=0.3, stiffness=STIFF,
                                       ignore_p_abort=True), "pressure_unresponsive", "valve was open"),
-    "pressure_freeze": (Faults(pressure_freeze_at=0.6, stiffness=STIFF, ignore_p_abort=True),
+    "pressure_freeze": (Faults(pressure_freeze_at=1.0, stiffness=STIFF, ignore_p_abort=True),
                         "pressure_unresponsive", "valve was open"),
-    "flex_freeze": (Faults(flex_freeze_at=0.4), "flex_frozen", "flex reading frozen"),
-    "clock_jump_2210s": (Faults(clock_step_at=0.4), "clock_jump", "jumped by 2210005000 us"),
-    "clock_jump_30ms": (Faults(clock_step_at=0.4, clock_step_us=30_000), "clock_jump", "on the host clock"),
-    "clock_glitch": (Faults(clock_glitch_at=0.4), "clock_jump", "(last good sample)"),
-    # at 1.1 s: a 1 s backstep earlier would take the uint32 clock below 0, which is a forward jump by 2**32
+    "flex_freeze": (Faults(flex_freeze_at=1.0), "flex_frozen", "flex reading frozen"),
+    "clock_jump_2210s": (Faults(clock_step_at=1.0), "clock_jump", "jumped by 2210005000 us"),
+    "clock_jump_30ms": (Faults(clock_step_at=1.0, clock_step_us=30_000), "clock_jump", "on the host clock"),
+    "clock_glitch": (Faults(clock_glitch_at=1.0), "clock_jump", "(last good sample)"),
     "clock_backstep_1s": (Faults(clock_step_at=1.1, clock_step_us=-1_000_000), "clock_backwards", "-995000 us"),
-    "rate_x10": (Faults(rate_factor=10, rate_at=0.2), "stream_rate", "outside 200 Hz"),
-    "rate_div5": (Faults(rate_factor=0.2, rate_at=0.2), "stream_rate", "outside 200 Hz"),
-    "reorder": (Faults(reorder_at=0.4), "seq_reorder", "SEQ went back"),
-    "repeated_seq_new_data": (Faults(repeat_seq_at=0.4), "seq_conflict", "different data"),
-    "self_vent": (Faults(self_vent_at=0.4), "board_vented", "host never vented"),
+    "rate_x10": (Faults(rate_factor=10, rate_at=0.8), "stream_rate", "outside 200 Hz"),
+    "rate_div5": (Faults(rate_factor=0.2, rate_at=0.8), "stream_rate", "outside 200 Hz"),
+    "reorder": (Faults(reorder_at=1.0), "seq_reorder", "SEQ went back"),
+    "repeated_seq_new_data": (Faults(repeat_seq_at=1.0), "seq_conflict", "different data"),
+    "self_vent": (Faults(self_vent_at=1.0), "board_vented", "host never vented"),
 }
 
 
@@ -97,7 +98,7 @@ def test_fault_stops_vents_and_bounds_the_pressure(exp_cfg, twin_cfg, name):
     assert reason in STOP_REASONS and says in summ.stop_detail, summ.stop_detail
     assert vented and summ.vent_acknowledged is True
     assert p_true_max < exp_cfg.pressure_abort
-    assert summ.ticks < 1.5 * exp_cfg.rate_hz  # stopped, not completed
+    assert summ.ticks < 2.0 * exp_cfg.rate_hz  # stopped, not completed
     assert all(abs(r["z"]) < 10 for r in rows)  # the adaptive gain never ran away (623 in the issue)
 
 
