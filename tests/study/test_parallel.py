@@ -109,6 +109,14 @@ def test_dask_threads_results_in_order_and_errors(tasks):
     assert "fail_on" in "".join(info.value.__notes__)
 
 
+def test_an_existing_dask_scheduler_by_address(tasks):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
+                                   protocol="tcp") as c:
+        assert c.scheduler_address.startswith("tcp://")
+        assert parallel.pmap(tasks.slow_inverse, range(4), backend=c.scheduler_address) == [0, 1, 2, 3]
+
+
 @pytest.mark.parametrize("backend", ["threads", "processes"])
 def test_first_worker_error_is_reraised_with_its_type(tasks, backend):
     with pytest.raises(ValueError, match="bad item 2") as info:
