@@ -58,8 +58,7 @@ def check_closed_run(run, status="interrupted"):
     summ = json.loads((run / "logs" / "proposed" / "summary.json").read_text())
     assert summ["stop_reason"] == "interrupted"
     n = len(read_log(run / "logs" / "proposed"))
-    assert n == summ["log_rows"] and n > 0  # flushed: every row handed to the logger is on disk
-    assert abs(summ["ticks"] - n) <= 1  # a signal between a tick's logging and its count
+    assert n == summ["log_rows"] == summ["ticks"] and n > 0  # flushed: every tick's row is on disk
     seg = run / "logs" / "proposed" / "recording.rrd"
     assert verify(seg) is None  # `rerun rrd verify`: footer written
     assert count_rows(seg, "/experiment/proposed/angle") == n
