@@ -45,12 +45,12 @@ from study import rrd
 from study.cli import STOP_SIGNALS, progress, shielded, stop_signals
 from study.io import StudyError, check_out, write_manifest
 from study.rig import logs as runlogs
-from study.rig.config import CONTROLLER_MODELS, VALVE_MODES, load_experiment, load_twin
+from study.rig.config import CONTROLLER_MODELS, VALVE_MODES, ExperimentConfig, TwinConfig, load_experiment, load_twin
 from study.rig.interface import open_rig
 from study.rig.logs import LATEST, RUN_KIND, RUN_MARKER, PartLogger, log_folder, read_run_json, write_json
 from study.rig.loop import STOP_REASONS, run_loop
 from study.rig.record import LiveRecorder, blueprint
-from study.rig.sensors import FileCalibration, LinearCalibration
+from study.rig.sensors import AngleMap, FileCalibration, LinearCalibration
 from study.rig.valves import make_policy
 
 FTSM = "hosm-ftsm"
@@ -226,19 +226,19 @@ class SignalLog:
 class Plan:
     """Everything a run needs, resolved before the rig opens."""
 
-    rig_spec: str
-    kind: str
-    exp: object
-    twin: object
-    calibration: object
+    rig_spec: str  #: ``--rig`` as given
+    kind: str  #: sim | serial | replay
+    exp: ExperimentConfig
+    twin: TwinConfig
+    calibration: AngleMap  #: volts -> angle (rad)
     schemes: list[str]
-    duration: float
+    duration: float  #: s per scheme
     realtime: bool
     seed: int | None
-    gains: object
-    trajectory: object
-    limits: object
-    model: object
+    gains: object  #: the experiment gain set (softsmc.load_gain_set)
+    trajectory: object  #: q_d(t) (softsmc.get_trajectory)
+    limits: softsmc.Limits
+    model: softsmc.PlantParams  #: the controller's model of the plant
 
     @property
     def rows_per_part(self) -> int:
