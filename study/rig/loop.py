@@ -178,7 +178,8 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
         rig.start(exp.rate_hz)
         # a rig without an actuator (replay: vent_acknowledged None) does not answer this run's commands
         monitor.begin(getattr(rig, "session", 0),
-                      commands_reach_board=getattr(rig, "vent_acknowledged", False) is not None)
+                      commands_reach_board=getattr(rig, "vent_acknowledged", False) is not None,
+                      numbered=hasattr(rig, "last_command_seq"))
         w0 = time.perf_counter()
         while True:
             if k >= n_ticks:

@@ -126,12 +126,16 @@ frozen flex, the stream rate.
     of host time; 100 frames arrive within 50 ms and trip it. A fifth of the rate, or
     a board clock that runs fast or slow, trip it at the first full 0.5 s.
 ``board_mismatch``
-    The board's echo contradicts the commands: each valve's echoed state must be its
-    state in one of the commands of the last valve_delay + ``echo_grace`` s [15 +
-    50 ms] (the echo may lag by the board's latency, and in the twin by the valve's
-    switching delay); the board's ``ack_seq`` must have reached the SEQ of the command
-    sent that long ago (else the commands do not reach it); in ``board`` mode the
-    PRESSURE_LOOP flag must be set, and CLAMPED must never be (the host never asks
+    The board's echo contradicts the commands. A SENSOR frame carries ``ack_seq``, the
+    SEQ of the last host frame the board acted on, and the valve bits it drives after
+    acting on it: when ``ack_seq`` names one of this run's commands, the echo must be
+    exactly that command (VALVES bits; for PRESSURE the PRESSURE_LOOP flag). Where no
+    SEQ ties them (the frames before the first command, a rig without SEQ) each
+    valve's echoed state must be its state in one of the commands of the last
+    valve_delay + ``echo_grace`` s [15 + 50 ms]. The board must have acknowledged the
+    command sent ``ack_window`` ago [the echo window, at least the watchdog period:
+    100 ms], else its commands do not reach it (or reach it later than the board's
+    own watchdog bound on the host). CLAMPED must never be set (the host never asks
     for more than p_max). Off for a replay (its echo answers the recorded run).
 
 All host-time checks need ``t_host`` (a board's stream); on ``sim`` and ``replay``
@@ -219,8 +223,10 @@ class SafetyLimits:
     rate_hz: float
     rate_window: float
     rate_tolerance: float
-    #: s, how far the valve echo may lag the command (valve delay + echo_grace)
+    #: s, how far the valve echo may lag the command when no SEQ ties them (valve delay + echo_grace)
     echo_window: float
+    #: s, the board must acknowledge a command within this (the echo window, at least the watchdog period)
+    ack_window: float
 
     @classmethod
     def from_configs(cls, exp: ExperimentConfig, twin: TwinConfig) -> SafetyLimits:
@@ -240,6 +246,7 @@ class SafetyLimits:
             clock_step_us=exp.clock_step_periods * exp.period * 1e6, max_dt=exp.max_dt, rate_hz=exp.rate_hz,
             rate_window=exp.rate_window, rate_tolerance=exp.rate_tolerance,
             echo_window=max(ch.valve_delay_on, ch.valve_delay_off) + exp.echo_grace,
+            ack_window=max(max(ch.valve_delay_on, ch.valve_delay_off) + exp.echo_grace, exp.watchdog_ms / 1000),
         )  # fmt: skip
 
     def inflate_rate(self, p: float) -> float:
@@ -324,15 +331,17 @@ class SafetyMonitor:
         return cls(SafetyLimits.from_configs(exp, twin), valve_mode=exp.valve_mode)
 
     # ------------------------------------------------------------ lifecycle
-    def begin(self, session: int = 0, *, commands_reach_board: bool = True) -> None:
+    def begin(self, session: int = 0, *, commands_reach_board: bool = True, numbered: bool = False) -> None:
         """A new run: forget everything; ``session`` is the run's session id (0: none).
 
         ``commands_reach_board`` False (a replay: the echo and ``ack_seq`` are the recorded run's, not
-        answers to this run's commands) turns the echo and acknowledgement checks off.
+        answers to this run's commands) turns the echo and acknowledgement checks off. ``numbered``: the
+        rig numbers its frames (START is host SEQ 0, :meth:`commanded` gets each command's SEQ), so
+        ``ack_seq`` says which command an echo answers.
         """
         self.state = MonitorState(session=int(session or 0), echo=bool(commands_reach_board))
         # after START the board drives the vented valves until the first command
-        self.state.commands.append((-math.inf, proto.VENTED_VALVES, None))
+        self.state.commands.append((-math.inf, proto.VENTED_VALVES, 0 if numbered else None))
 
     def vented(self) -> None:
         """The host vented: the board's vent latch is expected from now on."""
@@ -490,41 +499,51 @@ class SafetyMonitor:
     def _echo(self, s: SensorSample) -> Stop | None:
         st, lim = self.state, self.limits
         cmds = st.commands
-        horizon = s.t_us - lim.echo_window * 1e6
-        while len(cmds) > 1 and cmds[1][0] <= horizon:  # keep the last command older than the window
+        keep = s.t_us - lim.ack_window * 1e6
+        while len(cmds) > 1 and cmds[1][0] <= keep:  # keep the last command older than the ack window
             cmds.popleft()
         if st.prev is None or not st.echo:
             return None
-        kinds = {bits is None for _, bits, _ in cmds}
         names = proto.flag_names(s.flags) if hasattr(proto, "flag_names") else f"0x{s.flags:02x}"
-        window_ms = f"{lim.echo_window * 1e3:.0f} ms"
-        old_seq = cmds[0][2] if cmds[0][0] <= horizon else None  # the command in force since >= the window
-        ack = getattr(s, "ack_seq", None)
-        if old_seq is not None and ack is not None and ((ack - old_seq) & 0xFFFF) >= 0x8000:
-            return Stop("board_mismatch", f"the board acknowledges host SEQ {ack} only, but SEQ {old_seq} was sent "
-                                          f"more than {window_ms} ago (its commands do not reach the board)")
         clamped = getattr(proto, "FLAG_CLAMPED", 0)
         if clamped and s.flags & clamped:
             return Stop("board_mismatch", f"the board clamped a set-point the host sent within p_max "
                                           f"(flags {names})")
-        if kinds == {True}:  # only PRESSURE commands in the window: the board's loop must be on
+        ack = getattr(s, "ack_seq", None)
+        old_seq = cmds[0][2] if cmds[0][0] <= keep else None  # in force since the ack window began
+        if old_seq is not None and ack is not None and ((ack - old_seq) & 0xFFFF) >= 0x8000:
+            return Stop("board_mismatch", f"the board acknowledges host SEQ {ack} only, but SEQ {old_seq} was sent "
+                                          f"more than {lim.ack_window * 1e3:.0f} ms ago (its commands do not reach "
+                                          f"the board)")
+        acked = next((c for c in reversed(cmds) if c[2] is not None and c[2] == ack), None)
+        if acked is not None:  # the echo answers exactly this command (the board applies commands at once)
+            return self._echo_of(s, [acked], f"host SEQ {ack}, which the board acknowledges,", names)
+        horizon = s.t_us - lim.echo_window * 1e6  # no SEQ to match: any command of the echo window
+        recent = [c for c in cmds if c[0] > horizon]
+        older = [c for c in cmds if c[0] <= horizon]
+        return self._echo_of(s, older[-1:] + recent, f"every command of the last {lim.echo_window * 1e3:.0f} ms",
+                             names)
+
+    def _echo_of(self, s: SensorSample, cmds: list, which: str, names: str) -> Stop | None:
+        """The echo (valve bits, pressure-loop flag) must be what one of ``cmds`` asks for."""
+        kinds = {bits is None for _, bits, _ in cmds}
+        if kinds == {True}:  # PRESSURE commands only: the board's loop must be on
             if not s.flags & proto.FLAG_PRESSURE_LOOP:
-                return Stop("board_mismatch", f"PRESSURE commands for {window_ms} but the board's pressure loop "
-                                              f"is off (flags {names})")
+                return Stop("board_mismatch", f"{which} is a PRESSURE set-point, but the board's pressure loop is "
+                                              f"off (flags {names})")
             return None
         if kinds == {False} and s.flags & proto.FLAG_PRESSURE_LOOP:
-            return Stop("board_mismatch", f"VALVES commands for {window_ms} but the board runs its pressure loop "
+            return Stop("board_mismatch", f"{which} sets the valves, but the board runs its pressure loop "
                                           f"(flags {names})")
         if True in kinds:
-            return None  # a mode change in the window: either valve state is plausible
+            return None  # a mode change among them: either valve state is plausible
         for bit, name in ((proto.INFLATE, "inflate"), (proto.EXHAUST, "exhaust")):
             allowed = {bool(bits & bit) for _, bits, _ in cmds}
             echoed = bool(s.valves & bit)
             if echoed not in allowed:
                 want = "open" if allowed == {True} else "closed"
                 return Stop("board_mismatch", f"the board drives the {name} valve {'open' if echoed else 'closed'}"
-                                              f" (valves 0x{s.valves:02x}) although every command of the last "
-                                              f"{window_ms} had it {want}")
+                                              f" (valves 0x{s.valves:02x}) although {which} had it {want}")
         return None
 
     def _response(self, s: SensorSample, prev: SensorSample | None) -> Stop | None:

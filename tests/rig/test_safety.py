@@ -444,15 +444,48 @@ def test_shipped_settings_load(exp_cfg, twin_cfg):
 
 
 def test_commands_not_reaching_the_board(mon, twin_cfg):
-    # command k is host SEQ k, sent after sample k (t = 5k ms); the board's ack_seq sticks at 5. At sample j
-    # the command in force since the 65 ms window is j - 13, first > 5 at j = 19
+    # command k is host SEQ k, sent after sample k (t = 5k ms); the board's ack_seq sticks at 5. The ack
+    # window is max(65 ms echo window, 100 ms watchdog) = 20 ticks: at sample j the command in force since
+    # then is j - 20, first > 5 at j = 26
     for j in range(40):
         s = dataclasses.replace(sample(j, twin_cfg), ack_seq=min(j, 5))
         stop = mon.check(s)
         if stop is not None:
             break
         mon.commanded(ValveCommand(False, False), s.t_us, seq=j)
-    assert (j, stop.reason) == (19, "board_mismatch") and "acknowledges host SEQ 5 only" in stop.detail
+    assert (j, stop.reason) == (26, "board_mismatch") and "acknowledges host SEQ 5 only" in stop.detail
+
+
+def _acked_stream(mon, twin_cfg, cmds, lag, echo_of=None):
+    """Commands ``cmds[k]`` (bits) sent as SEQ k + 1 after sample k (SEQ 0 is START); sample j acks command
+    j - lag and echoes ``echo_of(acked)`` (default: its bits; the vented valves before the first); the reading
+    rises while the echo inflates."""
+    mon.begin(numbered=True)
+    p = 0.0
+    for j in range(len(cmds)):
+        acked = j - lag
+        bits = (cmds[acked] if acked >= 0 else EXHAUST) if echo_of is None else echo_of(acked)
+        s = dataclasses.replace(sample(j, twin_cfg, p=p, valves=bits), ack_seq=acked + 1 if acked >= 0 else 0)
+        stop = mon.check(s)
+        if stop is not None:
+            return j, stop
+        p += 1000.0 if bits == INFLATE else 0.0
+        mon.commanded(ValveCommand(bool(cmds[j] & INFLATE), bool(cmds[j] & EXHAUST)), s.t_us, seq=j + 1)
+    return None, None
+
+
+def test_echo_must_be_the_acknowledged_command(mon, twin_cfg):
+    # the board acks command j - 1 (inflate from command 10 = SEQ 11 on) but drives hold: contradiction at 11
+    cmds = [INFLATE if k >= 10 else HOLD for k in range(30)]
+    k, stop = _acked_stream(mon, twin_cfg, cmds, lag=1, echo_of=lambda acked: HOLD if acked >= 0 else EXHAUST)
+    assert (k, stop.reason) == (11, "board_mismatch") and "host SEQ 11, which the board acknowledges" in stop.detail
+
+
+def test_late_but_consistent_board_is_not_a_mismatch(mon, twin_cfg):
+    # commands reach the board 16 ticks (80 ms) late, inside the 100 ms ack window: its echo matches what it
+    # acknowledges; a pure time window (65 ms) would have called the inflate echo of samples 33-35 wrong
+    cmds = [INFLATE if k < 20 else HOLD for k in range(60)]
+    assert _acked_stream(mon, twin_cfg, cmds, lag=16) == (None, None)
 
 
 def test_replay_echo_is_not_checked_against_this_runs_commands(mon, twin_cfg):
