@@ -148,10 +148,17 @@ def _latest(out: Path) -> Path:
     (Faults(self_vent_at=0.4), "board_vented"),
 ], ids=["pressure_rail", "clock_jump", "self_vent"])
 def test_fault_through_the_command_exits_non_zero(tmp_path, exp_cfg, faults, reason):
+    from study.rig.config import configs_dir
+
+    config = tmp_path / "experiment.toml"  # link timeout and watchdog widened as in run_fault
+    text = (configs_dir() / "experiment.toml").read_text()
+    config.write_text(text.replace("link_timeout = 0.1 ", "link_timeout = 0.5 ").replace("watchdog_ms = 100 ",
+                                                                                         "watchdog_ms = 500 "))
+    assert config.read_text() != text
     out = tmp_path / "run"
     with PtyEmulator(faults=faults, seed=0) as emu:
         rc = main(["experiment", "--rig", f"serial:{emu.port}", "--scheme", "proposed", "--duration", "1.5",
-                   "--controller-model", "twin", "--out", str(out)])
+                   "--controller-model", "twin", "--config", str(config), "--out", str(out)])
         time.sleep(0.05)
         vented, p_true_max = emu.emulator.board.vented, emu.emulator.max_p_true
     assert rc == 1
