@@ -295,3 +295,48 @@ def test_a_signal_never_splits_a_tick_between_sinks(rig, exp_cfg):
                         realtime=False, sinks=(first, second))
     assert summ.stop_reason == "interrupted" and summ.stop_detail == "signal SIGTERM"
     assert len(first.rows) == len(second.rows) == summ.ticks == 50 and rig.board.vented
+
+
+def test_frozen_flex_stop_keeps_the_adaptive_gain_from_climbing(twin_cfg, exp_cfg):
+    """The flex channel freezes at 5 s. Without the monitor the proposed scheme's adaptive gain z ends 20 s
+    later well above a healthy run's (the issue: 1.35 -> 5.35); with it the run stops within 0.25 s."""
+    from study.rig.safety import SafetyMonitor
+
+    class Frozen(SimRig):
+        n, frozen = 0, None
+
+        def read(self, timeout=0.0):
+            s = super().read(timeout)
+            self.n += 1
+            if self.n > 1000:
+                self.frozen = self.frozen or s
+                s = dataclasses.replace(s, flex_v=self.frozen.flex_v, angle_rad=self.frozen.angle_rad)
+            return s
+
+    class Blind(SafetyMonitor):
+        def check(self, s):
+            super().check(s)
+            return None
+
+    gs = softsmc.load_gain_set("experiment")
+    m = twin_cfg.mechanics
+    plant = softsmc.PlantParams(m=m.m, L=m.L, kp=m.kp, g=m.g, stiffness=m.stiffness, damping=m.damping,
+                                full_gravity=m.full_gravity)
+
+    def run(cls, monitor):
+        rows = Rows()
+        ctl = DiscreteController("proposed", gs["proposed"], plant, trajectory=softsmc.get_trajectory("experiment"),
+                                 limits=softsmc.Limits(p_min=0.0, p_max=exp_cfg.p_max), z0=exp_cfg.z0)
+        rig = cls(twin_cfg, LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope), seed=0, p_max_pa=exp_cfg.p_max,
+                  p_abort_pa=exp_cfg.pressure_abort)
+        summ = run_loop(rig, ctl, make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=25.0, realtime=False,
+                        sinks=(rows,), monitor=monitor, twin=twin_cfg)
+        return summ, rows.rows
+
+    _, healthy = run(SimRig, None)
+    _, blind = run(Frozen, Blind.from_configs(exp_cfg, twin_cfg))
+    summ, stopped = run(Frozen, None)
+    z5 = stopped[999]["z"]
+    assert blind[-1]["z"] > healthy[-1]["z"] + 0.5  # the frozen angle drives the gain up
+    assert summ.stop_reason == "flex_frozen" and stopped[-1]["t"] < 5.25
+    assert stopped[-1]["z"] - z5 < 0.1
