@@ -383,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     from study.cli import run_main
     from study.io import StudyError
 
+    exiting = argv is None  # the real command line (not a test calling main([...]))
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -394,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     old = warnings.showwarning
     warnings.showwarning = _show_warning
     try:
-        return run_main(lambda: handler(args), (CalibrationError, StudyError))
+        return run_main(lambda: handler(args), (CalibrationError, StudyError), exiting=exiting)
     finally:
         warnings.showwarning = old
 

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     from study.cli import run_main
     from study.io import StudyError
 
-    return run_main(lambda: args._run(args), (StudyError,))
+    return run_main(lambda: args._run(args), (StudyError,), exiting=argv is None)
 
 
 if __name__ == "__main__":

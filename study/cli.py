@@ -25,9 +25,9 @@ from tqdm import tqdm
 #: the signals that stop a command like Ctrl-C does
 STOP_SIGNALS = tuple(s for s in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)) if s is not None)
 
-_state = threading.local()
 _pending: list[int] = []
 _depth = 0
+_stopping = False  # a stop signal has been raised: later ones are recorded, never raised
 
 
 class Interrupted(KeyboardInterrupt):
@@ -48,26 +48,41 @@ def exit_code(exc: BaseException) -> int:
 
 
 def _handler(signum, frame) -> None:
-    if _depth > 0:
+    """Raise the first stop signal (deferred inside :func:`shielded`); only record later ones, so
+    that nothing can interrupt the cleanup a first stop has started."""
+    global _stopping
+    if _depth > 0 or _stopping:
         _pending.append(signum)
         return
+    _stopping = True
     raise Interrupted(signum)
 
 
+def _record_only(signum, frame) -> None:
+    _pending.append(signum)
+
+
 @contextlib.contextmanager
-def stop_signals() -> Iterator[None]:
-    """Within this block SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (main thread only)."""
+def stop_signals(restore: bool = True) -> Iterator[None]:
+    """Within this block SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (main thread only).
+
+    On leaving, the previous handlers come back (``restore``), or, for a process about to
+    exit, later signals are only recorded so that nothing interrupts the exit itself.
+    """
+    global _stopping
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     old = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    _stopping = False
+    _pending.clear()
     for s in STOP_SIGNALS:
         signal.signal(s, _handler)
     try:
         yield
     finally:
         for s, h in old.items():
-            signal.signal(s, h)
+            signal.signal(s, h if restore else _record_only)
 
 
 @contextlib.contextmanager
@@ -77,16 +92,22 @@ def shielded() -> Iterator[None]:
     Used around the rig's vent / STOP / summary, so that a second Ctrl-C (or a SIGTERM
     after a Ctrl-C) can never skip them. Nested blocks re-raise at the outermost exit.
     """
-    global _depth
+    global _depth, _stopping
     _depth += 1
     try:
         yield
+    except BaseException:
+        if _depth == 1:
+            _pending.clear()  # the block failed: its own exception stops the command; drop the deferred signal
+        raise
     finally:
         _depth -= 1
     if _depth == 0 and _pending:
         signum = _pending[0]
         _pending.clear()
-        raise Interrupted(signum)
+        if not _stopping:
+            _stopping = True
+            raise Interrupted(signum)
 
 
 def pending_signal() -> int | None:
@@ -109,10 +130,14 @@ def _isatty(stream) -> bool:
         return False
 
 
-def run_main(run: Callable[[], int], user_errors: tuple[type[BaseException], ...]) -> int:
-    """Run a command: user errors -> one line ``error: ...`` and exit 2; signals -> 128 + signum."""
+def run_main(run: Callable[[], int], user_errors: tuple[type[BaseException], ...], exiting: bool = False) -> int:
+    """Run a command: user errors -> one line ``error: ...`` and exit 2; signals -> 128 + signum.
+
+    ``exiting``: the process ends when this returns (the real command line, not a test calling
+    ``main([...])``): signals arriving after the command has finished are then only recorded.
+    """
     try:
-        with stop_signals():
+        with stop_signals(restore=not exiting):
             return int(run() or 0)
     except user_errors as exc:
         msg = " ".join(str(exc).split("\n")).strip() or type(exc).__name__

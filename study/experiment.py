@@ -512,7 +512,8 @@ def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
         with shielded():
             write_json(logs / "run_summary.json", {"status": status, "signals": signals.names(),
                                                    "schemes": summaries})
-            extra = {"kind": RUN_KIND, "status": status, "rig": plan.rig_spec, "schemes": plan.schemes}
+            extra = {"kind": RUN_KIND, "status": status, "rig": plan.rig_spec, "schemes": plan.schemes,
+                     "protected": True, "what": "the raw logs of an experiment run"}
             write_manifest(run_dir, COMMAND, extra=extra)  # at every moment the marker or a manifest says "ours"
             (run_dir / RUN_MARKER).unlink(missing_ok=True)
             write_manifest(run_dir, COMMAND, extra=extra)

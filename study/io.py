@@ -4,8 +4,10 @@ ownership, atomic output folders, parquet/JSON/TOML readers with one-line errors
 **The ownership rule** (one place for both command lines). A command replaces an
 output folder only if the folder is empty or carries a manifest
 (:data:`MANIFEST`) that this package wrote there, listing the files it wrote, and the
-folder holds nothing else. Anything else is refused with an error naming the folder
-and a few of the foreign entries; nothing is touched. An output that is, contains or
+folder holds nothing else. A manifest marked ``protected`` (an experiment run: raw
+rig logs that cannot be made again) is never replaced by any command. Anything else
+is refused with an error naming the folder and a few of the foreign entries; nothing
+is touched. An output that is, contains or
 lies inside the package's own source tree, or that is or contains the current git
 repository or any input of the command, is refused too (see :func:`check_out`).
 
@@ -158,6 +160,10 @@ def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str =
     if out.exists() and folder and not out.is_dir():
         raise StudyError(f"{what} {out} exists and is not a folder")
     if folder and out.is_dir():
+        m = read_manifest(out)
+        if m is not None and m.get("protected"):
+            raise StudyError(f"{what} {out} holds {m.get('what', 'raw data')} written by `{m.get('command')}`; "
+                             "it is never replaced: choose an empty or new folder")
         foreign = foreign_entries(out)
         if foreign:
             shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")

@@ -242,3 +242,27 @@ def test_swap_survives_a_signal_raised_inside_it(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert (out / "v").read_text() == "new"
     assert [p.name for p in tmp_path.iterdir()] == ["study"]
+
+
+def test_an_experiment_run_folder_is_never_replaced(tmp_path):
+    """A run's raw logs (a ``protected`` manifest) survive any command pointed at them."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "logs").mkdir()
+    (run / "logs" / "part-0.parquet").write_bytes(b"raw")
+    io.write_manifest(run, "python -m study experiment", extra={"protected": True, "what": "raw logs"})
+    line = one_error_line(study("simulate", *TINY, "--out", run))
+    assert "never replaced" in line and (run / "logs" / "part-0.parquet").read_bytes() == b"raw"
+
+
+def test_a_second_signal_never_interrupts_a_shielded_cleanup():
+    from study import cli
+
+    order = []
+    with pytest.raises(cli.Interrupted) as info, cli.stop_signals():
+        try:
+            cli._handler(signal.SIGINT, None)  # the first Ctrl-C
+        finally:
+            cli._handler(signal.SIGTERM, None)  # a second signal during the cleanup: recorded, not raised
+            order.append("cleanup finished")
+    assert order == ["cleanup finished"] and info.value.signum == signal.SIGINT
