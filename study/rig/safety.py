@@ -101,7 +101,13 @@ frozen flex, the stream rate.
     healthy twin keeps a margin of several times on every scheme and mode
     (tests/rig/test_safety.py). A pressure channel frozen or railed inside the range
     (the inflate valve then stays open, the true pressure heads for the supply) trips
-    within t_d + response_time [75 ms] of continuous inflation.
+    within t_d + response_time [75 ms] of continuous inflation; whatever the duty
+    cycle (PWM, the board's loop), an episode admits at most that much open time
+    without a visible response, some 75 ms x 248 kPa/s = 19 kPa of true pressure.
+    An exhaust opening in between starts a new episode (and lowers the true
+    pressure): a reading frozen right at the command could be fed by alternating
+    valves, which only the angle loop (the controller sees the actuator bend)
+    bounds.
 ``flex_frozen``
     A bit-identical flex reading for longer than ``flex_frozen_time`` [0.1 s] while
     the measured pressure moved by more than ``flex_frozen_dp`` [1.5 kPa], or for

@@ -77,6 +77,14 @@ FAULTS = {
                                       ignore_p_abort=True), "pressure_unresponsive", "valve was open"),
     "pressure_freeze": (Faults(pressure_freeze_at=1.0, stiffness=STIFF, ignore_p_abort=True),
                         "pressure_unresponsive", "valve was open"),
+    # the board's own pressure loop (PRESSURE frames) and PWM: the valve echo says which valve is open
+    "pressure_freeze_board_loop": (Faults(pressure_freeze_at=1.0, stiffness=STIFF, ignore_p_abort=True),
+                                   "pressure_unresponsive", "valve was open", "board"),
+    "pressure_freeze_pwm": (Faults(pressure_freeze_at=1.0, stiffness=STIFF, ignore_p_abort=True),
+                            "pressure_unresponsive", "valve was open", "pwm"),
+    # a reading of 120 kPa (0.853 V at the ADC): above p_max, below p_abort
+    "pressure_reads_120kPa": (Faults(pressure_rail_at=1.0, pressure_rail_v=0.8534, stiffness=STIFF,
+                                     ignore_p_abort=True), "overpressure", "120.0 kPa above p_max"),
     "flex_freeze": (Faults(flex_freeze_at=1.0), "flex_frozen", "flex reading frozen"),
     "clock_jump_2210s": (Faults(clock_step_at=1.0), "clock_jump", "jumped by 2210005000 us"),
     "clock_jump_30ms": (Faults(clock_step_at=1.0, clock_step_us=30_000), "clock_jump", "on the host clock"),
@@ -92,8 +100,11 @@ FAULTS = {
 
 @pytest.mark.parametrize("name", list(FAULTS))
 def test_fault_stops_vents_and_bounds_the_pressure(exp_cfg, twin_cfg, name):
-    faults, reason, says = FAULTS[name]
-    summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, faults)
+    import dataclasses
+
+    faults, reason, says, *mode = FAULTS[name]
+    exp = dataclasses.replace(exp_cfg, valve_mode=mode[0]) if mode else exp_cfg
+    summ, vented, p_true_max, rows = run_fault(exp, twin_cfg, faults)
     assert summ.stop_reason == reason, (summ.stop_reason, summ.stop_detail)
     assert reason in STOP_REASONS and says in summ.stop_detail, summ.stop_detail
     assert vented and summ.vent_acknowledged is True
