@@ -141,9 +141,11 @@ def test_pressure_rail_is_caught_by_the_response_check_too(exp_cfg, twin_cfg):
     assert vented and p_true_max < 0.5 * exp.p_max  # stopped within ~75 ms of inflation
 
 
-def test_healthy_board_with_latency_completes(exp_cfg, twin_cfg):
-    summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, Faults(latency=0.003, stiffness=STIFF),
-                                               duration=1.5)
+@pytest.mark.parametrize("faults", [Faults(latency=0.003, stiffness=STIFF), Faults(t0_us=(1 << 32) - 500_000)],
+                         ids=["latency_3ms", "clock_wraps_at_0.5s"])
+def test_healthy_board_completes(exp_cfg, twin_cfg, faults):
+    """No false stop: 3 ms of delivery latency, or a true 2**32 wrap of the board clock mid-run."""
+    summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, faults, duration=1.5)
     assert summ.stop_reason == "completed", summ.stop_detail
     assert vented and summ.vent_acknowledged is True
     assert summ.duration_host_s == pytest.approx(summ.duration_board_s, rel=0.05)
