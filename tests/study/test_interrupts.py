@@ -10,7 +10,6 @@ process gone (read from ``/proc`` before the signal).
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -57,23 +56,28 @@ def _wait_gone(pids, timeout: float) -> list[int]:
 
 def _previous_output(out: Path) -> bytes:
     """A complete earlier output of this package (manifest and all)."""
-    out.mkdir()
+    out.mkdir(parents=True)
     (out / "table2.csv").write_text("scheme,rmse\nproposed,0.1\n")
     write_manifest(out, "python -m study simulate")
     return (out / "table2.csv").read_bytes()
 
 
 def _start(args: list[str], out: Path, workers: int = 0, settle: float = 0.5) -> subprocess.Popen:
-    """Start ``python -m study ARGS --out OUT``; return once it is working (and its workers run)."""
-    proc = subprocess.Popen([sys.executable, "-m", "study", *args, "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    """Start ``python -m study ARGS --out OUT``; return once it is working (and its workers run).
+
+    Output goes to files, not pipes: a stray worker holding a pipe open would block the reader.
+    """
+    log = out.parent.parent / f"{out.name}-{time.monotonic_ns()}.log"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "study", *args, "--out", str(out)], stdout=fh, stderr=fh)
+    proc.log = log
     end = time.monotonic() + 90
     while time.monotonic() < end and proc.poll() is None:
         partial = list(out.parent.glob(f".{out.name}.partial-*"))
         if partial and len(_children(proc.pid)) >= workers:
             break
         time.sleep(0.05)
-    assert proc.poll() is None, proc.communicate()
+    assert proc.poll() is None, log.read_text()
     time.sleep(settle)  # inside the compiled loops by now
     return proc
 
@@ -84,33 +88,33 @@ def _stop(proc: subprocess.Popen, sig: int, times: int = 1) -> tuple[float, str]
         proc.send_signal(sig)
         time.sleep(0.05)
     try:
-        _, err = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
     except subprocess.TimeoutExpired:
         proc.kill()
-        _, err = proc.communicate()
+        proc.wait()
         pytest.fail(f"still running 30 s after {signal.Signals(sig).name}")
-    return time.monotonic() - t0, err
+    return time.monotonic() - t0, proc.log.read_text()
 
 
-def _assert_clean(tmp_path: Path, out: Path, old: bytes) -> None:
-    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no .NAME.partial-* left
+def _assert_clean(out: Path, old: bytes) -> None:
+    assert sorted(p.name for p in out.parent.iterdir()) == [out.name]  # no .NAME.partial-* left
     assert (out / "table2.csv").read_bytes() == old
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_one_signal_stops_a_long_simulate(tmp_path, sig, code):
-    out = tmp_path / "sim"
+    out = tmp_path / "runs" / "sim"
     old = _previous_output(out)
     proc = _start(LONG_SIMULATE, out)
     latency, err = _stop(proc, sig)
     assert proc.returncode == code, err
     assert latency < LATENCY_S
     assert "Traceback" not in err and f"interrupted ({signal.Signals(sig).name})" in err
-    _assert_clean(tmp_path, out, old)
+    _assert_clean(out, old)
 
 
 def test_repeated_ctrl_c_never_shows_a_traceback(tmp_path):
-    out = tmp_path / "sim"
+    out = tmp_path / "runs" / "sim"
     old = _previous_output(out)
     proc = _start(LONG_SIMULATE, out)
     latency, err = _stop(proc, signal.SIGINT, times=3)
@@ -118,14 +122,14 @@ def test_repeated_ctrl_c_never_shows_a_traceback(tmp_path):
     assert proc.returncode in (130, -signal.SIGINT), err
     assert latency < LATENCY_S
     assert "Traceback" not in err
-    _assert_clean(tmp_path, out, old)
+    _assert_clean(out, old)
 
 
 @pytest.mark.parametrize("sig, code, scheduler", [
     (signal.SIGINT, 130, "local"), (signal.SIGTERM, 143, "local"), (signal.SIGINT, 130, "dask"),
 ])  # fmt: skip
 def test_one_signal_stops_montecarlo_and_its_workers(tmp_path, sig, code, scheduler):
-    out = tmp_path / "mc"
+    out = tmp_path / "runs" / "mc"
     old = _previous_output(out)
     # Dask's worker processes appear while the cluster still starts (a signal then waits for it)
     proc = _start([*LONG_MONTECARLO, "--scheduler", scheduler], out, workers=2,
@@ -137,21 +141,20 @@ def test_one_signal_stops_montecarlo_and_its_workers(tmp_path, sig, code, schedu
     assert latency < LATENCY_S
     assert "Traceback" not in err
     assert _wait_gone(kids, 1.0) == []
-    _assert_clean(tmp_path, out, old)
+    _assert_clean(out, old)
 
 
 @pytest.mark.parametrize("scheduler", ["local", "dask"])
 def test_sigkill_of_montecarlo_takes_its_workers_and_a_rerun_cleans_up(tmp_path, scheduler):
-    out = tmp_path / "mc"
+    out = tmp_path / "runs" / "mc"
     proc = _start([*LONG_MONTECARLO, "--scheduler", scheduler], out, workers=2)
     kids = _children(proc.pid)
     assert len(kids) >= 2
     proc.send_signal(signal.SIGKILL)
-    proc.communicate()
+    proc.wait()
     assert _wait_gone(kids, 5.0) == []  # workers (and the resource tracker) exit with their parent
-    assert list(tmp_path.glob(".mc.partial-*"))  # what SIGKILL leaves behind...
+    assert list(out.parent.glob(".mc.partial-*"))  # what SIGKILL leaves behind...
     assert main(["montecarlo", "--draws", "1", "--workers", "1", "--no-progress", "--out", str(out),
                  "--set", "simulation.T=0.3", "--set", "simulation.decimation=10"]) == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["mc"]  # ...the next run into the same --out removes
+    assert sorted(p.name for p in out.parent.iterdir()) == ["mc"]  # ...the next run into the same --out removes
     assert (out / "metrics.parquet").is_file()
-    assert os.getpid() not in kids
