@@ -237,6 +237,12 @@ class SafetyLimits:
     @classmethod
     def from_configs(cls, exp: ExperimentConfig, twin: TwinConfig) -> SafetyLimits:
         ch, ps, adc = twin.chamber, twin.pressure_sensor, twin.adc
+        if not ch.p_supply > exp.p_max:
+            from study.io import StudyError
+
+            raise StudyError(f"{twin.source} [chamber].p_supply = {ch.p_supply:g} Pa must exceed {exp.source} "
+                             f"[pressure].p_max = {exp.p_max:g} Pa: the supply could not fill the chamber to p_max, "
+                             f"and the pressure-response check needs a filling rate there")
         lsb_v = counts_to_volts(1, adc)
         noise_pa = NOISE_LSB * (mpx_pressure(lsb_v, ps) - mpx_pressure(0.0, ps))
         return cls(

@@ -513,3 +513,11 @@ def test_every_stop_reason_is_listed_and_documented():
     for cls in (interface.RigError, *interface.RigError.__subclasses__(), interface.StartError,
                 *interface.StartError.__subclasses__()):
         assert cls.reason in STOP_REASONS, cls
+
+
+def test_supply_below_p_max_is_refused(exp_cfg, twin_cfg):
+    from study.io import StudyError
+
+    low = dataclasses.replace(twin_cfg, chamber=dataclasses.replace(twin_cfg.chamber, p_supply=90e3))
+    with pytest.raises(StudyError, match=r"\[chamber\].p_supply = 90000 Pa must exceed .*\[pressure\].p_max"):
+        SafetyLimits.from_configs(exp_cfg, low)
