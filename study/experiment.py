@@ -327,7 +327,8 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
                 controller = DiscreteController(scheme, plan.gains[scheme], plan.model, trajectory=plan.trajectory,
                                                 limits=plan.limits, z0=exp.z0)
                 summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme, duration=plan.duration,
-                                realtime=plan.realtime, sinks=(logger, recorder, columns, _Progress(bar, 200)))
+                                realtime=plan.realtime, sinks=(logger, recorder, columns, _Progress(bar, 200)),
+                                twin=plan.twin)
             except KeyboardInterrupt:
                 stopped_by_signal = True  # the loop may not have vented: the closing sequence vents
             except Exception as exc:  # noqa: BLE001 - a host bug still vents, closes and records
