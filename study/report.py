@@ -1,13 +1,14 @@
 """The reproduction report: paper and reproduction side by side, the paper's claims
 checked against the runs, and the errata and assumptions used with their effect.
 
-Every number is computed from the runs (Table 2 and a one-at-a-time rerun of each
-erratum's other reading); the paper's numbers come from ``data/paper/table2.csv``.
+The report only reads results: Table 2 (computed from ``runs/``), the errata-effects
+table that the pipeline wrote (``errata_effects.parquet``, :mod:`study.effects`) and the
+ablation table (``ablations.csv``, :mod:`study.ablations`). It runs no simulation. The
+paper's numbers come from ``data/paper/table2.csv``.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +16,7 @@ import pandas as pd
 
 import softsmc
 from softsmc import ERRATA
-from study import tables
-from study.simulation import parallel_map
+from study import ablations, tables
 
 
 def assumptions(c: dict) -> list[tuple[str, str, str]]:
@@ -41,48 +41,6 @@ def assumptions(c: dict) -> list[tuple[str, str, str]]:
          f"a negative power at a base below {ref['singular_base']:g} counts as singular"),
         ("A8", "experiment trajectory", "not used by the simulation study"),
     ]  # fmt: skip
-
-
-def alternative(eid: str, current: str) -> str:
-    """The reading an erratum is compared against: literal if in use is the reference, else the reference."""
-    e = ERRATA[eid]
-    if current != e.reference:
-        return e.reference
-    if e.literal != e.reference:
-        return e.literal
-    return next(k for k in e.choices if k != e.reference)
-
-
-def errata_effects(cfg, t2: pd.DataFrame, progress: bool = True) -> pd.DataFrame:
-    """Rerun every scheme an erratum touches with its other reading; the metrics and their change."""
-    ref = t2.set_index("scheme")
-    rows = []
-    jobs = [(eid, s) for eid, e in ERRATA.items() for s in cfg.schemes if s in e.schemes]
-
-    def one(job):
-        eid, scheme = job
-        current = getattr(cfg.variants(scheme), eid)
-        alt = alternative(eid, current)
-        kw = cfg.simulate_kwargs(scheme)
-        kw["variants"] = kw["variants"].with_(**{eid: alt})
-        res = softsmc.simulate(scheme, **kw)
-        m = tables.run_metrics(res.to_pandas(), cfg.data)
-        row = {
-            "erratum": eid,
-            "scheme": scheme,
-            "reading": current,
-            "alternative": alt,
-            "diverged": res.diverged,
-            "t_diverged_s": res.t_diverged if res.diverged else math.nan,
-            "max_abs_u": res.stats["max_abs_u"],
-        }
-        for k, v in m.items():
-            row[k] = v
-            row[f"{k}_change"] = v - ref.loc[scheme, k]
-        return row
-
-    rows = parallel_map(one, jobs, cfg["execution"]["workers"], "errata effects", progress)
-    return pd.DataFrame(rows)
 
 
 def _rank(t2: pd.DataFrame, col: str) -> list[str]:
@@ -156,7 +114,11 @@ def _num(t: pd.DataFrame, scheme: str, col: str) -> str:
     return tables.fmt(t.loc[scheme, col])
 
 
-def write(path: str | Path, t2: pd.DataFrame, cfg, effects: pd.DataFrame | None) -> Path:
+def write(out: str | Path, t2: pd.DataFrame, cfg) -> Path:
+    """Write ``<out>/report.md`` from Table 2 ``t2`` and the tables the study wrote into ``out``."""
+    out = Path(out)
+    effects = tables.read_effects(out)
+    abl = ablations.read(out)
     c = cfg.data
     lines = [
         "# Reproduction report: simulation study (section 5.2, Table 2)",
@@ -192,22 +154,30 @@ def write(path: str | Path, t2: pd.DataFrame, cfg, effects: pd.DataFrame | None)
         "",
         "## Errata used",
         "",
-        "Each erratum's other reading was rerun one at a time on the schemes it touches "
-        "(full horizon; `python -m study sensitivity` does the same with refinement and more alternatives).",
+        "Each erratum's other readings were rerun one at a time on the schemes it concerns "
+        "(full horizon; `errata_effects.csv`; `python -m study sensitivity` does the same with refinement "
+        "and the assumptions).",
         "",
         "| id | what | reading used | compared with | effect (angle RMSE deg, reaching time s) |",
         "|---|---|---|---|---|",
     ]
     for eid, e in ERRATA.items():
         used = sorted({getattr(cfg.variants(s), eid) for s in cfg.schemes if s in e.schemes}) or ["reference"]
-        eff = _effect_text(effects, eid) if effects is not None else "not computed"
-        alt = alternative(eid, used[0])
+        if effects is None:
+            alt, eff = "", "not computed"
+        else:
+            rows = effects[effects["erratum"] == eid]
+            alt = ", ".join(dict.fromkeys(rows["alternative"])) if len(rows) else ""
+            eff = _effect_text(rows)
         lines.append(f"| {eid} | {e.title} | {', '.join(used)} | {alt} | {eff} |")
     lines += [
         "",
         "E8 (s̄ gains not given: λ13 = λ11, λ14 = λ12 unless set in `[gains.proposed]`) and E12 "
         "(typos of Appendix B, fixed in data/paper/gains.toml) are values, not readings.",
         "",
+    ]
+    lines += _ablation_section(abl)
+    lines += [
         "## Assumptions used",
         "",
         "| id | what | value |",
@@ -226,18 +196,19 @@ def write(path: str | Path, t2: pd.DataFrame, cfg, effects: pd.DataFrame | None)
         "docs/reproduction.md discusses the gaps.",
         "",
     ]
-    path = Path(path)
+    path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
 
 
-def _effect_text(effects: pd.DataFrame, eid: str) -> str:
-    rows = effects[effects["erratum"] == eid]
+def _effect_text(rows: pd.DataFrame) -> str:
     if rows.empty:
         return "no scheme of this study uses it"
     parts = []
     for _, r in rows.iterrows():
         label = softsmc.get_scheme(r["scheme"]).label
+        if len(set(rows["alternative"])) > 1:
+            label += f" ({r['alternative']})"
         if r["diverged"]:
             parts.append(f"{label}: diverges at t = {r['t_diverged_s']:.3g} s")
         else:
@@ -246,6 +217,28 @@ def _effect_text(effects: pd.DataFrame, eid: str) -> str:
                 f"{tables.fmt(r['reaching_time_s'])} ({_signed(r['reaching_time_s_change'])})"
             )
     return "; ".join(parts)
+
+
+def _ablation_section(abl: pd.DataFrame | None) -> list[str]:
+    """The ablation table and its sentences, or one line saying it was not run."""
+    head = ["## Ablations: what each part of the proposed scheme buys", ""]
+    if abl is None or abl.empty:
+        return head + ["Not run in this study (`[output] ablations = false`, or no parent scheme ran).", ""]
+    lines = head + [
+        "Each ablation is one registry row of `softsmc.schemes` that changes the named part(s) of its parent "
+        "and takes every gain from the paper's sets (no tuning); Table 2 stays the paper's five. Cells: value "
+        "(ablation minus parent); chattering and peak pressure over every integration step. Runs in `runs/`, "
+        "the table in `ablations.csv`.",
+        "",
+        ablations.to_markdown(abl),
+        "In numbers (parent -> ablation):",
+        "",
+    ]
+    lines += ablations.paragraph(abl)
+    lines.append("")
+    for note in ablations.footnotes(abl):
+        lines += [f"Note: {note}", ""]
+    return lines
 
 
 def _signed(x: float) -> str:

@@ -1,9 +1,12 @@
 """``python -m study simulate``: the simulation study of section 5.2.
 
-Runs every scheme of Table 1 with the configuration of :mod:`study.config`, writes
-one parquet table per scheme plus the step-refinement statistics (A7), then
-regenerates Table 2, Figures 3-8, the Rerun recording and the report from those
-files. Output goes to a temporary folder that replaces ``--out`` only on success.
+Runs every scheme of Table 1 and the ablations of the proposed scheme
+(:mod:`study.ablations`) with the configuration of :mod:`study.config`, writes one
+parquet table per scheme plus the step-refinement statistics (A7), then regenerates
+Table 2, the ablation table, Figures 3-8 and the Rerun recording from those files,
+reruns each erratum's other readings (:mod:`study.effects`) and writes the report,
+which only reads these tables. Output goes to a temporary folder that replaces
+``--out`` only on success.
 """
 
 from __future__ import annotations
@@ -104,9 +107,14 @@ def parallel_map(fn, items: list, workers: int, desc: str, progress: bool = True
                          quiet=not progress)
 
 
-def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True):
-    """Every scheme at the reference step, then its refinement runs. Returns (runs, refinement)."""
-    jobs = [(s, None) for s in cfg.schemes] + [(s, dt) for s in cfg.schemes for dt in cfg["refinement"]["dts"]]
+def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True, schemes: tuple[str, ...] | None = None):
+    """Every scheme (default: the study's) at the reference step, then its refinement runs.
+
+    One pool runs them all. Returns (runs, refinement): scheme -> (table, metadata), and the
+    refinement rows of every scheme.
+    """
+    schemes = cfg.schemes if schemes is None else tuple(schemes)
+    jobs = [(s, None) for s in schemes] + [(s, dt) for s in schemes for dt in cfg["refinement"]["dts"]]
 
     def one(job):
         scheme, dt = job
@@ -133,28 +141,32 @@ def check_study_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, q
 
 def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = True, inputs=()) -> dict:
     """Run the whole study into ``out`` (atomically). Returns a summary with the phase timings."""
-    from study import figures, recording, report, tables
+    from study import ablations, effects, figures, recording, report, tables
 
     out = check_out(out, inputs=inputs)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     written: list[str] = []
+    extra = ablations.names(cfg)
     with atomic_dir(out, command="python -m study simulate", inputs=inputs) as tmp:
         t0 = time.perf_counter()
-        runs, refinement = simulate_all(cfg, progress)
-        for scheme, (df, meta) in runs.items():
+        all_runs, refinement = simulate_all(cfg, progress, cfg.schemes + extra)
+        for scheme, (df, meta) in all_runs.items():
             write_parquet(df, tmp / "runs" / f"{scheme}.parquet", meta)
         write_parquet(refinement, tmp / "runs" / "refinement.parquet",
                       {"kind": "refinement", "study_config": cfg.data, "config_source": cfg.source})
         written.append("runs/")
         timings["simulation"] = time.perf_counter() - t0
+        runs = {s: all_runs[s] for s in cfg.schemes}
 
         t0 = time.perf_counter()
         frames = {s: df for s, (df, _) in runs.items()}
         stats = {s: meta["stats"] for s, (_, meta) in runs.items()}
-        t2 = tables.table2(frames, refinement, cfg.data, stats)
+        t2 = tables.table2(frames, refinement[refinement["scheme"].isin(cfg.schemes)], cfg.data, stats)
         tables.write(t2, tmp)
         written += ["table2.csv", "table2.md"]
+        if extra:
+            written += ablations.write(ablations.table(all_runs, refinement, cfg.data, extra), tmp)
         timings["tables"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -168,20 +180,19 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
             written.append("recordings/simulation.rrd")
             timings["recording"] = time.perf_counter() - t0
 
-        effects = None
         if cfg["output"]["errata_effects"]:
             t0 = time.perf_counter()
-            effects = report.errata_effects(cfg, t2, progress)
+            written += tables.write_effects(effects.errata_effects(cfg, t2, progress), tmp, cfg.data, cfg.source)
             timings["errata_effects"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        report.write(tmp / "report.md", t2, cfg, effects)
+        report.write(tmp, t2, cfg)
         written.append("report.md")
         timings["report"] = time.perf_counter() - t0
 
         timings["total"] = time.perf_counter() - t_all
         summary = {"out": str(out), "written": written + ["timings.json"], "timings_s": timings,
-                   "schemes": list(cfg.schemes), "softsmc_version": softsmc.__version__,
-                   "diverged": {s: float(m["stats"]["t_diverged"]) for s, (_, m) in runs.items()
+                   "schemes": list(cfg.schemes), "ablations": list(extra), "softsmc_version": softsmc.__version__,
+                   "diverged": {s: float(m["stats"]["t_diverged"]) for s, (_, m) in all_runs.items()
                                 if m["stats"]["diverged"]}}  # fmt: skip
         (tmp / "timings.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -193,6 +204,7 @@ def print_summary(summary: dict) -> None:
     parts = ", ".join(f"{k} {v:.2f} s ({100 * v / total:.0f} %)" for k, v in t.items() if k != "total")
     print(f"wall time {total:.2f} s: {parts}")
     for s, td in summary["diverged"].items():
-        print(f"note: {s} diverged at t = {td:.4g} s (row marked in Table 2, curves truncated)")
+        where = "Table 2, curves truncated" if s in summary["schemes"] else "the ablation table"
+        print(f"note: {s} diverged at t = {td:.4g} s (row marked in {where})")
     print(f"wrote {summary['out']}/: " + ", ".join(summary["written"]))
 

@@ -17,7 +17,7 @@ import pandas as pd
 import softsmc
 from softsmc import metrics
 from softsmc.params import data_dir
-from study.io import StudyError, read_parquet, require_columns
+from study.io import StudyError, read_parquet, require_columns, write_parquet
 
 PAPER_TABLE2 = data_dir() / "paper" / "table2.csv"
 NUMERIC = ("reaching_time_s", "rmse_angle_deg", "rmse_velocity_deg_s")
@@ -193,3 +193,30 @@ def write(t2: pd.DataFrame, out: str | Path) -> None:
         + "\n" + footnote(t2)
     )
     (out / "table2.md").write_text(md)
+
+
+# --------------------------------------------------------------------------------------
+# the errata-effects table: computed by study.effects in the pipeline, read by the report
+# --------------------------------------------------------------------------------------
+EFFECTS_CSV = "errata_effects.csv"
+EFFECTS_PARQUET = "errata_effects.parquet"
+
+
+def write_effects(table: pd.DataFrame, out: str | Path, study_config: dict, source: str = "") -> list[str]:
+    """Write the errata-effects table into the study folder ``out``; return the names written."""
+    out = Path(out)
+    table.to_csv(out / EFFECTS_CSV, index=False)
+    write_parquet(table, out / EFFECTS_PARQUET, {"kind": "errata_effects", "study_config": study_config,
+                                                 "config_source": source})  # fmt: skip
+    return [EFFECTS_CSV, EFFECTS_PARQUET]
+
+
+def read_effects(out: str | Path) -> pd.DataFrame | None:
+    """The errata-effects table of a finished study, or None if the study did not compute it."""
+    path = Path(out) / EFFECTS_PARQUET
+    if not path.exists():
+        return None
+    table, meta = read_parquet(path, "errata-effects table")
+    if meta.get("kind") != "errata_effects":
+        raise StudyError(f"{path}: not an errata-effects table of this package")
+    return table
