@@ -46,18 +46,22 @@ class Alternative:
         return all(s.startswith("metrics.") for s in self.sets)
 
 
-ALTERNATIVES: tuple[Alternative, ...] = (
-    Alternative("E1-literal", "E1", "HOSM injection sign as printed in (8)", ("variants.E1=literal",)),
-    Alternative("E2-levant", "E2", "Levant exponents 2/3, 1/3, 0", ("variants.E2=levant",)),
-    Alternative("E3-literal", "E3", "e2hat = qh2 - qd", ("variants.E3=literal",)),
-    Alternative("E4-literal", "E4", "phi1 with qh2 as printed in (16)", ("variants.E4=literal",)),
-    Alternative("E5-literal", "E5", "signed adaptation z' = kzu s^[1/2]", ("variants.E5=literal",)),
-    Alternative("E6-literal", "E6", "integral term of (15) as printed", ("variants.E6=literal",)),
-    Alternative("E7-literal", "E7", "App. B mu1 = 4, mu2 = 2", ("variants.E7=literal",)),
-    Alternative("E9-literal", "E9", "FTSM singular term a2 lam22 e2hat^[a2-1] as printed", ("variants.E9=literal",)),
-    Alternative("E10-literal", "E10", "STO injection sign of (24)/(25) as printed", ("variants.E10=literal",)),
-    Alternative("E11-with-q3", "E11", "-qh3 added to (29) and (35)", ("variants.E11=with-q3",)),
-    Alternative("N1-literal", "N1", "k_p2 = k_p02 z as in App. B", ("variants.N1=literal",)),
+def erratum_alternatives() -> tuple[Alternative, ...]:
+    """One alternative per reading of every erratum of :data:`softsmc.ERRATA` other than its reference.
+
+    Generated from the registry, so a new erratum or reading is a new alternative by itself:
+    ``<id>-<reading>`` (e.g. ``E7-literal``), described by the reading's own text.
+    """
+    return tuple(
+        Alternative(f"{eid}-{reading}", eid, text, (f"variants.{eid}={reading}",))
+        for eid, e in softsmc.ERRATA.items()
+        for reading, text in e.choices.items()
+        if reading != e.reference
+    )
+
+
+#: the alternatives of the assumptions (A1-A8 are not in the errata registry: declared here, once)
+ASSUMPTION_ALTERNATIVES: tuple[Alternative, ...] = (
     Alternative("dt-1e-3", "A4", "step dt = 1e-3 s (output 1 kHz)", ("simulation.dt=1e-3", "simulation.decimation=1")),
     Alternative("dt-1e-5", "A4", "step dt = 1e-5 s (output 1 kHz)",
                 ("simulation.dt=1e-5", "simulation.decimation=100")),
@@ -69,6 +73,9 @@ ALTERNATIVES: tuple[Alternative, ...] = (
     Alternative("z0-0.5", "A4", "z(0) = 0.5", ("simulation.z0=0.5",)),
     Alternative("z0-2", "A4", "z(0) = 2", ("simulation.z0=2.0",)),
 )  # fmt: skip
+
+#: every alternative of ``python -m study sensitivity``: the errata readings, then the assumptions
+ALTERNATIVES: tuple[Alternative, ...] = erratum_alternatives() + ASSUMPTION_ALTERNATIVES
 
 
 def get_alternatives(names: list[str] | None) -> list[Alternative]:

@@ -52,3 +52,20 @@ def test_every_listed_alternative_is_a_valid_override():
 def test_unknown_alternative_lists_the_names():
     with pytest.raises(StudyError, match=r"valid: \['E1-literal'"):
         sensitivity.get_alternatives(["E8-literal"])
+
+
+def test_every_erratum_reading_has_a_generated_alternative():
+    from softsmc import ERRATA
+
+    by_name = {a.name: a for a in sensitivity.ALTERNATIVES}
+    for eid, e in ERRATA.items():
+        others = [r for r in e.choices if r != e.reference]
+        assert len(e.choices) < 2 or others, eid
+        for reading in others:
+            alt = by_name[f"{eid}-{reading}"]
+            assert alt.concerns == eid and alt.sets == (f"variants.{eid}={reading}",)
+            assert alt.what == e.choices[reading]
+    # generated, not kept by hand: the erratum alternatives are exactly the registry's readings
+    errata = [a for a in sensitivity.ALTERNATIVES if a.concerns in ERRATA]
+    assert len(errata) == sum(len(e.choices) - 1 for e in ERRATA.values())
+    assert sensitivity.erratum_alternatives() == tuple(errata)

@@ -1,0 +1,112 @@
+"""The ablation table of the reduced study: present, one row per ablation beside its parent, and every
+value recomputed here from the run parquet files with softsmc.metrics."""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+import pytest
+
+import softsmc
+from softsmc import metrics
+from softsmc.schemes import scheme_table
+from study import ablations
+from study.io import read_parquet
+
+#: the table's numbers round-trip through CSV (pandas writes floats at full precision); the recomputation
+#: below uses the same formulas on the same arrays, so only float summation order could differ
+RTOL = 1e-12
+
+
+@pytest.fixture(scope="module")
+def table(reduced):
+    out, _, _ = reduced
+    return pd.read_csv(out / "ablations.csv")
+
+
+def test_one_row_per_ablation_with_its_parent_and_the_parts_it_changes(reduced, table):
+    out, _, summary = reduced
+    assert list(table["scheme"]) == list(softsmc.ablation_names())
+    assert summary["ablations"] == list(softsmc.ablation_names())
+    reg = scheme_table()
+    for _, r in table.iterrows():
+        assert r["parent"] == softsmc.get_scheme(r["scheme"]).parent == "proposed"
+        assert (out / "runs" / f"{r['scheme']}.parquet").is_file()
+        changed = [k for k in ("observer", "surface", "law") if reg.loc[r["scheme"], k] != reg.loc["proposed", k]]
+        assert changed, r["scheme"]
+        for k in changed:
+            assert f"{k}: {reg.loc['proposed', k]} -> {reg.loc[r['scheme'], k]}" in r["changes"]
+    assert "adaptation: on -> off" in table.set_index("scheme").loc["proposed-fixed", "changes"]
+
+
+def _recomputed(out, scheme: str, study_config: dict) -> dict:
+    df, meta = read_parquet(out / "runs" / f"{scheme}.parquet")
+    m = study_config["metrics"]
+    ra, rv = metrics.tracking_rmse(df)
+    st = meta["stats"]
+    return {
+        "rmse_angle_deg": ra,
+        "rmse_velocity_deg_s": rv,
+        "reaching_time_s": metrics.reaching_time(df["t"], df["s"], m["reaching_tol"], relative=m["reaching_relative"]),
+        # chattering: the definition over every step (tv_u / ((steps - 1) dt)), peak pressure in kPa
+        "chattering_Nm_s": st["tv_u"] / ((st["steps"] - 1) * meta["run_config"]["sim"]["dt"]),
+        "peak_pressure_kPa": st["max_abs_p"] / 1000.0,
+    }
+
+
+def test_values_equal_those_recomputed_from_the_run_files(reduced, table):
+    out, cfg, _ = reduced
+    parent = _recomputed(out, "proposed", cfg.data)
+    for _, r in table.iterrows():
+        mine = _recomputed(out, r["scheme"], cfg.data)
+        for k in ablations.NUMERIC:
+            for got, want in ((r[k], mine[k]), (r[f"{k}_parent"], parent[k])):
+                if math.isnan(want):
+                    assert math.isnan(got), (r["scheme"], k)
+                else:
+                    assert got == pytest.approx(want, rel=RTOL), (r["scheme"], k)
+
+
+def test_the_markdown_and_the_report_sentences_come_from_the_numbers(reduced, table):
+    out, _, _ = reduced
+    md = (out / "ablations.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "## Ablations: what each part of the proposed scheme buys" in report
+    for _, r in table.iterrows():
+        assert f"(`{r['scheme']}`)" in md
+        # the sentence quotes the parent's and the ablation's angle RMSE as the table has them
+        if not r["diverged"]:
+            from study.tables import fmt
+
+            assert f"RMSE angle {fmt(r['rmse_angle_deg_parent'])} -> {fmt(r['rmse_angle_deg'])} deg" in report
+    # the STO-coupled ablation's assumption is named under the table
+    assert "proposed-sto" in md and "assumption" in md.split("|")[-1]
+    # Table 2 stays the paper's five
+    assert list(pd.read_csv(out / "table2.csv")["scheme"]) == list(softsmc.SCHEME_NAMES)
+
+
+def test_paragraph_counts_what_the_table_says():
+    base = {"label": "X", "changes": "law: a -> b", "diverged": False, "t_diverged_s": math.nan,
+            "continuity": "YES", "continuity_parent": "YES", "singularity_free": "YES",
+            "singularity_free_parent": "YES", "scheme": "x", "parent": "p"}
+    vals = {m: 1.0 for m in ablations.NUMERIC} | {f"{m}_parent": 1.0 for m in ablations.NUMERIC}
+    t = pd.DataFrame([{**base, **vals, "label": "A", "rmse_angle_deg": 2.0},
+                      {**base, **vals, "label": "B", "rmse_angle_deg": 0.5},
+                      {**base, **vals, "label": "C", "diverged": True, "t_diverged_s": 3.0}])
+    text = "\n".join(ablations.paragraph(t))
+    assert "RMSE angle 1 -> 2 deg (x2)" in text
+    assert "RMSE angle 1 -> 0.5 deg (x0.5)" in text
+    assert "C (law: a -> b) diverges at t = 3 s" in text
+    assert "1 of 2 ablations that ran to the end track with a larger angle RMSE" in text
+    assert "the largest increase is A's (1 -> 2 deg)" in text
+
+
+def test_disabled_ablations_run_nothing():
+    class Cfg(dict):
+        schemes = ("proposed",)
+
+    assert ablations.names(Cfg(output={"ablations": False})) == ()
+    assert ablations.names(Cfg(output={})) == softsmc.ablation_names()
+    Cfg.schemes = ("hosm-lsm",)  # no parent in the study: no ablation
+    assert ablations.names(Cfg(output={})) == ()
