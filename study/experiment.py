@@ -46,7 +46,7 @@ from study.cli import STOP_SIGNALS, progress, shielded, stop_signals
 from study.io import StudyError, check_out, write_manifest
 from study.rig import logs as runlogs
 from study.rig.config import CONTROLLER_MODELS, VALVE_MODES, ExperimentConfig, TwinConfig, load_experiment, load_twin
-from study.rig.interface import open_rig
+from study.rig.factory import open_rig
 from study.rig.logs import LATEST, RUN_KIND, RUN_MARKER, PartLogger, log_folder, read_run_json, write_json
 from study.rig.loop import STOP_REASONS, run_loop
 from study.rig.record import LiveRecorder, blueprint

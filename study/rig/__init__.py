@@ -1,6 +1,7 @@
 """The hardware experiment's rig layer (section 5.3 of the paper).
 
-One interface (:mod:`study.rig.interface`) and three backends: ``sim`` (the digital
+One interface (:mod:`study.rig.interface`), opened by name through
+:func:`study.rig.factory.open_rig`, and three backends: ``sim`` (the digital
 twin of :mod:`study.rig.twin`), ``serial`` (a board speaking :mod:`study.rig.protocol`
 over pyserial, or the firmware emulator of :mod:`study.rig.emulator` behind a pty)
 and ``replay`` (a recorded log). :mod:`study.rig.loop` runs a softsmc controller on

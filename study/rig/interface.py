@@ -1,6 +1,7 @@
 """The rig interface: read sensors, command valves (or a pressure set-point), vent, close.
 
-Every backend (``sim``, ``serial``, ``replay``) returns :class:`SensorSample` values
+Every backend (``sim``, ``serial``, ``replay``; opened by name with
+:func:`study.rig.factory.open_rig`) returns :class:`SensorSample` values
 with the board's microsecond timestamp, the flex voltage turned into an angle by the
 calibration (a callable volts -> rad) and the pressure sensor voltage turned into
 gauge pressure, plus the raw facts a host-side safety monitor needs.
@@ -56,7 +57,7 @@ from dataclasses import dataclass, field
 
 from study.io import StudyError
 from study.rig import protocol as proto
-from study.rig.config import ExperimentConfig, TwinConfig
+from study.rig.config import TwinConfig
 from study.rig.sensors import AngleMap, counts_to_volts, mpx_pressure
 
 
@@ -247,32 +248,6 @@ class Rig(abc.ABC):
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def open_rig(spec: str, exp: ExperimentConfig, twin: TwinConfig, calibration: AngleMap, *,
-             scheme: str | None = None, seed: int | None = None) -> Rig:
-    """Open a backend from ``sim``, ``serial:PORT`` or ``replay:LOGDIR``."""
-    kind, _, arg = spec.partition(":")
-    if kind == "sim":
-        from study.rig.twin import SimRig
-
-        return SimRig(twin, calibration, seed=seed, p_max_pa=exp.p_max, p_abort_pa=exp.pressure_abort)
-    if kind == "serial":
-        if not arg:
-            raise StudyError("--rig serial needs a port, e.g. serial:/dev/ttyACM0 or serial:/dev/pts/3")
-        from study.rig.serial_backend import SerialRig
-
-        return SerialRig(arg, twin, calibration, watchdog_ms=exp.watchdog_ms, p_max_pa=exp.p_max,
-                         p_abort_pa=exp.pressure_abort)
-    if kind == "replay":
-        if not arg:
-            raise StudyError("--rig replay needs a log folder, e.g. replay:results/experiment/logs")
-        from study.rig.replay import ReplayRig
-
-        if scheme is None:
-            raise StudyError("replay needs a scheme")
-        return ReplayRig(arg, scheme, twin, calibration)
-    raise StudyError(f"unknown rig {spec!r}; use sim, serial:PORT or replay:LOGDIR")
 
 
 def finite(*xs: float) -> bool:
