@@ -63,9 +63,10 @@ def _study_error(msg: str) -> Exception:
 
     return StudyError(msg)
 
+
 #: backend names accepted by :func:`pmap` (``"tcp://HOST:PORT"`` is accepted too)
 BACKENDS = ("threads", "processes", "dask")
-_ALIASES = {"local": "processes", "thread": "threads", "process": "processes"}
+_ALIASES = {"local": "processes"}
 #: seconds a terminated worker process gets before SIGKILL
 KILL_AFTER_S = 0.5
 #: how often a waiting parent wakes (signals are handled at once regardless), and the watchdog polls
@@ -91,7 +92,7 @@ class Executor:
         b = _ALIASES.get(self.backend, self.backend)
         if not isinstance(b, str) or not (b in BACKENDS or (b.startswith("tcp://") and len(b) > 6)):
             raise _study_error(f"scheduler {self.backend!r}: expected threads, local (processes), dask or "
-                             "tcp://HOST:PORT")
+                               "tcp://HOST:PORT")
         object.__setattr__(self, "backend", b)
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
             raise _study_error(f"workers = {self.workers!r} must be an integer >= 1 (0 = all cores)")
@@ -171,9 +172,11 @@ def _run_threads(fn, items, n, done) -> list:
                 results.put((i, False, exc))
 
     # daemon threads, not ThreadPoolExecutor: its atexit hook joins every running task
-    for k in range(n):
-        threading.Thread(target=worker, name=f"study.parallel-{k}", daemon=True).start()
+    threads = [threading.Thread(target=worker, name=f"study.parallel-{k}", daemon=True) for k in range(n)]
+    for t in threads:
+        t.start()
     out: list = [None] * len(items)
+    finished = False
     try:
         for _ in range(len(items)):
             i, ok, value = results.get()
@@ -181,9 +184,23 @@ def _run_threads(fn, items, n, done) -> list:
                 raise value
             out[i] = value
             done(i)
+        finished = True
         return out
     finally:
         stop.set()
+        if not finished:
+            _yield_cpu(threads)
+
+
+def _yield_cpu(threads: list[threading.Thread]) -> None:
+    """Lowest CPU priority for abandoned threads still inside a compiled run (Linux: per-thread nice),
+    so that the caller's clean-up and the interpreter's exit are not slowed by them."""
+    if not sys.platform.startswith("linux"):  # elsewhere the call would name a process, not a thread
+        return
+    for t in threads:
+        if t.is_alive() and t.native_id is not None:
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, t.native_id, 19)
 
 
 # ----------------------------------------------------------------------------- processes
@@ -389,7 +406,7 @@ def _stop_dask(cluster, client, futures, graceful: bool) -> None:
         if client is not None and futures and not graceful:
             with contextlib.suppress(Exception):
                 client.cancel(futures, force=True)
-        if cluster is not None and not graceful and _has_processes(cluster):
+        if cluster is not None and not graceful:
             _kill_dask_workers(cluster)
         if client is not None:
             with contextlib.suppress(Exception):
@@ -401,17 +418,16 @@ def _stop_dask(cluster, client, futures, graceful: bool) -> None:
         quiet.setLevel(level)
 
 
-def _has_processes(cluster) -> bool:
-    return any(getattr(w, "process", None) is not None for w in getattr(cluster, "workers", {}).values())
-
-
 def _kill_dask_workers(cluster) -> None:
-    """SIGKILL the LocalCluster's worker processes (running tasks cannot be cancelled otherwise)."""
+    """SIGKILL the LocalCluster's worker processes: a running task cannot be cancelled otherwise."""
+    from distributed import Nanny
+
     for w in list(getattr(cluster, "workers", {}).values()):
+        if not isinstance(w, Nanny):  # thread workers: nothing to kill
+            continue
         with contextlib.suppress(Exception):
-            w.auto_restart = False  # the nanny must not start a replacement
-        proc = getattr(getattr(w, "process", None), "process", None)  # Nanny -> WorkerProcess -> AsyncProcess
-        pid = getattr(proc, "pid", None)
+            w.close_gracefully(reason="study.parallel: interrupted")  # the nanny must not start a replacement
+        pid = w.pid
         if pid:
             with contextlib.suppress(OSError):
                 os.kill(pid, signal.SIGKILL)

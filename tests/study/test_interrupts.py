@@ -25,7 +25,8 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="re
 
 #: seconds from the signal to the exit; the goal is about one
 LATENCY_S = 3.0
-LONG_SIMULATE = ["simulate", "--set", "simulation.T=200", "--quiet"]
+#: minutes of compiled runs queued on two threads (1 s each would end before a slow stop did)
+LONG_SIMULATE = ["simulate", "--set", "simulation.T=2000", "--set", "simulation.decimation=1000", "--quiet"]
 LONG_MONTECARLO = ["montecarlo", "--draws", "1000", "--workers", "2", "--no-progress"]
 
 
