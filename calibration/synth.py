@@ -25,6 +25,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from study.rig.flex import FlexLaw
+
 from .errors import CalibrationError
 from .files import atomic_path, write_csv, write_text
 
@@ -34,7 +36,8 @@ TRUTH_SCHEMA = "softsmc.calibration.truth/1"
 # --------------------------------------------------------------------------- sensor law
 @dataclass(frozen=True)
 class VoltageLaw:
-    """Known flex-sensor law used by the synthetic sessions.
+    """Known flex-sensor law used by the synthetic sessions: the one law of
+    :class:`study.rig.flex.FlexLaw` with these numbers, plus the ADC and the hysteresis.
 
     ``R(theta) = r_flat * (1 + k1*x + k2*x**2)`` with ``x = theta / 90 deg`` (a 2.2"
     Spectra Symbol sensor: ~25 kOhm flat, ~70 kOhm at 90 deg, so ``k1 + k2 = 1.8``),
@@ -70,23 +73,23 @@ class VoltageLaw:
     noise_lsb: float = 1.0
     hysteresis_deg: float = 3.0
 
+    @property
+    def flex(self) -> FlexLaw:
+        """The sensor's resistance and divider law (:class:`study.rig.flex.FlexLaw`, shared with the twin)."""
+        return FlexLaw(r_flat=self.r_flat_ohm, k1=self.k1, k2=self.k2, r_fixed=self.r_fixed_ohm, v_supply=self.vcc,
+                       bend_min_deg=0.0)
+
     def resistance(self, theta_deg: np.ndarray) -> np.ndarray:
         """Sensor resistance (Ohm) at effective bend ``theta_deg`` (deg, clipped at 0)."""
-        x = np.clip(np.asarray(theta_deg, dtype=float), 0.0, None) / 90.0
-        return self.r_flat_ohm * (1.0 + self.k1 * x + self.k2 * x * x)
+        return self.flex.resistance(theta_deg)
 
     def volts(self, theta_deg: np.ndarray) -> np.ndarray:
         """Noise-free divider voltage (V) at effective bend ``theta_deg`` (deg)."""
-        r = self.resistance(theta_deg)
-        return self.vcc * r / (r + self.r_fixed_ohm)
+        return self.flex.volts(theta_deg)
 
     def inverse(self, volts: np.ndarray) -> np.ndarray:
         """Effective bend (deg) for a noise-free voltage: the midline of the two branches."""
-        v = np.asarray(volts, dtype=float)
-        r = self.r_fixed_ohm * v / (self.vcc - v)
-        c = r / self.r_flat_ohm - 1.0
-        x = (-self.k1 + np.sqrt(self.k1 ** 2 + 4 * self.k2 * np.clip(c, 0, None))) / (2 * self.k2)
-        return 90.0 * x
+        return self.flex.inverse(volts)
 
     def branch(self, volts: np.ndarray, branch: str) -> np.ndarray:
         """True bend (deg) on the ``inflate`` or ``deflate`` branch at ``volts``."""

@@ -7,32 +7,37 @@ Parameters and their sources are in ``data/configs/twin.toml``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 
 import numpy as np
 
 from study.rig.config import ADC, Flex, PressureSensor
-
-HALF_PI = math.pi / 2.0
+from study.rig.flex import FlexLaw
 
 
 # ---------------------------------------------------------------- flex sensor
+@functools.lru_cache(maxsize=8)
+def flex_law(flex: Flex) -> FlexLaw:
+    """The twin's flex sensor as the shared law (:mod:`study.rig.flex`): linear between the datasheet's
+    flat and 90 deg resistances, extended to reverse bends."""
+    return FlexLaw.linear(flex.r_flat, flex.r_90, flex.r_fixed, flex.v_supply)
+
+
 def flex_resistance(q: float, flex: Flex) -> float:
-    """Flex sensor resistance (Ohm) at bend angle q (rad): linear between the datasheet's flat and 90 deg values."""
-    return flex.r_flat + (flex.r_90 - flex.r_flat) * q / HALF_PI
+    """Flex sensor resistance (Ohm) at bend angle q (rad)."""
+    return float(flex_law(flex).resistance(math.degrees(q)))
 
 
 def flex_volts(q: float, flex: Flex) -> float:
     """Divider output (V) with the flex sensor on the ground side: V = Vs R/(R + R_fixed)."""
-    r = max(flex_resistance(q, flex), 1.0)
-    return flex.v_supply * r / (r + flex.r_fixed)
+    return float(flex_law(flex).volts(math.degrees(q)))
 
 
 def flex_angle_exact(v: float, flex: Flex) -> float:
     """Exact inverse of :func:`flex_volts` (rad): the twin's true calibration (for tests and docs)."""
-    r = flex.r_fixed * v / (flex.v_supply - v)
-    return (r - flex.r_flat) / (flex.r_90 - flex.r_flat) * HALF_PI
+    return math.radians(float(flex_law(flex).inverse(v)))
 
 
 # ---------------------------------------------------------------- pressure sensor

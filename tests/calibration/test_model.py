@@ -41,3 +41,18 @@ def test_load_errors_name_file(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(CalibrationError, match="bad.json: not valid JSON"):
         VoltageToAngle.load(bad)
+
+
+def test_synthetic_sample_regenerates_identically_with_the_shared_flex_law(tmp_path):
+    # data/samples/calibration was rendered before the flex law moved to study.rig.flex; its README's
+    # command must still write the same sensor log (the law's volts, ADC codes) and ground truth, byte for byte
+    from pathlib import Path
+
+    from calibration.__main__ import main
+
+    sample = Path(__file__).parents[2] / "data" / "samples" / "calibration"
+    out = tmp_path / "s"
+    assert main(["synth", "--out", str(out), "--duration", "12", "--size", "480x360", "--k1", "0", "--k2", "0",
+                 "--codec", "XVID", "--seed", "1"]) == 0
+    for name in ("sensor.csv", "truth.csv", "truth.json"):
+        assert (out / name).read_bytes() == (sample / name).read_bytes(), name

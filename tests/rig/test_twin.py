@@ -220,3 +220,18 @@ def test_simrig_samples_and_board_limits(twin_cfg, exp_cfg):
     assert samples[-1].flags & proto.FLAG_OVERPRESSURE  # the sim board latches like a v2 firmware
     assert max(s.truth["p_true"] for s in samples) <= 45e3 + 5e3
     assert rig.vent() is True and rig.vent_acknowledged
+
+
+def test_flex_law_is_the_shared_one_with_the_twin_numbers(twin_cfg):
+    # one law (study.rig.flex) for the twin and the synthetic calibration sessions; the twin's numbers:
+    # R linear between r_flat and r_90 in angle, extended to reverse bends, V = Vs R/(R + R_fixed)
+    from calibration.synth import VoltageLaw
+    from study.rig.flex import FlexLaw
+    from study.rig.sensors import flex_law
+
+    flex = twin_cfg.flex
+    assert type(flex_law(flex)) is FlexLaw and type(VoltageLaw().flex) is FlexLaw
+    for q in (-0.5, 0.0, 0.3, np.pi / 2, 2.9):
+        r = flex.r_flat + (flex.r_90 - flex.r_flat) * q / (np.pi / 2)
+        assert flex_volts(q, flex) == pytest.approx(flex.v_supply * r / (r + flex.r_fixed), rel=1e-14)
+    assert flex_volts(np.pi / 2, flex) == pytest.approx(3.3 * 70 / 113, rel=1e-14)  # 90 deg: r_90
