@@ -25,10 +25,9 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from study.rig.flex import FlexLaw
-
 from .errors import CalibrationError
 from .files import atomic_path, write_csv, write_text
+from .flex import FlexLaw
 
 TRUTH_SCHEMA = "softsmc.calibration.truth/1"
 
@@ -37,7 +36,7 @@ TRUTH_SCHEMA = "softsmc.calibration.truth/1"
 @dataclass(frozen=True)
 class VoltageLaw:
     """Known flex-sensor law used by the synthetic sessions: the one law of
-    :class:`study.rig.flex.FlexLaw` with these numbers, plus the ADC and the hysteresis.
+    :class:`calibration.flex.FlexLaw` with these numbers, plus the ADC and the hysteresis.
 
     ``R(theta) = r_flat * (1 + k1*x + k2*x**2)`` with ``x = theta / 90 deg`` (a 2.2"
     Spectra Symbol sensor: ~25 kOhm flat, ~70 kOhm at 90 deg, so ``k1 + k2 = 1.8``),
@@ -75,7 +74,7 @@ class VoltageLaw:
 
     @property
     def flex(self) -> FlexLaw:
-        """The sensor's resistance and divider law (:class:`study.rig.flex.FlexLaw`, shared with the twin)."""
+        """The sensor's resistance and divider law (:class:`calibration.flex.FlexLaw`, shared with the twin)."""
         return FlexLaw(r_flat=self.r_flat_ohm, k1=self.k1, k2=self.k2, r_fixed=self.r_fixed_ohm, v_supply=self.vcc,
                        bend_min_deg=0.0)
 

@@ -13,14 +13,14 @@ from collections.abc import Callable
 
 import numpy as np
 
+from calibration.flex import FlexLaw
 from study.rig.config import ADC, Flex, PressureSensor
-from study.rig.flex import FlexLaw
 
 
 # ---------------------------------------------------------------- flex sensor
 @functools.lru_cache(maxsize=8)
 def flex_law(flex: Flex) -> FlexLaw:
-    """The twin's flex sensor as the shared law (:mod:`study.rig.flex`): linear between the datasheet's
+    """The twin's flex sensor as the shared law (:mod:`calibration.flex`): linear between the datasheet's
     flat and 90 deg resistances, extended to reverse bends."""
     return FlexLaw.linear(flex.r_flat, flex.r_90, flex.r_fixed, flex.v_supply)
 

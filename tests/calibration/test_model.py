@@ -44,7 +44,7 @@ def test_load_errors_name_file(tmp_path):
 
 
 def test_synthetic_sample_regenerates_identically_with_the_shared_flex_law(tmp_path):
-    # data/samples/calibration was rendered before the flex law moved to study.rig.flex; its README's
+    # data/samples/calibration was rendered before the flex law moved to calibration.flex; its README's
     # command must still write the same sensor log (the law's volts, ADC codes) and ground truth, byte for byte
     from pathlib import Path
 

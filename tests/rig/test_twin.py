@@ -223,10 +223,10 @@ def test_simrig_samples_and_board_limits(twin_cfg, exp_cfg):
 
 
 def test_flex_law_is_the_shared_one_with_the_twin_numbers(twin_cfg):
-    # one law (study.rig.flex) for the twin and the synthetic calibration sessions; the twin's numbers:
+    # one law (calibration.flex) for the twin and the synthetic calibration sessions; the twin's numbers:
     # R linear between r_flat and r_90 in angle, extended to reverse bends, V = Vs R/(R + R_fixed)
+    from calibration.flex import FlexLaw
     from calibration.synth import VoltageLaw
-    from study.rig.flex import FlexLaw
     from study.rig.sensors import flex_law
 
     flex = twin_cfg.flex

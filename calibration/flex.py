@@ -8,7 +8,9 @@ it linear between the datasheet's flat and 90-degree resistances (``k2 = 0``, a 
 bend extrapolated); the synthetic calibration sessions (:mod:`calibration.synth`) use
 a quadratic one that reads every reverse bend as flat (``bend_min_deg = 0``), seen
 through a play operator. Both are this one class with their own numbers.
-Only NumPy: both pipelines import it.
+It imports only NumPy, so the rig takes it without the rest of the calibration package
+(the rig already depends on calibration for its voltage-to-angle maps; calibration
+imports nothing of the rig).
 """
 
 from __future__ import annotations
