@@ -38,6 +38,8 @@ METRICS = (
     ("peak_pressure_kPa", "peak pressure", "kPa"),
 )
 NUMERIC = tuple(m for m, _, _ in METRICS)
+#: a relative change the summary sentence counts as a change (smaller ones are reported, not counted)
+MATTERS = 0.01
 PART_KINDS = ("observer", "surface", "law")
 
 
@@ -190,10 +192,14 @@ def paragraph(t: pd.DataFrame) -> list[str]:
         out.append(f"- {r['label']} ({r['changes']}): " + ", ".join(moves) + flags + ".")
     ok = t[~t["diverged"].astype(bool)]
     if len(ok):
-        worse = ok[ok["rmse_angle_deg"] > ok["rmse_angle_deg_parent"]]
+        counts = []
+        for m, name, _ in METRICS:
+            ratio = ok[m] / ok[f"{m}_parent"]
+            counts.append(f"{name} {int((ratio > 1 + MATTERS).sum())} / {int((ratio < 1 - MATTERS).sum())}")
+        out.append(f"- By more than {MATTERS:.0%} of the parent's value, the ablations raise / lower: "
+                   + ", ".join(counts) + f" (of {len(ok)} that ran to the end).")
         top = ok.loc[(ok["rmse_angle_deg"] - ok["rmse_angle_deg_parent"]).idxmax()]
-        out.append(f"- {len(worse)} of {len(ok)} ablations that ran to the end track with a larger angle RMSE "
-                   f"than their parent; the largest increase is {top['label']}'s "
+        out.append(f"- The largest angle-RMSE increase is {top['label']}'s "
                    f"({tables.fmt(top['rmse_angle_deg_parent'])} -> {tables.fmt(top['rmse_angle_deg'])} deg).")
     return out
 

@@ -162,7 +162,7 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
         t0 = time.perf_counter()
         frames = {s: df for s, (df, _) in runs.items()}
         stats = {s: meta["stats"] for s, (_, meta) in runs.items()}
-        t2 = tables.table2(frames, refinement[refinement["scheme"].isin(cfg.schemes)], cfg.data, stats)
+        t2 = tables.table2(frames, refinement, cfg.data, stats)
         tables.write(t2, tmp)
         written += ["table2.csv", "table2.md"]
         if extra:

@@ -98,8 +98,10 @@ def test_paragraph_counts_what_the_table_says():
     assert "RMSE angle 1 -> 2 deg (x2)" in text
     assert "RMSE angle 1 -> 0.5 deg (x0.5)" in text
     assert "C (law: a -> b) diverges at t = 3 s" in text
-    assert "1 of 2 ablations that ran to the end track with a larger angle RMSE" in text
-    assert "the largest increase is A's (1 -> 2 deg)" in text
+    assert ("By more than 1% of the parent's value, the ablations raise / lower: RMSE angle 1 / 1, "
+            "RMSE velocity 0 / 0, reaching time 0 / 0, chattering 0 / 0, peak pressure 0 / 0 "
+            "(of 2 that ran to the end).") in text
+    assert "The largest angle-RMSE increase is A's (1 -> 2 deg)" in text
 
 
 def test_disabled_ablations_run_nothing():
