@@ -13,10 +13,9 @@ from pathlib import Path
 
 import softsmc
 from softsmc import Limits, SimConfig, Variants, get_scheme, load_gain_set
+from study.budget import MIN_SAMPLES  # fewer recorded samples per run are refused (the same rule as simulate)
 from study.io import StudyError, parse_value, read_toml
 
-#: fewer recorded samples per run than this are refused (see the module doc)
-MIN_SAMPLES = 100
 
 # --------------------------------------------------------------------------------------
 # configuration

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from dataclasses import dataclass
 
 import pandas as pd
 
 from study import parallel
+from study.budget import MEMORY_SHARE, available_memory
 from study.io import StudyError
 from study.montecarlo.config import MonteCarloConfig
 from study.montecarlo.draws import make_draws, run_chunk, warm_cache
@@ -25,8 +25,6 @@ from study.montecarlo.draws import make_draws, run_chunk, warm_cache
 ROW_BYTES = 200
 #: copies of the metrics table alive at once (the chunks, their concatenation, the parquet buffer)
 COPIES = 3
-#: share of the available memory a sweep may plan to use
-MEMORY_SHARE = 0.5
 #: compiled-loop steps per second assumed before calibration (a few M on this class of machine)
 NOMINAL_STEPS_PER_S = 8.0e6
 
@@ -77,21 +75,6 @@ class Estimate:
         return Estimate(self.draws, self.runs, self.steps, self.table_bytes, self.worker_bytes,
                         self.available_bytes, self.steps / steps_per_s / self.workers, steps_per_s, True,
                         self.workers)
-
-
-def available_memory() -> float:
-    """Bytes the kernel says are available (``MemAvailable``), else the physical memory, else inf."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return math.inf
 
 
 def estimate(cfg: MonteCarloConfig, n_draws: int, workers: int, steps_per_s: float | None = None) -> Estimate:
