@@ -14,17 +14,20 @@ order, the same way for every backend:
 **Stopping.** A stop signal (:class:`study.cli.Interrupted`), an error or any other
 exception in the caller ends the call at once: queued tasks are dropped, running
 worker processes are terminated (SIGTERM, then SIGKILL after :data:`KILL_AFTER_S`),
-Dask futures are cancelled and the local cluster closed. A running *thread* cannot be
-stopped; it is a daemon, so it never delays the exit of the process, and its result
-is discarded. The clean-up runs :func:`study.cli.shielded`, so a second Ctrl-C
-never skips it and never shows a traceback from inside it.
+Dask futures are cancelled, the LocalCluster's worker processes killed and the cluster
+closed. A running *thread* cannot be stopped; it is a daemon, so it never delays the
+exit of the process, it is given the lowest CPU priority (Linux) so that the clean-up
+and the exit do not compete with it for the cores, and its result is discarded. The
+clean-up runs under :func:`study.cli.shielded`, so a second Ctrl-C never skips it and
+never shows a traceback from inside it.
 
 **Worker processes never outlive the parent**, SIGKILL of the parent included: each
 worker asks the kernel for SIGKILL when its parent dies (Linux ``PR_SET_PDEATHSIG``)
 and runs a watchdog thread that exits as soon as ``os.getppid()`` changes (every
-platform). Dask worker processes exit when the pipe their nanny holds in the parent
-closes (``distributed``'s own ``parent_alive_pipe``). Workers ignore SIGINT: a Ctrl-C
-on the terminal reaches the whole process group, and only the parent decides.
+platform). Dask LocalCluster nannies live in the parent; their worker processes exit
+when the parent's end of ``distributed``'s ``parent_alive_pipe`` closes (checked by the
+tests with SIGKILL). Spawned workers ignore SIGINT from their first instruction: a
+Ctrl-C on the terminal reaches the whole process group, and only the parent decides.
 
 **Errors.** The first task to fail stops the call; its exception is re-raised in the
 caller with the worker's traceback text attached as a note (an exception that cannot
