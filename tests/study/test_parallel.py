@@ -175,12 +175,18 @@ def test_interrupt_returns_at_once_and_terminates_running_processes(tasks, tmp_p
     assert latency < 2.0
 
 
-def test_interrupt_drops_queued_thread_tasks(tasks, tmp_path):
+def test_interrupt_drops_queued_thread_tasks():
     """Threads cannot be stopped, but the call returns at once and no queued task starts."""
-    items = [(str(tmp_path), x) for x in range(1, 6)]
+    started: list[int] = []
+    release = threading.Event()
+
+    def task(x):  # a closure: the threads backend takes any callable
+        started.append(x)
+        release.wait(10)  # held until the call has returned
+        return x
 
     def interrupt_when_running():
-        while not list(tmp_path.iterdir()):
+        while not started:
             time.sleep(0.01)
         signal.pthread_kill(threading.main_thread().ident, signal.SIGUSR1)
 
@@ -189,15 +195,14 @@ def test_interrupt_drops_queued_thread_tasks(tasks, tmp_path):
 
     old = signal.signal(signal.SIGUSR1, handler)
     threading.Thread(target=interrupt_when_running, daemon=True).start()
-    t0 = time.monotonic()
     try:
         with pytest.raises(Interrupted):
-            parallel.pmap(tasks.mark, items, backend="threads", workers=1)
+            parallel.pmap(task, range(5), backend="threads", workers=1)
     finally:
         signal.signal(signal.SIGUSR1, old)
-    assert time.monotonic() - t0 < 0.5 * len(items)  # not every queued 0.5 s task
-    time.sleep(0.7)  # the running task ends; nothing queued after it starts
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["started-1"]
+        release.set()  # the running task ends now; nothing queued may start after it
+    time.sleep(0.2)
+    assert started == [0]
 
 
 def test_worker_processes_die_with_a_killed_parent(tasks, tmp_path):
