@@ -5,7 +5,7 @@ VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: reproduce test test-slow bench lint calibrate-sample clean help
+.PHONY: reproduce test test-slow bench lint calibrate-sample wheel check-wheel clean help
 
 help:
 	@echo "make reproduce         create .venv, install, regenerate the simulation study into results/simulation"
@@ -14,6 +14,8 @@ help:
 	@echo "make lint              ruff only"
 	@echo "make bench             benchmarks -> docs/performance.md (installs the bench extra)"
 	@echo "make calibrate-sample  calibrate the committed sample session into results/calibration-sample"
+	@echo "make wheel             build the wheel (data included) into build/dist"
+	@echo "make check-wheel       build it, install it into a fresh venv and run the study from an empty folder"
 	@echo "make clean             remove results/, .pytest_cache and the numba cache"
 	@echo "make help              this list"
 
@@ -44,6 +46,15 @@ lint: $(STAMP)
 
 calibrate-sample: $(STAMP)
 	$(VPY) -m calibration run data/samples/calibration/video.avi data/samples/calibration/sensor.csv --branches --out results/calibration-sample
+
+# stale build/lib files would end up in the wheel: start from an empty build
+wheel: $(STAMP)
+	rm -rf build/lib build/bdist.* build/dist
+	$(VPY) -m pip wheel --no-deps --quiet -w build/dist .
+	@ls build/dist/softsmc-*.whl
+
+check-wheel: $(STAMP)
+	$(VPY) -m pytest tests/test_packaging.py $(PYTEST_ARGS)
 
 clean:
 	rm -rf results .pytest_cache

@@ -15,6 +15,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from softsmc import controllers as _ctl
+from softsmc._resources import package_data_dir
 from softsmc.surfaces import mu_from_sigma
 
 
@@ -300,11 +301,15 @@ GAIN_CLASSES = (HOSMGains, STOGains, LSMSurface, FTSMSurface, NFTSMSurface, Prop
 
 
 def data_dir() -> Path:
-    """The project's ``data/`` folder (``$SOFTSMC_DATA`` overrides)."""
+    """The project's ``data/`` folder, shipped as the package data of ``softsmc.data``.
+
+    A real path in editable and wheel installs alike (the repository's ``data/`` folder, or its copy inside
+    the installed package); ``$SOFTSMC_DATA`` overrides.
+    """
     env = os.environ.get("SOFTSMC_DATA")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent / "data"
+    return package_data_dir()
 
 
 def _build(cls, table: dict, where: str, **extra):
