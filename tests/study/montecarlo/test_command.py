@@ -8,7 +8,7 @@ import time
 import pytest
 
 from study import montecarlo as mc
-from study.__main__ import main
+from study.__main__ import build_parser, main
 from study.io import MANIFEST, StudyError
 
 TINY = ["--set", "simulation.T=0.3", "--set", "simulation.decimation=10"]
@@ -56,6 +56,7 @@ def test_a_horizon_with_too_few_recorded_samples_is_refused_with_the_numbers(set
 
 def test_a_sweep_that_cannot_fit_in_memory_is_refused_at_once(tmp_path, monkeypatch, capsys):
     _no_sweep(monkeypatch)
+    build_parser()  # imports every command module: not part of what is timed
     t0 = time.monotonic()
     assert main(["montecarlo", "--draws", "100000000", "--out", str(tmp_path / "o")]) == 2
     assert time.monotonic() - t0 < 1.0  # not 25 s of silence (nothing proportional to the draws is built)
