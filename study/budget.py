@@ -42,7 +42,7 @@ class Estimate:
 
     def describe(self) -> str:
         return (f"{self.runs} run(s), {self.steps:.3g} steps, {self.samples_per_run:.3g} recorded samples per run, "
-                f"about {_human(self.bytes)} of memory and {_duration(self.seconds)} of compute")
+                f"about {human_bytes(self.bytes)} of memory and {human_duration(self.seconds)} of compute")
 
 
 def available_memory() -> float:
@@ -85,26 +85,30 @@ def check(est: Estimate, what: str, *, where: str = "simulation", quiet: bool = 
     avail = available_memory()
     if est.bytes > MEMORY_SHARE * avail:
         raise StudyError(f"{what}: needs {est.describe()}, more than {MEMORY_SHARE:.0%} of the "
-                         f"{_human(avail)} available; shorten {where}.T, raise {where}.dt or "
+                         f"{human_bytes(avail)} available; shorten {where}.T, raise {where}.dt or "
                          f"{where}.decimation")
     if est.steps > LOUD_STEPS and not quiet:
         print(f"{what}: {est.describe()}", file=sys.stderr)
     return est
 
 
-def _human(n: float) -> str:
+def human_bytes(n: float) -> str:
+    """``1536`` -> ``'1.5 KiB'`` (binary units; ``'unknown'`` for a non-finite count)."""
+    if not math.isfinite(n):
+        return "unknown"
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if abs(n) < 1024 or unit == "PiB":
-            return f"{n:.1f} {unit}"
+            return f"{n:.3g} {unit}"
         n /= 1024
-    return f"{n:.1f} PiB"
+    return f"{n:.3g} PiB"
 
 
-def _duration(s: float) -> str:
+def human_duration(s: float) -> str:
+    """Seconds as the largest sensible unit: s, min, h or days."""
     if s < 120:
-        return f"{s:.0f} s"
+        return f"{s:.2g} s"
     if s < 7200:
-        return f"{s / 60:.0f} min"
-    if s < 2 * 86400:
-        return f"{s / 3600:.1f} h"
-    return f"{s / 86400:.0f} days"
+        return f"{s / 60:.3g} min"
+    if s < 172800:
+        return f"{s / 3600:.3g} h"
+    return f"{s / 86400:.3g} days"

@@ -58,16 +58,12 @@ def _handler(signum, frame) -> None:
     raise Interrupted(signum)
 
 
-def _record_only(signum, frame) -> None:
-    _pending.append(signum)
-
-
 @contextlib.contextmanager
 def stop_signals(restore: bool = True) -> Iterator[None]:
     """Within this block SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (main thread only).
 
     On leaving, the previous handlers come back (``restore``), or, for a process about to
-    exit, later signals are only recorded so that nothing interrupts the exit itself.
+    exit, later stop signals are ignored so that nothing interrupts the exit itself.
     """
     global _stopping
     if threading.current_thread() is not threading.main_thread():
@@ -82,7 +78,9 @@ def stop_signals(restore: bool = True) -> Iterator[None]:
         yield
     finally:
         for s, h in old.items():
-            signal.signal(s, h if restore else _record_only)
+            # SIG_IGN, not a Python handler: the interpreter resets Python handlers to the default while
+            # it shuts down, and a late Ctrl-C would then kill the exiting process (status -2)
+            signal.signal(s, h if restore else signal.SIG_IGN)
 
 
 @contextlib.contextmanager

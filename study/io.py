@@ -36,6 +36,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 import softsmc
+from study.errors import StudyError  # also re-exported: the pipelines import it from here
 
 META_KEY = b"softsmc"
 #: the manifest file that marks a folder as written by this package
@@ -44,11 +45,6 @@ _PARTIAL = ".partial-"
 _OLD = ".old-"
 
 
-class StudyError(ValueError):
-    """A user-facing error of a pipeline (bad config, bad input, unwritable output).
-
-    Printed as one line ``error: <message>`` with exit status 2 by both command lines.
-    """
 
 
 # ---------------------------------------------------------------- ownership
@@ -304,7 +300,8 @@ def atomic_dir(out: str | Path, *, command: str | None = None,
                 (old / _SCRATCH_MARK).touch()
                 shutil.rmtree(old, ignore_errors=True)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with shielded():  # a second signal must not leave the partial folder half removed
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 

@@ -62,7 +62,7 @@ from study.cli import shielded
 def _study_error(msg: str) -> Exception:
     # imported here: study.io pulls in pandas, pyarrow and softsmc, which a spawned worker of an
     # unrelated task should not pay for
-    from study.io import StudyError
+    from study.errors import StudyError
 
     return StudyError(msg)
 

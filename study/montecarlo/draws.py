@@ -118,12 +118,11 @@ def run_draw(draw: DrawParams, cfg: MonteCarloConfig) -> list[dict]:
         if res.diverged:
             row.update(_nan_metrics())
         else:
-            t_run = st["steps"] * cfg.dt
             row.update(
                 rmse_q_deg=math.degrees(mt.rmse(res["qd"], res["q"])),
                 rmse_qdot_deg_s=math.degrees(mt.rmse(res["qd_dot"], res["qdot"])),
                 reaching_time_s=mt.reaching_time(res["t"], res["s"], cfg.reaching_tol, relative=cfg.reaching_relative),
-                chattering_Nm_s=st["tv_u"] / t_run,
+                chattering_Nm_s=mt.run_chattering(st, cfg.dt),  # the one definition (softsmc.metrics)
                 peak_pressure_kPa=st["max_abs_p"] / 1e3,
                 max_du_Nm=st["max_du"],
             )

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from study import parallel
-from study.budget import MEMORY_SHARE, available_memory
+from study.budget import MEMORY_SHARE, available_memory, human_bytes, human_duration
 from study.io import StudyError
 from study.montecarlo.config import MonteCarloConfig
 from study.montecarlo.draws import make_draws, run_chunk, warm_cache
@@ -67,8 +67,8 @@ class Estimate:
     def describe(self) -> str:
         how = "calibrated" if self.calibrated else "assumed"
         return (f"{self.draws} draws x {self.runs // max(self.draws, 1)} schemes = {self.runs} runs, "
-                f"{self.steps:.3g} steps; metrics table about {_human(self.table_bytes)}, run arrays "
-                f"{_human(self.worker_bytes)} over {self.workers} worker(s); about {_duration(self.seconds)} "
+                f"{self.steps:.3g} steps; metrics table about {human_bytes(self.table_bytes)}, run arrays "
+                f"{human_bytes(self.worker_bytes)} over {self.workers} worker(s); about {human_duration(self.seconds)} "
                 f"at {self.steps_per_s:.3g} steps/s per worker ({how})")
 
     def with_speed(self, steps_per_s: float) -> Estimate:
@@ -95,8 +95,9 @@ def estimate(cfg: MonteCarloConfig, n_draws: int, workers: int, steps_per_s: flo
 def check_fits(est: Estimate) -> Estimate:
     """Refuse, with the numbers, a sweep that cannot fit in memory."""
     if not est.fits:
-        raise StudyError(f"montecarlo: {est.describe()}; that needs about {_human(est.bytes)} but "
-                         f"{_human(est.available_bytes)} is available (at most {MEMORY_SHARE:.0%} may be planned): "
+        raise StudyError(f"montecarlo: {est.describe()}; that needs about {human_bytes(est.bytes)} but "
+                         f"{human_bytes(est.available_bytes)} is available "
+                         f"(at most {MEMORY_SHARE:.0%} may be planned): "
                          "use fewer draws, or a shorter horizon, a larger dt or decimation")
     return est
 
@@ -150,23 +151,3 @@ def check_sweep_args(n_draws, seed, workers) -> None:
         raise StudyError(f"--seed {seed!r}: must be an integer >= 0 (a numpy SeedSequence entropy)")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise StudyError(f"--workers {workers!r}: must be an integer >= 1")
-
-
-def _human(n: float) -> str:
-    if not math.isfinite(n):
-        return "unknown"
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if abs(n) < 1024 or unit == "PiB":
-            return f"{n:.3g} {unit}"
-        n /= 1024
-    return f"{n:.3g} PiB"
-
-
-def _duration(s: float) -> str:
-    if s < 120:
-        return f"{s:.2g} s"
-    if s < 7200:
-        return f"{s / 60:.3g} min"
-    if s < 172800:
-        return f"{s / 3600:.3g} h"
-    return f"{s / 86400:.3g} days"

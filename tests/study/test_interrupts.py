@@ -119,8 +119,8 @@ def test_repeated_ctrl_c_never_shows_a_traceback(tmp_path):
     old = _previous_output(out)
     proc = _start(LONG_SIMULATE, out)
     latency, err = _stop(proc, signal.SIGINT, times=3)
-    # 130, or killed by the third SIGINT once run_main has restored the default handlers at exit
-    assert proc.returncode in (130, -signal.SIGINT), err
+    # the first press stops the run; later ones are only recorded (study.cli), even during the exit
+    assert proc.returncode == 130, err
     assert latency < LATENCY_S
     assert "Traceback" not in err
     _assert_clean(out, old)
