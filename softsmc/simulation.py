@@ -52,8 +52,10 @@ class SimConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.T) and self.T > 0):
             raise ValueError(f"SimConfig.T = {self.T} must be > 0 s")
-        if not (math.isfinite(self.dt) and 0 < self.dt <= self.T):
-            raise ValueError(f"SimConfig.dt = {self.dt} must satisfy 0 < dt <= T = {self.T}")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"SimConfig.dt = {self.dt} must be > 0 s")
+        if not self.dt <= self.T:
+            raise ValueError(f"SimConfig.dt = {self.dt} must be <= T = {self.T} s")
         if isinstance(self.decimation, bool) or not isinstance(self.decimation, int) or self.decimation < 1:
             raise ValueError(f"SimConfig.decimation = {self.decimation!r} must be an integer >= 1")
         if not (math.isfinite(self.z0) and self.z0 > 0):

@@ -1,234 +1,33 @@
 """Configuration of the simulation study: load, validate, override, resolve.
 
-The reference configuration is ``data/configs/simulation.toml``. Every key it may
-hold is declared in :data:`SCHEMA` (with its type and bound); anything else is
-rejected with the list of valid keys. Overrides come from ``--set section.key=VALUE``
-(VALUE is read as a TOML value, bare words as strings) and ``--variant`` presets.
-:class:`StudyConfig` resolves the result to the library's objects.
+The reference configuration is ``data/configs/simulation.toml``. Its schema is
+:class:`study.settings.simulation.StudySettings` (types, bounds, units, one-line docs,
+defaults taken from the library's dataclasses); an unknown key anywhere is rejected
+with the list of valid keys. Overrides come from ``--set section.key=VALUE``
+(:func:`study.settings.apply_sets`: VALUE is read as a TOML value, bare words as
+strings) and ``--variant`` presets. :class:`StudyConfig` resolves the result to the
+library's objects; a value the library refuses is named by its key (and its ``--set``).
 """
 
 from __future__ import annotations
 
 import copy
 import json
-import math
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, fields, replace
+from collections.abc import Iterable
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import softsmc
 from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variants
 from softsmc.params import data_dir
-from study.io import StudyError, parse_value, read_toml
+from study.io import StudyError, read_toml
+from study.settings import apply_sets, check, library_error, set_origin
+from study.settings.simulation import PER_SCHEME, StudySettings, dump
 
 DEFAULT_CONFIG = data_dir() / "configs" / "simulation.toml"
 
-
-@dataclass(frozen=True)
-class Key:
-    """One configuration key: default, accepted type, and an optional bound check."""
-
-    default: object
-    kind: str  # "float", "int", "bool", "str", "floats", "strs"
-    check: Callable[[object], str | None] | None = None
-
-
-def _gt0(v):
-    return None if v > 0 else "must be > 0"
-
-
-def _ge0(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _ge1(v):
-    return None if v >= 1 else "must be >= 1"
-
-
-def _choice(*valid: str):
-    def check(v):
-        return None if v in valid else f"must be one of {list(valid)}"
-
-    return check
-
-
-def _len(n: int):
-    def check(v):
-        return None if len(v) == n else f"must hold {n} values"
-
-    return check
-
-
-def _dts(v):
-    if len(v) < 2:
-        return "must hold at least two steps"
-    if any(not x > 0 for x in v):
-        return "every step must be > 0"
-    return None
-
-
-def _schemes(v):
-    bad = [s for s in v if s not in softsmc.SCHEMES]
-    if bad:
-        return f"unknown scheme(s) {bad}; valid: {list(softsmc.SCHEME_NAMES)}"
-    if not v:
-        return "must name at least one scheme"
-    if len(set(v)) != len(v):
-        return "must not repeat a scheme"
-    return None
-
-
-def _quantile(v):
-    return None if 0 < v <= 1 else "must satisfy 0 < q <= 1"
-
-
-_ERRATUM_KEYS = {eid: Key("reference", "str", _choice(*e.choices)) for eid, e in ERRATA.items()}
-
-#: section -> key -> Key. ``gains.<scheme>`` and ``variants.<scheme>`` tables are checked separately.
-SCHEMA: dict[str, dict[str, Key]] = {
-    "simulation": {
-        "T": Key(50.0, "float", _gt0), "dt": Key(1e-4, "float", _gt0), "decimation": Key(10, "int", _ge1),
-        "q0": Key(0.0, "float"), "qdot0": Key(0.0, "float"), "qh0": Key([0.0, 0.0, 0.0], "floats", _len(3)),
-        "z0": Key(1.0, "float", _gt0), "xi0": Key(0.0, "float"),
-    },
-    "gains": {"set": Key("simulation", "str", _choice(*softsmc.GAIN_SETS))},
-    "trajectory": {"name": Key("simulation", "str", _choice(*softsmc.TRAJECTORIES))},
-    "disturbance": {
-        "channel": Key("acceleration", "str", _choice("acceleration", "torque")),
-        "amplitude": Key(1.0, "float"), "frequency": Key(1.0, "float"), "phase": Key(0.0, "float"),
-        "bias": Key(0.0, "float"), "step": Key(0.0, "float"), "step_time": Key(0.0, "float"),
-    },
-    "plant": {
-        "m": Key(None, "float", _gt0), "L": Key(None, "float", _gt0), "kp": Key(None, "float", _gt0),
-        "g": Key(None, "float", _gt0), "stiffness": Key(0.0, "float", _ge0),
-        "damping": Key(0.0, "float", _ge0), "full_gravity": Key(False, "bool"),
-    },
-    "limits": {
-        "saturate": Key(False, "bool"), "p_min": Key(0.0, "float"), "p_max": Key(3.0e5, "float"),
-        "q_bound": Key(4.5, "float", _gt0), "qdot_bound": Key(1e4, "float", _gt0),
-    },
-    "variants": dict(_ERRATUM_KEYS),
-    "metrics": {"reaching_tol": Key(0.05, "float", _gt0), "reaching_relative": Key(True, "bool")},
-    "refinement": {
-        "dts": Key([1e-3, 1e-4, 1e-5], "floats", _dts), "T": Key(10.0, "float", _gt0),
-        "jump_quantile": Key(0.999, "float", _quantile), "continuity_slope": Key(0.5, "float"),
-        "singularity_slope": Key(-0.1, "float"), "singular_base": Key(1e-6, "float", _gt0),
-    },
-    "schemes": {"run": Key(list(softsmc.SCHEME_NAMES), "strs", _schemes)},
-    "output": {
-        "figure_width_px": Key(1600, "int", _ge1), "figure_height_px": Key(1000, "int", _ge1),
-        "figure_dpi": Key(100, "int", _ge1), "figure_stride": Key(5, "int", _ge1),
-        "recording": Key(True, "bool"), "errata_effects": Key(True, "bool"),
-    },
-    "execution": {"workers": Key(0, "int", _ge0)},
-}  # fmt: skip
-
-#: sections that may hold one sub-table per scheme
-PER_SCHEME = ("gains", "variants")
-
-
-def _type_ok(kind: str, v) -> bool:
-    num = isinstance(v, (int, float)) and not isinstance(v, bool)
-    if kind == "float":
-        return num and math.isfinite(v)
-    if kind == "int":
-        return isinstance(v, int) and not isinstance(v, bool)
-    if kind == "bool":
-        return isinstance(v, bool)
-    if kind == "str":
-        return isinstance(v, str)
-    if kind == "floats":
-        return isinstance(v, list) and all(_type_ok("float", x) for x in v)
-    if kind == "strs":
-        return isinstance(v, list) and all(isinstance(x, str) for x in v)
-    raise AssertionError(kind)
-
-
-_KIND_NAME = {"float": "a finite number", "int": "an integer", "bool": "true or false", "str": "a string",
-              "floats": "a list of numbers", "strs": "a list of strings"}  # fmt: skip
-
-
-def _check_value(where: str, key: Key, v) -> object:
-    if not _type_ok(key.kind, v):
-        raise StudyError(f"config {where} must be {_KIND_NAME[key.kind]}, got {v!r}")
-    if key.kind == "float":
-        v = float(v)
-    elif key.kind == "floats":
-        v = [float(x) for x in v]
-    if key.check is not None:
-        msg = key.check(v)
-        if msg:
-            raise StudyError(f"config {where} = {v!r} {msg}")
-    return v
-
-
-def scheme_gain_keys(gain_set: str, scheme: str) -> list[str]:
-    """The parameter names that ``[gains.<scheme>]`` may override."""
-    return list(softsmc.load_gain_set(gain_set)[scheme].as_dict())
-
-
-def validate(doc: dict) -> dict:
-    """Check a parsed config document; return the full configuration with defaults filled in."""
-    doc = copy.deepcopy(doc)
-    doc.pop("schema_version", None)
-    unknown = sorted(set(doc) - set(SCHEMA))
-    if unknown:
-        raise StudyError(f"config: unknown section(s) {unknown}; valid: {list(SCHEMA)}")
-    out: dict = {}
-    for section, keys in SCHEMA.items():
-        given = doc.get(section, {})
-        if not isinstance(given, dict):
-            raise StudyError(f"config [{section}] must be a table")
-        res = {}
-        for name, key in keys.items():
-            if name in given and given[name] is not None:
-                res[name] = _check_value(f"{section}.{name}", key, given[name])
-            else:
-                res[name] = copy.deepcopy(key.default)
-        extra = sorted(k for k in given if k not in keys and not (section in PER_SCHEME and isinstance(given[k], dict)))
-        if extra:
-            raise StudyError(f"config [{section}]: unknown key(s) {extra}; valid: {list(keys)}")
-        if section in PER_SCHEME:
-            for sub, table in given.items():
-                if not isinstance(table, dict):
-                    continue
-                if sub not in softsmc.SCHEMES:
-                    raise StudyError(
-                        f"config [{section}.{sub}]: unknown scheme {sub!r}; valid: {list(softsmc.SCHEME_NAMES)}"
-                    )
-                res[sub] = _per_scheme(section, sub, table, res)
-        out[section] = res
-    return out
-
-
-def _per_scheme(section: str, scheme: str, table: dict, res: dict) -> dict:
-    if section == "variants":
-        valid = {k: v for k, v in _ERRATUM_KEYS.items()}
-    else:
-        names = scheme_gain_keys(res["set"], scheme)
-        valid = {n: Key(None, "float") for n in names}
-    unknown = sorted(set(table) - set(valid))
-    if unknown:
-        raise StudyError(f"config [{section}.{scheme}]: unknown key(s) {unknown}; valid: {list(valid)}")
-    return {k: _check_value(f"{section}.{scheme}.{k}", valid[k], v) for k, v in table.items()}
-
-
-def apply_set(doc: dict, assignment: str) -> None:
-    """Apply one ``section.key=VALUE`` (or ``section.<scheme>.key=VALUE``) to a raw document."""
-    if "=" not in assignment:
-        raise StudyError(f"--set {assignment!r}: expected KEY=VALUE, e.g. simulation.dt=1e-5")
-    path, text = assignment.split("=", 1)
-    parts = path.strip().split(".")
-    if parts[0] not in SCHEMA:
-        raise StudyError(f"--set {path}: unknown section {parts[0]!r}; valid: {list(SCHEMA)}")
-    if len(parts) == 3 and parts[0] in PER_SCHEME:
-        doc.setdefault(parts[0], {}).setdefault(parts[1], {})[parts[2]] = parse_value(text.strip())
-    elif len(parts) == 2:
-        if parts[1] not in SCHEMA[parts[0]]:
-            raise StudyError(f"--set {path}: unknown key {parts[1]!r} in [{parts[0]}]; valid: {list(SCHEMA[parts[0]])}")
-        doc.setdefault(parts[0], {})[parts[1]] = parse_value(text.strip())
-    else:
-        raise StudyError(f"--set {path}: expected section.key (or {'/'.join(PER_SCHEME)}.<scheme>.key)")
+__all__ = ["DEFAULT_CONFIG", "PER_SCHEME", "StudyConfig", "StudySettings", "VARIANT_PRESETS", "apply_variant",
+           "load"]
 
 
 VARIANT_PRESETS = ("reference", "literal")
@@ -258,46 +57,76 @@ def apply_variant(doc: dict, name: str) -> None:
     )
 
 
+def _resolve(doc: dict, source: str, sets: tuple[str, ...] = ()) -> StudyConfig:
+    settings = check(StudySettings, doc, source, sets=sets)
+    return StudyConfig.from_settings(settings, source, doc, sets)
+
+
 def load(
     path: str | Path | None = None,
     sets: Iterable[str] = (),
     variants: Iterable[str] = (),
     schemes: Iterable[str] | None = None,
 ) -> StudyConfig:
-    """Read a config file, apply overrides, validate, and resolve it."""
+    """Read a config file, apply overrides, validate, and resolve it.
+
+    The file is checked alone first (its errors name the file), then with the
+    ``--variant`` / ``--set`` / ``--scheme`` overrides (an error names the ``--set`` that gave the key).
+    """
     path = Path(path) if path is not None else DEFAULT_CONFIG
     doc = read_toml(path)
-    for name in variants:
-        apply_variant(doc, name)
-    for s in sets:
-        apply_set(doc, s)
-    if schemes:
-        doc.setdefault("schemes", {})["run"] = list(schemes)
-    return StudyConfig.from_doc(doc, source=str(path))
+    cfg = _resolve(doc, str(path))
+    sets = tuple(sets)
+    variants, schemes = tuple(variants), tuple(schemes or ())
+    if sets or variants or schemes:
+        cfg = cfg.with_(sets, variants, schemes)
+    return cfg
 
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """A validated study configuration and its resolution into library objects."""
+    """A validated study configuration and its resolution into library objects.
+
+    ``data`` is the resolved configuration as a plain dict (every default filled in,
+    the plant's m, L, kp, g from the gain set); it is what runs embed in their metadata.
+    """
 
     data: dict
     source: str = ""
+    raw: dict = field(default_factory=dict, repr=False, compare=False)
+    sets: tuple[str, ...] = field(default=(), repr=False, compare=False)
 
     @classmethod
-    def from_doc(cls, doc: dict, source: str = "") -> StudyConfig:
-        cfg = cls(validate(doc), source)
-        for scheme in cfg.schemes:  # build everything once so bad values fail before any run
+    def from_settings(cls, settings: StudySettings, source: str = "", raw: dict | None = None,
+                      sets: tuple[str, ...] = ()) -> StudyConfig:
+        data = dump(settings)
+        cfg = cls(data, source, copy.deepcopy(raw or {}), tuple(sets))
+        base = cfg._build(("plant",), lambda: cfg.gain_set().plant)
+        data["plant"] = {f.name: getattr(base, f.name) if data["plant"][f.name] is None else data["plant"][f.name]
+                         for f in fields(PlantParams)}
+        # build everything once so bad values fail before any run
+        overridden = [k for sec in PER_SCHEME for k, v in data[sec].items() if isinstance(v, dict)]
+        for scheme in dict.fromkeys(cfg.schemes + tuple(overridden)):
             cfg.simulate_kwargs(scheme)
         return cfg
 
-    def with_(self, sets: Iterable[str] = (), variants: Iterable[str] = ()) -> StudyConfig:
-        """A copy with more ``--set`` / ``--variant`` overrides."""
-        doc = copy.deepcopy(self.data)
+    @classmethod
+    def from_doc(cls, doc: dict, source: str = "") -> StudyConfig:
+        return _resolve(doc, source)
+
+    def with_(self, sets: Iterable[str] = (), variants: Iterable[str] = (),
+              schemes: Iterable[str] = ()) -> StudyConfig:
+        """A copy with more ``--set`` / ``--variant`` (/ ``--scheme``) overrides, applied to the raw document."""
+        sets, variants, schemes = tuple(sets), tuple(variants), tuple(schemes)
+        doc = copy.deepcopy(self.raw)
         for name in variants:
             apply_variant(doc, name)
-        for s in sets:
-            apply_set(doc, s)
-        return StudyConfig.from_doc(doc, self.source)
+        doc = apply_sets(doc, sets)
+        if schemes:
+            doc.setdefault("schemes", {})["run"] = list(schemes)
+            sets = sets + (f"schemes.run={json.dumps(list(schemes))}",)
+        all_sets = self.sets + tuple(f"variants.{v}" if "=" in v else f"variants={v}" for v in variants) + sets
+        return _resolve(doc, self.source, all_sets)
 
     def __getitem__(self, section: str) -> dict:
         return self.data[section]
@@ -310,40 +139,49 @@ class StudyConfig:
         return json.dumps({"source": self.source, **self.data}, sort_keys=True)
 
     # --- resolution into library objects ------------------------------------------------
-    def _build(self, what: str, fn):
+    def _build(self, loc: tuple[str, ...], fn):
+        """``fn()``; a ValueError of the library names the key (and the ``--set`` that gave it)."""
         try:
             return fn()
         except ValueError as exc:
-            raise StudyError(f"config [{what}]: {exc}") from None
+            section = StudySettings.model_fields[loc[0]].annotation
+            for part in loc[1:]:
+                section = section.model_fields[part.replace("-", "_")].annotation
+                section = next(a for a in getattr(section, "__args__", (section,)) if a is not type(None))
+            key, msg = library_error(exc, section)
+            full = (*loc, key) if key else loc
+            where = set_origin(full, self.sets, self.source) if self.sets else self.source
+            info = section.model_fields.get(key) if key else None
+            doc = f" ({info.description})" if info is not None and info.description else ""
+            name = ".".join(full)
+            raise StudyError(f"{where}: {name} {msg}{doc}" if key else f"{where}: [{name}]{msg}") from None
 
     def sim_config(self, **changes) -> SimConfig:
         s = {**self.data["simulation"], **changes}
         s["qh0"] = tuple(s["qh0"])
-        return self._build("simulation", lambda: SimConfig(**s))
+        return self._build(("simulation",), lambda: SimConfig(**s))
 
     def disturbance(self) -> Disturbance:
-        return self._build("disturbance", lambda: Disturbance(**self.data["disturbance"]))
+        return self._build(("disturbance",), lambda: Disturbance(**self.data["disturbance"]))
 
     def gain_set(self):
         return softsmc.load_gain_set(self.data["gains"]["set"])
 
     def plant(self) -> PlantParams:
-        base = self.gain_set().plant
-        given = {k: v for k, v in self.data["plant"].items() if v is not None}
-        return self._build("plant", lambda: replace(base, **given))
+        return self._build(("plant",), lambda: PlantParams(**self.data["plant"]))
 
     def limits(self) -> Limits:
         lim = self.data["limits"]
         kw = {"q_bound": lim["q_bound"], "qdot_bound": lim["qdot_bound"]}
         if lim["saturate"]:
             kw.update(p_min=lim["p_min"], p_max=lim["p_max"])
-        return self._build("limits", lambda: Limits(**kw))
+        return self._build(("limits",), lambda: Limits(**kw))
 
     def variants(self, scheme: str) -> Variants:
         v = self.data["variants"]
         base = {k: v[k] for k in ERRATA}
         base.update(v.get(scheme, {}))
-        return self._build("variants", lambda: Variants(**base))
+        return self._build(("variants",), lambda: Variants(**base))
 
     def gains(self, scheme: str):
         """The scheme's SchemeGains with the ``[gains.<scheme>]`` overrides applied."""
@@ -359,7 +197,7 @@ class StudyConfig:
                 parts[part] = replace(obj, **mine) if mine else obj
             return type(sg)(**parts)
 
-        return self._build(f"gains.{scheme}", build)
+        return self._build(("gains", scheme), build)
 
     def simulate_kwargs(self, scheme: str, **sim_changes) -> dict:
         """Keyword arguments of :func:`softsmc.simulate` for ``scheme``."""

@@ -91,6 +91,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "--out holding anything but this command's run folders is refused")
     p.add_argument("--config", help="experiment settings (default data/configs/experiment.toml)")
     p.add_argument("--twin", help="twin / rig electronics parameters (default data/configs/twin.toml)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a setting, e.g. --set safety.max_dt=0.02 (experiment.toml) or --set "
+                        "twin.chamber.volume=3e-5 (twin.toml); VALUE is TOML, repeatable")
     p.add_argument("--valve-mode", choices=VALVE_MODES, help="override [pressure].valve_mode (default: the config's)")
     p.add_argument("--controller-model", choices=CONTROLLER_MODELS,
                    help="override [controller].model: 'paper' = (36) alone (default), 'twin' = (36) + the twin's "
@@ -423,8 +426,11 @@ def _send_velocity_error(plan, recorder, columns: _Columns) -> None:
 # ---------------------------------------------------------------- the command
 def plan_run(args) -> tuple[Plan, list[Path]]:
     """Resolve settings, schemes and the replay source; raises StudyError before anything is opened."""
-    exp = load_experiment(args.config)
-    twin = load_twin(args.twin)
+    from study.rig.config import split_sets
+
+    exp_sets, twin_sets = split_sets(getattr(args, "sets", None) or [])
+    exp = load_experiment(args.config, exp_sets)
+    twin = load_twin(args.twin, twin_sets)
     kind = args.rig.partition(":")[0]
     if kind not in ("sim", "serial", "replay"):
         raise StudyError(f"unknown rig {args.rig!r}; use sim, serial:PORT or replay:RUN")

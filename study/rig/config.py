@@ -1,54 +1,94 @@
-"""Twin and experiment settings: frozen dataclasses read from ``data/configs/*.toml``.
+"""Twin and experiment settings: frozen, validated dataclasses read from ``data/configs/*.toml``.
 
-Each field's unit and source is documented in the TOML file itself
-(``data/configs/twin.toml``, ``data/configs/experiment.toml``); this module only
-parses and validates. Errors name the file, the table and the key.
+Each class is a pydantic dataclass of the settings layer (:mod:`study.settings`): every
+field states its type, bound, unit and one-line doc once; the TOML layout (which table
+a key lives in, under which name) is the ``table`` / ``key`` of its field. Unknown
+tables and keys are refused, every error is one line naming the file (or ``--set``),
+the table, the key, the bound and the unit. The derivation of the safety bounds is in
+:mod:`study.rig.safety`; where each number comes from is in the TOML files.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+import dataclasses
+import typing
 from pathlib import Path
+from typing import Literal
 
+from pydantic import ConfigDict, ValidationError
+from pydantic.dataclasses import dataclass
+
+import softsmc
 from softsmc.params import data_dir
 from study.io import StudyError, read_toml
+from study.settings import apply_sets, library_error, set_origin, setting
+from study.settings.engine import describe_error
+
+#: strict types, finite numbers, unknown keyword arguments refused
+RIG = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+VALVE_MODES = ("hysteresis", "pwm", "board")
+CONTROLLER_MODELS = ("paper", "twin")
 
 
 def configs_dir() -> Path:
     return data_dir() / "configs"
 
 
-@dataclass(frozen=True)
+def _at(table: str, key: str | None = None, default=..., *, unit: str = "", doc: str = "", **bounds):
+    """A field stored in ``[table]`` of the TOML file (under ``key``, default its own name)."""
+    f = setting(default, unit=unit, doc=doc, **bounds)
+    f.json_schema_extra.update(table=table, **({"key": key} if key else {}))
+    return f
+
+
+def _plant_check(obj) -> None:
+    """The plant terms must make a valid :class:`softsmc.PlantParams` (its bounds, stated once there)."""
+    try:
+        softsmc.PlantParams(m=obj.m, L=obj.L, kp=obj.kp, g=obj.g, stiffness=obj.stiffness, damping=obj.damping,
+                            full_gravity=obj.full_gravity)
+    except ValueError as exc:
+        key, msg = library_error(exc, list(obj.__pydantic_fields__))
+        raise ValueError(f"{key} {msg}" if key else msg) from None
+
+
+@dataclass(frozen=True, config=RIG)
 class Mechanics:
-    """Plant (36) + twin terms (A3): m (kg), L (m), kp (N m/Pa), g (m/s^2), stiffness (N m/rad),
-    damping (N m s/rad), end stops q_min, q_max (rad)."""
+    """Plant (36) + twin terms (A3); m, L, kp, g are the gain set's [plant] (not in twin.toml)."""
 
-    m: float
-    L: float
-    kp: float
-    g: float
-    full_gravity: bool
-    stiffness: float
-    damping: float
-    q_min: float
-    q_max: float
+    m: float = setting(unit="kg", doc="mass, from gains.toml [plant]")
+    L: float = setting(unit="m", doc="length, from gains.toml [plant] (A2)")
+    kp: float = setting(unit="N m/Pa", doc="torque per pressure, from gains.toml [plant]")
+    g: float = setting(unit="m/s^2", doc="gravity, from gains.toml [plant]")
+    full_gravity: bool = setting(doc="G = m g L q (15 - q^2)/180 instead of m g L q/12 (A3)")
+    stiffness: float = setting(unit="N m/rad", doc="elastomer bending stiffness k_e (A3), checked by PlantParams")
+    damping: float = setting(unit="N m s/rad", doc="elastomer damping c_e (A3), checked by PlantParams")
+    q_min: float = setting(unit="rad", doc="mechanical end stop")
+    q_max: float = setting(unit="rad", doc="mechanical end stop")
+
+    def __post_init__(self) -> None:
+        _plant_check(self)
+        if not self.q_min < self.q_max:
+            raise ValueError(f"q_max = {self.q_max} must be > q_min = {self.q_min} rad")
 
 
-@dataclass(frozen=True)
+#: Mechanics fields read from gains.toml [plant], not from twin.toml
+FROM_GAIN_SET = ("m", "L", "kp", "g")
+
+
+@dataclass(frozen=True, config=RIG)
 class Chamber:
-    """Pneumatic chamber and valves: volume (m^3), temperature (K), p_atm (Pa abs), p_supply (Pa gauge),
-    conductances (dm^3/(s bar)), critical pressure ratio b, valve delays (s)."""
+    """Pneumatic chamber and valves."""
 
-    volume: float
-    temperature: float
-    p_atm: float
-    p_supply: float
-    valve_conductance: float
-    restrictor_conductance: float
-    critical_ratio: float
-    valve_delay_on: float
-    valve_delay_off: float
+    volume: float = setting(unit="m^3", doc="chambers + tubing (isothermal, constant)", gt=0)
+    temperature: float = setting(unit="K", doc="air temperature", gt=0)
+    p_atm: float = setting(unit="Pa abs", doc="atmosphere", gt=0)
+    p_supply: float = setting(unit="Pa gauge", doc="regulated supply (the monitor needs it above p_max)")
+    valve_conductance: float = setting(unit="dm^3/(s bar)", doc="valve sonic conductance C", gt=0)
+    restrictor_conductance: float = setting(unit="dm^3/(s bar)", doc="needle valve in series", gt=0)
+    critical_ratio: float = setting(doc="critical pressure ratio b of ISO 6358", gt=0, lt=1)
+    valve_delay_on: float = setting(unit="s", doc="valve opening delay", ge=0)
+    valve_delay_off: float = setting(unit="s", doc="valve closing delay", ge=0)
 
     @property
     def conductance_si(self) -> float:
@@ -57,117 +97,116 @@ class Chamber:
         return c * 1e-3 / 1e5
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RIG)
 class Flex:
-    """Flex sensor in a divider: r_flat, r_90, r_fixed (Ohm), v_supply (V)."""
+    """Flex sensor in a divider."""
 
-    r_flat: float
-    r_90: float
-    r_fixed: float
-    v_supply: float
+    r_flat: float = setting(unit="Ohm", doc="resistance flat", gt=0)
+    r_90: float = setting(unit="Ohm", doc="resistance at 90 deg", gt=0)
+    r_fixed: float = setting(unit="Ohm", doc="divider resistor", gt=0)
+    v_supply: float = setting(unit="V", doc="divider supply", gt=0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RIG)
 class PressureSensor:
-    """MPX5500DP: v_supply (V), sensitivity (1/kPa), offset, p_range (Pa), time_constant (s), divider_ratio."""
+    """MPX5500DP: Vout = v_supply (sensitivity P[kPa] + offset), through a divider."""
 
-    v_supply: float
-    sensitivity: float
-    offset: float
-    p_range: float
-    time_constant: float
-    divider_ratio: float
+    v_supply: float = setting(unit="V", doc="sensor supply", gt=0)
+    sensitivity: float = setting(unit="1/kPa", doc="transfer-function slope", gt=0)
+    offset: float = setting(doc="transfer-function offset")
+    p_range: float = setting(unit="Pa", doc="full scale", gt=0)
+    time_constant: float = setting(unit="s", doc="first-order lag", gt=0)
+    divider_ratio: float = setting(doc="output divider ratio", gt=0, le=1)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RIG)
 class ADC:
-    """12-bit SAR ADC: bits, v_ref (V), noise_lsb (LSB rms)."""
+    """12-bit SAR ADC."""
 
-    bits: int
-    v_ref: float
-    noise_lsb: float
+    bits: int = setting(doc="resolution", ge=1, le=32)
+    v_ref: float = setting(unit="V", doc="reference voltage", gt=0)
+    noise_lsb: float = setting(unit="LSB rms", doc="Gaussian conversion noise", ge=0)
 
     @property
     def full_scale(self) -> int:
         return (1 << self.bits) - 1
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RIG)
 class TwinConfig:
+    """``data/configs/twin.toml``: the digital twin of the PneuNet rig (backend ``sim``, the emulator)."""
+
     mechanics: Mechanics
     chamber: Chamber
     flex: Flex
     pressure_sensor: PressureSensor
     adc: ADC
-    dt: float
-    seed: int
+    dt: float = _at("integration", unit="s", doc="internal step of the twin (1 kHz or finer)", gt=0, le=0.002)
+    seed: int = _at("integration", unit="", doc="ADC noise seed (np.random.default_rng)", ge=0)
     source: str = ""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RIG)
 class ExperimentConfig:
-    """Settings of ``python -m study experiment`` (see data/configs/experiment.toml).
+    """Settings of ``python -m study experiment`` (``data/configs/experiment.toml``).
 
     The host plausibility checks (``pressure_floor_margin`` .. ``echo_grace``) are
     explained, with the derivation of each bound, in :mod:`study.rig.safety`.
     """
 
-    gains: str
-    trajectory: str
-    duration: float
-    schemes: tuple[str, ...]
-    rate_hz: float
-    z0: float
-    p_max: float
-    valve_mode: str
-    hysteresis_band: float
-    pwm_period: float
-    pwm_full_scale: float
-    angle_min: float
-    angle_max: float
-    pressure_abort: float
-    volts_min: float
-    volts_max: float
-    crc_error_limit: int
-    link_timeout: float
-    watchdog_ms: int
-    late_factor: float
-    #: Pa: a reading more than this below 0 kPa gauge (the MPX5500DP's 0.2 V output floor) stops the run
-    pressure_floor_margin: float
-    #: s: a reading above p_max + p_max_margin for longer than this stops the run
-    p_max_grace: float
-    #: Pa: how far above p_max the hysteresis may overshoot (valve delay x filling rate) before the grace runs
-    p_max_margin: float
-    #: the measured pressure must move at least 1/response_safety_factor as fast as the chamber model's slowest rate
-    response_safety_factor: float
-    #: s of valve-open time, beyond the model's dead time, before the pressure-response check applies
-    response_time: float
-    #: Pa: the exhaust response is checked only above this pressure (the exhaust flow vanishes at 0 kPa)
-    exhaust_check_min: float
-    #: s: a bit-identical flex reading for longer than this ...
-    flex_frozen_time: float
-    #: Pa: ... while the pressure moves by more than this stops the run
-    flex_frozen_dp: float
-    #: s: a bit-identical flex reading for longer than this stops the run whatever the pressure (0: off)
-    flex_frozen_time_max: float
-    #: periods: the board clock running ahead of the host's by more than this (in one step) is a clock jump
-    clock_step_periods: float
-    #: s: the controller is never stepped with a larger dt (clamped, counted)
-    max_dt: float
-    #: s of host time (or rate_window x rate_hz frames, whichever fills first) over which the rate is measured
-    rate_window: float
-    #: relative: the stream rate and the board/host duration ratio must stay within 1 +- this
-    rate_tolerance: float
-    #: s: the valve echo may lag the command by the valve delay plus this
-    echo_grace: float
-    cal_v0: float
-    cal_slope: float
-    savgol_window: int
-    savgol_polyorder: int
-    part_seconds: float
-    #: "paper": the controller's model is (36) alone (A3, the paper's situation);
-    #: "twin": it also knows the twin's nominal stiffness, damping and full gravity
-    controller_model: str = "paper"
+    gains: Literal[softsmc.GAIN_SETS] = _at("run", doc="Appendix B gain set (A5)")  # type: ignore[valid-type]
+    trajectory: Literal[tuple(softsmc.TRAJECTORIES)] = _at("run", doc="reference trajectory (A8)")  # type: ignore
+    duration: float = _at("run", unit="s", doc="per scheme (A8: not given by the paper)", gt=0)
+    schemes: tuple[str, ...] = _at("run", doc="schemes run in order", min_length=1)
+    rate_hz: float = _at("run", unit="Hz", doc="control loop rate", ge=1, le=5000)
+    z0: float = _at("run", doc="initial adaptive gain state (A4)", gt=0)
+    p_max: float = _at("pressure", unit="Pa", doc="commands are limited to [0, p_max]", gt=0)
+    valve_mode: Literal[VALVE_MODES] = _at("pressure", doc="hysteresis, pwm or board")
+    hysteresis_band: float = _at("pressure", unit="Pa", doc="inflate below p_ref - band, exhaust above + band", ge=0)
+    pwm_period: float = _at("pressure", unit="s", doc="PWM period", gt=0)
+    pwm_full_scale: float = _at("pressure", unit="Pa", doc="pressure error that gives 100 % duty", gt=0)
+    angle_min: float = _at("safety", unit="rad", doc="a measured angle below this stops the run")
+    angle_max: float = _at("safety", unit="rad", doc="a measured angle above this stops the run")
+    pressure_abort: float = _at("safety", unit="Pa", doc="a measured pressure above this stops the run")
+    volts_min: float = _at("safety", unit="V", doc="flex-divider voltage below this (short) stops the run")
+    volts_max: float = _at("safety", unit="V", doc="flex-divider voltage above this (open) stops the run")
+    crc_error_limit: int = _at("safety", doc="corrupted frames tolerated per run", ge=0)
+    link_timeout: float = _at("safety", unit="s", doc="without a sensor frame: link lost", gt=0)
+    watchdog_ms: int = _at("safety", unit="ms", doc="the board vents without a host frame this long; a v2 board "
+                                                    "refuses 0", ge=1, le=0xFFFF)
+    late_factor: float = _at("safety", doc="a tick longer than late_factor/rate_hz is a deadline miss", ge=1)
+    pressure_floor_margin: float = _at("safety", unit="Pa", doc="a reading this far below 0 kPa gauge stops the run",
+                                       ge=0)
+    p_max_grace: float = _at("safety", unit="s", doc="a reading above p_max + p_max_margin this long stops the run",
+                             ge=0)
+    p_max_margin: float = _at("safety", unit="Pa", doc="overshoot allowed above p_max before the grace runs")
+    response_safety_factor: float = _at("safety", doc="the pressure must move >= 1/this of the model's slowest rate",
+                                        ge=1)
+    response_time: float = _at("safety", unit="s", doc="valve-open time beyond the dead time before the response "
+                                                       "check applies", gt=0)
+    exhaust_check_min: float = _at("safety", unit="Pa", doc="the exhaust response is checked only above this")
+    flex_frozen_time: float = _at("safety", unit="s", doc="a bit-identical flex reading this long ...", gt=0)
+    flex_frozen_dp: float = _at("safety", unit="Pa", doc="... while the pressure moves this much stops the run", gt=0)
+    flex_frozen_time_max: float = _at("safety", unit="s", doc="a bit-identical flex reading this long stops the run "
+                                                              "whatever the pressure (0: off)", ge=0)
+    clock_step_periods: float = _at("safety", unit="periods", doc="the board clock gaining more in one step is a "
+                                                                  "clock jump", ge=1)
+    max_dt: float = _at("safety", unit="s", doc="the controller is never stepped with a larger dt")
+    rate_window: float = _at("safety", unit="s", doc="host time (or rate_window x rate_hz frames) over which the "
+                                                     "rate is measured")
+    rate_tolerance: float = _at("safety", doc="the stream rate and board/host duration ratio within 1 +- this",
+                                gt=0, lt=1)
+    echo_grace: float = _at("safety", unit="s", doc="the valve echo may lag the command by the valve delay + this",
+                            ge=0)
+    cal_v0: float = _at("calibration", "v0", unit="V", doc="default linear map: volts at 0 rad")
+    cal_slope: float = _at("calibration", "slope", unit="rad/V", doc="default linear map: slope")
+    savgol_window: int = _at("analysis", unit="samples", doc="Savitzky-Golay window of the 'actual' velocity, odd",
+                             ge=1)
+    savgol_polyorder: int = _at("analysis", doc="Savitzky-Golay polynomial order", ge=0)
+    part_seconds: float = _at("logging", unit="s", doc="a parquet part file is closed every part_seconds", gt=0)
+    controller_model: Literal[CONTROLLER_MODELS] = _at(
+        "controller", "model", "paper", doc="'paper': (36) alone (A3); 'twin': also the twin's nominal stiffness, "
+        "damping and full gravity")  # fmt: skip
     source: str = ""
 
     @property
@@ -175,187 +214,165 @@ class ExperimentConfig:
         return 1.0 / self.rate_hz
 
 
-VALVE_MODES = ("hysteresis", "pwm", "board")
-CONTROLLER_MODELS = ("paper", "twin")
+def _cross_checks(cfg: ExperimentConfig) -> str | None:
+    """The bounds that tie two settings together: ``"<field> = <value> must be ..."`` or None."""
+    checks = [
+        (cfg.angle_min < cfg.angle_max, "angle_max", f"> angle_min = {cfg.angle_min} rad"),
+        (cfg.volts_min < cfg.volts_max, "volts_max", f"> volts_min = {cfg.volts_min} V"),
+        (cfg.pressure_abort > cfg.p_max, "pressure_abort", f"> [pressure].p_max = {cfg.p_max} Pa"),
+        (0 <= cfg.p_max_margin < cfg.pressure_abort - cfg.p_max, "p_max_margin",
+         f"in [0, pressure_abort - p_max = {cfg.pressure_abort - cfg.p_max:g}) Pa"),
+        (0 < cfg.exhaust_check_min < cfg.p_max, "exhaust_check_min", f"in (0, p_max = {cfg.p_max:g}) Pa"),
+        (cfg.flex_frozen_time_max == 0 or cfg.flex_frozen_time_max > cfg.flex_frozen_time, "flex_frozen_time_max",
+         f"0 (off) or > flex_frozen_time = {cfg.flex_frozen_time:g} s"),
+        (cfg.period <= cfg.max_dt <= 1.0, "max_dt", f"in [1/rate_hz = {cfg.period:g}, 1] s"),
+        (cfg.rate_window >= 10 * cfg.period, "rate_window", f">= 10 periods = {10 * cfg.period:g} s"),
+        (cfg.savgol_window % 2 == 1 and cfg.savgol_window > cfg.savgol_polyorder, "savgol_window",
+         f"odd and > savgol_polyorder = {cfg.savgol_polyorder}"),
+    ]  # fmt: skip
+    for ok, name, bound in checks:
+        if not ok:
+            return f"{name} = {getattr(cfg, name)!r} must be {bound}"
+    return None
 
 
-def _check_keys(doc: dict, path: Path, tables: dict[str, tuple[str, ...]], optional: tuple[str, ...] = ()) -> None:
-    """Refuse unknown top-level keys, unknown tables and unknown keys in every table (one line naming them)."""
+# ---------------------------------------------------------------- the TOML layout, from the fields
+def _fields(cls) -> dict:
+    return cls.__pydantic_fields__
+
+
+def _is_section(tp) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def layout(cls, skip: dict[str, tuple[str, ...]] | None = None) -> dict[str, dict[str, tuple[str, ...]]]:
+    """``table -> key -> path of the field`` (``("chamber", "volume")`` or ``("cal_v0",)``) of a file class."""
+    skip = skip or {}
+    out: dict[str, dict[str, tuple[str, ...]]] = {}
+    for name, info in _fields(cls).items():
+        if name == "source":
+            continue
+        if _is_section(info.annotation):
+            out[name] = {k: (name, k) for k in _fields(info.annotation) if k not in skip.get(name, ())}
+        else:
+            extra = info.json_schema_extra or {}
+            out.setdefault(extra["table"], {})[extra.get("key", name)] = (name,)
+    return out
+
+
+def _where_of(path: str, lay: dict) -> dict[tuple[str, ...], tuple[str, str]]:
+    return {field: (table, key) for table, keys in lay.items() for key, field in keys.items()}
+
+
+def _table_error(cls, doc: dict, path: str, lay: dict, sets: tuple[str, ...]) -> None:
+    """Unknown tables and keys, missing tables and keys: one line naming them and the valid ones."""
     for key, value in doc.items():
         if key == "schema_version":
             continue
-        if key not in tables:
-            known = ", ".join(f"[{t}]" for t in tables)
-            raise StudyError(f"{path}: unknown {'table' if isinstance(value, dict) else 'key'} {key!r}; "
+        where = set_origin((key,), sets, path)
+        if key not in lay:
+            known = ", ".join(f"[{t}]" for t in lay)
+            raise StudyError(f"{where}: unknown {'table' if isinstance(value, dict) else 'key'} {key!r}; "
                              f"valid: schema_version, {known}")
         if not isinstance(value, dict):
-            raise StudyError(f"{path}: {key!r} must be a table [{key}]")
+            raise StudyError(f"{where}: {key!r} must be a table [{key}]")
         for k in value:
-            if k not in tables[key]:
-                raise StudyError(f"{path} [{key}]: unknown key {k!r}; valid: {', '.join(tables[key])}")
-    for t in tables:
-        if t not in doc and t not in optional:
-            raise StudyError(f"{path}: missing table [{t}]")
+            if k not in lay[key]:
+                raise StudyError(f"{set_origin((key, k), sets, path)} [{key}]: unknown key {k!r}; "
+                                 f"valid: {', '.join(lay[key])}")
+    flat = _fields(cls)
+    for table, keys in lay.items():
+        for key, field in keys.items():
+            info = flat[field[0]] if len(field) == 1 else _fields(flat[field[0]].annotation)[field[1]]
+            if key not in doc.get(table, {}) and info.is_required():
+                if table not in doc:
+                    raise StudyError(f"{path}: missing table [{table}]")
+                raise StudyError(f"{path} [{table}]: missing key {key!r}")
 
 
-def _section(cls, table: dict, where: str, **extra):
-    """A frozen dataclass from a TOML table: every field present and of its annotated type (int, float, bool)."""
-    kwargs = dict(extra)
-    for f in fields(cls):
-        if f.name in kwargs or f.name == "source":
-            continue
-        if f.type in ("float", "int"):
-            kwargs[f.name] = _number(table, f.name, where, float if f.type == "float" else int)
-            continue
-        if f.name not in table:
-            raise StudyError(f"{where}: missing key {f.name!r}")
-        if f.type == "bool" and not isinstance(table[f.name], bool):
-            raise StudyError(f"{where}.{f.name} must be true or false, got {table[f.name]!r}")
-        kwargs[f.name] = table[f.name]
-    return cls(**kwargs)
+class _Located:
+    """What :func:`study.settings.describe` needs to find a field by its (table, key)."""
+
+    def __init__(self, cls, lay):
+        self.cls, self.lay = cls, lay
 
 
-def _number(table: dict, key: str, where: str, kind=float):
-    """``table[key]`` as ``kind``; a missing key or a value of the wrong type is a one-line error."""
-    if key not in table:
-        raise StudyError(f"{where}: missing key {key!r}")
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or (kind is int and not isinstance(v, int)):
-        raise StudyError(f"{where}.{key} must be {'an integer' if kind is int else 'a number'}, got {v!r}")
-    v = kind(v)
-    if not math.isfinite(v):
-        raise StudyError(f"{where}.{key} must be finite, got {v}")
-    return v
+def _describe(exc: ValidationError, cls, section: str | None, lay: dict, path: str, sets: tuple[str, ...]) -> str:
+    """One line for a ValidationError of ``cls`` (a section's class when ``section``), located by table and key."""
+    err = exc.errors(include_url=False)[0]
+    loc = tuple(x for x in err["loc"] if not isinstance(x, int))
+    names = _fields(cls)
+    if not loc and err["type"] == "value_error":  # a check across fields names its field first
+        msg = str((err.get("ctx") or {}).get("error", err["msg"]))
+        head, _, rest = msg.partition(" ")
+        if head not in names:
+            return f"{path} [{section}]: {msg}"
+        table, key = (section, head) if section else _where_of(path, lay)[(head,)]
+        return f"{set_origin((table, key), sets, path)}: [{table}].{key} {rest}"
+    table, key = (section, loc[0]) if section else _where_of(path, lay)[loc[:1]]
+    info = names[loc[0]]
+    return describe_error({**err, "loc": (table, key)}, None, set_origin((table, key), sets, path), "table",
+                          lookup=lambda _loc: ({key: info}, info))
 
 
-_MECH_KEYS = tuple(f.name for f in fields(Mechanics) if f.name not in ("m", "L", "kp", "g"))
+def _read(path, sets) -> tuple[dict, str, tuple[str, ...]]:
+    doc = read_toml(path)
+    sets = tuple(sets)
+    return apply_sets(doc, sets), str(path), sets
 
 
-def load_twin(path: str | Path | None = None) -> TwinConfig:
+def _make(cls, section: str | None, kwargs: dict, lay: dict, path: str, sets: tuple[str, ...]):
+    for name, info in _fields(cls).items():  # TOML arrays are tuples here
+        if typing.get_origin(info.annotation) is tuple and isinstance(kwargs.get(name), list):
+            kwargs[name] = tuple(kwargs[name])
+    try:
+        return cls(**kwargs)
+    except ValidationError as exc:
+        raise StudyError(_describe(exc, cls, section, lay, path, sets)) from None
+
+
+def load_twin(path: str | Path | None = None, sets=()) -> TwinConfig:
     """Read the twin parameters (default ``data/configs/twin.toml``) and the plant of gains.toml."""
     path = Path(path) if path else configs_dir() / "twin.toml"
-    doc = read_toml(path)
-    from softsmc import load_gain_set
-
-    tables = {"mechanics": _MECH_KEYS, "chamber": tuple(f.name for f in fields(Chamber)),
-              "flex": tuple(f.name for f in fields(Flex)),
-              "pressure_sensor": tuple(f.name for f in fields(PressureSensor)),
-              "adc": tuple(f.name for f in fields(ADC)), "integration": ("dt", "seed")}
-    _check_keys(doc, path, tables)
-    plant = load_gain_set("experiment").plant
-    mech = _section(Mechanics, doc["mechanics"], f"{path} [mechanics]", m=plant.m, L=plant.L, kp=plant.kp,
-                    g=plant.g)
-    where = f"{path} [integration]"
-    cfg = TwinConfig(
-        mechanics=mech,
-        chamber=_section(Chamber, doc["chamber"], f"{path} [chamber]"),
-        flex=_section(Flex, doc["flex"], f"{path} [flex]"),
-        pressure_sensor=_section(PressureSensor, doc["pressure_sensor"], f"{path} [pressure_sensor]"),
-        adc=_section(ADC, doc["adc"], f"{path} [adc]"),
-        dt=_number(doc["integration"], "dt", where), seed=_number(doc["integration"], "seed", where, int),
-        source=str(path),
-    )
-    for name in ("stiffness", "damping"):
-        if getattr(cfg.mechanics, name) < 0:
-            raise StudyError(f"{path} [mechanics].{name} must be >= 0")
-    for name in ("volume", "valve_conductance", "restrictor_conductance", "p_atm"):
-        if not getattr(cfg.chamber, name) > 0:
-            raise StudyError(f"{path} [chamber].{name} must be > 0")
-    if not 0 < cfg.chamber.critical_ratio < 1:
-        raise StudyError(f"{path} [chamber].critical_ratio must be in (0, 1)")
-    if not 0 < cfg.dt <= 0.002:
-        raise StudyError(f"{path} [integration].dt = {cfg.dt} must be in (0, 0.002] s (1 kHz or finer)")
-    return cfg
+    doc, where, sets = _read(path, sets)
+    lay = layout(TwinConfig, skip={"mechanics": FROM_GAIN_SET})
+    _table_error(TwinConfig, doc, where, lay, sets)
+    plant = softsmc.load_gain_set("experiment").plant
+    parts = {}
+    for name, info in _fields(TwinConfig).items():
+        if _is_section(info.annotation):
+            kwargs = dict(doc[name])
+            if name == "mechanics":
+                kwargs.update({k: getattr(plant, k) for k in FROM_GAIN_SET})
+            parts[name] = _make(info.annotation, name, kwargs, lay, where, sets)
+    flat = {field[0]: doc[table][key] for table, keys in lay.items() for key, field in keys.items()
+            if len(field) == 1 and key in doc.get(table, {})}
+    return _make(TwinConfig, None, {**parts, **flat, "source": where}, lay, where, sets)
 
 
-#: experiment.toml: table -> key -> (ExperimentConfig field, type); [controller] is optional
-_EXPERIMENT_KEYS: dict[str, dict[str, tuple[str, type]]] = {
-    "run": {"gains": ("gains", str), "trajectory": ("trajectory", str), "duration": ("duration", float),
-            "schemes": ("schemes", tuple), "rate_hz": ("rate_hz", float), "z0": ("z0", float)},
-    "controller": {"model": ("controller_model", str)},
-    "pressure": {k: (k, str if k == "valve_mode" else float)
-                 for k in ("p_max", "valve_mode", "hysteresis_band", "pwm_period", "pwm_full_scale")},
-    "safety": {k: (k, int if k in ("crc_error_limit", "watchdog_ms") else float)
-               for k in ("angle_min", "angle_max", "pressure_abort", "volts_min", "volts_max", "crc_error_limit",
-                         "link_timeout", "watchdog_ms", "late_factor", "pressure_floor_margin", "p_max_grace",
-                         "p_max_margin", "response_safety_factor", "response_time", "exhaust_check_min",
-                         "flex_frozen_time", "flex_frozen_dp", "flex_frozen_time_max", "clock_step_periods",
-                         "max_dt", "rate_window", "rate_tolerance", "echo_grace")},
-    "calibration": {"v0": ("cal_v0", float), "slope": ("cal_slope", float)},
-    "analysis": {"savgol_window": ("savgol_window", int), "savgol_polyorder": ("savgol_polyorder", int)},
-    "logging": {"part_seconds": ("part_seconds", float)},
-}
-
-
-def load_experiment(path: str | Path | None = None) -> ExperimentConfig:
-    """Read the experiment settings (default ``data/configs/experiment.toml``)."""
+def load_experiment(path: str | Path | None = None, sets=()) -> ExperimentConfig:
+    """Read the experiment settings (default ``data/configs/experiment.toml``), with ``--set`` overrides."""
     path = Path(path) if path else configs_dir() / "experiment.toml"
-    doc = read_toml(path)
-    _check_keys(doc, path, {t: tuple(keys) for t, keys in _EXPERIMENT_KEYS.items()}, optional=("controller",))
-    kwargs: dict = {}
-    for table, keys in _EXPERIMENT_KEYS.items():
-        sec = doc.get(table, {})
-        where = f"{path} [{table}]"
-        for key, (name, kind) in keys.items():
-            if kind in (float, int):
-                kwargs[name] = _number(sec, key, where, kind)
-                continue
-            if key not in sec:
-                if table == "controller":
-                    continue  # default "paper"
-                raise StudyError(f"{where}: missing key {key!r}")
-            v = sec[key]
-            if kind is str and not isinstance(v, str):
-                raise StudyError(f"{where}.{key} must be a string, got {v!r}")
-            if kind is tuple:
-                if not isinstance(v, list) or not all(isinstance(x, str) for x in v) or not v:
-                    raise StudyError(f"{where}.{key} must be a non-empty list of names, got {v!r}")
-                v = tuple(v)
-            kwargs[name] = v
-    cfg = ExperimentConfig(**kwargs, source=str(path))
-    _validate_experiment(cfg, path)
+    doc, where, sets = _read(path, sets)
+    lay = layout(ExperimentConfig)
+    _table_error(ExperimentConfig, doc, where, lay, sets)
+    kwargs = {field[0]: doc[table][key] for table, keys in lay.items() for key, field in keys.items()
+              if key in doc.get(table, {})}
+    cfg = _make(ExperimentConfig, None, {**kwargs, "source": where}, lay, where, sets)
+    bad = _cross_checks(cfg)
+    if bad:
+        name, _, rest = bad.partition(" ")
+        table, key = _where_of(where, lay)[(name,)]
+        raise StudyError(f"{set_origin((table, key), sets, where)}: [{table}].{key} {rest}")
     return cfg
 
 
-def _validate_experiment(cfg: ExperimentConfig, path: Path) -> None:
-    """Every bound a setting must respect; the error names the table, the key and the bound."""
-
-    def need(ok: bool, table: str, key: str, bound: str) -> None:
-        if not ok:
-            name = _EXPERIMENT_KEYS[table][key][0]
-            raise StudyError(f"{path} [{table}].{key} = {getattr(cfg, name)!r} must be {bound}")
-
-    need(cfg.controller_model in CONTROLLER_MODELS, "controller", "model", f"one of {list(CONTROLLER_MODELS)}")
-    need(cfg.valve_mode in VALVE_MODES, "pressure", "valve_mode", f"one of {list(VALVE_MODES)}")
-    need(cfg.p_max > 0, "pressure", "p_max", "> 0 Pa")
-    need(1.0 <= cfg.rate_hz <= 5000.0, "run", "rate_hz", "in [1, 5000] Hz")
-    need(cfg.duration > 0, "run", "duration", "> 0 s")
-    need(cfg.hysteresis_band >= 0, "pressure", "hysteresis_band", ">= 0 Pa")
-    need(cfg.pwm_period > 0, "pressure", "pwm_period", "> 0 s")
-    need(cfg.pwm_full_scale > 0, "pressure", "pwm_full_scale", "> 0 Pa")
-    need(cfg.angle_min < cfg.angle_max, "safety", "angle_max", f"> angle_min = {cfg.angle_min} rad")
-    need(cfg.volts_min < cfg.volts_max, "safety", "volts_max", f"> volts_min = {cfg.volts_min} V")
-    need(cfg.pressure_abort > cfg.p_max, "safety", "pressure_abort", f"> [pressure].p_max = {cfg.p_max} Pa")
-    need(cfg.crc_error_limit >= 0, "safety", "crc_error_limit", ">= 0")
-    need(cfg.link_timeout > 0, "safety", "link_timeout", "> 0 s")
-    need(1 <= cfg.watchdog_ms <= 0xFFFF, "safety", "watchdog_ms", "in [1, 65535] ms (a v2 board refuses 0)")
-    need(cfg.late_factor >= 1, "safety", "late_factor", ">= 1")
-    need(cfg.pressure_floor_margin >= 0, "safety", "pressure_floor_margin", ">= 0 Pa")
-    need(cfg.p_max_grace >= 0, "safety", "p_max_grace", ">= 0 s")
-    need(0 <= cfg.p_max_margin < cfg.pressure_abort - cfg.p_max, "safety", "p_max_margin",
-         f"in [0, pressure_abort - p_max = {cfg.pressure_abort - cfg.p_max:g}) Pa")
-    need(cfg.response_safety_factor >= 1, "safety", "response_safety_factor", ">= 1")
-    need(cfg.response_time > 0, "safety", "response_time", "> 0 s")
-    need(0 < cfg.exhaust_check_min < cfg.p_max, "safety", "exhaust_check_min", f"in (0, p_max = {cfg.p_max:g}) Pa")
-    need(cfg.flex_frozen_time > 0, "safety", "flex_frozen_time", "> 0 s")
-    need(cfg.flex_frozen_dp > 0, "safety", "flex_frozen_dp", "> 0 Pa")
-    need(cfg.flex_frozen_time_max == 0 or cfg.flex_frozen_time_max > cfg.flex_frozen_time, "safety",
-         "flex_frozen_time_max", f"0 (off) or > flex_frozen_time = {cfg.flex_frozen_time:g} s")
-    need(cfg.clock_step_periods >= 1, "safety", "clock_step_periods", ">= 1 period")
-    need(cfg.period <= cfg.max_dt <= 1.0, "safety", "max_dt", f"in [1/rate_hz = {cfg.period:g}, 1] s")
-    need(cfg.rate_window >= 10 * cfg.period, "safety", "rate_window", f">= 10 periods = {10 * cfg.period:g} s")
-    need(0 < cfg.rate_tolerance < 1, "safety", "rate_tolerance", "in (0, 1)")
-    need(cfg.echo_grace >= 0, "safety", "echo_grace", ">= 0 s")
-    need(cfg.savgol_window % 2 == 1 and cfg.savgol_window > cfg.savgol_polyorder, "analysis", "savgol_window",
-         f"odd and > savgol_polyorder = {cfg.savgol_polyorder}")
-    need(cfg.part_seconds > 0, "logging", "part_seconds", "> 0 s")
+def split_sets(sets) -> tuple[list[str], list[str]]:
+    """The experiment's ``--set``: ``twin.<table>.<key>=V`` go to twin.toml, the rest to experiment.toml."""
+    exp, twin = [], []
+    for item in sets:
+        if item.strip().startswith("twin."):
+            twin.append(item.strip()[len("twin."):])
+        else:
+            exp.append(item)
+    return exp, twin

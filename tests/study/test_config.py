@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import tomllib
 
@@ -11,6 +12,82 @@ import softsmc
 from softsmc import ERRATA, Variants
 from study import config
 from study.io import StudyError
+from study.settings.simulation import StudySettings
+
+#: data/configs/simulation.toml as it was before the settings layer: every value stated
+#: (a2, sigma and L duplicated from gains.toml); it must still load to the same study
+OLD_FILE = """
+schema_version = 1
+[simulation]
+T = 50.0
+dt = 1.0e-4
+decimation = 10
+q0 = 0.0
+qdot0 = 0.0
+qh0 = [0.0, 0.0, 0.0]
+z0 = 1.0
+xi0 = 0.0
+[gains]
+set = "simulation"
+[gains.hosm-ftsm]
+a2 = 0.75
+[gains.proposed]
+sigma = 0.02
+[trajectory]
+name = "simulation"
+[disturbance]
+channel = "acceleration"
+amplitude = 1.0
+frequency = 1.0
+phase = 0.0
+bias = 0.0
+step = 0.0
+step_time = 0.0
+[plant]
+L = 0.1
+stiffness = 0.0
+damping = 0.0
+full_gravity = false
+[limits]
+saturate = false
+p_min = 0.0
+p_max = 3.0e5
+q_bound = 4.5
+qdot_bound = 1.0e4
+[variants]
+E1 = "reference"
+E2 = "reference"
+E3 = "reference"
+E4 = "reference"
+E5 = "reference"
+E6 = "reference"
+E7 = "reference"
+E9 = "reference"
+E10 = "reference"
+E11 = "reference"
+N1 = "reference"
+[metrics]
+reaching_tol = 0.05
+reaching_relative = true
+[refinement]
+dts = [1.0e-3, 1.0e-4, 1.0e-5]
+T = 10.0
+jump_quantile = 0.999
+continuity_slope = 0.5
+singularity_slope = -0.1
+singular_base = 1.0e-6
+[schemes]
+run = ["sto-lsm", "hosm-lsm", "hosm-nftsm", "hosm-ftsm", "proposed"]
+[output]
+figure_width_px = 1600
+figure_height_px = 1000
+figure_dpi = 100
+figure_stride = 5
+recording = true
+errata_effects = true
+[execution]
+workers = 0
+"""
 
 
 def _file():
@@ -18,14 +95,51 @@ def _file():
         return tomllib.load(fh)
 
 
-def test_reference_file_states_every_key():
+def _commented_defaults() -> dict[tuple[str, str], object]:
+    """``(section, key) -> value`` of every ``# key = value`` line of the reference file."""
+    out, section = {}, None
+    for line in config.DEFAULT_CONFIG.read_text().splitlines():
+        head = re.match(r"^\[([\w.-]+)\]", line)
+        if head:
+            section = head.group(1)
+            continue
+        m = re.match(r"^# (\w+) = (.*)$", line)
+        if m and section:
+            text = m.group(2)
+            # the value ends where its own comment starts (a '#' outside a string)
+            value = None
+            for cut in [i for i, c in enumerate(text) if c == "#"] + [len(text)]:
+                try:
+                    value = tomllib.loads(f"v = {text[:cut].strip()}")["v"]
+                    break
+                except tomllib.TOMLDecodeError:
+                    continue
+            out[section, m.group(1)] = value
+    return out
+
+
+def test_reference_file_documents_every_key_with_its_default():
+    """Every key of the schema appears in the file as "# key = value" equal to the schema's default."""
+    shown = _commented_defaults()
+    defaults = StudySettings().model_dump(mode="json", by_alias=True)
+    for section in StudySettings.model_fields:
+        if section == "schema_version":
+            continue
+        for key, value in defaults[section].items():
+            if section == "plant" and key in ("m", "L", "kp", "g"):  # the gain set's values (A2: L)
+                continue
+            if section in config.PER_SCHEME and key in softsmc.SCHEMES:  # optional per-scheme tables
+                continue
+            assert (section, key) in shown, f"[{section}] {key} not documented"
+            assert shown[section, key] == value, (section, key, shown[section, key], value)
+
+
+def test_reference_file_states_no_default_twice():
+    """Only comments: every value in force is the schema's (or the library's) default."""
     doc = _file()
-    for section, keys in config.SCHEMA.items():
-        assert section in doc, section
-        missing = set(keys) - set(doc[section])
-        if section == "plant":  # m, kp, g are Appendix B values read from the gain set
-            missing -= {"m", "kp", "g"}
-        assert not missing, (section, missing)
+    assert {k: v for k, v in doc.items() if v} == {"schema_version": 1}, doc
+    assert "dt" not in doc["simulation"] and "L" not in doc["plant"]
+    assert "hosm-ftsm" not in doc["gains"] and "proposed" not in doc["gains"]  # a2 and sigma live in gains.toml
 
 
 def test_reference_file_names_every_assumption_and_erratum():
@@ -44,41 +158,88 @@ def test_reference_resolves_to_library_defaults():
     assert kw["plant"] == softsmc.load_gain_set("simulation").plant
     assert kw["gains"] == softsmc.load_gain_set("simulation")["proposed"]
     assert kw["limits"] == softsmc.Limits()
+    assert cfg["plant"]["L"] == softsmc.load_gain_set("simulation").plant.L  # the report's A2 line reads it here
+
+
+def test_an_empty_file_is_the_reference_study(tmp_path):
+    path = tmp_path / "empty.toml"
+    path.write_text("")
+    empty, ref = config.load(path), config.load()
+    assert empty.data == ref.data
+    for s in softsmc.SCHEMES:
+        assert empty.simulate_kwargs(s) == ref.simulate_kwargs(s)
+
+
+def test_the_old_file_still_loads_to_the_same_study(tmp_path):
+    path = tmp_path / "old.toml"
+    path.write_text(OLD_FILE)
+    old, ref = config.load(path), config.load()
+    for s in softsmc.SCHEMES:
+        assert old.simulate_kwargs(s) == ref.simulate_kwargs(s), s
+    assert {k: v for k, v in old.data.items() if k != "gains"} == {k: v for k, v in ref.data.items() if k != "gains"}
+
+
+def test_gains_toml_is_the_one_source_of_a2_and_sigma():
+    gs = softsmc.load_gain_set("simulation")
+    cfg = config.load()
+    assert cfg.gains("hosm-ftsm").surface.a2 == gs["hosm-ftsm"].surface.a2 == 0.75
+    assert cfg.gains("proposed").surface.sigma == gs["proposed"].surface.sigma == 0.02
 
 
 @pytest.mark.parametrize("assignment, fragment", [
-    ("simulation.dtt=1", "valid: ['T', 'dt', 'decimation'"),
-    ("simulations.dt=1", "valid: ['simulation', 'gains'"),
-    ("variants.E8=literal", "valid: ['E1', 'E2'"),
-    ("gains.proposed.sigmaa=0.1", "'sigma'"),
-    ("variants.hosm-ftsmm.E9=literal", "valid: ['sto-lsm'"),
+    ("simulation.dtt=1", "[simulation]: unknown key 'dtt'; valid: T, dt, decimation"),
+    ("simulations.dt=1", "unknown table 'simulations'; valid: schema_version, simulation, gains"),
+    ("variants.E8=literal", "[variants]: unknown key 'E8'; valid: E1, E2"),
+    ("gains.proposed.sigmaa=0.1", "[gains.proposed]: unknown key 'sigmaa'; valid: k11"),
+    ("variants.hosm-ftsmm.E9=literal", "[variants]: unknown table 'hosm-ftsmm'; valid: E1"),
 ])  # fmt: skip
 def test_unknown_keys_list_the_valid_ones(assignment, fragment):
-    with pytest.raises(StudyError, match=re.escape(fragment)):
+    with pytest.raises(StudyError, match=re.escape(fragment)) as exc:
         config.load(sets=[assignment])
+    assert str(exc.value).startswith(f"--set {assignment}")
 
 
-def test_unknown_key_in_a_file_lists_the_valid_ones(tmp_path):
+def test_unknown_key_in_a_file_names_the_file_and_the_valid_ones(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text("[metrics]\nreaching_tolerance = 0.1\n")
-    with pytest.raises(StudyError, match=r"unknown key\(s\) \['reaching_tolerance'\]; valid: \['reaching_tol'"):
+    with pytest.raises(StudyError) as exc:
         config.load(path)
+    assert str(exc.value) == (f"{path} [metrics]: unknown key 'reaching_tolerance'; valid: reaching_tol, "
+                              "reaching_relative")
 
 
 @pytest.mark.parametrize("assignment, fragment", [
-    ("simulation.dt=-1", "simulation.dt = -1.0 must be > 0"),
-    ("simulation.decimation=1.5", "simulation.decimation must be an integer"),
-    ("simulation.dt=100", "dt <= T"),
-    ("variants.E7=bogus", "must be one of ['reference', 'literal']"),
-    ("disturbance.channel=force", "['acceleration', 'torque']"),
-    ("refinement.dts=[1e-3]", "at least two"),
+    ("simulation.dt=-1", "simulation.dt = -1.0 must be > 0 s (explicit-Euler step (s)"),
+    ("simulation.dt=0", "simulation.dt = 0.0 must be > 0 s"),
+    ("simulation.decimation=1.5", "simulation.decimation must be an integer, got 1.5"),
+    ("simulation.dt=100", "simulation.dt = 100.0 must be <= T = 50.0 s"),
+    ("simulation.qh0=[0, 0]", "simulation.qh0 = [0, 0] must hold 3 values"),
+    ("variants.E7=bogus", "variants.E7 = 'bogus' must be one of ['reference', 'literal']"),
+    ("disturbance.channel=force", "must be one of ['acceleration', 'torque']"),
+    ("refinement.dts=[1e-3]", "refinement.dts = [0.001] must hold at least 2 values"),
+    ("refinement.dts=[1e-3, 0]", "refinement.dts = 0 must be > 0 s"),
+    ("refinement.jump_quantile=1.5", "refinement.jump_quantile = 1.5 must be in (0, 1]"),
     ("metrics.reaching_tol=0", "metrics.reaching_tol = 0.0 must be > 0"),
-    ("gains.proposed.a=1.5", "a < 1.0"),
-    ("simulation.T=abc", "must be a finite number, got 'abc'"),
+    ("output.figure_dpi=0", "output.figure_dpi = 0 must be >= 1 dpi"),
+    ("gains.proposed.a=1.5", "gains.proposed.a = 1.5 violates 0.5 < a < 1.0 (exponent, 1/2 < a < 1)"),
+    ("limits.q_bound=6", "limits.q_bound = 6.0 violates 0 < q_bound < 5.0200"),
+    ("plant.m=-1", "plant.m = -1.0 violates 0.0 < m (mass (kg))"),
+    ("simulation.T=abc", "simulation.T must be a number, got 'abc'"),
+    ("simulation.T=inf", "simulation.T must be a finite number, got inf"),
+    ("output.recording=1", "output.recording must be true or false, got 1"),
 ])  # fmt: skip
-def test_bad_values_name_the_key_and_bound(assignment, fragment):
-    with pytest.raises(StudyError, match=re.escape(fragment)):
+def test_bad_values_name_the_set_the_key_the_bound_and_the_unit(assignment, fragment):
+    with pytest.raises(StudyError) as exc:
         config.load(sets=[assignment])
+    text = str(exc.value)
+    assert text.startswith(f"--set {assignment}: ") and fragment in text and "\n" not in text, text
+
+
+def test_a_bad_value_in_a_file_names_the_file(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[simulation]\ndt = 0.0\n")
+    with pytest.raises(StudyError, match=re.escape(f"{path}: simulation.dt = 0.0 must be > 0 s")):
+        config.load(path, sets=["simulation.T=2"])
 
 
 def test_unknown_scheme_lists_the_names():
@@ -88,12 +249,24 @@ def test_unknown_scheme_lists_the_names():
 
 def test_set_values_are_toml_typed():
     cfg = config.load(sets=["simulation.T=2", "variants.E7=literal", 'schemes.run=["proposed", "sto-lsm"]',
-                            "output.recording=false", "simulation.qh0=[0.1, 0, 0]"])
+                            "output.recording=false", "simulation.qh0=[0.1, 0, 0]", "output.ablations=false"])
     assert cfg["simulation"]["T"] == 2.0 and isinstance(cfg["simulation"]["T"], float)
     assert cfg.variants("proposed").E7 == "literal"
     assert cfg.schemes == ("proposed", "sto-lsm")
-    assert cfg["output"]["recording"] is False
+    assert cfg["output"]["recording"] is False and cfg["output"]["ablations"] is False
     assert cfg.sim_config().qh0 == (0.1, 0.0, 0.0)
+
+
+def test_every_resolved_value_round_trips_through_set():
+    """--set of every resolved value reproduces the configuration; a changed one changes only its key."""
+    ref = config.load()
+    sets = [f"{section}.{key}={json.dumps(value)}" for section, table in ref.data.items()
+            for key, value in table.items() if not isinstance(value, dict)]
+    assert config.load(sets=sets).data == ref.data
+    alt = config.load(sets=sets + ["refinement.singular_base=2e-6"])
+    assert alt["refinement"]["singular_base"] == 2e-6
+    assert {k: v for k, v in alt.data.items() if k != "refinement"} == {
+        k: v for k, v in ref.data.items() if k != "refinement"}
 
 
 def test_per_scheme_overrides_touch_only_their_scheme():
@@ -102,6 +275,12 @@ def test_per_scheme_overrides_touch_only_their_scheme():
     assert cfg.variants("hosm-lsm").E9 == "reference"
     assert cfg.gains("proposed").surface.sigma == 0.05
     assert cfg.gains("hosm-ftsm") == softsmc.load_gain_set("simulation")["hosm-ftsm"]
+    assert cfg["gains"]["proposed"] == {"sigma": 0.05} and "hosm-lsm" not in cfg["gains"]
+
+
+def test_a_gain_override_of_a_scheme_not_run_is_still_checked():
+    with pytest.raises(StudyError, match=re.escape("gains.hosm-nftsm.b3 = 2.5 violates 1.0 < b3 < 2.0")):
+        config.load(sets=['schemes.run=["proposed"]', "gains.hosm-nftsm.b3=2.5"])
 
 
 def test_variant_presets():
@@ -119,8 +298,11 @@ def test_variant_presets():
 
 
 def test_with_adds_overrides_without_touching_the_original():
-    cfg = config.load()
+    cfg = config.load(sets=["simulation.T=3"])
     alt = cfg.with_(sets=["disturbance.channel=torque"])
-    assert alt.disturbance().channel == "torque"
+    assert alt.disturbance().channel == "torque" and alt["simulation"]["T"] == 3.0
     assert cfg.disturbance().channel == "acceleration"
     assert '"channel": "torque"' in alt.to_json()
+    # an error of the later override names it
+    with pytest.raises(StudyError, match=re.escape("--set simulation.dt=0: simulation.dt = 0.0 must be > 0")):
+        cfg.with_(sets=["simulation.dt=0"])

@@ -1,0 +1,26 @@
+"""One settings layer for every pipeline: pydantic schemas derived from the library's dataclasses,
+one ``--set`` parser, unknown keys rejected everywhere, one-line errors naming key, bound and unit.
+
+- :mod:`study.settings.engine`: the engine (sections from dataclasses, ``--set``, errors, JSON schema);
+- :mod:`study.settings.simulation`: ``simulation.toml`` (simulate, sensitivity);
+- the experiment and twin schemas are the dataclasses of :mod:`study.rig.config`, checked by this engine.
+"""
+
+from study.settings.engine import (
+    STRICT,
+    Section,
+    apply_sets,
+    attribute_docs,
+    bound_text,
+    check,
+    describe,
+    json_schema,
+    library_error,
+    section_from,
+    set_origin,
+    setting,
+    split_set,
+)
+
+__all__ = ["STRICT", "Section", "apply_sets", "attribute_docs", "bound_text", "check", "describe", "json_schema",
+           "library_error", "section_from", "set_origin", "setting", "split_set"]

@@ -1,0 +1,201 @@
+"""The schema of the simulation study's settings (``data/configs/simulation.toml``).
+
+Sections with a library dataclass take their names, types, defaults, docs and bounds
+from it: ``[simulation]`` from :class:`softsmc.SimConfig`, ``[disturbance]`` from
+:class:`~softsmc.Disturbance`, ``[plant]`` from :class:`~softsmc.PlantParams` (m, L, kp, g
+default to the gain set's), ``[limits]`` from :class:`~softsmc.Limits`, ``[variants]``
+from :class:`~softsmc.Variants` and ``ERRATA``, ``[gains.<scheme>]`` from the gain
+classes the scheme registry names, the A7 thresholds of ``[refinement]`` from
+:mod:`softsmc.metrics`. The rest (metrics tolerance, refinement steps, output,
+execution) are the study's own and are stated here once.
+"""
+
+from __future__ import annotations
+
+import typing
+from typing import Literal
+
+from pydantic import Field, create_model, field_validator
+
+import softsmc
+from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variants, metrics
+from softsmc.disturbances import CHANNELS
+from study.settings.engine import Section, attribute_docs, section_from, setting
+
+
+def _choices(*names: str):
+    return Literal[tuple(names)]  # type: ignore[valid-type]
+
+
+def _field_name(scheme: str) -> str:
+    return scheme.replace("-", "_")
+
+
+# ---------------------------------------------------------------- sections from the library
+Simulation = section_from(SimConfig, "Simulation")
+
+Disturbances = section_from(Disturbance, "Disturbances", types={"channel": _choices(*CHANNELS)})
+
+_GAIN_SET_PLANT = ("m", "L", "kp", "g")
+Plant = section_from(PlantParams, "Plant", types={n: float | None for n in _GAIN_SET_PLANT},
+                     defaults={n: None for n in _GAIN_SET_PLANT})
+Plant.__doc__ = "The plant (36); m, L, kp, g omitted (None) are the gain set's [plant] values."
+
+Saturation = section_from(
+    Limits, "Saturation", skip=("p_min", "p_max"),
+    extra={"saturate": (bool, setting(False, doc="apply p_min, p_max (A4: the simulation study has no saturation)")),
+           "p_min": (float, setting(0.0, unit="Pa", doc="lower pressure limit, used only when saturate = true")),
+           "p_max": (float, setting(3.0e5, unit="Pa", doc="upper pressure limit, used only when saturate = true"))},
+)  # fmt: skip
+
+_ERRATUM_TYPES = {eid: _choices(*e.choices) for eid, e in ERRATA.items()}
+
+
+def _erratum_doc(eid: str) -> str:
+    e = ERRATA[eid]
+    return f"{e.title}: " + ", ".join(f"{k} = {v}" for k, v in e.choices.items())
+
+
+def _erratum_fields(optional: bool) -> dict:
+    return {eid: (t | None if optional else t, Field(None if optional else Variants.__dataclass_fields__[eid].default,
+                                                      description=_erratum_doc(eid)))
+            for eid, t in _ERRATUM_TYPES.items()}
+
+
+#: one scheme's erratum readings (``[variants.<scheme>]``): only the given ones override ``[variants]``
+SchemeVariants = create_model("SchemeVariants", __base__=Section, __doc__="readings of one scheme only",
+                              **_erratum_fields(optional=True))
+
+#: ``[variants]``: one reading per erratum of :class:`softsmc.Variants` (its defaults) and per-scheme tables
+Errata = section_from(
+    Variants, "Errata", types=_ERRATUM_TYPES,
+    extra={_field_name(s): (SchemeVariants | None, Field(None, alias=s, description=f"readings of {s} only"))
+           for s in softsmc.SCHEMES},
+)  # fmt: skip
+for _eid in ERRATA:
+    Errata.model_fields[_eid].description = _erratum_doc(_eid)
+Errata.model_rebuild(force=True)
+
+
+def _gain_overrides(scheme: str) -> type[Section]:
+    """``[gains.<scheme>]``: any field of the gain classes the registry row names (checked when built)."""
+    fields: dict = {}
+    for cls in softsmc.get_scheme(scheme).gain_classes:
+        docs = attribute_docs(cls)
+        for name in typing.get_type_hints(cls):
+            fields.setdefault(name, (float | None, Field(None, description=docs.get(name, f"{cls.__name__}.{name}"))))
+    return create_model(f"Gains_{_field_name(scheme)}", __base__=Section,
+                        __doc__=f"overrides of the {scheme} gains of the gain set", **fields)
+
+
+class _GainSet(Section):
+    """The Appendix B gain set (data/paper/gains.toml) and per-scheme overrides ``[gains.<scheme>]``."""
+
+    set: _choices(*softsmc.GAIN_SETS) = setting("simulation", doc="gain set of data/paper/gains.toml (A5)")
+
+
+Gains = create_model(
+    "Gains", __base__=_GainSet, __doc__=_GainSet.__doc__,
+    **{_field_name(s): (_gain_overrides(s) | None, Field(None, alias=s, description=f"gains of {s} only"))
+       for s in softsmc.SCHEMES},
+)  # fmt: skip
+
+
+# ---------------------------------------------------------------- the study's own sections
+class TrajectorySection(Section):
+    """The reference trajectory."""
+
+    name: _choices(*softsmc.TRAJECTORIES) = setting("simulation", doc="trajectory of softsmc.TRAJECTORIES")
+
+
+class Metrics(Section):
+    """A6: reaching time = first time after which |s| stays within the tolerance."""
+
+    reaching_tol: float = setting(0.05, gt=0, doc="tolerance: a fraction of |s(0)| (relative) or surface units")
+    reaching_relative: bool = setting(True, doc="the tolerance is relative to |s(0)|")
+
+
+class Refinement(Section):
+    """A7: continuity / singularity columns from step refinement."""
+
+    dts: list[typing.Annotated[float, Field(gt=0)]] = setting(
+        [1.0e-3, 1.0e-4, 1.0e-5], unit="s", doc="steps of the refinement runs (at least two)", min_length=2)
+    T: float = setting(10.0, gt=0, unit="s", doc="horizon of the refinement runs")
+    jump_quantile: float = setting(0.999, gt=0, le=1, doc="quantile of |u_k - u_(k-1)| compared across dt")
+    continuity_slope: float = setting(metrics.CONTINUITY_SLOPE,
+                                      doc="continuous if log(jump) grows with log(dt) at slope >= this")
+    singularity_slope: float = setting(metrics.SINGULARITY_SLOPE,
+                                       doc="singular if log(peak) falls with log(dt) at slope < this")
+    singular_base: float = setting(metrics.SINGULAR_BASE, gt=0, unit="rad or rad/s",
+                                   doc="a negative power evaluated at a |base| below this is singular")
+
+
+class Schemes(Section):
+    """The schemes of Table 1 that are run (their ablations run beside them)."""
+
+    run: list[str] = setting(list(softsmc.SCHEME_NAMES), doc="scheme names of softsmc.SCHEMES")
+
+    @field_validator("run")
+    @classmethod
+    def _known(cls, v: list[str]) -> list[str]:
+        bad = [s for s in v if s not in softsmc.SCHEMES]
+        if bad:
+            raise ValueError(f"names unknown scheme(s) {bad}; valid: {list(softsmc.SCHEME_NAMES)}")
+        if not v:
+            raise ValueError("must name at least one scheme")
+        if len(set(v)) != len(v):
+            raise ValueError(f"must not repeat a scheme, got {v}")
+        return v
+
+
+class Output(Section):
+    """Figures, recording and the optional reruns of the study."""
+
+    figure_width_px: int = setting(1600, ge=1, unit="px", doc="figure width")
+    figure_height_px: int = setting(1000, ge=1, unit="px", doc="figure height")
+    figure_dpi: int = setting(100, ge=1, unit="dpi", doc="figure resolution")
+    figure_stride: int = setting(5, ge=1, doc="plot every n-th recorded sample")
+    recording: bool = setting(True, doc="write recordings/simulation.rrd")
+    errata_effects: bool = setting(True, doc="rerun each erratum's other readings (errata_effects.csv)")
+    ablations: bool = setting(True, doc="run the ablations of the proposed scheme (ablations.csv/.md)")
+
+
+class Execution(Section):
+    """How the runs are executed (results do not depend on it)."""
+
+    workers: int = setting(0, ge=0, doc="simulation threads (0 = one per CPU)")
+
+
+class StudySettings(Section):
+    """``data/configs/simulation.toml``: the simulation study (section 5.2 of the paper)."""
+
+    schema_version: Literal[1] = setting(1, doc="layout version of the file")
+    simulation: Simulation = Field(default_factory=Simulation, description=Simulation.__doc__)
+    gains: Gains = Field(default_factory=Gains, description=Gains.__doc__)
+    trajectory: TrajectorySection = Field(default_factory=TrajectorySection, description=TrajectorySection.__doc__)
+    disturbance: Disturbances = Field(default_factory=Disturbances, description="A1: the lumped disturbance")
+    plant: Plant = Field(default_factory=Plant, description=Plant.__doc__)
+    limits: Saturation = Field(default_factory=Saturation, description="A4: saturation and divergence bounds")
+    variants: Errata = Field(default_factory=Errata, description="erratum readings (E1..E11, N1) for every scheme")
+    metrics: Metrics = Field(default_factory=Metrics, description=Metrics.__doc__)
+    refinement: Refinement = Field(default_factory=Refinement, description=Refinement.__doc__)
+    schemes: Schemes = Field(default_factory=Schemes, description=Schemes.__doc__)
+    output: Output = Field(default_factory=Output, description=Output.__doc__)
+    execution: Execution = Field(default_factory=Execution, description=Execution.__doc__)
+
+
+#: sections that may hold one sub-table per scheme
+PER_SCHEME = ("gains", "variants")
+
+
+def dump(settings: StudySettings) -> dict:
+    """The resolved settings as a plain dict (TOML/JSON types); per-scheme tables hold only the keys given."""
+    out = settings.model_dump(mode="json", by_alias=True)
+    out.pop("schema_version", None)
+    for section in PER_SCHEME:
+        sec = out[section]
+        for scheme in softsmc.SCHEMES:
+            table = sec.pop(scheme, None)
+            if table is not None:
+                sec[scheme] = {k: v for k, v in table.items() if v is not None}
+    return out
