@@ -21,7 +21,8 @@ from pydantic.dataclasses import dataclass
 import softsmc
 from softsmc.params import data_dir
 from study.io import StudyError, read_toml
-from study.settings import apply_sets, library_error, set_origin, setting
+from study.settings import apply_sets, library_error, setting
+from study.settings import set_origin as _set_origin
 from study.settings.engine import describe_error
 
 #: strict types, finite numbers, unknown keyword arguments refused
@@ -315,10 +316,15 @@ def _describe(exc: ValidationError, cls, section: str | None, lay: dict, path: s
                           lookup=lambda _loc: ({key: info}, info))
 
 
+def set_origin(key: tuple, sets, source: str) -> str:
+    """The ``--set`` that gave ``key`` (a twin key may be given as ``twin.<table>.<key>``), else the file."""
+    return _set_origin(key, sets, source, strip="twin")
+
+
 def _read(path, sets) -> tuple[dict, str, tuple[str, ...]]:
     doc = read_toml(path)
-    sets = tuple(sets)
-    return apply_sets(doc, sets), str(path), sets
+    sets = tuple(s.strip() for s in sets)
+    return apply_sets(doc, [s.removeprefix("twin.") for s in sets]), str(path), sets
 
 
 def _make(cls, section: str | None, kwargs: dict, lay: dict, path: str, sets: tuple[str, ...]):
@@ -368,11 +374,9 @@ def load_experiment(path: str | Path | None = None, sets=()) -> ExperimentConfig
 
 
 def split_sets(sets) -> tuple[list[str], list[str]]:
-    """The experiment's ``--set``: ``twin.<table>.<key>=V`` go to twin.toml, the rest to experiment.toml."""
+    """The experiment's ``--set``: ``twin.<table>.<key>=V`` go to twin.toml (:func:`load_twin` takes them with
+    or without the ``twin.``), the rest to experiment.toml."""
     exp, twin = [], []
     for item in sets:
-        if item.strip().startswith("twin."):
-            twin.append(item.strip()[len("twin."):])
-        else:
-            exp.append(item)
+        (twin if item.strip().startswith("twin.") else exp).append(item.strip())
     return exp, twin

@@ -156,12 +156,17 @@ def apply_sets(doc: dict, sets: Iterable[str]) -> dict:
     return doc
 
 
-def set_origin(key: tuple, sets: Iterable[str], source: str) -> str:
-    """Where the value at ``key`` came from: the last ``--set`` naming it (or a table above / a key below it)."""
+def set_origin(key: tuple, sets: Iterable[str], source: str, strip: str = "") -> str:
+    """Where the value at ``key`` came from: the last ``--set`` naming it (or a table above / a key below it).
+
+    ``strip``: a leading section the ``--set`` keys may carry that is not part of the file (``twin``).
+    """
     key = tuple(str(k) for k in key)
     hit = None
     for item in sets:
         parts = tuple(item.split("=", 1)[0].strip().split("."))
+        if strip and parts[:1] == (strip,):
+            parts = parts[1:]
         n = min(len(parts), len(key))
         if n and parts[:n] == key[:n]:
             hit = item

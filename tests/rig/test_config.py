@@ -106,9 +106,12 @@ def test_set_overrides_experiment_and_twin():
     assert twin.mechanics.m == softsmc.load_gain_set("experiment").plant.m
 
 
-def test_split_sets_routes_twin_keys():
-    assert rc.split_sets(["safety.max_dt=0.02", "twin.chamber.volume=3e-5"]) == (
-        ["safety.max_dt=0.02"], ["chamber.volume=3e-5"])
+def test_split_sets_routes_twin_keys_and_errors_name_them_as_given():
+    exp, twin = rc.split_sets(["safety.max_dt=0.02", "twin.chamber.volume=3e-5"])
+    assert exp == ["safety.max_dt=0.02"] and twin == ["twin.chamber.volume=3e-5"]
+    assert rc.load_twin(sets=twin).chamber.volume == 3e-5
+    with pytest.raises(StudyError, match=re.escape("--set twin.chamber.volume=-1: [chamber].volume = -1.0")):
+        rc.load_twin(sets=["twin.chamber.volume=-1"])
 
 
 def test_the_experiment_command_takes_set():
