@@ -123,6 +123,7 @@ class StudyConfig:
             apply_variant(doc, name)
         doc = apply_sets(doc, sets)
         if schemes:
+            check(StudySettings, {"schemes": {"run": list(schemes)}}, f"--scheme {','.join(schemes)}")
             doc.setdefault("schemes", {})["run"] = list(schemes)
             sets = sets + (f"schemes.run={json.dumps(list(schemes))}",)
         all_sets = self.sets + tuple(f"variants.{v}" if "=" in v else f"variants={v}" for v in variants) + sets

@@ -243,8 +243,9 @@ def test_a_bad_value_in_a_file_names_the_file(tmp_path):
 
 
 def test_unknown_scheme_lists_the_names():
-    with pytest.raises(StudyError, match=re.escape(str(list(softsmc.SCHEME_NAMES)))):
+    with pytest.raises(StudyError, match=re.escape(str(list(softsmc.SCHEME_NAMES)))) as exc:
         config.load(schemes=["proposed", "pid"])
+    assert str(exc.value).startswith("--scheme proposed,pid: schemes.run names unknown scheme(s) ['pid']")
 
 
 def test_set_values_are_toml_typed():
