@@ -14,7 +14,9 @@ from pathlib import Path
 import softsmc
 from softsmc import Limits, SimConfig, Variants, get_scheme, load_gain_set
 from study.budget import MIN_SAMPLES  # fewer recorded samples per run are refused (the same rule as simulate)
-from study.io import StudyError, parse_value, read_toml
+from study.io import StudyError, read_toml
+from study.settings import apply_sets
+from study.settings.simulation import Metrics
 
 
 # --------------------------------------------------------------------------------------
@@ -52,18 +54,18 @@ class MonteCarloConfig:
     chunk : draws per task (0 = automatic).
     """
 
-    T: float = 50.0
-    dt: float = 1.0e-4
+    T: float = SimConfig.T  # the library's defaults (A4), stated once in softsmc.SimConfig
+    dt: float = SimConfig.dt
     decimation: int = 100
-    z0: float = 1.0
+    z0: float = SimConfig.z0
     gains: str = "simulation"
     trajectory: str = "simulation"
     schemes: tuple[str, ...] = softsmc.SCHEME_NAMES
     variants: dict[str, str] = field(default_factory=dict)
-    reaching_tol: float = 0.05
-    reaching_relative: bool = True
-    q_bound: float = 4.5
-    qdot_bound: float = 1.0e4
+    reaching_tol: float = Metrics.model_fields["reaching_tol"].default  # the study's A6 tolerance
+    reaching_relative: bool = Metrics.model_fields["reaching_relative"].default
+    q_bound: float = Limits.q_bound  # softsmc.Limits' divergence bounds
+    qdot_bound: float = Limits.qdot_bound
     amplitude: tuple[float, float] = (0.5, 2.0)
     frequency: tuple[float, float] = (0.2, 3.0)
     phase: tuple[float, float] = (0.0, 2 * math.pi)
@@ -121,22 +123,8 @@ def _section(doc: dict, dotted: str) -> dict:
 
 
 def apply_overrides(doc: dict, overrides: list[str]) -> dict:
-    """Apply ``--set section.key=value`` overrides (values parsed as TOML, else as strings)."""
-    for item in overrides:
-        if "=" not in item:
-            raise StudyError(f"--set {item!r}: expected KEY=VALUE")
-        key, raw = item.split("=", 1)
-        parts = key.strip().split(".")
-        if len(parts) < 2:
-            raise StudyError(f"--set {item!r}: KEY must be section.key, e.g. simulation.T")
-        value = parse_value(raw)
-        sec = doc
-        for i, p in enumerate(parts[:-1]):
-            sec = sec.setdefault(p, {})
-            if not isinstance(sec, dict):
-                raise StudyError(f"--set {item!r}: {'.'.join(parts[: i + 1])} is a value, not a section")
-        sec[parts[-1]] = value
-    return doc
+    """``doc`` with ``--set section.key=value`` overrides: the one parser of :func:`study.settings.apply_sets`."""
+    return apply_sets(doc, overrides)
 
 
 def config_from_dict(doc: dict, source: str = "montecarlo.toml") -> MonteCarloConfig:
