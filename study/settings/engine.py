@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import re
+import types
 import typing
 from collections.abc import Iterable
 from typing import Any
@@ -157,11 +158,14 @@ def apply_sets(doc: dict, sets: Iterable[str]) -> dict:
 
 
 def set_origin(key: tuple, sets: Iterable[str], source: str, strip: str = "") -> str:
-    """Where the value at ``key`` came from: the last ``--set`` naming it (or a table above / a key below it).
+    """Where the value at ``key`` came from: the last ``--set`` naming it (or a table above / a key below it);
+    else ``source``, followed by the ``--set`` list when there is one (a bound across keys, such as dt <= T,
+    may break by a ``--set`` of the other key).
 
     ``strip``: a leading section the ``--set`` keys may carry that is not part of the file (``twin``).
     """
     key = tuple(str(k) for k in key)
+    sets = tuple(sets)
     hit = None
     for item in sets:
         parts = tuple(item.split("=", 1)[0].strip().split("."))
@@ -170,7 +174,9 @@ def set_origin(key: tuple, sets: Iterable[str], source: str, strip: str = "") ->
         n = min(len(parts), len(key))
         if n and parts[:n] == key[:n]:
             hit = item
-    return f"--set {hit}" if hit is not None else source
+    if hit is not None:
+        return f"--set {hit}"
+    return f"{source} with --set {', '.join(sets)}" if sets else source
 
 
 # ---------------------------------------------------------------- errors
@@ -216,7 +222,7 @@ def _fields_of(tp) -> dict[str, FieldInfo] | None:
 
 def _unwrap(tp):
     """The model type inside ``X | None``."""
-    if typing.get_origin(tp) in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if len(args) == 1:
             return args[0]

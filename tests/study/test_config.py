@@ -235,6 +235,13 @@ def test_bad_values_name_the_set_the_key_the_bound_and_the_unit(assignment, frag
     assert text.startswith(f"--set {assignment}: ") and fragment in text and "\n" not in text, text
 
 
+def test_a_bound_across_keys_broken_by_a_set_names_the_set():
+    with pytest.raises(StudyError) as exc:
+        config.load(sets=["simulation.T=1e-5"])
+    assert str(exc.value).startswith(f"{config.DEFAULT_CONFIG} with --set simulation.T=1e-5: simulation.dt = "
+                                     "0.0001 must be <= T = 1e-05 s")
+
+
 def test_a_bad_value_in_a_file_names_the_file(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text("[simulation]\ndt = 0.0\n")

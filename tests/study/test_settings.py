@@ -142,7 +142,9 @@ def test_apply_sets_nests_and_leaves_the_input_alone():
 def test_set_origin_names_the_last_set_of_a_key():
     sets = ["simulation.dt=1", "simulation.T=2", "simulation.dt=3"]
     assert set_origin(("simulation", "dt"), sets, "f.toml") == "--set simulation.dt=3"
-    assert set_origin(("simulation", "z0"), sets, "f.toml") == "f.toml"
+    assert set_origin(("simulation", "z0"), (), "f.toml") == "f.toml"
+    assert set_origin(("simulation", "z0"), sets[:2], "f.toml") == (
+        "f.toml with --set simulation.dt=1, simulation.T=2")
     assert set_origin(("gains", "proposed", "a"), ["gains.proposed.a=1"], "f") == "--set gains.proposed.a=1"
 
 
