@@ -20,7 +20,8 @@ class Erratum:
     :mod:`softsmc.parts` the erratum is about; a scheme is concerned when, for every kind
     listed, its part is one of those names (no kind listed: every scheme). This is the one
     statement of applicability: :func:`softsmc.schemes.build` ignores the reading of an
-    erratum that does not concern the scheme, and :attr:`schemes` lists the concerned rows.
+    erratum that does not concern the scheme, and :func:`softsmc.schemes.concerned` lists the
+    concerned rows (the registry knows the errata, never the other way round).
     """
 
     id: str
@@ -33,13 +34,6 @@ class Erratum:
     def concerns(self, spec) -> bool:
         """Whether the reading of this erratum can change scheme ``spec`` (a SchemeSpec)."""
         return all(getattr(spec, kind) in names for kind, names in self.parts.items())
-
-    @property
-    def schemes(self) -> tuple[str, ...]:
-        """Names of the registered schemes (paper rows and ablations) this erratum concerns."""
-        from softsmc.schemes import SCHEMES
-
-        return tuple(name for name, spec in SCHEMES.items() if self.concerns(spec))
 
 
 _HOSM = {"observer": ("hosm",)}

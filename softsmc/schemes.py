@@ -216,6 +216,12 @@ def scheme_table(names: tuple[str, ...] | None = None):
     return pd.DataFrame(rows).set_index("scheme")
 
 
+def concerned(erratum_id: str) -> tuple[str, ...]:
+    """Names of the registered schemes (paper rows and ablations) erratum ``erratum_id`` concerns."""
+    err = ERRATA[erratum_id]
+    return tuple(name for name, spec in SCHEMES.items() if err.concerns(spec))
+
+
 def register(spec: SchemeSpec) -> SchemeSpec:
     """Add a scheme row; its parts must exist (checked by :class:`SchemeSpec`) and its name be new."""
     if not isinstance(spec, SchemeSpec):

@@ -1,7 +1,7 @@
 """The errata effects of the study: each erratum's other readings rerun, one at a time.
 
 A pipeline step of ``python -m study simulate`` (not of the report): every scheme an
-erratum concerns (:attr:`softsmc.errata.Erratum.schemes`) is rerun over the full
+erratum concerns (:func:`softsmc.schemes.concerned`) is rerun over the full
 horizon with each reading of :data:`softsmc.ERRATA` other than the one in use, and the
 Table 2 metrics and their change against the study's run are tabled. The pipeline
 writes the table as ``errata_effects.csv`` and ``errata_effects.parquet`` (with the
@@ -17,6 +17,7 @@ import pandas as pd
 
 import softsmc
 from softsmc import ERRATA
+from softsmc.schemes import concerned
 from study import config as config_mod
 from study import parallel, tables
 
@@ -35,9 +36,9 @@ def other_readings(eid: str, current: str) -> tuple[str, ...]:
 def jobs(cfg: config_mod.StudyConfig) -> list[tuple[str, str, str, str]]:
     """(erratum, scheme, reading in use, alternative) of every rerun, in ERRATA then scheme order."""
     out = []
-    for eid, e in ERRATA.items():
+    for eid in ERRATA:
         for s in cfg.schemes:
-            if s in e.schemes:
+            if s in concerned(eid):
                 current = getattr(cfg.variants(s), eid)
                 out += [(eid, s, current, alt) for alt in other_readings(eid, current)]
     return out

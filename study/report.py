@@ -16,6 +16,7 @@ import pandas as pd
 
 import softsmc
 from softsmc import ERRATA
+from softsmc.schemes import concerned
 from study import ablations, tables
 
 
@@ -162,7 +163,7 @@ def write(out: str | Path, t2: pd.DataFrame, cfg) -> Path:
         "|---|---|---|---|---|",
     ]
     for eid, e in ERRATA.items():
-        used = sorted({getattr(cfg.variants(s), eid) for s in cfg.schemes if s in e.schemes}) or ["reference"]
+        used = sorted({getattr(cfg.variants(s), eid) for s in cfg.schemes if s in concerned(eid)}) or ["reference"]
         if effects is None:
             alt, eff = "", "not computed"
         else:

@@ -10,6 +10,7 @@ from softsmc import Disturbance, Limits, SimConfig, Variants, simulate
 from softsmc import surfaces as srf
 from softsmc.errata import ERRATA
 from softsmc.kernels import spow
+from softsmc.schemes import concerned
 
 FINE = SimConfig(T=3.0, dt=1e-5, decimation=1)
 
@@ -142,7 +143,7 @@ def test_every_erratum_switch_changes_its_schemes(eid):
     err = ERRATA[eid]
     alt = next(c for c in err.choices if c != err.reference)
     cfg = SimConfig(T=2.0, decimation=100, z0=1.5)
-    for scheme in err.schemes:
+    for scheme in concerned(eid):
         ref = simulate(scheme, config=cfg)
         var = simulate(scheme, config=cfg, variants=Variants().with_(**{eid: alt}))
         n = min(ref.data.shape[0], var.data.shape[0])

@@ -97,7 +97,7 @@ def test_errata_applicability_matches_the_paper_rows():
         "N1": ("proposed",),
     }  # fmt: skip
     for eid, err in ERRATA.items():
-        assert tuple(s for s in err.schemes if s in PAPER) == expected[eid], eid
+        assert tuple(s for s in schemes.concerned(eid) if s in PAPER) == expected[eid], eid
         for kind, names in err.parts.items():
             for n in names:
                 parts.get_part(kind, n)  # every part an erratum names exists
