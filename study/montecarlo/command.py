@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from study import parallel
+from study.budget import human_duration
 from study.io import atomic_dir, check_out, write_parquet
 from study.montecarlo import summary, sweep
 from study.montecarlo.config import default_config_path, load_config
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         warm_cache(cfg)
         if est.seconds > LOUD_S:
             est = est.with_speed(calibrate(cfg))
-            print(f"montecarlo: calibrated on this machine: about {sweep._duration(est.seconds)} "
+            print(f"montecarlo: calibrated on this machine: about {human_duration(est.seconds)} "
                   f"({est.steps_per_s:.3g} steps/s per worker, {workers} worker(s))", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         df = sweep.run_sweep(cfg, args.draws, args.seed, scheduler=args.scheduler, workers=workers,
