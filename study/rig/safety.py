@@ -99,7 +99,7 @@ frozen flex, the stream rate.
     safety factor [4] covers the model's uncertainty (volume, conductance, supply)
     and the 200 Hz snapshot of a valve that switches at 1 kHz in ``board`` mode; the
     healthy twin keeps a margin of several times on every scheme and mode
-    (tests/rig/test_safety.py). A pressure channel frozen or railed inside the range
+    (tests/study/rig/test_safety.py). A pressure channel frozen or railed inside the range
     (the inflate valve then stays open, the true pressure heads for the supply) trips
     within t_d + response_time [75 ms] of continuous inflation; whatever the duty
     cycle (PWM, the board's loop), an episode admits at most that much open time

@@ -16,7 +16,7 @@ from study.__main__ import main
 from study.rig.logs import read_log
 from study.rig.record import count_rows, verify
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def latest(out: Path) -> Path:

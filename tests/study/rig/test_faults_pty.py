@@ -7,7 +7,7 @@ The actuator is the stiff one of the emulator's ``stiffness`` option where over-
 physically reachable (a 0.08 N m/rad actuator stays inside the angle limits up to the 150 kPa supply),
 and the controller's model is "twin" so that the pressure moves within a 1-2 s run. Fault times are
 seconds after START on the board's clock. The stale pre-START stream, version and session faults are
-tested at the backend level (tests/rig/test_serial_v2.py).
+tested at the backend level (tests/study/rig/test_serial_backend.py).
 """
 
 import json

@@ -54,7 +54,7 @@ EXAMPLES = {
 def test_worked_examples_of_docs(name):
     frame, printed = EXAMPLES[name]
     assert frame.hex(" ") == printed
-    docs = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
+    docs = (Path(__file__).resolve().parents[3] / "docs" / "protocol.md").read_text()
     flat = " ".join(docs.replace("|", " ").split())
     # the docs print the first examples with field separators: compare without them
     assert printed in flat, f"docs/protocol.md does not show the {name} example"
