@@ -3,6 +3,7 @@ one ``--set`` parser, unknown keys rejected everywhere, one-line errors naming k
 
 - :mod:`study.settings.engine`: the engine (sections from dataclasses, ``--set``, errors, JSON schema);
 - :mod:`study.settings.simulation`: ``simulation.toml`` (simulate, sensitivity);
+- :mod:`study.settings.montecarlo`: ``montecarlo.toml`` (:class:`MonteCarloSettings`, ``python -m study montecarlo``);
 - the experiment and twin schemas are the dataclasses of :mod:`study.rig.config`, checked by this engine.
 """
 
@@ -21,6 +22,7 @@ from study.settings.engine import (
     setting,
     split_set,
 )
+from study.settings.montecarlo import MonteCarloSettings
 
-__all__ = ["STRICT", "Section", "apply_sets", "attribute_docs", "bound_text", "check", "describe", "json_schema",
-           "library_error", "section_from", "set_origin", "setting", "split_set"]
+__all__ = ["STRICT", "MonteCarloSettings", "Section", "apply_sets", "attribute_docs", "bound_text", "check", "describe",
+           "json_schema", "library_error", "section_from", "set_origin", "setting", "split_set"]

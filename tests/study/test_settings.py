@@ -11,8 +11,10 @@ from pydantic import BaseModel
 import softsmc
 from softsmc import Disturbance, Limits, PlantParams, SimConfig, Variants, metrics
 from study import config
+from study import montecarlo as mc
 from study.io import StudyError
 from study.settings import apply_sets, attribute_docs, json_schema, section_from, set_origin, split_set
+from study.settings.montecarlo import MonteCarloSettings
 from study.settings.simulation import StudySettings
 
 
@@ -28,17 +30,34 @@ def _sections(model, prefix=()):
 
 SECTIONS = [path for path, _ in _sections(StudySettings) if path]
 
+#: pipeline -> (its settings model, its loader taking a list of --set)
+PIPELINES = {
+    "simulation": (StudySettings, lambda sets: config.load(sets=sets)),
+    "montecarlo": (MonteCarloSettings, lambda sets: mc.load_config(overrides=sets)),
+}
+PIPELINE_SECTIONS = [(name, path) for name, (model, _) in PIPELINES.items()
+                     for path, _ in _sections(model) if path]
 
-@pytest.mark.parametrize("path", SECTIONS, ids=".".join)
-def test_every_section_of_simulation_toml_rejects_an_unknown_key(path):
+
+@pytest.mark.parametrize(("pipeline", "path"), PIPELINE_SECTIONS, ids=lambda x: ".".join(x) if isinstance(x, tuple)
+                         else x)
+def test_every_section_rejects_an_unknown_key(pipeline, path):
+    model, load = PIPELINES[pipeline]
     key = ".".join(path)
     with pytest.raises(StudyError) as exc:
-        config.load(sets=[f"{key}.bogus_key=1"])
+        load([f"{key}.bogus_key=1"])
     text = str(exc.value)
+    assert text.startswith(f"--set {key}.bogus_key=1 "), text
     assert f"[{key}]: unknown key 'bogus_key'; valid: " in text and "\n" not in text, text
-    table = dict(_sections(StudySettings))[path]
+    table = dict(_sections(model))[path]
     first = next(iter(table.model_fields.values()))
     assert (first.alias or next(iter(table.model_fields))) in text.split("valid: ")[1]
+
+
+def test_the_montecarlo_sections_are_all_checked():
+    paths = {p for name, p in PIPELINE_SECTIONS if name == "montecarlo"}
+    assert {("draw", "disturbance"), ("draw", "noise"), ("run",), ("limits",), ("variants",)} <= paths
+    assert len(paths) == 13
 
 
 def test_the_sections_cover_every_per_scheme_table():
@@ -107,9 +126,33 @@ def test_json_schema_documents_every_field_with_bounds():
     assert sim["dt"]["default"] == SimConfig().dt and "(s)" in sim["dt"]["description"]
     ref = schema["$defs"]["Refinement"]["properties"]
     assert ref["jump_quantile"]["exclusiveMinimum"] == 0 and ref["jump_quantile"]["maximum"] == 1
+
+
+@pytest.mark.parametrize("pipeline", list(PIPELINES))
+def test_every_field_is_documented(pipeline):
+    schema = json_schema(PIPELINES[pipeline][0])
+    assert schema["$defs"]
+
+    def documented(prop: dict) -> bool:  # a table is documented by its own docstring (the $ref'd definition)
+        ref = prop.get("$ref", "").rsplit("/", 1)[-1]
+        return bool(prop.get("description") or (ref and schema["$defs"][ref].get("description")))
+
+    for key, prop in schema["properties"].items():
+        assert documented(prop), f"{key} undocumented"
     for name, d in schema["$defs"].items():
+        assert d.get("description"), f"table {name} undocumented"
         for key, prop in d.get("properties", {}).items():
-            assert prop.get("description"), f"{name}.{key} undocumented"
+            assert documented(prop), f"{name}.{key} undocumented"
+
+
+def test_the_montecarlo_json_schema_has_units_and_bounds():
+    defs = json_schema(MonteCarloSettings)["$defs"]
+    assert defs["MonteCarloSimulation"]["properties"]["dt"]["default"] == SimConfig().dt
+    assert "(s)" in defs["MonteCarloSimulation"]["properties"]["dt"]["description"]
+    assert defs["Noise"]["properties"]["sigma"]["items"]["minimum"] == 0
+    assert defs["Noise"]["properties"]["sigma"]["description"].endswith("(rad)")
+    assert defs["Mismatch"]["properties"]["m"]["exclusiveMaximum"] == 1
+    assert defs["Run"]["properties"]["chunk"]["minimum"] == 0
 
 
 # ---------------------------------------------------------------- the one --set parser

@@ -29,9 +29,18 @@ def _no_sweep(monkeypatch):
     (["--workers", "0"], "--workers 0: must be an integer >= 1"),
     (["--scheduler", "yarn"], "scheduler 'yarn': expected threads, local"),
     (["--set", "simulation=3"], "KEY must be section.key"),
-    (["--set", "simulation.T.x=3"], "simulation.T is a value, not a section"),
-    (["--set", 'schemes.run="proposed"'], "must be a list of scheme names"),
-    (["--set", 'simulation.T="long"'], "T = 'long' must be a number"),
+    (["--set", "schema_version.x=3"], "--set 'schema_version.x=3': schema_version is a value, not a section"),
+    # the file states no T (the default is SimConfig's), so simulation.T.x is a table where a number belongs
+    (["--set", "simulation.T.x=3"], "--set simulation.T.x=3: simulation.T must be a number, got {'x': 3}"),
+    (["--set", 'schemes.run="proposed"'], """--set schemes.run="proposed": schemes.run must be a list, got 'p"""),
+    (["--set", 'schemes.run=["pid"]'], "schemes.run names unknown scheme(s) ['pid']; valid: ['sto-lsm', "),
+    (["--set", 'simulation.T="long"'], """--set simulation.T="long": simulation.T must be a number, got 'long'"""),
+    (["--set", "simulation.dt=0"], "--set simulation.dt=0: simulation.dt = 0.0 must be > 0 s (explicit-Euler step"),
+    (["--set", "simulation.horizon=3"], "[simulation]: unknown key 'horizon'; valid: T, dt, decimation, z0"),
+    (["--set", "draw.noise.sigma=[1e-3,0]"], "draw.noise.sigma = [0.001, 0.0] must be a range [low, high] with "
+                                             "low <= high, in rad (range of the noise standard deviation)"),
+    (["--set", "draw.mismatch.kp=1"], "--set draw.mismatch.kp=1: draw.mismatch.kp = 1.0 must be in [0, 1)"),
+    (["--set", "run.chunk=-1"], "--set run.chunk=-1: run.chunk = -1 must be >= 0 draws"),
 ])  # fmt: skip
 def test_bad_values_are_one_line_errors_before_any_work(args, message, tmp_path, monkeypatch, capsys):
     _no_sweep(monkeypatch)

@@ -39,13 +39,22 @@ def test_config_file_loads_and_documents_reference_settings():
     assert c.mismatch_m == c.mismatch_L == c.mismatch_kp == 0.2
 
 
-def test_config_rejects_unknown_keys_and_bad_ranges():
-    with pytest.raises(StudyError, match="unknown keys"):
-        mc.load_config(overrides=["simulation.horizon=3"])
-    with pytest.raises(StudyError, match="low <= high"):
-        mc.load_config(overrides=["draw.noise.sigma=[1e-3,0]"])
-    with pytest.raises(StudyError, match="E1"):
-        mc.load_config(overrides=["variants.E1=bogus"])
+@pytest.mark.parametrize("assignment, message", [
+    ("simulation.horizon=3", "[simulation]: unknown key 'horizon'; valid: T, dt, decimation, z0"),
+    ("draw.noise.sigma=[1e-3,0]", "draw.noise.sigma = [0.001, 0.0] must be a range [low, high] with low <= high"),
+    ("draw.noise.sigma=[-1e-3,0]", "draw.noise.sigma = -0.001 must be >= 0 rad"),
+    ("draw.initial.q0=[0.1]", "draw.initial.q0 = [0.1] must hold 2 values"),
+    ("draw.initial.q0=[0, inf]", "draw.initial.q0 must be a finite number, got inf"),
+    ("draw.disturbance.step_probability=1.5", "draw.disturbance.step_probability = 1.5 must be in [0, 1]"),
+    ("variants.E1=bogus", "variants.E1 = 'bogus' must be one of ['reference', 'literal']"),
+    ("limits.q_bound=6", "limits.q_bound = 6.0 violates 0 < q_bound < 5.0200"),
+])  # fmt: skip
+def test_config_rejects_unknown_keys_and_bad_ranges(assignment, message):
+    with pytest.raises(StudyError) as exc:
+        mc.load_config(overrides=[assignment])
+    text = str(exc.value)
+    assert text.startswith(f"--set {assignment}: ") or text.startswith(f"--set {assignment} ["), text
+    assert message in text and "\n" not in text, text
 
 
 def test_draw_parameters_depend_only_on_seed_and_draw_id(cfg):
