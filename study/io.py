@@ -114,7 +114,11 @@ def _listed_files(folder: Path) -> list[str] | None:
 
 
 def _is_own_scratch(p: Path) -> bool:
-    return p.name.startswith(".") and (_PARTIAL in p.name or _OLD in p.name) and (p / _SCRATCH_MARK).exists()
+    """A scratch folder of this package: our name pattern and our mark, or our name pattern and empty
+    (a process killed between creating the folder and marking it; removing an empty folder loses nothing)."""
+    if not (p.name.startswith(".") and (_PARTIAL in p.name or _OLD in p.name) and p.is_dir()):
+        return False
+    return (p / _SCRATCH_MARK).exists() or not any(p.iterdir())
 
 
 _SCRATCH_MARK = ".softsmc-partial"

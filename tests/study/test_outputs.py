@@ -266,3 +266,15 @@ def test_a_second_signal_never_interrupts_a_shielded_cleanup():
             cli._handler(signal.SIGTERM, None)  # a second signal during the cleanup: recorded, not raised
             order.append("cleanup finished")
     assert order == ["cleanup finished"] and info.value.signum == signal.SIGINT
+
+
+def test_an_unmarked_empty_partial_of_a_dead_process_is_removed(tmp_path):
+    """Killed between creating its partial folder and marking it: the folder is empty, ours by name."""
+    out = tmp_path / "study"
+    empty = tmp_path / f".study.partial-{2**22 + 11}-abc"
+    empty.mkdir()
+    full = tmp_path / f".study.partial-{2**22 + 12}-abc"
+    full.mkdir()
+    (full / "thesis.tex").write_text("not ours: no mark")
+    io.remove_stale(out)
+    assert not empty.exists() and (full / "thesis.tex").is_file()
