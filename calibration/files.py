@@ -267,24 +267,10 @@ def check_angles_table(df: pd.DataFrame, where: str | os.PathLike[str]) -> pd.Da
 
 
 def read_json_object(path: str | os.PathLike[str], what: str = "file") -> dict:
-    """Read a JSON object; a missing, unreadable, binary, malformed or non-object file raises
-    :class:`CalibrationError` naming it."""
-    path = Path(path)
-    if path.is_dir():
-        raise CalibrationError(f"{path}: {what} expected, found a folder")
-    try:
-        d = json.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: {what} not found") from None
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise CalibrationError(f"{path}: {what} is not a JSON text file (binary or not UTF-8)") from None
-    except json.JSONDecodeError as exc:
-        raise CalibrationError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg}); expected a {what}") from None
-    if not isinstance(d, dict):
-        raise CalibrationError(f"{path}: {what} must be a JSON object, found {type(d).__name__}")
-    return d
+    """Read a JSON object (:func:`study.io.read_json`); problems raise :class:`CalibrationError` naming the file."""
+    from study.io import read_json
+
+    return read_json(path, what, error=CalibrationError)
 
 
 def load_json(path: str | os.PathLike[str], schema: str, what: str = "file") -> dict:

@@ -341,19 +341,24 @@ def read_parquet(path: str | Path, what: str = "table") -> tuple[pd.DataFrame, d
         raise StudyError(f"{what} {path} is not a readable parquet file ({_first_line(exc)})") from None
 
 
-def read_json(path: str | Path, what: str = "file") -> dict:
-    """Read a JSON object; a missing, binary, malformed or non-object file raises :class:`StudyError`."""
+def read_json(path: str | Path, what: str = "file", error: type[Exception] = StudyError) -> dict:
+    """Read a JSON object; a missing, unreadable, binary, malformed or non-object file raises
+    ``error`` (a user error of the calling package) naming the file and the problem."""
     path = Path(path)
-    if not path.is_file():
-        raise StudyError(f"{what} not found: {path}")
+    if path.is_dir():
+        raise error(f"{path}: {what} expected, found a folder")
     try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
+        obj = json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
-        raise StudyError(f"{what} {path} is not a text file") from None
+        raise error(f"{path}: {what} is not a JSON text file (binary or not UTF-8)") from None
     except json.JSONDecodeError as exc:
-        raise StudyError(f"{what} {path} is not valid JSON (line {exc.lineno}: {exc.msg})") from None
+        raise error(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg}); expected a {what}") from None
     if not isinstance(obj, dict):
-        raise StudyError(f"{what} {path}: expected a JSON object, got {type(obj).__name__}")
+        raise error(f"{path}: {what} must be a JSON object, found {type(obj).__name__}")
     return obj
 
 
