@@ -19,9 +19,10 @@ import softsmc  # noqa: E402
 from benchmarks import reference_loop  # noqa: E402
 from softsmc import Disturbance, Limits, PlantParams, SimConfig, simulate  # noqa: E402
 from softsmc.core import SIGNALS  # noqa: E402
+from tests.tolerances import JIT_RTOL  # noqa: E402
 
 #: agreement tolerance: |compiled - python| <= RTOL * (1 + |compiled|) for every recorded signal
-RTOL = 1e-9
+RTOL = JIT_RTOL
 
 
 def _assert_agree(res, data, stats, scheme):

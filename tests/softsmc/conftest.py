@@ -1,11 +1,8 @@
-"""Shared fixtures and the one central tolerance of the library tests."""
+"""Shared fixtures of the library tests (the tolerances are in tests/tolerances.py)."""
 
 import pytest
 
 import softsmc
-
-#: relative tolerance for hand-derived values (pure float arithmetic)
-RTOL = 1e-12
 
 
 @pytest.fixture(scope="session")

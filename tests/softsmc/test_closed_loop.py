@@ -11,6 +11,7 @@ from softsmc import surfaces as srf
 from softsmc.errata import ERRATA
 from softsmc.kernels import spow
 from softsmc.schemes import concerned
+from tests.tolerances import CLOSED_LOOP_REL, JIT_RTOL
 
 FINE = SimConfig(T=3.0, dt=1e-5, decimation=1)
 
@@ -147,7 +148,7 @@ def test_every_erratum_switch_changes_its_schemes(eid):
         ref = simulate(scheme, config=cfg)
         var = simulate(scheme, config=cfg, variants=Variants().with_(**{eid: alt}))
         n = min(ref.data.shape[0], var.data.shape[0])
-        assert var.diverged or not np.allclose(ref["u"][:n], var["u"][:n], rtol=1e-9, atol=0), (eid, scheme)
+        assert var.diverged or not np.allclose(ref["u"][:n], var["u"][:n], rtol=JIT_RTOL, atol=0), (eid, scheme)
 
 
 def test_result_to_pandas_schema():
@@ -189,6 +190,6 @@ def test_a_model_that_knows_the_elastomer_cancels_it():
     modelled = simulate("proposed", config=cfg, plant=stiff, model=stiff)
     rmse = [softsmc.metrics.tracking_rmse(r.to_pandas())[0] for r in (nominal, unmodelled, modelled)]
     assert rmse[1] > 10 * rmse[0]  # about 26 deg against 0.7 deg over the first 10 s
-    assert rmse[2] == pytest.approx(rmse[0], rel=0.05)
+    assert rmse[2] == pytest.approx(rmse[0], rel=CLOSED_LOOP_REL)
     # the pressure now also holds the elastomer: p ~ (G + k_e q)/k_p
     assert modelled.stats["max_abs_p"] > nominal.stats["max_abs_p"] * 1.5

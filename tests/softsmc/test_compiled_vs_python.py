@@ -11,6 +11,7 @@ import pytest
 import softsmc
 from softsmc import SimConfig, simulate
 from softsmc._jit import JIT_DISABLED
+from tests.tolerances import JIT_ATOL, JIT_RTOL
 
 CFG = dict(T=0.3, dt=1e-4, decimation=1)
 
@@ -39,6 +40,6 @@ def test_compiled_and_pure_python_agree(tmp_path):
     pure = np.load(path)
     for name in softsmc.SCHEME_NAMES:
         compiled = simulate(name, config=SimConfig(**CFG))
-        np.testing.assert_allclose(compiled.data, pure[name], rtol=1e-9, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(compiled.data, pure[name], rtol=JIT_RTOL, atol=JIT_ATOL, err_msg=name)
         # the jump histogram may move a sample across a bin edge, never more
         assert np.abs(compiled.du_hist - pure[name + "_hist"]).sum() <= 4, name

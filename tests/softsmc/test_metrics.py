@@ -11,14 +11,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from softsmc import SimConfig, core, metrics, simulate
-
-#: hand values are pure float arithmetic (the RTOL of tests/softsmc/conftest.py)
-RTOL = 1e-12
+from tests.tolerances import HAND_ABS, HAND_REL, ULP_REL
 
 
 def test_rmse_37_hand_values():
     assert metrics.rmse([0.0, 0.0, 0.0], [1.0, -1.0, 1.0]) == 1.0
-    assert metrics.rmse([1.0, 2.0], [1.0, 4.0]) == pytest.approx(math.sqrt(2.0), rel=RTOL)  # sqrt((0 + 4) / 2)
+    assert metrics.rmse([1.0, 2.0], [1.0, 4.0]) == pytest.approx(math.sqrt(2.0), rel=HAND_REL)  # sqrt((0 + 4) / 2)
     assert metrics.rmse([3.0], [3.0]) == 0.0
     assert math.isnan(metrics.rmse([], []))
     with pytest.raises(ValueError, match="shapes differ"):
@@ -30,8 +28,8 @@ def test_tracking_rmse_is_37_in_degrees():
 
     df = pd.DataFrame({"qd": [0.0, 0.0], "q": [0.01, -0.03], "qd_dot": [1.0, 1.0], "qdot": [1.0, 1.2]})
     ra, rv = metrics.tracking_rmse(df)
-    assert ra == pytest.approx(math.degrees(math.sqrt((1e-4 + 9e-4) / 2)), rel=RTOL)
-    assert rv == pytest.approx(math.degrees(math.sqrt(0.04 / 2)), rel=RTOL)
+    assert ra == pytest.approx(math.degrees(math.sqrt((1e-4 + 9e-4) / 2)), rel=HAND_REL)
+    assert rv == pytest.approx(math.degrees(math.sqrt(0.04 / 2)), rel=HAND_REL)
 
 
 def test_reaching_time_A6_hand_values():
@@ -59,10 +57,10 @@ def test_chattering_index_hand_value():
 
 def test_jump_histogram_bin_edges_hand_values():
     # bin k = 16 (e - HIST_E_LO) + floor(16 (2 m - 1)); upper edge (1/2 + (sub + 1)/32) 2^(octave + HIST_E_LO)
-    assert core.hist_upper_edge(0) == pytest.approx((0.5 + 1 / 32) * 2.0**-60, rel=RTOL)
+    assert core.hist_upper_edge(0) == pytest.approx((0.5 + 1 / 32) * 2.0**-60, rel=HAND_REL)
     k = (0 - core.HIST_E_LO) * core.HIST_SUB  # first bin of the octave [0.5, 1) * 2^0
-    assert core.hist_upper_edge(k) == pytest.approx(0.5 + 1 / 32, rel=RTOL)
-    assert core.hist_upper_edge(k + 15) == pytest.approx(1.0, rel=RTOL)
+    assert core.hist_upper_edge(k) == pytest.approx(0.5 + 1 / 32, rel=HAND_REL)
+    assert core.hist_upper_edge(k + 15) == pytest.approx(1.0, rel=HAND_REL)
 
 
 def test_jump_quantile_hand_values():
@@ -70,9 +68,9 @@ def test_jump_quantile_hand_values():
     k = (0 - core.HIST_E_LO) * core.HIST_SUB
     h[k + 3] = 3  # three jumps in [0.5 + 3/32, 0.5 + 4/32)
     h[k + 20] = 1  # one in the next octave, bin 4: [1 + 8/32, 1 + 10/32)
-    assert metrics.jump_quantile(h, 0.5) == pytest.approx(0.5 + 4 / 32, rel=RTOL)
-    assert metrics.jump_quantile(h, 0.75) == pytest.approx(0.5 + 4 / 32, rel=RTOL)  # 3 of 4 samples
-    assert metrics.jump_quantile(h, 0.76) == pytest.approx(2 * (0.5 + 5 / 32), rel=RTOL)
+    assert metrics.jump_quantile(h, 0.5) == pytest.approx(0.5 + 4 / 32, rel=HAND_REL)
+    assert metrics.jump_quantile(h, 0.75) == pytest.approx(0.5 + 4 / 32, rel=HAND_REL)  # 3 of 4 samples
+    assert metrics.jump_quantile(h, 0.76) == pytest.approx(2 * (0.5 + 5 / 32), rel=HAND_REL)
     assert math.isnan(metrics.jump_quantile(np.zeros(10), 0.5))
     with pytest.raises(ValueError, match="q = 1.5"):
         metrics.jump_quantile(h, 1.5)
@@ -83,7 +81,7 @@ def test_every_jump_lies_in_its_bin(du):
     """The loop's bin formula puts du strictly below its bin's upper edge and at or above the one before."""
     mant, ex = math.frexp(du)
     b = (ex - core.HIST_E_LO) * core.HIST_SUB + int((2.0 * mant - 1.0) * core.HIST_SUB)
-    assert core.hist_upper_edge(b - 1) <= du * (1 + 1e-15) and du < core.hist_upper_edge(b)
+    assert core.hist_upper_edge(b - 1) <= du * (1 + ULP_REL) and du < core.hist_upper_edge(b)
 
 
 def test_jump_quantile_of_a_run_is_the_true_quantile_to_one_bin():
@@ -99,9 +97,9 @@ def test_jump_quantile_of_a_run_is_the_true_quantile_to_one_bin():
 
 def test_refinement_slope_hand_values():
     dts = [1e-3, 1e-4, 1e-5]
-    assert metrics.refinement_slope(dts, [2e-3, 2e-4, 2e-5]) == pytest.approx(1.0, rel=1e-12)
-    assert metrics.refinement_slope(dts, [5.0, 5.0, 5.0]) == pytest.approx(0.0, abs=1e-12)
-    assert metrics.refinement_slope(dts, [1.0, 10.0 ** 0.5, 10.0]) == pytest.approx(-0.5, rel=1e-12)
+    assert metrics.refinement_slope(dts, [2e-3, 2e-4, 2e-5]) == pytest.approx(1.0, rel=HAND_REL)
+    assert metrics.refinement_slope(dts, [5.0, 5.0, 5.0]) == pytest.approx(0.0, abs=HAND_ABS)
+    assert metrics.refinement_slope(dts, [1.0, 10.0 ** 0.5, 10.0]) == pytest.approx(-0.5, rel=HAND_REL)
     assert math.isnan(metrics.refinement_slope(dts, [1.0, 0.0, 1.0]))
     assert math.isnan(metrics.refinement_slope(dts, [1.0, np.nan, 1.0]))
     assert math.isnan(metrics.refinement_slope([1e-3], [1.0]))
@@ -111,7 +109,7 @@ def test_continuity_A7_hand_values():
     dts = [1e-3, 1e-4, 1e-5]
     assert metrics.continuity(dts, [3e-3, 3e-4, 3e-5]) == (True, pytest.approx(1.0))  # jump ~ dt
     cont, slope = metrics.continuity(dts, [0.2, 0.2, 0.2])  # a discontinuous law's jump stays
-    assert not cont and slope == pytest.approx(0.0, abs=1e-12)
+    assert not cont and slope == pytest.approx(0.0, abs=HAND_ABS)
     assert metrics.continuity(dts, [1.0, 10**-0.4, 10**-0.8])[0] is False  # slope 0.4 < 0.5
     assert metrics.continuity(dts, [1.0, 10**-0.4, 10**-0.8], threshold=0.3)[0] is True
 
@@ -119,7 +117,7 @@ def test_continuity_A7_hand_values():
 def test_singularity_A7_hand_values():
     dts = [1e-3, 1e-4, 1e-5]
     assert metrics.singularity(dts, [1.0, 10**0.5, 10.0]) == (True, pytest.approx(-0.5))  # peaks grow
-    assert metrics.singularity(dts, [1.0, 1.0, 1.0]) == (False, pytest.approx(0.0, abs=1e-12))
+    assert metrics.singularity(dts, [1.0, 1.0, 1.0]) == (False, pytest.approx(0.0, abs=HAND_ABS))
     assert metrics.singularity(dts, [1.0, 1.0, 1.0], zero_base_events=[0, 0, 2])[0] is True
     assert metrics.singularity(dts, [1.0, 1.0, 1.0], min_base=[1e-3, 1e-7, np.nan])[0] is True
     assert metrics.singularity(dts, [1.0, 1.0, 1.0], min_base=[1e-3, 1e-5, np.inf])[0] is False

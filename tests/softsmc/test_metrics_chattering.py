@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from softsmc import SimConfig, metrics, simulate
-
-from .conftest import RTOL
+from tests.tolerances import ALGEBRA_REL, HAND_REL
 
 
 def test_chattering_index_of_a_hand_built_signal():
@@ -17,12 +16,12 @@ def test_chattering_index_of_a_hand_built_signal():
     t = [0.0, 0.5, 1.0, 1.5, 2.0]
     u = [0.0, 1.0, -1.0, -1.0, 2.0]
     assert metrics.total_variation(u) == 6.0
-    assert metrics.chattering_index(t, u) == pytest.approx(3.0, rel=RTOL)
+    assert metrics.chattering_index(t, u) == pytest.approx(3.0, rel=HAND_REL)
     # a constant input does not chatter; a square wave of amplitude A at f Hz varies 4 A f per second
     assert metrics.chattering_index(t, [0.7] * 5) == 0.0
     ts = np.arange(0, 1.0 + 1e-12, 0.125)  # 8 half-periods of 0.125 s: f = 4 Hz
     sq = np.where(np.arange(ts.size) % 2 == 0, 0.5, -0.5)
-    assert metrics.chattering_index(ts, sq) == pytest.approx(4 * 0.5 * 4, rel=RTOL)
+    assert metrics.chattering_index(ts, sq) == pytest.approx(4 * 0.5 * 4, rel=HAND_REL)
 
 
 def test_chattering_index_refuses_what_has_no_rate():
@@ -38,7 +37,7 @@ def test_run_chattering_is_chattering_index_of_every_step():
     r = simulate("sto-lsm", config=SimConfig(T=0.5, decimation=1))
     df = r.to_pandas()
     full = metrics.run_chattering(r.stats, 1e-4)
-    assert full == pytest.approx(metrics.chattering_index(df["t"], df["u"]), rel=1e-9)
+    assert full == pytest.approx(metrics.chattering_index(df["t"], df["u"]), rel=ALGEBRA_REL)
     # and decimation hides most of the STO's switching: the definition on 1 kHz samples is far below
     d = simulate("sto-lsm", config=SimConfig(T=0.5)).to_pandas()
     assert metrics.chattering_index(d["t"], d["u"]) < 0.5 * full

@@ -7,6 +7,7 @@ import pytest
 
 from softsmc.observers import hosm_rhs, sto_rhs
 from softsmc.plant import drift
+from tests.tolerances import OBSERVER_BAND_DIST, OBSERVER_BAND_Q, OBSERVER_BAND_QDOT, OBSERVER_TAIL
 
 
 def _signal(t):
@@ -43,11 +44,11 @@ def test_hosm_with_levant_exponents_converges_in_finite_time():
     err, ok = _run_hosm(1 / 3, T=4.0)
     assert ok
     assert abs(err[0, 0]) == pytest.approx(0.2)  # it started far away
-    assert _settling_time(err[:, 0], 1e-4, 1e-6) < 1.5
-    assert _settling_time(err[:, 1], 1e-4, 1e-3) < 1.5
-    assert _settling_time(err[:, 2], 1e-4, 0.05) < 1.5
+    assert _settling_time(err[:, 0], 1e-4, OBSERVER_BAND_Q) < 1.5
+    assert _settling_time(err[:, 1], 1e-4, OBSERVER_BAND_QDOT) < 1.5
+    assert _settling_time(err[:, 2], 1e-4, OBSERVER_BAND_DIST) < 1.5
     tail = err[int(2.0 / 1e-4):]
-    assert np.max(np.abs(tail[:, 1])) < 1e-4
+    assert np.max(np.abs(tail[:, 1])) < OBSERVER_TAIL
 
 
 def test_hosm_with_paper_exponents_converges_only_to_a_band():
@@ -87,5 +88,5 @@ def test_sto_converges_in_finite_time():
         dx = sto_rhs(q, x[0], x[1], 0.0, 7.0, 5.0, 4.0, 10.0, 1.0)
         x = x + dt * np.array(dx)
     tail = err[int(3.0 / dt):]
-    assert np.max(np.abs(tail[:, 0])) < 1e-4
+    assert np.max(np.abs(tail[:, 0])) < OBSERVER_TAIL
     assert np.max(np.abs(tail[:, 1])) < 5e-3

@@ -22,6 +22,7 @@ from softsmc.params import GAIN_CLASSES, load_gain_set
 from softsmc.runtime import DIAG_NAMES, DiscreteController
 from softsmc.schemes import SchemeSpec, build, register, unregister
 from softsmc.trajectories import get_trajectory
+from tests.tolerances import ALGEBRA_ABS, HAND_ABS, HAND_REL, JIT_RTOL, ROUNDOFF_ABS
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = SimConfig(T=2.0, decimation=10)
@@ -38,14 +39,14 @@ def _reference_loop():
 
 
 def _agree(res, data, scheme):
-    """Every present signal of the compiled run equals the independent Python loop to 1e-9."""
+    """Every present signal of the compiled run equals the independent Python loop to JIT_RTOL."""
     assert data.shape == res.data.shape
     for i, name in enumerate(signals.SIGNALS):
         if name in softsmc.get_scheme(scheme).absent:
             continue
         a, b = res.data[:, i], data[:, i]
         err = np.where(np.isnan(a) & np.isnan(b), 0.0, np.abs(a - b) / (1.0 + np.abs(a)))
-        assert np.all(err <= 1e-9), (scheme, name, np.nanmax(err))
+        assert np.all(err <= JIT_RTOL), (scheme, name, np.nanmax(err))
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,8 +242,8 @@ def test_sto_variant_runs_the_sto_observer(runs, sim_gains):
         est[k] = x
         d1, d2 = sto_rhs(qm[k], x[0], x[1], tau[k], g.k1a, g.k1b, g.k1c, g.k1d, 1.0)
         x = x + dt * np.array([d1, d2])
-    np.testing.assert_allclose(est[:, 0], res["qh1"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(est[:, 1], res["qh2"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(est[:, 0], res["qh1"], rtol=0, atol=HAND_ABS)
+    np.testing.assert_allclose(est[:, 1], res["qh2"], rtol=0, atol=ALGEBRA_ABS)
     assert np.isnan(runs["proposed-sto"]["qh3"]).all()
     assert np.any(runs["proposed-sto"]["eta"] != 0.0)
 
@@ -250,7 +251,7 @@ def test_sto_variant_runs_the_sto_observer(runs, sim_gains):
 def test_surface_ablations_run_their_surfaces(runs, sim_gains):
     r = runs["proposed-lsm"]
     lam1 = sim_gains["hosm-lsm"].surface.lam1
-    np.testing.assert_allclose(r["s"], r["e2hat"] + lam1 * r["e1"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(r["s"], r["e2hat"] + lam1 * r["e1"], rtol=HAND_REL, atol=ROUNDOFF_ABS)
     assert np.isnan(r["sbar"]).all()
     r = runs["proposed-ftsm"]
     f = sim_gains["hosm-ftsm"].surface
@@ -328,8 +329,8 @@ def test_signal_indices_are_generated_from_the_names():
     # the recorded columns hold what their names say
     r = simulate("proposed", config=SimConfig(T=0.05, decimation=1))
     assert np.array_equal(r["t"], np.arange(500) * 1e-4)
-    np.testing.assert_allclose(r["e1"], r["q_meas"] - r["qd"], rtol=0, atol=1e-15)
-    np.testing.assert_allclose(r["p"], r["u"] / softsmc.load_gain_set().plant.kp, rtol=1e-12)
+    np.testing.assert_allclose(r["e1"], r["q_meas"] - r["qd"], rtol=0, atol=ROUNDOFF_ABS)
+    np.testing.assert_allclose(r["p"], r["u"] / softsmc.load_gain_set().plant.kp, rtol=HAND_REL)
 
 
 def test_core_params_are_generated_from_the_dataclasses():

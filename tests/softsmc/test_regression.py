@@ -14,12 +14,13 @@ import pytest
 
 import softsmc
 from softsmc import SimConfig, metrics, simulate
+from tests.tolerances import REGRESSION_RTOL
 
 CSV = Path(__file__).parent / "data" / "reference_metrics.csv"
 
 #: relative tolerance: loose enough for another CPU or numba version, tight enough
 #: that any change of a law, gain or default moves at least one number past it
-RTOL = 1e-4
+RTOL = REGRESSION_RTOL
 COLUMNS = ["rmse_angle_deg", "rmse_velocity_deg_s", "reaching_time_s", "max_abs_p_pa",
            "chattering_nm_per_s", "z_final"]  # fmt: skip
 

@@ -7,6 +7,7 @@ from softsmc.core import plant_rhs
 from softsmc.disturbances import Disturbance
 from softsmc.runtime import DiscreteController
 from softsmc.schemes import build
+from tests.tolerances import STEPWISE_ATOL, STEPWISE_RTOL
 
 
 def test_discrete_controller_reproduces_the_simulator():
@@ -24,7 +25,7 @@ def test_discrete_controller_reproduces_the_simulator():
         ps.append(out.p)
         dq, ddq, _ = plant_rhs(t, y, out.p, P)
         y = y + dt * np.array([dq, ddq])
-    np.testing.assert_allclose(np.array(ps), ref["p"], rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(np.array(ps), ref["p"], rtol=STEPWISE_RTOL, atol=STEPWISE_ATOL)
     assert set(out.diag) >= {"s", "e1", "k_s1", "u", "p"}
     ctrl.reset()
     assert ctrl.state[3] == 1.0 and ctrl.state[0] == 0.0

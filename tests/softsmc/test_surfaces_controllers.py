@@ -10,14 +10,15 @@ from hypothesis import strategies as st
 from softsmc import controllers as ctl
 from softsmc import surfaces as srf
 from softsmc.params import ProposedSurface
+from tests.tolerances import ALGEBRA_REL, FORMULA_REL, HAND_REL
 
 A, B, SIGMA = 0.75, 1.5, 0.02
 
 
 def test_mu_from_14_hand_values():
     mu1, mu2 = srf.mu_from_sigma(A, B, SIGMA)
-    assert mu1 == pytest.approx(1.5 * 0.02**-0.25, rel=1e-14)
-    assert mu2 == pytest.approx(-0.5 * 0.02**-0.75, rel=1e-14)
+    assert mu1 == pytest.approx(1.5 * 0.02**-0.25, rel=FORMULA_REL)
+    assert mu2 == pytest.approx(-0.5 * 0.02**-0.75, rel=FORMULA_REL)
     assert mu2 < 0  # E7: (14) forces mu2 < 0 for a < 1
 
 
@@ -30,24 +31,24 @@ def _both_sides(fn, mu1, mu2, eps=1e-12):
 def test_phi_and_slope_continuous_at_sigma_with_mu_from_14():
     mu1, mu2 = srf.mu_from_sigma(A, B, SIGMA)
     pin, pout = _both_sides(srf.phi, mu1, mu2)
-    assert pin == pytest.approx(pout, rel=1e-9)
+    assert pin == pytest.approx(pout, rel=ALGEBRA_REL)
     (sin_, _), (sout, _) = _both_sides(srf.phi_slope, mu1, mu2)
-    assert sin_ == pytest.approx(sout, rel=1e-9)
+    assert sin_ == pytest.approx(sout, rel=ALGEBRA_REL)
 
 
 def test_phi_jumps_at_sigma_with_literal_mu():
     pin, pout = _both_sides(srf.phi, 4.0, 2.0)
     # inside: 4 sigma + 2 sigma^1.5 = 0.0857; outside: sigma^0.75 = 0.0532
-    assert pin == pytest.approx(4 * SIGMA + 2 * SIGMA**1.5, rel=1e-9)
-    assert pout == pytest.approx(SIGMA**0.75, rel=1e-12)
+    assert pin == pytest.approx(4 * SIGMA + 2 * SIGMA**1.5, rel=ALGEBRA_REL)
+    assert pout == pytest.approx(SIGMA**0.75, rel=HAND_REL)
     assert abs(pin - pout) > 0.03
 
 
 def test_phi_outer_branch_when_sbar_is_zero():
     mu1, mu2 = srf.mu_from_sigma(A, B, SIGMA)
     e1 = 0.001
-    assert srf.phi(e1, 0.0, A, B, SIGMA, mu1, mu2) == pytest.approx(e1**A, rel=1e-14)
-    assert srf.phi(e1, 0.3, A, B, SIGMA, mu1, mu2) == pytest.approx(mu1 * e1 + mu2 * e1**B, rel=1e-14)
+    assert srf.phi(e1, 0.0, A, B, SIGMA, mu1, mu2) == pytest.approx(e1**A, rel=FORMULA_REL)
+    assert srf.phi(e1, 0.3, A, B, SIGMA, mu1, mu2) == pytest.approx(mu1 * e1 + mu2 * e1**B, rel=FORMULA_REL)
     slope, zb = srf.phi_slope(0.0, 0.0, A, B, SIGMA, mu1, mu2)
     assert (slope, zb) == (0.0, True)  # singular branch at e1 = 0 is counted
 

@@ -13,10 +13,11 @@ from softsmc import metrics
 from softsmc.schemes import scheme_table
 from study import ablations
 from study.io import read_parquet
+from tests.tolerances import HAND_REL
 
 #: the table's numbers round-trip through CSV (pandas writes floats at full precision); the recomputation
 #: below uses the same formulas on the same arrays, so only float summation order could differ
-RTOL = 1e-12
+RTOL = HAND_REL
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ from study import __main__ as cli
 from study import figures, tables
 from study.io import read_parquet
 from study.simulation import DERIVED
+from tests.tolerances import HAND_ABS, HAND_REL
 
 PHASES = {"simulation", "tables", "figures", "recording", "errata_effects", "report", "total"}
 
@@ -40,7 +41,7 @@ def test_run_tables_hold_every_sample_and_the_config(reduced):
         df, meta = read_parquet(out / "runs" / f"{s}.parquet")
         assert list(df.columns) == ["scheme", *core.SIGNALS, *DERIVED]
         assert len(df) == 2000  # 2 s at 1e-4 s, every 10th step: 1 kHz
-        np.testing.assert_allclose(df["t"].to_numpy(), np.arange(2000) * 1e-3, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(df["t"].to_numpy(), np.arange(2000) * 1e-3, rtol=0, atol=HAND_ABS)
         assert (df["scheme"] == s).all()
         assert meta["softsmc_version"] == softsmc.__version__
         assert meta["study_config"] == json.loads(json.dumps(cfg.data))
@@ -59,7 +60,7 @@ def test_table2_schema_and_paper_values(reduced):
     for _, r in t2.iterrows():
         for m in tables.NUMERIC:
             assert r[f"{m}_paper"] == paper.loc[r["scheme"], m]
-            assert r[f"{m}_diff"] == pytest.approx(r[m] - r[f"{m}_paper"], rel=1e-12, nan_ok=True)
+            assert r[f"{m}_diff"] == pytest.approx(r[m] - r[f"{m}_paper"], rel=HAND_REL, nan_ok=True)
         for f in tables.FLAGS:
             assert r[f"{f}_paper"] == paper.loc[r["scheme"], f]
             assert r[f"{f}_agrees"] == (r[f] == r[f"{f}_paper"])
@@ -80,9 +81,9 @@ def test_table2_equals_metrics_recomputed_from_the_files(reduced):
         rmse_v = math.degrees(np.sqrt(np.mean((df["qd_dot"] - df["qdot"]) ** 2)))
         tr = metrics.reaching_time(df["t"], df["s"], tol, relative=True)
         row = t2.loc[s]
-        assert row["rmse_angle_deg"] == pytest.approx(rmse_q, rel=1e-12)
-        assert row["rmse_velocity_deg_s"] == pytest.approx(rmse_v, rel=1e-12)
-        assert row["reaching_time_s"] == pytest.approx(tr, rel=1e-12, nan_ok=True)
+        assert row["rmse_angle_deg"] == pytest.approx(rmse_q, rel=HAND_REL)
+        assert row["rmse_velocity_deg_s"] == pytest.approx(rmse_v, rel=HAND_REL)
+        assert row["reaching_time_s"] == pytest.approx(tr, rel=HAND_REL, nan_ok=True)
         rows = ref[ref["scheme"] == s].sort_values("dt")
         assert list(rows["dt"]) == sorted(cfg["refinement"]["dts"])
         jumps = [metrics.jump_quantile(np.asarray(h), cfg["refinement"]["jump_quantile"]) for h in rows["du_hist"]]
@@ -92,7 +93,7 @@ def test_table2_equals_metrics_recomputed_from_the_files(reduced):
                                       rows["min_neg_power_base"].min())
         assert row["continuity"] == ("YES" if cont else "NO")
         assert row["singularity_free"] == ("NO" if sing else "YES")
-        assert row["continuity_slope"] == pytest.approx(slope, rel=1e-12)
+        assert row["continuity_slope"] == pytest.approx(slope, rel=HAND_REL)
         assert not row["diverged"]
 
 

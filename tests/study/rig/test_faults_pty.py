@@ -25,6 +25,7 @@ from study.rig.loop import STOP_REASONS, run_loop
 from study.rig.sensors import LinearCalibration
 from study.rig.serial_backend import SerialRig
 from study.rig.valves import make_policy
+from tests.tolerances import PTY_LINK_SLACK_S, TIMING_REL
 
 STIFF = 0.08  # N m/rad: 150 kPa holds kp*150e3/0.08 = 1.16 rad, inside the 2.2 rad angle limit
 
@@ -46,7 +47,7 @@ def run_fault(exp, twin, faults, duration=2.0, seed=2, monitor=None):
     """
     import dataclasses
 
-    exp = dataclasses.replace(exp, link_timeout=0.5, watchdog_ms=500)
+    exp = dataclasses.replace(exp, link_timeout=PTY_LINK_SLACK_S, watchdog_ms=round(1000 * PTY_LINK_SLACK_S))
     rows = []
 
     class Rows:
@@ -148,7 +149,7 @@ def test_healthy_board_completes(exp_cfg, twin_cfg, faults):
     summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, faults, duration=1.5)
     assert summ.stop_reason == "completed", summ.stop_detail
     assert vented and summ.vent_acknowledged is True
-    assert summ.duration_host_s == pytest.approx(summ.duration_board_s, rel=0.05)
+    assert summ.duration_host_s == pytest.approx(summ.duration_board_s, rel=TIMING_REL)
 
 
 def _latest(out: Path) -> Path:

@@ -17,6 +17,7 @@ from study.rig.loop import run_loop
 from study.rig.sensors import LinearCalibration
 from study.rig.twin import SimRig
 from study.rig.valves import PWM, Hysteresis, limit_pressure, make_policy
+from tests.tolerances import TIMING_REL
 
 
 class Rows:
@@ -129,7 +130,7 @@ def test_realtime_pacing_measures_jitter(rig, exp_cfg):
     summ = run_loop(rig, _ctl(exp_cfg), make_policy(exp_cfg), exp_cfg, scheme="proposed", duration=0.5,
                     realtime=True)
     assert summ.realtime and math.isfinite(summ.jitter_p99_us)
-    assert summ.interval_mean_us == pytest.approx(5000, rel=0.05)
+    assert summ.interval_mean_us == pytest.approx(5000, rel=TIMING_REL)
 
 
 def test_valve_policies():

@@ -19,6 +19,7 @@ from study.rig.safety import SafetyLimits, SafetyMonitor
 from study.rig.sensors import LinearCalibration, mpx_volts
 from study.rig.twin import SimRig, Twin
 from study.rig.valves import make_policy
+from tests.tolerances import HAND_REL
 
 PERIOD_US = 5000
 HOLD, INFLATE, EXHAUST = 0, proto.INFLATE, proto.EXHAUST
@@ -72,8 +73,8 @@ def test_limits_are_derived_from_the_twin_model(exp_cfg, twin_cfg):
     lim = SafetyLimits.from_configs(exp_cfg, twin_cfg)
     tw = Twin(twin_cfg)
     for p in (0.0, 20e3, 100e3):
-        assert lim.inflate_rate(p) == pytest.approx(tw.pressure_rate(p, proto.INFLATE), rel=1e-12)
-        assert lim.exhaust_rate(p) == pytest.approx(-tw.pressure_rate(p, proto.EXHAUST), rel=1e-12)
+        assert lim.inflate_rate(p) == pytest.approx(tw.pressure_rate(p, proto.INFLATE), rel=HAND_REL)
+        assert lim.exhaust_rate(p) == pytest.approx(-tw.pressure_rate(p, proto.EXHAUST), rel=HAND_REL)
     assert lim.inflate_rate(100e3) == pytest.approx(175.5e3, rel=1e-3)  # the docstring's numbers
     assert lim.exhaust_rate(10e3) == pytest.approx(54.6e3, rel=1e-3)
     assert lim.dead_time == pytest.approx(0.015 + 0.005 + 0.005)

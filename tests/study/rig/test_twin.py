@@ -16,6 +16,7 @@ from study.rig.sensors import (
     mpx_volts,
 )
 from study.rig.twin import Board, Twin, sonic_flow
+from tests.tolerances import FORMULA_REL
 
 
 def _hold(twin, p, seconds):
@@ -233,5 +234,5 @@ def test_flex_law_is_the_shared_one_with_the_twin_numbers(twin_cfg):
     assert type(flex_law(flex)) is FlexLaw and type(VoltageLaw().flex) is FlexLaw
     for q in (-0.5, 0.0, 0.3, np.pi / 2, 2.9):
         r = flex.r_flat + (flex.r_90 - flex.r_flat) * q / (np.pi / 2)
-        assert flex_volts(q, flex) == pytest.approx(flex.v_supply * r / (r + flex.r_fixed), rel=1e-14)
-    assert flex_volts(np.pi / 2, flex) == pytest.approx(3.3 * 70 / 113, rel=1e-14)  # 90 deg: r_90
+        assert flex_volts(q, flex) == pytest.approx(flex.v_supply * r / (r + flex.r_fixed), rel=FORMULA_REL)
+    assert flex_volts(np.pi / 2, flex) == pytest.approx(3.3 * 70 / 113, rel=FORMULA_REL)  # 90 deg: r_90
