@@ -11,7 +11,8 @@ closed-loop simulator and the metrics. The pipelines that read and write files l
 from softsmc import metrics
 from softsmc.disturbances import Disturbance
 from softsmc.errata import ERRATA, Variants
-from softsmc.params import GAIN_SETS, GainSet, PlantParams, SchemeGains, load_gain_set
+from softsmc.gainsets import GAIN_SETS, load_gain_set
+from softsmc.params import GainSet, PlantParams, SchemeGains
 from softsmc.schemes import SCHEME_NAMES, SCHEMES, Limits, ablation_names, get_scheme, scheme_names
 from softsmc.simulation import Result, SimConfig, simulate
 from softsmc.trajectories import TRAJECTORIES, Trajectory, get_trajectory

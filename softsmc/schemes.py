@@ -4,7 +4,7 @@ which turns a scheme, its gains and the errata readings into the
 
 A row names one observer, one surface and one law of :mod:`softsmc.parts`, and the
 gains.toml tables its gains are read from. Everything else derives from the parts:
-the gain classes and layout (:func:`softsmc.params.parse_gain_set`), the compiled
+the gain classes and layout (:func:`softsmc.gainsets.parse_gain_set`), the compiled
 codes, the signals that are absent, the unit of s, and which errata concern the
 scheme (:meth:`softsmc.errata.Erratum.concerns`).
 

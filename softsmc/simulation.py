@@ -19,7 +19,8 @@ import pandas as pd
 from softsmc import core
 from softsmc.disturbances import Disturbance
 from softsmc.errata import Variants
-from softsmc.params import GainSet, PlantParams, SchemeGains, load_gain_set
+from softsmc.gainsets import load_gain_set
+from softsmc.params import GainSet, PlantParams, SchemeGains
 from softsmc.schemes import Limits, build, get_scheme
 from softsmc.signals import initial_state
 from softsmc.trajectories import Trajectory, get_trajectory

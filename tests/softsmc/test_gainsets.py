@@ -3,7 +3,8 @@
 import pytest
 
 from softsmc import load_gain_set
-from softsmc.params import HOSMGains, parse_gain_set
+from softsmc.gainsets import parse_gain_set
+from softsmc.params import HOSMGains
 
 
 def test_simulation_set_values(sim_gains):
@@ -56,3 +57,25 @@ def test_unknown_gain_set_and_missing_file(tmp_path):
         load_gain_set("lab")
     with pytest.raises(FileNotFoundError, match="gain file not found"):
         load_gain_set("simulation", tmp_path / "nope.toml")
+
+
+def test_the_params_path_still_reads_gain_sets():
+    """The gain-set readers moved up to softsmc.gainsets; the names stay readable at softsmc.params."""
+    from softsmc import gainsets, params
+
+    assert params.load_gain_set is gainsets.load_gain_set is load_gain_set
+    assert params.parse_gain_set is parse_gain_set and params.GAIN_SETS == gainsets.GAIN_SETS
+
+
+def test_params_is_the_bottom_of_the_registry():
+    """params imports only kernels below the registry: no arrow from params up to schemes/core/parts/gainsets."""
+    import ast
+    from pathlib import Path
+
+    import softsmc.params
+
+    tree = ast.parse(Path(softsmc.params.__file__).read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    above = {"softsmc.schemes", "softsmc.core", "softsmc.parts", "softsmc.gainsets", "softsmc.simulation"}
+    assert imported & above == set()

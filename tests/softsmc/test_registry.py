@@ -17,8 +17,9 @@ from softsmc import surfaces as srf
 from softsmc.controllers import adaptive_gains
 from softsmc.disturbances import Disturbance
 from softsmc.errata import ERRATA
+from softsmc.gainsets import load_gain_set
 from softsmc.observers import sto_rhs
-from softsmc.params import GAIN_CLASSES, load_gain_set
+from softsmc.params import GAIN_CLASSES
 from softsmc.runtime import DIAG_NAMES, DiscreteController
 from softsmc.schemes import SchemeSpec, build, register, unregister
 from softsmc.trajectories import get_trajectory

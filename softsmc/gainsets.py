@@ -1,0 +1,103 @@
+"""The paper's gain sets: ``gains.toml`` read into :class:`~softsmc.params.GainSet` through the registry.
+
+The layout of a gain set comes from the scheme registry (:mod:`softsmc.schemes`): every
+registered scheme reads its observer, surface and law gains from the tables its row names.
+That is why this module sits above the registry, and :mod:`softsmc.params` (the dataclasses)
+below it: imports run gainsets -> schemes -> core/parts -> params.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import fields
+from functools import lru_cache
+from pathlib import Path
+
+from softsmc import params as _params
+from softsmc.params import GainSet, PlantParams, SchemeGains, data_dir
+from softsmc.schemes import SCHEMES
+
+#: The gain sets of Appendix B.
+GAIN_SETS = ("simulation", "experiment")
+
+
+def _build(cls, table: dict, where: str, **extra):
+    names = [f.name for f in fields(cls)]
+    kwargs = {}
+    for n in names:
+        if n in table:
+            kwargs[n] = table[n]
+    kwargs.update(extra)
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        missing = [f.name for f in fields(cls) if f.name not in kwargs and f.default is f.default_factory]
+        raise ValueError(f"{where}: cannot build {cls.__name__} ({exc}); required keys: {missing}") from None
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def parse_gain_set(doc: dict, name: str, source: str = "gains.toml") -> GainSet:
+    """Build a :class:`GainSet` from the parsed TOML document ``doc``.
+
+    The layout comes from the scheme registry: every registered scheme reads its
+    observer, surface and law gains from the tables its row names
+    (:attr:`softsmc.schemes.SchemeSpec.gain_tables`), as instances of its parts' gain
+    classes. A table may hold only keys of the classes read from it.
+    """
+    if name not in doc:
+        valid = [k for k in doc if isinstance(doc[k], dict) and k != "plant"]
+        raise ValueError(f"{source}: no gain set [{name}]; valid: {valid}")
+    plant = _build(PlantParams, doc.get("plant", {}), f"{source} [plant]")
+    sec = doc[name]
+    where = f"{source} [{name}]"
+    readers: dict[str, list[tuple[type, str]]] = {}  # table -> (class, scheme) read from it
+    for scheme, spec in SCHEMES.items():
+        for cls, table in zip(spec.gain_classes, spec.gain_tables, strict=True):
+            readers.setdefault(table, []).append((cls, scheme))
+    for table, users in readers.items():
+        if table not in sec:
+            needed = sorted({s for _, s in users})
+            raise ValueError(f"{where}: missing table [{name}.{table}] (gains of {needed})")
+        known = {f.name for cls, _ in users for f in fields(cls)}
+        unknown = sorted(set(sec[table]) - known)
+        if unknown:
+            raise ValueError(f"{where}.{table}: unknown keys {unknown}; valid: {sorted(known)}")
+    built: dict[tuple[type, str], object] = {}
+
+    def part(cls: type, table: str):
+        if (cls, table) not in built:
+            built[cls, table] = _build(cls, sec[table], f"{where}.{table}")
+        return built[cls, table]
+
+    schemes = {
+        scheme: SchemeGains(*(part(cls, t) for cls, t in zip(spec.gain_classes, spec.gain_tables, strict=True)))
+        for scheme, spec in SCHEMES.items()
+    }
+    return GainSet(name, plant, schemes)
+
+
+@lru_cache(maxsize=8)
+def _read_toml(path: str) -> dict:
+    with open(path, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def load_gain_set(name: str = "simulation", path: str | Path | None = None) -> GainSet:
+    """Load an Appendix B gain set (``"simulation"`` or ``"experiment"``) from ``gains.toml``."""
+    if path is None:
+        path = data_dir() / "paper" / "gains.toml"
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"gain file not found: {path} (set SOFTSMC_DATA to the project's data/ folder)")
+    if name not in GAIN_SETS:
+        raise ValueError(f"unknown gain set {name!r}; valid: {list(GAIN_SETS)}")
+    return parse_gain_set(_read_toml(str(path)), name, str(path))
+
+
+# The names below lived in softsmc.params before the registry moved the parsing up here. They stay readable
+# there (``softsmc.params.load_gain_set``) without params importing this module: importing anything of
+# softsmc runs softsmc/__init__.py, which imports this module, which hands the names down.
+_params.GAIN_SETS = GAIN_SETS
+_params.parse_gain_set = parse_gain_set
+_params.load_gain_set = load_gain_set
