@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -55,7 +56,8 @@ def test_each_run_gets_a_new_folder_and_latest_names_the_second(two_runs):
     runs = sorted(p.name for p in out.iterdir() if p.name != "latest")
     assert len(runs) == 2 and runs[0] == first.name
     assert (out / "latest").readlink() == Path(runs[1])  # relative link: the folder can be moved
-    assert runs[1].endswith("-sim") and runs[1] != runs[0]  # never an existing name, even within one second
+    # never an existing name: a second run within the same second is named <stamp>-sim-2
+    assert re.search(r"-sim(-\d+)?$", runs[1]) and runs[1] != runs[0]
     assert snapshot(first) == before  # `--scheme proposed` into the same --out left the first run untouched
     assert sorted(p.name for p in (first / "logs").iterdir() if p.is_dir()) == ["proposed", "sto-lsm"]
     second = latest(out)
