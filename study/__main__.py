@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("study.experiment", "run the hardware experiment on a rig (sim twin, serial board, or replay)"),
     "analyze-experiment": ("study.experiment_analysis", "recompute the experiment table and Figures 10-12 from logs"),
     "montecarlo": ("study.montecarlo", "Monte Carlo robustness study (local processes or Dask)"),
+    "settings": ("study.settings_command", "print a pipeline's resolved settings (every default) or their JSON schema"),
 }
 
 

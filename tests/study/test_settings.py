@@ -205,13 +205,15 @@ def test_the_commands_share_the_parser(monkeypatch):
 def test_the_settings_command_prints_resolved_settings_and_schema(capsys):
     import json
 
-    from study.settings.__main__ import main
+    from study.__main__ import main
 
-    assert main(["--set", "simulation.T=3"]) == 0
+    assert main(["settings", "--set", "simulation.T=3"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["simulation"]["T"] == 3.0 and out["simulation"]["dt"] == SimConfig().dt
-    assert main(["--pipeline", "experiment", "--json-schema"]) == 0
+    assert main(["settings", "--pipeline", "experiment", "--json-schema"]) == 0
     schema = json.loads(capsys.readouterr().out)
     assert schema["properties"]["max_dt"]["description"].endswith("(s)")
-    assert main(["--pipeline", "twin", "--set", "integration.dt=1"]) == 2
+    assert main(["settings", "--pipeline", "twin", "--set", "integration.dt=1"]) == 2
     assert "[integration].dt = 1.0 must be in (0, 0.002] s" in capsys.readouterr().err
+    assert main(["settings", "--pipeline", "montecarlo", "--set", "simulation.T=2"]) == 0
+    assert json.loads(capsys.readouterr().out)["T"] == 2.0
