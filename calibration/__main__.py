@@ -49,8 +49,12 @@ def _add_angle_options(p: argparse.ArgumentParser) -> None:
                         "(auto: plane if --plane, pnp if --camera, else image)")
     p.add_argument("--color-config", metavar="color.json",
                    help="HSV thresholds and base direction for --method color")
+    p.add_argument("--direction", choices=["auto", "cw", "ccw"], default="auto",
+                   help="angle sign: cw = positive when the tip turns from image +x towards +y (clockwise "
+                        "on screen), ccw = the opposite, auto = the sign that makes the bend positive "
+                        "(largest excursion from the first frame); applied to the unwrapped angles")
     p.add_argument("--flip-sign", action="store_true",
-                   help="negate angles (inflation bends the other way in the image)")
+                   help="negate angles, the same as --direction ccw")
     p.add_argument("--marker-mm", type=float, default=18.0,
                    help="ArUco black-square side in mm (pnp only)")
     p.add_argument("--led-roi", metavar="X,Y,W,H",
@@ -193,8 +197,11 @@ def _angle_settings(args):
             raise CalibrationError(f"--led-roi {args.led_roi!r}: expected X,Y,W,H in pixels "
                                    "(integers, W and H at least 1)") from None
     _positive("--marker-mm", args.marker_mm)
+    if args.flip_sign and args.direction == "cw":
+        raise CalibrationError("--flip-sign contradicts --direction cw; give one of them")
     color = ColorSettings.load(args.color_config) if args.color_config else ColorSettings()
     return AngleSettings(method=args.method, pose=args.pose, flip_sign=args.flip_sign,
+                         direction=args.direction,
                          marker_mm=args.marker_mm, color=color, led_roi=roi)
 
 
@@ -262,8 +269,10 @@ def _cmd_plane(args) -> None:
 
 def _print_angles(res) -> None:
     n = len(res.table)
-    print(f"angles: {n - res.n_failed} of {n} frames measured, {res.n_failed} failed "
-          f"(method {res.table['method'].iat[0]})")
+    declared = res.container_frames
+    cut = f" (the container declares {declared} frames)" if declared and declared > n else ""
+    print(f"angles: {n - res.n_failed} of {n} frames measured{cut}, {res.n_failed} failed "
+          f"(method {res.table['method'].iat[0]}, direction {res.direction})")
 
 
 def _cmd_angles(args) -> None:

@@ -111,13 +111,20 @@ class AngleSettings:
         How ArUco orientations are measured; ``auto`` picks ``plane`` if a plane
         model is given, else ``pnp`` if intrinsics are given, else ``image``.
     flip_sign : bool
-        Negate the angle (use when inflation bends the other way in the image).
+        Negate the angle (use when inflation bends the other way in the image); the same
+        as ``direction="ccw"``.
+    direction : {"auto", "cw", "ccw"}
+        Sign convention. ``cw``: positive when the tip turns from image +x towards +y
+        (y down, i.e. clockwise on screen); ``ccw``: the opposite. ``auto`` picks the
+        one that makes the largest excursion from the first measured frame positive
+        (inflation positive over the session). Applied to the unwrapped angles.
     marker_mm : float
         ArUco marker side (mm, black square), only for ``pnp``.
     base_id, tip_id : int
         ArUco ids of the base and tip markers.
     wrap_lower_deg : float
-        Angles are reported in ``[wrap_lower_deg, wrap_lower_deg + 360)`` (deg).
+        The first measured frame is reported in ``[wrap_lower_deg, wrap_lower_deg + 360)``
+        (deg); later frames are unwrapped from it (continuous, beyond 180° or below 0°).
     color : ColorSettings
         Dot thresholds for ``method="color"``.
     led_roi : (x, y, w, h) or None
@@ -127,6 +134,7 @@ class AngleSettings:
     method: str = "aruco"
     pose: str = "auto"
     flip_sign: bool = False
+    direction: str = "auto"
     marker_mm: float = 18.0
     base_id: int = 0
     tip_id: int = 1
@@ -150,16 +158,57 @@ class AngleResult:
         Nominal frame rate of the video (frames/s).
     size : (int, int)
         Frame width, height (px).
+    direction : str
+        Sign convention used (``cw`` or ``ccw``; see :class:`AngleSettings`).
+    container_frames : int or None
+        Frame count the video container declares (None if it declares none).
     """
 
     table: pd.DataFrame
     detections: dict[int, dict[str, np.ndarray]]
     fps: float
     size: tuple[int, int]
+    direction: str = "cw"
+    container_frames: int | None = None
 
     @property
     def n_failed(self) -> int:
         return int((self.table["status"] != "ok").sum())
+
+
+class TruncatedVideoWarning(PartialDetectionWarning):
+    """Fewer frames decoded than the video container declares (cut or damaged file)."""
+
+
+def unwrap_angles(angle: np.ndarray, lower: float = -90.0) -> np.ndarray:
+    """Continuous bend angles (deg) from angles known modulo 360°.
+
+    Each measured value is moved by the multiple of 360° that brings it closest to the
+    previous measured value (NaN frames are skipped); the first measured value is put
+    into ``[lower, lower + 360)``. Valid while the bend changes by less than 180°
+    between measured frames.
+    """
+    a = np.asarray(angle, dtype=float)
+    out = np.full(a.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(a))
+    if ok.size == 0:
+        return out
+    v = a[ok]
+    steps = np.diff(v)
+    steps -= 360.0 * np.round(steps / 360.0)
+    first = (v[0] - lower) % 360.0 + lower
+    out[ok] = first + np.concatenate([[0.0], np.cumsum(steps)])
+    return out
+
+
+def bend_sign(angle: np.ndarray) -> float:
+    """+1 or -1: the sign that makes the largest excursion from the first measured frame positive."""
+    a = np.asarray(angle, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return 1.0
+    d = a - a[0]
+    return -1.0 if -d.min() > d.max() else 1.0
 
 
 def open_video(path: str | os.PathLike[str]) -> cv2.VideoCapture:
@@ -280,11 +329,15 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     """
     if settings.method not in ("aruco", "color"):
         raise CalibrationError(f"--method: unknown method {settings.method!r} (aruco, color)")
+    if settings.direction not in ("auto", "cw", "ccw"):
+        raise CalibrationError(f"--direction: unknown direction {settings.direction!r} (auto, cw, ccw)")
     pose = resolve_pose(settings, camera, plane) if settings.method == "aruco" else (
         "plane" if plane is not None else "image")
     method_name = f"{settings.method}-{pose}"
     detector = _aruco_detector() if settings.method == "aruco" else None
-    sign = -1.0 if settings.flip_sign else 1.0
+    # per frame the angle is only known modulo 360: measure in [-180, 180), unwrap over
+    # the frames afterwards, then apply the sign (before the first frame's wrap)
+    raw_lower = -180.0
     rows, detections, led_level = [], {}, []
     fps, size = float("nan"), (0, 0)
     from study.cli import progress
@@ -324,10 +377,10 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
                     status = "pnp_failed"
                 elif pose == "pnp":
                     raw = in_plane_rotation_deg(ob, ot)
-                    angle = relative_rotation_deg(0.0, raw, settings.wrap_lower_deg)
+                    angle = relative_rotation_deg(0.0, raw, raw_lower)
                     residual = max(rb, rt)
                 else:
-                    angle = relative_rotation_deg(ob, ot, settings.wrap_lower_deg)
+                    angle = relative_rotation_deg(ob, ot, raw_lower)
                     residual = max(rb, rt)
         else:
             cs = settings.color
@@ -356,9 +409,7 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
                     pts = np.array([b, tdot])
                     pb, pt = camera.undistort_px(pts) if camera is not None else pts
                     phi = cs.base_direction_deg
-                angle = chord_angle_deg(pb, pt, phi, settings.wrap_lower_deg)
-        if np.isfinite(angle):
-            angle = sign * angle
+                angle = chord_angle_deg(pb, pt, phi, raw_lower)
         if det:
             detections[i] = det
         if settings.led_roi is not None:
@@ -369,6 +420,19 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     bar.close()
     table = pd.DataFrame(rows, columns=["frame", "t_s", "angle_deg", "method", "residual",
                                         "status"])
+    cont = unwrap_angles(table["angle_deg"].to_numpy(float), raw_lower)
+    if settings.flip_sign or settings.direction == "ccw":
+        sign = -1.0
+    elif settings.direction == "cw":
+        sign = 1.0
+    else:
+        sign = bend_sign(cont)
+    cont = sign * cont
+    ok = np.flatnonzero(np.isfinite(cont))
+    if ok.size:
+        lower = settings.wrap_lower_deg
+        cont -= cont[ok[0]] - ((cont[ok[0]] - lower) % 360.0 + lower)
+    table["angle_deg"] = cont
     if settings.led_roi is not None:
         lv = np.asarray(led_level)
         lo, hi = np.nanmin(lv), np.nanmax(lv)
@@ -377,7 +441,11 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
         what = f"ArUco marker (DICT_4X4_50 ids {settings.base_id}/{settings.tip_id})" \
             if settings.method == "aruco" else "colour dot"
         raise CalibrationError(f"{video}: no {what} found in any of {len(table)} frames")
-    result = AngleResult(table=table, detections=detections, fps=fps, size=size)
+    result = AngleResult(table=table, detections=detections, fps=fps, size=size,
+                         direction="ccw" if sign < 0 else "cw", container_frames=n_frames)
+    if n_frames is not None and len(table) < n_frames:
+        warnings.warn(f"{video}: decoded {len(table)} of the {n_frames} frames the container declares "
+                      "(video cut short or damaged?)", TruncatedVideoWarning, stacklevel=2)
     if result.n_failed:
         counts = table.loc[table["status"] != "ok", "status"].value_counts().to_dict()
         warnings.warn(f"{video}: {result.n_failed} of {len(table)} frames without an angle "

@@ -537,6 +537,11 @@ class SynthSettings:
         image in the bending plane (0: none).
     seed : int
         Random seed.
+    mirror : bool
+        Flip every video frame horizontally (a mirrored camera placement: the actuator
+        bends the other way in the image; ``truth.csv`` keeps the positive bend). The
+        ArUco markers are mirrored too and no longer detected: measure with the colour
+        dots (``color.json`` holds the mirrored base direction).
     """
 
     profile: str = "staircase"
@@ -557,6 +562,7 @@ class SynthSettings:
     calib_images: int = 0
     seed: int = 1
     scene: Scene = field(default_factory=Scene)
+    mirror: bool = False
 
     def __post_init__(self) -> None:
         def need(ok: bool, option: str, value, expected: str) -> None:
@@ -724,7 +730,8 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
                                     led_on=None if led_cam is None else bool(led_cam[i]))
                 img = render_plane(tex, maps)
                 gain = 1.0 + st.lighting * np.sin(2 * np.pi * t_cam[i] / 5.3 + 0.4)
-                writer.write(_finish(img, st, gain, vignette, noise_buf))
+                frame = _finish(img, st, gain, vignette, noise_buf)
+                writer.write(cv2.flip(frame, 1) if st.mirror else frame)
         finally:
             writer.release()
         os.replace(tmp_avi, tmp)
@@ -758,6 +765,8 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
         pm = calibrate_plane(cdir / "plane.png", PLANE_BOARD, PLANE_SQUARE_MM, true_cam)
         q = pm.to_plane(pb, true_cam)
         base_dir_plane = float(np.degrees(np.arctan2(*(q[1] - q[0])[::-1])))
+    if st.mirror:   # x -> W - 1 - x turns a direction phi into 180 - phi
+        base_dir_img, base_dir_plane = 180.0 - base_dir_img, None
     color = ColorSettings(base_direction_deg=base_dir_img,
                           base_direction_plane_deg=base_dir_plane)
     files["color"] = write_text(out / "color.json", json.dumps(color.to_dict(), indent=2) + "\n")
@@ -774,5 +783,7 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
         "n_frames": n_frames,
         "settings": json.loads(json.dumps(asdict(st), default=str)),
     }
+    if not st.mirror:   # unmirrored sessions keep the truth.json of data/samples byte-identical
+        meta["settings"].pop("mirror")
     files["truth_json"] = write_text(out / "truth.json", json.dumps(meta, indent=2) + "\n")
     return files
