@@ -33,10 +33,15 @@ def recording(path: str | Path, application_id: str, recording_id: str, blueprin
 
 
 def send_series(rec: rr.RecordingStream, entity: str, t_s, values, *, name: str | None = None,
-                color: str | None = None, width: float | None = None) -> None:
-    """Log one scalar series at once (``send_columns``), with optional static styling."""
+                color: str | None = None, width: float | None = None, aggregation: str | None = None) -> None:
+    """Log one scalar series at once (``send_columns``), with optional static styling.
+
+    ``aggregation`` is the viewer's policy when several samples fall on one pixel
+    (``rr.components.AggregationPolicy``: "MinMax" keeps a chattering signal's band and a
+    surface's initial value; the viewer's default averages them away).
+    """
     values = np.asarray(values, dtype=np.float64)
-    if name is not None or color is not None:
+    if name is not None or color is not None or aggregation is not None:
         kwargs = {}
         if name is not None:
             kwargs["names"] = name
@@ -44,6 +49,8 @@ def send_series(rec: rr.RecordingStream, entity: str, t_s, values, *, name: str 
             kwargs["colors"] = hex_to_rgb(color)
         if width is not None:
             kwargs["widths"] = width
+        if aggregation is not None:
+            kwargs["aggregation_policy"] = aggregation
         rec.log(entity, rr.SeriesLines(**kwargs), static=True)
     rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=to_ns(t_s).astype("timedelta64[ns]"))],
                      columns=rr.Scalars.columns(scalars=values))

@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
+from rerun.blueprint.components import Corner2D, PanelState, PlayState
 from rerun.chunk import RrdReader
+from rerun.components import AggregationPolicy
 
 import softsmc
 from study import recording, tables
@@ -42,22 +44,70 @@ def _series(path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def test_recording_values_equal_the_parquet_tables_exactly(reduced):
+def test_recording_values_are_the_parquet_tables_in_the_papers_units(reduced):
     out, cfg, _ = reduced
+    schemes = list(cfg.schemes)
     series = _series(out / "recordings" / "simulation.rrd")
     expected = set()
-    for s in cfg.schemes:
+    for s in schemes:
         df, _ = read_parquet(out / "runs" / f"{s}.parquet")
         t_ns = to_ns(df["t"].to_numpy())
         for sig in recording.signals(s, df):
-            ent = f"/simulation/{s}/{sig}"
+            ent = recording.entity(schemes, s, sig)
             expected.add(ent)
             t, v = series[ent]
             np.testing.assert_array_equal(t, t_ns)
-            np.testing.assert_array_equal(v, df[sig].to_numpy())  # exact, NaN == NaN
+            np.testing.assert_array_equal(v, df[sig].to_numpy() * recording.LOGGED[sig][1])  # NaN == NaN
         for sig in softsmc.get_scheme(s).absent:
-            assert f"/simulation/{s}/{sig}" not in series
+            assert sig not in recording.LOGGED or recording.entity(schemes, s, sig) not in series
+    df, _ = read_parquet(out / "runs" / f"{schemes[0]}.parquet")
+    for ref, sig in recording.REFERENCE.items():
+        ent = recording.entity(schemes, schemes[0], ref)
+        expected.add(ent)
+        np.testing.assert_array_equal(series[ent][1], df[ref].to_numpy() * recording.LOGGED[sig][1])
     assert set(series) == expected
+
+
+def test_units_are_the_papers_kpa_and_degrees(reduced):
+    out, cfg, _ = reduced
+    series = _series(out / "recordings" / "simulation.rrd")
+    for s in cfg.schemes:
+        root = recording.scheme_root(list(cfg.schemes), s)
+        df, _ = read_parquet(out / "runs" / f"{s}.parquet")
+        p = series[f"{root}/p_kPa"][1]
+        assert np.nanmax(np.abs(p)) < 1000.0  # kPa: the actuator stays below 1 MPa
+        np.testing.assert_allclose(p, df["p"].to_numpy() / 1e3)
+        assert f"{root}/p" not in series and f"{root}/err_q" not in series
+        np.testing.assert_allclose(series[f"{root}/err_q_deg"][1], np.degrees(df["err_q"].to_numpy()))
+        np.testing.assert_allclose(series[f"{root}/err_qdot_deg_s"][1], np.degrees(df["err_qdot"].to_numpy()))
+
+
+def test_reference_is_logged_once_as_desired(reduced):
+    out, cfg, _ = reduced
+    path = out / "recordings" / "simulation.rrd"
+    series = _series(path)
+    assert sorted(e for e in series if "desired" in e) == ["/simulation/0_desired/q_rad",
+                                                          "/simulation/0_desired/qdot_deg_s"]
+    assert not [e for e in series if e.rsplit("/", 1)[1] in ("qd", "qd_dot", "qd_ddot", "d1")]
+    assert _static_text(path, "/simulation/0_desired/q_rad", "SeriesLines:names") == ["desired"]
+    assert len(series) <= 6 * len(cfg.schemes) + 2  # only what a view shows
+
+
+def test_every_series_aggregates_min_max(reduced):
+    out, _, _ = reduced
+    path = out / "recordings" / "simulation.rrd"
+    minmax = AggregationPolicy.MinMax.value
+    for ent in _series(path):
+        assert _static_text(path, ent, "SeriesLines:aggregation_policy") == [minmax], ent
+
+
+def test_entities_follow_table1_order(reduced):
+    out, cfg, _ = reduced
+    roots = sorted({e.split("/")[2] for e in _series(out / "recordings" / "simulation.rrd")},
+                   key=lambda r: int(r.split("_", 1)[0]))
+    assert roots == ["0_desired"] + [f"{i}_{s}" for i, s in enumerate(softsmc.scheme_names(), 1)
+                                     if s in cfg.schemes]
+    assert [r.split("_", 1)[1] for r in roots[1:]] == [s for s in softsmc.scheme_names() if s in cfg.schemes]
 
 
 def test_rrd_verify_passes(reduced):
@@ -100,21 +150,42 @@ def test_series_are_named_and_coloured_per_scheme(reduced):
     path = out / "recordings" / "simulation.rrd"
     for s in cfg.schemes:
         spec = softsmc.get_scheme(s)
-        assert _static_text(path, f"/simulation/{s}/p", "SeriesLines:names") == [spec.label]
-        colors = _static_text(path, f"/simulation/{s}/p", "SeriesLines:colors")
+        ent = recording.entity(list(cfg.schemes), s, "p")
+        assert _static_text(path, ent, "SeriesLines:names") == [spec.label]
+        colors = _static_text(path, ent, "SeriesLines:colors")
         rgba = int(spec.color.lstrip("#"), 16) << 8 | 0xFF
         assert colors == [rgba]
 
 
-def test_blueprint_has_one_view_per_figure(reduced):
-    out, _, _ = reduced
-    reader = RrdReader(out / "recordings" / "simulation.rrd")
+def _blueprint_values(path, column: str, entity: str | None = None) -> list:
+    reader = RrdReader(path)
     (bp,) = reader.blueprints()
-    names = []
+    found = []
     for chunk in reader.stream(store=bp):
         batch = chunk.to_record_batch()
-        for col in ("ViewBlueprint:display_name", "ContainerBlueprint:display_name"):
-            if col in batch.schema.names:
-                names += [x for row in batch.column(col).to_pylist() for x in (row or [])]
+        if column in batch.schema.names and (entity is None or chunk.entity_path == entity):
+            found += [x for row in batch.column(column).to_pylist() for x in (row or [])]
+    return found
+
+
+def test_blueprint_has_one_view_per_figure(reduced):
+    out, _, _ = reduced
+    path = out / "recordings" / "simulation.rrd"
+    names = (_blueprint_values(path, "ViewBlueprint:display_name")
+             + _blueprint_values(path, "ContainerBlueprint:display_name"))
+    assert max(map(len, names)) <= 32, names  # short titles: the viewer truncates long ones
+    assert not [n for n in names if "(Pa)" in n or "rad/s" in n]
     for fig in ("Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6", "Fig. 7", "Fig. 8", "Table 2"):
         assert any(n.startswith(fig) for n in names), (fig, names)
+
+
+def test_blueprint_collapses_panels_pauses_and_moves_legends(reduced):
+    out, _, _ = reduced
+    path = out / "recordings" / "simulation.rrd"
+    collapsed = PanelState.Collapsed.value
+    for panel in ("/blueprint_panel", "/selection_panel"):
+        assert _blueprint_values(path, "PanelBlueprint:state", panel) == [collapsed], panel
+    assert _blueprint_values(path, "TimePanelBlueprint:state") == [collapsed]
+    assert _blueprint_values(path, "TimePanelBlueprint:play_state") == [PlayState.Paused.value]
+    corners = _blueprint_values(path, "PlotLegend:corner")
+    assert corners and set(corners) == {Corner2D.RightTop.value}  # the transients are at the left
