@@ -3,7 +3,11 @@
 Rows are buffered and sent with ``send_columns`` once per ``chunk_rows`` (one
 second), so the recording grows during the run at negligible cost. The blueprint
 has one tab per paper figure (10: angle tracking, 11: observer angle errors, 12:
-observer velocity errors) plus pressure and loop timing.
+observer velocity errors) plus tracking error, pressure, z and s, loop timing and a
+"Read me" document saying why the twin with the paper's model does not track. Legend
+names are readable ("STO+LSM pressure (measured)"), the second signal of a pair
+(reference pressure, s) is a light tint of the scheme colour, and every series uses MinMax
+aggregation.
 
 **Integrity.** A run's recording is written in closed segments, one file per scheme
 (``logs/<scheme>/recording.rrd``, all with the run's recording id, so the viewer
@@ -31,21 +35,47 @@ import rerun.blueprint as rrb
 import softsmc
 from study import rrd
 
-#: entity signal -> (row key or callable, unit label)
+#: entity signal -> (value of a row, unit, legend name after the scheme's label); the order is the legend order
 LIVE_SIGNALS = {
-    "angle": (lambda r: math.degrees(r["angle"]), "deg"),
-    "reference": (lambda r: math.degrees(r["qd"]), "deg"),
-    "obs_angle_error": (lambda r: math.degrees(r["qh1"] - r["angle"]), "deg"),
-    "pressure_ref": (lambda r: r["p_ref"] / 1e3, "kPa"),
-    "pressure_meas": (lambda r: r["p_meas"] / 1e3, "kPa"),
-    "z": (lambda r: r["z"], ""),
-    "s": (lambda r: r["s"], ""),
-    "compute_time": (lambda r: r["compute_s"] * 1e6, "us"),
+    "reference": (lambda r: math.degrees(r["qd"]), "deg", "desired"),
+    "angle": (lambda r: math.degrees(r["angle"]), "deg", "angle"),
+    "tracking_error": (lambda r: math.degrees(r["angle"] - r["qd"]), "deg", "tracking error"),
+    "obs_angle_error": (lambda r: math.degrees(r["qh1"] - r["angle"]), "deg", "observer angle error"),
+    "pressure_ref": (lambda r: r["p_ref"] / 1e3, "kPa", "pressure (reference)"),
+    "pressure_meas": (lambda r: r["p_meas"] / 1e3, "kPa", "pressure (measured)"),
+    "z": (lambda r: r["z"], "", "adaptive gain z"),
+    "s": (lambda r: r["s"], "", "surface s"),
+    "compute_time": (lambda r: r["compute_s"] * 1e6, "us", "loop compute time"),
 }
+#: the second signal of a pair shown in one view is drawn in a light tint of the scheme colour
+TINTED = ("pressure_ref", "s")
+REFERENCE_COLOR = "#b0b0b0"  # light grey: visible on the dark viewer
+AGGREGATION = "MinMax"  # keep the valves' switching band and the surfaces' extremes when zoomed out
+NOTES = "/experiment/notes"
+NOTES_MD = """# Reading this recording
+
+**If nothing tracks** (angle stuck near 0°, RMSE tens of degrees): that is the expected result of
+the twin (`--rig sim`) with the paper's controller model (36), `[controller] model = "paper"`.
+The model has no elastomer stiffness: it asks for a few hundred Pa where the actuator needs about
+25 kPa per rad, the slow experiment gains cannot make up the difference, and commands below the
+1 kPa valve hysteresis band do not open a valve. With `--controller-model twin` (the twin's
+stiffness, damping and gravity in the controller's model) STO+LSM, HOSM+LSM and the proposed
+scheme track at about twice the paper's errors. See docs/experiment.md,
+"Result on the twin, and why it differs from the paper".
+
+Tabs: Figure 10 (angle and desired), tracking error, Figure 11/12 (observer errors),
+pressure (reference light, measured dark), z (dark) and s (light), loop compute time.
+"""
 
 
 def entity(scheme: str, signal: str) -> str:
     return f"/experiment/{scheme}/{signal}"
+
+
+def tint(color: str, amount: float = 0.55) -> str:
+    """``color`` mixed with white by ``amount`` (0: unchanged, 1: white)."""
+    r, g, b = rrd.hex_to_rgb(color)
+    return "#" + "".join(f"{round(c + (255 - c) * amount):02x}" for c in (r, g, b))
 
 
 def blueprint(schemes: list[str]) -> rrb.Blueprint:
@@ -53,18 +83,22 @@ def blueprint(schemes: list[str]) -> rrb.Blueprint:
         contents = [entity(s, sig) for s in schemes for sig in signals]
         if ref and schemes:
             contents.insert(0, entity(schemes[0], "reference"))
-        return rrb.TimeSeriesView(name=name, origin="/experiment", contents=contents)
+        return rrb.TimeSeriesView(name=name, origin="/experiment", contents=contents,
+                                  plot_legend=rrb.Corner2D.RightTop)
 
     return rrb.Blueprint(
         rrb.Tabs(
-            view("Figure 10: angle tracking (deg)", ["angle"], ref=True),
-            view("Figure 11: observer angle error (deg)", ["obs_angle_error"]),
-            view("Figure 12: observer velocity error (deg/s)", ["obs_velocity_error"]),
+            view("Fig. 10 angle (deg)", ["angle"], ref=True),
+            view("Tracking error (deg)", ["tracking_error"]),
+            view("Fig. 11 observer error (deg)", ["obs_angle_error"]),
+            view("Fig. 12 observer error (deg/s)", ["obs_velocity_error"]),
             view("Pressure (kPa)", ["pressure_ref", "pressure_meas"]),
-            view("Adaptive gain z and surface s", ["z", "s"]),
-            view("Loop compute time (us)", ["compute_time"]),
+            view("z and s", ["z", "s"]),
+            view("Compute time (us)", ["compute_time"]),
+            rrb.TextDocumentView(name="Read me", origin=NOTES),
         ),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
     )
 
 
@@ -81,10 +115,18 @@ class LiveRecorder:
         self._t: list[float] = []
         self._v: dict[str, list[float]] = {k: [] for k in LIVE_SIGNALS}
         self._styled = False
+        rec.log(NOTES, rr.TextDocument(NOTES_MD, media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def style(self, signal: str) -> tuple[str, str]:
+        """(legend name, colour) of one signal of this scheme."""
+        name = LIVE_SIGNALS[signal][2] if signal in LIVE_SIGNALS else signal
+        if signal == "reference":
+            return name, REFERENCE_COLOR
+        return f"{self.label} {name}", tint(self.color) if signal in TINTED else self.color
 
     def append(self, row: dict) -> None:
         self._t.append(row["t"])
-        for k, (f, _) in LIVE_SIGNALS.items():
+        for k, (f, _, _) in LIVE_SIGNALS.items():
             self._v[k].append(f(row))
         if len(self._t) >= self.chunk_rows:
             self.flush()
@@ -93,11 +135,9 @@ class LiveRecorder:
         if not self._t:
             return
         for k, vals in self._v.items():
-            name = f"{self.label} {k}" if k != "reference" else "reference q_d"
-            color = "#b0b0b0" if k == "reference" else self.color  # light grey: visible on the dark viewer
-            styled = None if self._styled else (name, color)
-            rrd.send_series(self.rec, entity(self.scheme, k), self._t, vals,
-                            name=styled[0] if styled else None, color=styled[1] if styled else None)
+            name, color = self.style(k) if not self._styled else (None, None)
+            rrd.send_series(self.rec, entity(self.scheme, k), self._t, vals, name=name, color=color,
+                            aggregation=None if self._styled else AGGREGATION)
         self._styled = True
         self._t = []
         self._v = {k: [] for k in LIVE_SIGNALS}
@@ -107,7 +147,7 @@ class LiveRecorder:
 
     def send_velocity_error(self, t, err_deg_s) -> None:
         rrd.send_series(self.rec, entity(self.scheme, "obs_velocity_error"), t, np.asarray(err_deg_s),
-                        name=f"{self.label} obs_velocity_error", color=self.color)
+                        name=f"{self.label} observer velocity error", color=self.color, aggregation=AGGREGATION)
 
 
 # ---------------------------------------------------------------- integrity
