@@ -79,7 +79,12 @@ def test_table2_equals_metrics_recomputed_from_the_files(reduced):
         df, _ = read_parquet(out / "runs" / f"{s}.parquet")
         rmse_q = math.degrees(np.sqrt(np.mean((df["qd"] - df["q"]) ** 2)))
         rmse_v = math.degrees(np.sqrt(np.mean((df["qd_dot"] - df["qdot"]) ** 2)))
-        tr = metrics.reaching_time(df["t"], df["s"], tol, relative=True)
+        # reaching time (A6) straight from its definition: the first time after which |s| <= tol |s(0)|
+        a = np.abs(df["s"].to_numpy())
+        inside = a <= tol * (a[0] if a[0] != 0 else 1.0)
+        last_out = np.flatnonzero(~inside)
+        tr = (math.nan if not inside[-1] else
+              float(df["t"].iloc[0] if last_out.size == 0 else df["t"].iloc[last_out[-1] + 1]))
         row = t2.loc[s]
         assert row["rmse_angle_deg"] == pytest.approx(rmse_q, rel=HAND_REL)
         assert row["rmse_velocity_deg_s"] == pytest.approx(rmse_v, rel=HAND_REL)
@@ -94,6 +99,8 @@ def test_table2_equals_metrics_recomputed_from_the_files(reduced):
         assert row["continuity"] == ("YES" if cont else "NO")
         assert row["singularity_free"] == ("NO" if sing else "YES")
         assert row["continuity_slope"] == pytest.approx(slope, rel=HAND_REL)
+        # the A7 slope by hand: least squares of log(jump) on log(dt)
+        assert slope == pytest.approx(np.polyfit(np.log(rows["dt"]), np.log(jumps), 1)[0], rel=HAND_REL)
         assert not row["diverged"]
 
 
