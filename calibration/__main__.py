@@ -69,10 +69,12 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sync", choices=["auto", "led", "xcorr", "fixed"], default="auto",
                    help="clock sync: LED edges (auto if both files have 'led'), "
                         "cross-correlation, or fixed --offset/--drift-ppm")
-    p.add_argument("--offset", type=float, default=0.0,
-                   help="camera time at sensor time 0, s (with --sync fixed)")
+    p.add_argument("--offset", type=float,
+                   help="camera time at sensor time 0, s (required with --sync fixed)")
     p.add_argument("--drift-ppm", type=float, default=0.0, help="clock drift (with --sync fixed)")
     p.add_argument("--max-offset", type=float, default=30.0, help="largest clock offset searched, s")
+    p.add_argument("--max-rmse", type=float, default=5.0,
+                   help="refuse the fit (nothing written) when its residual RMSE exceeds this, deg")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--drift", dest="drift", action="store_true", default=None,
                    help="always estimate drift (default: when the overlap is >= 60 s)")
@@ -220,12 +222,19 @@ def _fit_settings(args):
     if args.max_degree < 1:
         raise CalibrationError(f"--max-degree {args.max_degree}: expected an integer >= 1")
     _positive("--max-offset", args.max_offset)
-    for option, value in (("--offset", args.offset), ("--drift-ppm", args.drift_ppm)):
+    _positive("--max-rmse", args.max_rmse)
+    if args.sync == "fixed" and args.offset is None:
+        raise CalibrationError("--sync fixed: --offset S is required (camera time at sensor time 0, s)")
+    offset = 0.0 if args.offset is None else args.offset
+    for option, value in (("--offset", offset), ("--drift-ppm", args.drift_ppm)):
         if not math.isfinite(value):
             raise CalibrationError(f"{option} {value!r}: expected a finite number")
-    fs = FitSettings(degree=args.degree, max_degree=args.max_degree, branches=args.branches)
+    fs = FitSettings(degree=args.degree, max_degree=args.max_degree, branches=args.branches,
+                     max_rmse_deg=args.max_rmse)
+    if args.degree is not None and args.degree > fs.degree_cap:
+        raise CalibrationError(f"--degree {args.degree}: expected at most {fs.degree_cap}")
     ss = SyncSettings(method=args.sync, max_offset_s=args.max_offset, drift=args.drift,
-                      offset_s=args.offset, drift_value=args.drift_ppm * 1e-6)
+                      offset_s=offset, drift_value=args.drift_ppm * 1e-6)
     return fs, ss
 
 

@@ -204,6 +204,11 @@ def _numeric(path: Path, df: pd.DataFrame, col: str, what: str, allow_nan: bool)
         raise CalibrationError(
             f"{path}: {what} column '{col}' has {rows.size} NaN/non-numeric value(s), "
             f"first at data row {rows[0] + 1}")
+    if np.isinf(values).any():   # NaN may mean "not measured"; an infinity never does
+        rows = np.flatnonzero(np.isinf(values))
+        raise CalibrationError(
+            f"{path}: {what} column '{col}' has {rows.size} infinite value(s), first at data row "
+            f"{rows[0] + 1} ({df[col].iat[rows[0]]!s:.20}); expected finite numbers")
     return values
 
 

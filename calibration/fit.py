@@ -32,6 +32,17 @@ class FitSettings:
     min_rate_deg_s : float
         Bend rate (deg/s) above which a frame counts as moving; a still frame keeps
         the branch of the last motion.
+    points_per_coefficient : int
+        A polynomial of degree d needs ``points_per_coefficient * (d + 1)`` points (for the
+        single curve and for each branch).
+    degree_cap : int
+        Largest degree ever fitted.
+    min_angle_range_deg : float
+        Smallest covered angle range (max - min of the measured angles, deg); below it
+        there is nothing to calibrate.
+    max_rmse_deg : float
+        Largest residual RMSE (deg) of the model; above it the volts do not explain the
+        angles (wrong file, column or session) and the fit is refused.
     """
 
     degree: int | None = None
@@ -41,6 +52,14 @@ class FitSettings:
     tolerance: float = 0.02
     branches: bool = False
     min_rate_deg_s: float = 5.0
+    points_per_coefficient: int = 10
+    degree_cap: int = 9
+    min_angle_range_deg: float = 10.0
+    max_rmse_deg: float = 5.0
+
+    def max_degree_for(self, n: int) -> int:
+        """Largest degree allowed for ``n`` points (0: not even a line)."""
+        return min(self.degree_cap, n // self.points_per_coefficient - 1)
 
 
 @dataclass(frozen=True)
@@ -77,12 +96,18 @@ def fit_poly(x: np.ndarray, y: np.ndarray, t: np.ndarray, st: FitSettings,
         Too few points for the requested degree.
     """
     n = x.size
+    cap = st.max_degree_for(n)
     if st.degree is not None:
-        need = st.degree + 2
+        if st.degree > st.degree_cap:
+            raise CalibrationError(f"{what}: --degree {st.degree} is above the cap of {st.degree_cap}")
+        need = st.points_per_coefficient * (st.degree + 1)
         if n < need:
             raise CalibrationError(f"{what}: too few points ({n}) for degree {st.degree}; "
-                                   f"need at least {need}")
+                                   f"need at least {need} ({st.points_per_coefficient} per coefficient)")
         return PolyFit(_polyfit(x, y, st.degree), {})
+    if cap < 1:
+        raise CalibrationError(f"{what}: too few points ({n}) for even a degree-1 fit; need at least "
+                               f"{2 * st.points_per_coefficient} ({st.points_per_coefficient} per coefficient)")
     if n < 3 * st.folds:
         raise CalibrationError(f"{what}: too few points ({n}) for {st.folds}-fold "
                                f"cross-validation; need at least {3 * st.folds}")
@@ -92,8 +117,8 @@ def fit_poly(x: np.ndarray, y: np.ndarray, t: np.ndarray, st: FitSettings,
     if np.unique(fold).size < st.folds:
         fold = np.arange(n) % st.folds
     cv: dict[int, float] = {}
-    for deg in range(1, st.max_degree + 1):
-        sq = 0.0
+    for deg in range(1, min(st.max_degree, cap) + 1):
+        sq, used = 0.0, 0
         ok = True
         for k in range(st.folds):
             tr, te = fold != k, fold == k
@@ -101,13 +126,15 @@ def fit_poly(x: np.ndarray, y: np.ndarray, t: np.ndarray, st: FitSettings,
                 ok = False
                 break
             c = _polyfit(x[tr], y[tr], deg)
-            # predictions outside the training range are clamped to it: CV judges
-            # interpolation, not wild extrapolation of high degrees
-            xe = np.clip(x[te], x[tr].min(), x[tr].max())
-            sq += float(np.sum((np.polynomial.polynomial.polyval(xe, c) - y[te]) ** 2))
-        if not ok:
+            # only test points inside the training range count: CV judges interpolation.
+            # (Clamping them instead scored every degree alike on short sessions, where a
+            # fold holds a whole end of the range, and CV then chose a straight line.)
+            inside = te & (x >= x[tr].min()) & (x <= x[tr].max())
+            sq += float(np.sum((np.polynomial.polynomial.polyval(x[inside], c) - y[inside]) ** 2))
+            used += int(inside.sum())
+        if not ok or used == 0:
             break
-        cv[deg] = float(np.sqrt(sq / n))
+        cv[deg] = float(np.sqrt(sq / used))
     if not cv:
         raise CalibrationError(f"{what}: too few distinct voltages ({np.unique(x).size}) "
                                "for even a degree-1 fit")
@@ -185,6 +212,11 @@ def fit_voltage_to_angle(t: np.ndarray, volts: np.ndarray, angle: np.ndarray,
     vc, vs = 0.5 * (lo + hi), 0.5 * (hi - lo)
     x = (volts - vc) / vs
     main = fit_poly(x, angle, t, st, "fit")
+    span = float(angle.max() - angle.min())
+    if span < st.min_angle_range_deg:
+        raise CalibrationError(f"the angles cover only {span:.2f} deg ({angle.min():.2f} to {angle.max():.2f}); "
+                               f"need at least {st.min_angle_range_deg:g} deg of bend: nothing to calibrate "
+                               "(motionless video?)")
     pred_single = np.polynomial.polynomial.polyval(x, main.coefficients)
     lab = branch_labels(t, angle, st.min_rate_deg_s)
     branches: dict[str, tuple[float, ...]] = {}
@@ -195,7 +227,18 @@ def fit_voltage_to_angle(t: np.ndarray, volts: np.ndarray, angle: np.ndarray,
         pred = pred_single.copy()
         for name, sign in (("inflate", 1), ("deflate", -1)):
             m = lab == sign
+            nb = int(m.sum())
+            if st.max_degree_for(nb) < main.degree:
+                raise CalibrationError(
+                    f"--branches: the {name} branch has {nb} points, too few for the single curve's "
+                    f"degree {main.degree} (need {st.points_per_coefficient * (main.degree + 1)}, "
+                    f"{st.points_per_coefficient} per coefficient); record a longer session or fit "
+                    "without --branches")
             bf = fit_poly(x[m], angle[m], t[m], st, f"{name} branch")
+            if bf.degree < main.degree:
+                # a branch is the single curve shifted by the hysteresis: fewer points must not
+                # make CV pick a cruder shape than the one the whole session supports
+                bf = PolyFit(_polyfit(x[m], angle[m], main.degree), bf.cv_rmse)
             branches[name] = tuple(float(c) for c in bf.coefficients)
             pred[m] = np.polynomial.polynomial.polyval(x[m], bf.coefficients)
             stats[f"{name}_degree"] = bf.degree
@@ -218,6 +261,11 @@ def fit_voltage_to_angle(t: np.ndarray, volts: np.ndarray, angle: np.ndarray,
     stats["max_error_deg"] = float(np.max(np.abs(res)))
     stats["rmse_single_deg"] = float(np.sqrt(np.mean((angle - pred_single) ** 2)))
     stats["angle_range_deg"] = [float(angle.min()), float(angle.max())]
+    if not stats["rmse_deg"] <= st.max_rmse_deg:
+        raise CalibrationError(
+            f"fit RMSE {stats['rmse_deg']:.2f} deg exceeds --max-rmse {st.max_rmse_deg:g} deg (angles "
+            f"{angle.min():.1f} to {angle.max():.1f} deg): the volts do not explain the angles "
+            "(wrong file, column or session?)")
     model = VoltageToAngle(kind="branches" if st.branches else "poly",
                            coefficients=tuple(float(c) for c in main.coefficients),
                            v_center=vc, v_scale=vs, valid_volts=(lo, hi), branches=branches,

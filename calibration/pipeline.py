@@ -54,6 +54,28 @@ def fit_files(angles_csv: str | os.PathLike[str], sensor_csv: str | os.PathLike[
                       names=(str(angles_csv), str(sensor_csv)))
 
 
+MAX_SPAN_RATIO = 50.0
+MAX_SENSOR_STEP_S = 0.5
+
+
+def check_time_units(t_cam: np.ndarray, t_sensor: np.ndarray, sensor_name: str) -> None:
+    """Refuse a sensor clock that is not in seconds.
+
+    A log in milliseconds (or microseconds, or minutes) shows up as a time span more than
+    ``MAX_SPAN_RATIO`` times longer or shorter than the video's, or as a median sample step
+    above ``MAX_SENSOR_STEP_S`` (a sensor read slower than 2 Hz cannot follow the bend).
+    """
+    span_v = float(t_cam[-1] - t_cam[0])
+    span_s = float(t_sensor[-1] - t_sensor[0])
+    step = float(np.median(np.diff(t_sensor)))
+    ratio = span_s / span_v if span_v > 0 else 1.0
+    if step > MAX_SENSOR_STEP_S or not (1 / MAX_SPAN_RATIO <= ratio <= MAX_SPAN_RATIO):
+        raise CalibrationError(
+            f"{sensor_name}: column 't_s' spans {span_s:.6g} s with a median step of {step:.3g} s, against "
+            f"{span_v:.3g} s of video; expected seconds (a span within {MAX_SPAN_RATIO:g}x the video's and a "
+            f"step of at most {MAX_SENSOR_STEP_S:g} s): timestamps in milliseconds?")
+
+
 def fit_tables(angles: pd.DataFrame, sensor: pd.DataFrame,
                fit_settings: FitSettings = FitSettings(),
                sync_settings: SyncSettings = SyncSettings(),
@@ -71,6 +93,7 @@ def fit_tables(angles: pd.DataFrame, sensor: pd.DataFrame,
     volts = sensor["volts"].to_numpy(float)
     led_c = angles["led"].to_numpy(float) if "led" in angles else None
     led_s = sensor["led"].to_numpy(float) if "led" in sensor else None
+    check_time_units(t_cam, ts, sensor_csv)
     try:
         sync = sync_clocks(t_cam, ang, ts, volts, led_c, led_s, sync_settings)
     except CalibrationError as exc:

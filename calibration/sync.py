@@ -47,6 +47,10 @@ class SyncSettings:
         Number of windows for the drift estimate (xcorr).
     offset_s, drift_value : float
         Offset (s) and drift (dimensionless) for ``method="fixed"``.
+    min_score : float
+        Smallest credible xcorr peak (overlap-normalised correlation of the standardised
+        derivatives). The right session scored 1.03-1.14 on synthetic sessions, another
+        session's angles 0.22-0.72; below this the sync is refused.
     """
 
     method: str = "auto"
@@ -58,6 +62,7 @@ class SyncSettings:
     windows: int = 4
     offset_s: float = 0.0
     drift_value: float = 0.0
+    min_score: float = 0.8
 
 
 @dataclass(frozen=True)
@@ -238,6 +243,15 @@ def sync_clocks(t_cam: np.ndarray, angle: np.ndarray, t_sensor: np.ndarray, volt
             f"angle time range {ta[0]:.3f}-{ta[-1]:.3f} s and sensor time range "
             f"{ts[0]:.3f}-{ts[-1]:.3f} s do not overlap, even allowing a clock offset of "
             f"±{st.max_offset_s:g} s (use --max-offset or --offset)")
+    if score < st.min_score:
+        raise CalibrationError(
+            f"xcorr sync found no credible correlation peak (score {score:.2f} < {st.min_score:g} at offset "
+            f"{offset:+.3f} s): the angles and the sensor log do not look like the same session "
+            "(use --sync fixed --offset S if they are)")
+    if abs(offset) > 0.98 * st.max_offset_s:
+        raise CalibrationError(
+            f"xcorr sync peak at offset {offset:+.3f} s, at the edge of the search (±{st.max_offset_s:g} s): "
+            "ambiguous; widen --max-offset or give --sync fixed --offset S")
     drift = 0.0
     if fit_drift and st.windows >= 2:
         edges = np.linspace(ta[0], ta[-1], st.windows + 1)
