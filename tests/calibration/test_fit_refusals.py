@@ -144,8 +144,12 @@ def test_truncated_video_warns_with_both_counts(short, tmp_path, capsys):
     data = short["video"].read_bytes()
     cut = tmp_path / "cut.avi"
     cut.write_bytes(data[:len(data) // 2])
-    with pytest.warns(TruncatedVideoWarning, match=r"decoded \d+ of the 120 frames"):
-        extract_angles(cut, AngleSettings())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = extract_angles(cut, AngleSettings())
+    cut_warnings = [str(w.message) for w in caught if issubclass(w.category, TruncatedVideoWarning)]
+    assert len(cut_warnings) == 1 and f"decoded {len(res.table)} of the 120 frames" in cut_warnings[0]
+    assert res.container_frames == 120 and len(res.table) < 90
     out = tmp_path / "angles.csv"
     assert main(["angles", str(cut), "--out", str(out), "--quiet"]) == 0
     assert "the container declares 120 frames" in capsys.readouterr().out
