@@ -129,6 +129,9 @@ class AngleSettings:
         Dot thresholds for ``method="color"``.
     led_roi : (x, y, w, h) or None
         Image region (px) of a sync LED; adds an ``led`` column (0/1).
+    max_step_deg : float
+        A change of the bend larger than this between two consecutive measured frames
+        (deg) is reported as a likely tracking failure (warning naming the frames).
     """
 
     method: str = "aruco"
@@ -141,6 +144,7 @@ class AngleSettings:
     wrap_lower_deg: float = -90.0
     color: ColorSettings = field(default_factory=ColorSettings)
     led_roi: tuple[int, int, int, int] | None = None
+    max_step_deg: float = 90.0
 
 
 @dataclass
@@ -433,6 +437,14 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
         lower = settings.wrap_lower_deg
         cont -= cont[ok[0]] - ((cont[ok[0]] - lower) % 360.0 + lower)
     table["angle_deg"] = cont
+    steps = np.abs(np.diff(cont[ok]))
+    jumps = np.flatnonzero(steps > settings.max_step_deg)
+    if jumps.size:
+        fr = table["frame"].to_numpy()[ok]
+        first = ", ".join(f"frame {fr[j + 1]} ({steps[j]:.0f} deg after frame {fr[j]})" for j in jumps[:3])
+        warnings.warn(f"{video}: {jumps.size} step(s) of the bend larger than {settings.max_step_deg:g} deg "
+                      f"between measured frames (tracking failure?): {first}", PartialDetectionWarning,
+                      stacklevel=2)
     if settings.led_roi is not None:
         lv = np.asarray(led_level)
         lo, hi = np.nanmin(lv), np.nanmax(lv)

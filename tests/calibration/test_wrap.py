@@ -110,3 +110,12 @@ def test_unknown_direction_refused(mirrored):
     files, _ = mirrored
     with pytest.raises(CalibrationError, match="--direction"):
         extract_angles(files["video"], AngleSettings(direction="up"))
+
+
+def test_large_step_is_reported_as_a_tracking_failure(tmp_path):
+    grid = [0, 0, 0, 130, 130, 130]
+    st = SynthSettings(profile="list:" + ",".join(map(str, grid)), duration_s=len(grid) / 30.0, max_angle_deg=130,
+                       camera=SynthCamera(width=320, height=240, k1=0.0, k2=0.0), seed=3)
+    files = synthesize(tmp_path, st, progress=False)
+    with pytest.warns(UserWarning, match=r"1 step\(s\) .* larger than 90 deg .*frame 3 \(130 deg after frame 2\)"):
+        extract_angles(files["video"], AngleSettings(method="color", color=ColorSettings.load(files["color"])))
