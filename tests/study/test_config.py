@@ -13,6 +13,7 @@ from softsmc import ERRATA, Variants
 from study import config
 from study.io import StudyError
 from study.settings.simulation import StudySettings
+from tests.configfiles import commented_defaults
 
 #: data/configs/simulation.toml as it was before the settings layer: every value stated
 #: (a2, sigma and L duplicated from gains.toml); it must still load to the same study
@@ -97,25 +98,7 @@ def _file():
 
 def _commented_defaults() -> dict[tuple[str, str], object]:
     """``(section, key) -> value`` of every ``# key = value`` line of the reference file."""
-    out, section = {}, None
-    for line in config.DEFAULT_CONFIG.read_text().splitlines():
-        head = re.match(r"^\[([\w.-]+)\]", line)
-        if head:
-            section = head.group(1)
-            continue
-        m = re.match(r"^# (\w+) = (.*)$", line)
-        if m and section:
-            text = m.group(2)
-            # the value ends where its own comment starts (a '#' outside a string)
-            value = None
-            for cut in [i for i, c in enumerate(text) if c == "#"] + [len(text)]:
-                try:
-                    value = tomllib.loads(f"v = {text[:cut].strip()}")["v"]
-                    break
-                except tomllib.TOMLDecodeError:
-                    continue
-            out[section, m.group(1)] = value
-    return out
+    return commented_defaults(config.DEFAULT_CONFIG)
 
 
 def test_reference_file_documents_every_key_with_its_default():

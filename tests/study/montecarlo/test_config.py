@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import tomllib
 
 import pytest
@@ -13,6 +12,7 @@ from study import montecarlo as mc
 from study.io import StudyError
 from study.settings.montecarlo import MonteCarloSettings
 from study.settings.simulation import Metrics
+from tests.configfiles import commented_defaults
 
 #: data/configs/montecarlo.toml before the schema port: every value stated; it must load to the same sweep
 OLD_FILE = """
@@ -58,24 +58,7 @@ chunk = 0
 
 def _commented_defaults() -> dict[tuple[str, str], object]:
     """``(section, key) -> value`` of every ``# key = value`` line of the reference file."""
-    out, section = {}, None
-    for line in mc.default_config_path().read_text().splitlines():
-        head = re.match(r"^\[([\w.-]+)\]", line)
-        if head:
-            section = head.group(1)
-            continue
-        m = re.match(r"^# (\w+) = (.*)$", line)
-        if m and section:
-            text, value = m.group(2), None
-            # the value ends where its own comment starts (a '#' outside a string)
-            for cut in [i for i, c in enumerate(text) if c == "#"] + [len(text)]:
-                try:
-                    value = tomllib.loads(f"v = {text[:cut].strip()}")["v"]
-                    break
-                except tomllib.TOMLDecodeError:
-                    continue
-            out[section, m.group(1)] = value
-    return out
+    return commented_defaults(mc.default_config_path())
 
 
 def _tables(d: dict, prefix: str = ""):
