@@ -102,9 +102,12 @@ def test_signal_storm_never_skips_the_summary(tmp_path):
     proc = start(out)
     run = wait_parts(out, 2, proc)
     stdout, stderr, took = stop_with(proc, signal.SIGINT, *[signal.SIGTERM] * 9, gap=0)
-    assert proc.returncode == 130, stderr
     summ = check_closed_run(run)
-    assert summ["signals"][0] == "SIGINT" and len(summ["signals"]) >= 2  # the kernel merges pending repeats
+    # Sent back to back, SIGINT and the first SIGTERM may both be pending when the process looks, and the
+    # kernel does not promise their order; the property is that the first signal *received* sets the status.
+    first = summ["signals"][0]
+    assert first in ("SIGINT", "SIGTERM") and len(summ["signals"]) >= 2  # the kernel merges pending repeats
+    assert proc.returncode == 128 + signal.Signals[first], stderr
     assert "Traceback" not in stderr
 
 
