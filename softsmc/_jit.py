@@ -86,12 +86,24 @@ def _register(disp):
     return disp
 
 
+#: numpy's error model: a division by zero gives inf or NaN (which the loops' finiteness tests catch)
+#: instead of raising; without the check a division is straight-line code, which the compiler can
+#: vectorise (softsmc.lanes). Results are otherwise the same bits.
+_OPTIONS = {"nogil": True, "error_model": "numpy"}
+
+
 def kernel(fn):
     """Compile ``fn`` with numba (cached on disk once :func:`enable_cache` ran), or leave it as Python
     under NUMBA_DISABLE_JIT."""
-    return _register(numba.njit(nogil=True)(fn))
+    return _register(numba.njit(**_OPTIONS)(fn))
 
 
 def inline_kernel(fn):
     """Like :func:`kernel`, but inlined into its numba callers (for the per-step functions of the loop)."""
-    return _register(numba.njit(nogil=True, inline="always")(fn))
+    return _register(numba.njit(inline="always", **_OPTIONS)(fn))
+
+
+def generated_kernel(fn):
+    """Like :func:`inline_kernel`, for a function generated at import (no source file): it is only
+    ever inlined into a cached kernel, so it is not cached on its own."""
+    return fn if JIT_DISABLED else numba.njit(inline="always", **_OPTIONS)(fn)

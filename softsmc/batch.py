@@ -98,7 +98,10 @@ def evaluate_scalar(run: Run) -> dict[str, float]:
 
 
 #: lanes (slots) advanced together by one call of the compiled kernel (see docs/performance.md)
-DEFAULT_LANES = 16
+DEFAULT_LANES = 64
+#: fewest runs of one structure key that get the kernel specialised for it (a specialisation takes
+#: about 15 s to compile the first time, then comes from the cache); fewer share the generic kernel
+SPECIALISE_MIN = 8
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
 
@@ -195,23 +198,19 @@ def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int
     return out
 
 
-def _run_group(items: list[tuple[int, Prepared]], lanes: int, block: int, rows: list,
+def _run_group(items: list[tuple[int, Prepared]], key: int, lanes: int, block: int, rows: list,
                progress: Callable[[int], None] | None) -> None:
-    """Evaluate runs of one scheme on a pool of ``lanes`` slots: each slot holds one run; when it
-    finishes (or diverges) its metrics go to ``rows[i]`` and the slot takes the next run."""
+    """Evaluate runs of one structure key (0: generic, runs of one scheme) on a pool of ``lanes``
+    slots: each slot holds one run; when it finishes (or diverges) its metrics go to ``rows[i]`` and
+    the slot takes the next run."""
     from softsmc import lanes as ln
     from softsmc.signals import N_STATE
 
     n = min(lanes, len(items))
-    params = np.zeros(n, dtype=ln.record_dtype()).view(np.recarray)  # P.field also without numba
-    dt = np.ones(n)
-    n_steps = np.zeros(n, dtype=np.int64)
-    dec = np.ones(n, dtype=np.int64)
-    k = np.zeros(n, dtype=np.int64)
-    y = np.zeros((2, n))
-    xc = np.zeros((N_STATE, n))
-    acc = np.zeros((ln.N_ACC, n))
-    acc[ln.A_DONE] = 1.0
+    F = np.zeros((ln.N_ROWS, n))  # the lane matrix: one column of CoreParams fields per lane
+    S = ln.new_state(n)  # the lane state, and views of its rows
+    y, xc, acc = S[ln.S_Q:ln.S_QDOT + 1], S[ln.S_X:ln.S_X + N_STATE], S[ln.S_ACC:ln.S_ACC + ln.N_ACC]
+    k, dt, n_steps, dec = S[ln.S_K], S[ln.S_DT], S[ln.S_N], S[ln.S_DEC]
     noisy = any(p.run.noise_sigma > 0.0 for _, p in items)
     noise = np.zeros((block if noisy else 0, n))
     slot: list[tuple[int, Prepared] | None] = [None] * n
@@ -229,7 +228,7 @@ def _run_group(items: list[tuple[int, Prepared]], lanes: int, block: int, rows: 
             return
         pr = item[1]
         cfg = pr.config
-        params[j] = tuple(pr.params)
+        F[:, j] = ln.lane_matrix_column(pr.params)
         dt[j], n_steps[j], dec[j], k[j] = cfg.dt, cfg.n_steps, cfg.decimation, 0
         y[:, j] = pr.y0
         xc[:, j] = pr.xc0
@@ -245,7 +244,7 @@ def _run_group(items: list[tuple[int, Prepared]], lanes: int, block: int, rows: 
             if g is not None and acc[ln.A_DONE, j] == 0.0:
                 m = int(min(block, n_steps[j] - k[j]))
                 noise[:m, j] = g.standard_normal(m) * slot[j][1].run.noise_sigma
-        ln.advance(params, dt, n_steps, dec, k, y, xc, acc, noise, block)
+        ln.run(key, F, S, noise, block)
         finished = 0
         for j in range(n):
             item = slot[j]
@@ -266,7 +265,9 @@ def evaluate(
 ) -> pd.DataFrame:
     """The :data:`METRICS` of every run, one row per run in the order given.
 
-    Runs are grouped by scheme (part codes); each group runs on ``lanes`` slots advanced in
+    Runs are grouped by structure key (:func:`softsmc.lanes.structure_key`; a key shared by fewer
+    than :data:`SPECIALISE_MIN` runs, and key 0, go to the generic kernel, grouped by scheme); each
+    group runs on ``lanes`` slots advanced in
     lockstep by the compiled kernel :func:`softsmc.lanes.advance`, ``block`` steps per call, a
     finished slot taking the group's next run. Runs may differ in everything (dt, horizon,
     decimation, noise, gains, errata readings). ``progress``, if given, is called with the number
@@ -278,11 +279,18 @@ def evaluate(
     if isinstance(block, bool) or not isinstance(block, int) or block < 1:
         raise ValueError(f"evaluate: block = {block!r} must be an integer >= 1")
     prepared = [prepare(r) for r in runs]
-    groups: dict[tuple[int, int, int], list[tuple[int, Prepared]]] = {}
+    from softsmc.lanes import structure_key
+
+    by_key: dict[int, list[tuple[int, Prepared]]] = {}
     for i, p in enumerate(prepared):
-        groups.setdefault(p.codes, []).append((i, p))
+        by_key.setdefault(structure_key(p.params), []).append((i, p))
+    groups: dict[tuple[int, ...], list[tuple[int, Prepared]]] = {}
+    for key, members in by_key.items():  # one structure key per group; the generic kernel by part codes
+        for i, p in members:
+            generic = key == 0 or len(members) < SPECIALISE_MIN
+            groups.setdefault((0, *p.codes) if generic else (key,), []).append((i, p))
     rows: list[dict | None] = [None] * len(prepared)
-    for items in groups.values():
+    for gkey, items in groups.items():
         items.sort(key=lambda it: -it[1].config.n_steps)  # longest first: the short ones fill the tail
-        _run_group(items, lanes, block, rows, progress)
+        _run_group(items, gkey[0], lanes, block, rows, progress)
     return pd.DataFrame(rows, columns=list(METRIC_NAMES))

@@ -32,7 +32,7 @@ def adaptive_gains(
         nan = math.nan
         return nan, nan, nan, nan
     zp = apow(z, kp2_power)
-    return kz1 * math.sqrt(z), kz2 * z, kz3 * z, kz4 * zp
+    return kz1 * math.sqrt(abs(z)), kz2 * z, kz3 * z, kz4 * zp  # abs: z >= 0 here; lets it be one instruction
 
 
 @kernel

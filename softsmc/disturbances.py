@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from softsmc._jit import kernel
+from softsmc.elementary import sin
 
 CHANNELS = {"acceleration": 0, "torque": 1}
 
@@ -55,7 +56,7 @@ def disturbance(
     t: float, amplitude: float, frequency: float, phase: float, bias: float, step: float, step_time: float
 ) -> float:
     """Value of the disturbance signal at time t."""
-    d = amplitude * math.sin(frequency * t + phase) + bias
+    d = amplitude * sin(frequency * t + phase) + bias  # softsmc.elementary.sin (not libm: vectorises)
     if step != 0.0 and t >= step_time:
         d += step
     return d

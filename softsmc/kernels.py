@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 from softsmc._jit import kernel
+from softsmc.elementary import cbrt
 
 
 @kernel
@@ -24,9 +25,10 @@ def sgn(x: float) -> float:
 def apow(ax: float, a: float) -> float:
     """``ax^a`` for ``ax >= 0``.
 
-    The exponents of the paper's laws (1/2, 3/4, 1, 3/2, 2 and the singular -1/4)
-    take exact shortcuts (square roots and products), which cost a fraction of a
-    general power in the closed loop; any other exponent uses ``math.pow``.
+    The exponents of the paper's laws and observer (1/2, 3/4, 1, 3/2, 2, the singular -1/4,
+    and 2/3 and 1/3 of the HOSM observer (8), E2) take shortcuts through square roots,
+    :func:`softsmc.elementary.cbrt` and products, which cost a fraction of a general power
+    in the closed loop; any other exponent uses ``math.pow``.
     """
     if a == 0.5:
         return math.sqrt(ax)
@@ -40,6 +42,11 @@ def apow(ax: float, a: float) -> float:
         return ax * ax
     if a == -0.25:
         return 1.0 / math.sqrt(math.sqrt(ax))
+    if a == 2.0 / 3.0:
+        c = cbrt(ax)
+        return c * c
+    if a == 1.0 / 3.0:
+        return cbrt(ax)
     return math.pow(ax, a)
 
 

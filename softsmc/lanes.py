@@ -2,30 +2,37 @@
 
 :func:`softsmc.core.closed_loop` is one run: one dependent chain of roots, divisions and
 powers per step, on which the CPU mostly waits. Here the step loop is the outer loop and
-the lanes the inner one, so the chains of independent lanes overlap in the processor.
-Each lane keeps only its state and the accumulators of the metrics of
-:data:`softsmc.batch.METRICS` (no recorded signals), in structure-of-arrays layout:
+the lanes the inner one, and the lane loops are straight-line code that the compiler turns
+into vector instructions (4 lanes per instruction with AVX2). Each lane keeps only its state
+and the accumulators of the metrics of :data:`softsmc.batch.METRICS` (no recorded signals):
 
-    params   structured array, one record per lane, dtype :func:`record_dtype` (the fields of
-             :data:`softsmc.core.RECORD_LAYOUT`, read by the same ``P.field`` accesses as the
-             NamedTuple :class:`softsmc.core.CoreParams`)
-    dt       float64[L]           step (s);  n_steps, decimation: int64[L]
-    k        int64[L]             steps taken
-    y        float64[2, L]        q (rad), q' (rad/s)
-    xc       float64[N_STATE, L]  controller state (:data:`softsmc.signals.STATE_NAMES`)
-    acc      float64[N_ACC, L]    accumulators (:data:`ACC_NAMES`)
+    F        float64[N_ROWS, L]   the lane matrix: lane j's CoreParams fields in column j
+                                  (:data:`softsmc.core.RECORD_LAYOUT` order; codes and flags as floats)
+    S        float64[N_S, L]      the lane state (:func:`new_state`): q, q', the controller state
+                                  (:data:`softsmc.signals.STATE_NAMES`), the accumulators
+                                  (:data:`ACC_NAMES`), steps taken, dt, steps to take, decimation
     noise    float64[n_block, L]  this block's measurement noise on q (rad); zero rows = none
+
+Specialisation: lanes of one group share a structure key (:func:`structure_key`): the part
+codes and the exponents their parts use (2/3 and 1/2 of the HOSM observer, 3/4 of the FTSM,
+...), when each of them is one of :data:`EXPONENTS`. :func:`advance` is compiled once per key
+with those as constants (numba literal dispatch, cached on disk), so every branch on a code or
+an exponent is decided at compile time, and :func:`lane_params` (generated from the record
+layout) hands the part kernels a CoreParams whose other fields are loads from F. Key 0 is the
+generic kernel: everything read from F, for readings such as a searched exponent
+(``study explain``); it is the same code, not vectorised.
 
 What depends on time only, the reference (q_d, q_d', q_d'') and the disturbance signal, is
 computed first for a sub-block of :data:`SUB` steps of every lane (once for lanes at the same
 time on the same trajectory and step), out of the dependent chain of the step. The step itself
 is the glue of :func:`softsmc.core.control` and :func:`softsmc.core.plant_rhs` around the very
 same part kernels (``core.observer_coupling``, ``core.surface``, ``core.law``,
-``core.applied_input``, ``core.observer_rhs``, the plant (36)), in the same order, cut into one short loop over the
-lanes per part (:func:`advance`), with the same explicit-Euler update and divergence tests. A
-lane's trajectory is thus the scalar run's to the last bit (tested for every scheme through
-the metrics). Only the RMSE (37) sums run sequentially instead of numpy's pairwise ``mean``: a
-relative difference of order 1e-13 at most.
+``core.applied_input``, ``core.observer_rhs``, the plant (36)), in the same order, cut into one
+short loop over the lanes per part (:func:`advance`), with the same explicit-Euler update and
+divergence tests, written as selects. A lane's trajectory is thus the scalar run's to the last
+bit (tested for every scheme through the metrics; vector instructions round as the scalar
+ones do, and numba contracts nothing into fused multiply-adds). Only the RMSE (37) sums run
+sequentially instead of numpy's pairwise ``mean``: a relative difference of order 1e-13 at most.
 
 :func:`advance` runs one block of steps; the caller (:func:`softsmc.batch.evaluate`) feeds
 each lane's noise block by block from its own generator, so memory stays bounded, progress
@@ -36,11 +43,13 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
+from numba import literally
 
 from softsmc import controllers as ctl
 from softsmc import core
-from softsmc._jit import inline_kernel, kernel
+from softsmc._jit import JIT_DISABLED, generated_kernel, inline_kernel, kernel
 from softsmc.disturbances import disturbance
 from softsmc.plant import acceleration, inertia
 from softsmc.signals import N_STATE, State
@@ -61,16 +70,92 @@ ACC_NAMES: tuple[str, ...] = (
     "max_du",  # largest |u_k - u_(k-1)| (N m)
     "max_abs_p",  # largest |p| (Pa)
     "u_prev",  # u of the previous step (N m)
+    "next_rec",  # step k of the next recorded sample (the next multiple of the decimation)
 )
 N_ACC = len(ACC_NAMES)
-A_DONE, A_DIV, A_TDIV, A_SQ, A_SQD, A_ROWS, A_BOUND, A_LOUT, A_LREC, A_TV, A_MDU, A_MP, A_UPREV = range(N_ACC)
+A_DONE, A_DIV, A_TDIV, A_SQ, A_SQD, A_ROWS, A_BOUND, A_LOUT, A_LREC, A_TV, A_MDU, A_MP, A_UPREV, A_NEXT = range(N_ACC)
 
-_DTYPES = {float: np.float64, int: np.int64, bool: np.bool_}
+#: exponents a structure key can carry as constants (index 0: not one of them, or not used)
+EXPONENTS: tuple[float, ...] = (math.nan, 0.5, 2.0 / 3.0, 1.0 / 3.0, 0.75, 1.0, 1.5, 2.0)
+#: the fields a structure key fixes: the part codes (bits, width), then the exponents each part uses
+_CODE_FIELDS = (("observer", 1, 1), ("surface", 2, 2), ("law", 4, 2))
+_EXP_FIELDS = ("p1", "p2", "a2", "a3", "b3", "a", "b", "b2", "kp2_power")
+_EXP_SHIFT = {name: 6 + 3 * i for i, name in enumerate(_EXP_FIELDS)}
+#: the exponents each part code reads (the others are not encoded and need not be in EXPONENTS)
+_USES = {("observer", core.OBS_HOSM): ("p1", "p2"), ("surface", core.SURF_FTSM): ("a2",),
+         ("surface", core.SURF_NFTSM): ("a3", "b3"), ("surface", core.SURF_PROPOSED): ("a", "b", "b2"),
+         ("law", core.LAW_STC): ("kp2_power",), ("law", core.LAW_STC_FIXED): ("kp2_power",)}  # fmt: skip
+#: row of each CoreParams field in the lane matrix F
+ROW = {name: i for i, (name, _) in enumerate(core.RECORD_LAYOUT)}
+N_ROWS = len(core.RECORD_LAYOUT)
 
 
-def record_dtype() -> np.dtype:
-    """The numpy structured dtype of one lane's parameters: the fields of :data:`core.RECORD_LAYOUT`."""
-    return np.dtype([(name, _DTYPES[kind]) for name, kind in core.RECORD_LAYOUT], align=True)
+def structure_key(P) -> int:
+    """The structure key of a lane's :class:`~softsmc.core.CoreParams`: 0 (generic: every field read
+    from the lane matrix) unless every exponent its parts use is one of :data:`EXPONENTS`; then bit 0
+    is set and the part codes and those exponents are encoded, so that :func:`advance` compiled for
+    this key has them as constants (a loop of straight-line code the compiler can vectorise)."""
+    key = 1
+    for name, shift, width in _CODE_FIELDS:
+        code = int(getattr(P, name))
+        if not 0 <= code < (1 << width):
+            return 0
+        key |= code << shift
+        for ename in _USES.get((name, code), ()):
+            value = float(getattr(P, ename))
+            if value not in EXPONENTS[1:]:
+                return 0
+            key |= EXPONENTS.index(value) << _EXP_SHIFT[ename]
+    return key
+
+
+def lane_matrix_column(P) -> np.ndarray:
+    """One lane's column of the lane matrix F: every CoreParams field as a float64, in layout order."""
+    return np.array([float(v) for v in P], dtype=np.float64)
+
+
+def _lane_params_source() -> str:
+    """Source of ``lane_params(key, F, j)``: lane j's CoreParams, the key's constants in place of its rows."""
+    lines = ["def lane_params(key, F, j):"]
+    for name, kind in core.RECORD_LAYOUT:
+        i = ROW[name]
+        row = f"F[{i}, j]"
+        # an int field (a code) stays a float: compared with integer constants it is the same, and a
+        # float-to-int conversion would keep the loop from vectorising
+        expr = f"{row} != 0.0" if kind is bool else row
+        for cname, shift, width in _CODE_FIELDS:
+            if name == cname:
+                expr = f"(((key >> {shift}) & {(1 << width) - 1}) if key & 1 else {expr})"
+        if name in _EXP_SHIFT:
+            expr = f"(EXPONENTS[(key >> {_EXP_SHIFT[name]}) & 7] if key & 1 else {expr})"
+        lines.append(f"    v{i} = {expr}  # {name}")
+    lines.append(f"    return CoreParams({', '.join(f'v{i}' for i in range(N_ROWS))})")
+    return "\n".join(lines) + "\n"
+
+
+_ns: dict = {"CoreParams": core.CoreParams, "EXPONENTS": EXPONENTS}
+exec(_lane_params_source(), _ns)  # noqa: S102 - generated from RECORD_LAYOUT, nothing external
+#: lane j's CoreParams from the lane matrix (generated; inlined into advance, so not cached on its own)
+lane_params = generated_kernel(_ns["lane_params"])
+
+
+#: rows of the lane state ``S[N_S, L]``: q (rad), q' (rad/s), the controller state, the accumulators,
+#: then steps taken, step (s), steps to take and decimation (integers held exactly as floats).
+#: One array (and one scratch array in :func:`advance`) instead of seven: the compiler then needs few
+#: runtime checks that the arrays do not overlap, and vectorises the lane loops.
+S_Q, S_QDOT, S_X = 0, 1, 2
+S_ACC = S_X + N_STATE
+S_K, S_DT, S_N, S_DEC = S_ACC + N_ACC, S_ACC + N_ACC + 1, S_ACC + N_ACC + 2, S_ACC + N_ACC + 3
+N_S = S_DEC + 1
+
+
+def new_state(n: int) -> np.ndarray:
+    """The lane state of ``n`` empty (finished) lanes."""
+    S = np.zeros((N_S, n))
+    S[S_ACC + A_DONE] = 1.0
+    S[S_DT] = 1.0
+    S[S_DEC] = 1.0
+    return S
 
 
 def reset_acc(acc: np.ndarray, j: int, reaching_tol: float, relative: bool) -> None:
@@ -96,181 +181,223 @@ def plant_given(q: float, qdot: float, p: float, d: float, P) -> float:
     return acceleration(q, qdot, P.kp * p, d0, P.m, P.L, P.g, P.full_gravity, P.stiffness, P.damping)
 
 
+_TRAJ_ROWS = tuple(ROW[f"traj_{c}"] for c in ("kind", "c0", "c1", "c2", "c3"))
+_DIST_ROWS = tuple(ROW[f"dist_{c}"] for c in ("amplitude", "frequency", "phase", "bias", "step", "step_time"))
+
+
 @kernel
-def time_terms(params, dt, k, acc, n_sub, tt):
-    """Fill ``tt[b, :, j]`` = (q_d, q_d', q_d'', d) of lane ``j`` at step ``k[j] + b``, b < n_sub; a lane at
+def time_terms(F, S, n_sub, tt):
+    """Fill ``tt[:, j, b]`` = (q_d, q_d', q_d'', d) of lane ``j`` at step ``S[S_K, j] + b``, b < n_sub; a lane at
     the same step, step size and trajectory as the lane before it copies that lane's reference."""
-    for j in range(params.shape[0]):
-        if acc[A_DONE, j] != 0.0:
+    for j in range(F.shape[1]):
+        if S[S_ACC + A_DONE, j] != 0.0:
             continue
-        P = params[j]
-        h = dt[j]
-        shared = False
-        if j > 0 and acc[A_DONE, j - 1] == 0.0 and k[j] == k[j - 1] and h == dt[j - 1]:
-            Q = params[j - 1]
-            shared = (P.traj_kind == Q.traj_kind and P.traj_c0 == Q.traj_c0 and P.traj_c1 == Q.traj_c1
-                      and P.traj_c2 == Q.traj_c2 and P.traj_c3 == Q.traj_c3)  # fmt: skip
+        h = S[S_DT, j]
+        shared = j > 0 and S[S_ACC + A_DONE, j - 1] == 0.0 and S[S_K, j] == S[S_K, j - 1] and h == S[S_DT, j - 1]
+        for r in _TRAJ_ROWS:
+            shared = shared and F[r, j] == F[r, j - 1]
+        kind = F[_TRAJ_ROWS[0], j]
+        c0, c1, c2, c3 = F[_TRAJ_ROWS[1], j], F[_TRAJ_ROWS[2], j], F[_TRAJ_ROWS[3], j], F[_TRAJ_ROWS[4], j]
+        amp, freq, phase = F[_DIST_ROWS[0], j], F[_DIST_ROWS[1], j], F[_DIST_ROWS[2], j]
+        bias, step, step_time = F[_DIST_ROWS[3], j], F[_DIST_ROWS[4], j], F[_DIST_ROWS[5], j]
         for b in range(n_sub):
-            t = (k[j] + b) * h
+            t = (S[S_K, j] + b) * h
             if shared:
-                tt[b, 0, j] = tt[b, 0, j - 1]
-                tt[b, 1, j] = tt[b, 1, j - 1]
-                tt[b, 2, j] = tt[b, 2, j - 1]
+                tt[0, j, b] = tt[0, j - 1, b]
+                tt[1, j, b] = tt[1, j - 1, b]
+                tt[2, j, b] = tt[2, j - 1, b]
             else:
-                qd, qd1, qd2 = reference(t, P.traj_kind, P.traj_c0, P.traj_c1, P.traj_c2, P.traj_c3)
-                tt[b, 0, j] = qd
-                tt[b, 1, j] = qd1
-                tt[b, 2, j] = qd2
-            tt[b, 3, j] = disturbance(t, P.dist_amplitude, P.dist_frequency, P.dist_phase, P.dist_bias,
-                                      P.dist_step, P.dist_step_time)  # fmt: skip
+                qd, qd1, qd2 = reference(t, kind, c0, c1, c2, c3)
+                tt[0, j, b] = qd
+                tt[1, j, b] = qd1
+                tt[2, j, b] = qd2
+        for b in range(n_sub):  # a loop of its own: straight-line, so it vectorises
+            tt[3, j, b] = disturbance((S[S_K, j] + b) * h, amp, freq, phase, bias, step, step_time)
 
 
-#: rows of the per-step scratch array ``w[N_W, L]``: what one phase of the step hands the next
+#: rows of the per-step scratch array ``W[N_W, L]``: what one phase of the step hands the next, then the
+#: controller state's rates (N_STATE rows), then 1.0 for a lane that takes this step, q'', 1.0 for a
+#: lane whose step is finite (it is taken), 1.0 for a lane that diverged before its update
 _QM, _E1, _E2H, _CAN, _INJ, _GETA, _S, _L1, _L2, _DS, _TAU, _TAUAPP, _P, _U = range(14)
-N_W = 14
+_DX = 14
+_LIVE, _DDQ, _GO, _STOP1 = _DX + N_STATE, _DX + N_STATE + 1, _DX + N_STATE + 2, _DX + N_STATE + 3
+N_W = _STOP1 + 1
+assert N_STATE == 6, "advance writes the Euler update of the six controller states out"
 
 
 @kernel
-def advance(params, dt, n_steps, decimation, k, y, xc, acc, noise, n_block):
+def advance(key, F, S, noise, n_block):
     """Advance every unfinished lane by up to ``n_block`` steps (see the module docstring).
+
+    ``key`` is the lanes' common :func:`structure_key` (0: generic); the kernel is compiled once per
+    key (numba literal dispatch, cached on disk), with that key's part codes and exponents as
+    constants. ``F`` is the lane matrix (:func:`lane_matrix_column`), ``S`` the lane state
+    (:data:`N_S` rows, see :func:`new_state`), ``noise[b, j]`` the measurement noise of lane j at
+    this block's step b (no rows: none).
 
     One step of every lane is six short loops over the lanes, one per part of
     :func:`softsmc.core.control` and :func:`softsmc.core.plant_rhs` (observer coupling, surface,
     law, input and saturation, observer, then plant + statistics + explicit Euler), each calling
-    the same part kernel as the scalar loop in the same order: short loop bodies let the CPU
-    overlap the lanes' independent chains. The tests are :func:`softsmc.core.closed_loop`'s:
-    the finiteness test (divergence at t), then the bound test after the Euler update
-    (divergence at (k + 1) dt). Returns the number of lanes still running.
+    the same part kernel as the scalar loop in the same order. The loops hold no branch around a
+    lane: every lane is computed, and a finished lane's state and accumulators are kept by
+    selects, so a loop with constant parts is straight-line code over the lanes, which the
+    compiler vectorises. The tests are :func:`softsmc.core.closed_loop`'s: the finiteness test
+    (divergence at t), then the bound test after the Euler update (divergence at (k + 1) dt).
+    Returns the number of lanes still running.
     """
-    n = params.shape[0]
+    literally(key)
+    n = F.shape[1]
     has_noise = noise.shape[0] > 0
-    tt = np.zeros((SUB, 4, n))
-    w = np.zeros((N_W, n))
-    dx = np.zeros((N_STATE, n))
+    tt = np.zeros((4, n, SUB))
+    W = np.zeros((N_W, n))
+    for j in range(n):
+        if S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] >= S[S_N, j]:
+            S[S_ACC + A_DONE, j] = 1.0
     b0 = 0
     while b0 < n_block:
         n_sub = min(SUB, n_block - b0)
-        time_terms(params, dt, k, acc, n_sub, tt)
+        time_terms(F, S, n_sub, tt)
         for bb in range(n_sub):
             b = b0 + bb
             # observer coupling: errors (E3, (9)) and what the law cancels of the injection
             for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                if k[j] >= n_steps[j]:
-                    acc[A_DONE, j] = 1.0
-                    continue
-                P = params[j]
-                qm = y[0, j] + noise[b, j] if has_noise else y[0, j]
-                qd = tt[bb, 0, j]
-                w[_QM, j] = qm
-                w[_E1, j] = qm - qd
-                w[_E2H, j] = xc[State.qh2, j] - (qd if P.e2h_literal else tt[bb, 1, j])
-                cancel, inj, g_eta = core.observer_coupling(xc[State.qh1, j] - qm, P)
-                w[_CAN, j] = cancel
-                w[_INJ, j] = inj
-                w[_GETA, j] = g_eta
+                P = lane_params(key, F, j)
+                W[_LIVE, j] = 1.0 if S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] < S[S_N, j] else 0.0
+                qm = S[S_Q, j] + noise[b, j] if has_noise else S[S_Q, j]
+                qd = tt[0, j, bb]
+                W[_QM, j] = qm
+                W[_E1, j] = qm - qd
+                W[_E2H, j] = S[S_X + State.qh2, j] - (qd if P.e2h_literal else tt[1, j, bb])
+                cancel, inj, g_eta = core.observer_coupling(S[S_X + State.qh1, j] - qm, P)
+                W[_CAN, j] = cancel
+                W[_INJ, j] = inj
+                W[_GETA, j] = g_eta
             # surface
             for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                s, _sb, l1, l2, ds, _sing, _zb, _nb = core.surface(w[_E1, j], w[_E2H, j], xc[State.qh2, j], params[j])
-                w[_S, j] = s
-                w[_L1, j] = l1
-                w[_L2, j] = l2
-                w[_DS, j] = ds
+                P = lane_params(key, F, j)
+                s, _sb, l1, l2, ds, _sing, _zb, _nb = core.surface(W[_E1, j], W[_E2H, j], S[S_X + State.qh2, j], P)
+                W[_S, j] = s
+                W[_L1, j] = l1
+                W[_L2, j] = l2
+                W[_DS, j] = ds
             # model feedforward, equivalent terms, reaching law
             for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                P = params[j]
-                tau = w[_CAN, j] + ctl.model_feedforward(w[_QM, j], xc[State.qh2, j], tt[bb, 2, j], xc[State.qh3, j],
-                                                         P.use_q3)  # fmt: skip
-                tau -= w[_L1, j]
-                tau -= P.sto_sign * w[_INJ, j]  # E10
-                tau -= w[_L2, j]
-                tau, _ks1, _ks2, _kp1, _kp2, dz, dxi = core.law(tau, w[_S, j], xc[State.z, j], xc[State.xi, j], P)
-                w[_TAU, j] = tau + w[_GETA, j] * xc[State.eta, j]
-                dx[State.z, j] = dz
-                dx[State.xi, j] = dxi
-                dx[State.eta, j] = w[_DS, j] * w[_INJ, j]  # (25)
+                P = lane_params(key, F, j)
+                qh2, qh3 = S[S_X + State.qh2, j], S[S_X + State.qh3, j]
+                tau = W[_CAN, j] + ctl.model_feedforward(W[_QM, j], qh2, tt[2, j, bb], qh3, P.use_q3)
+                tau -= W[_L1, j]
+                tau -= P.sto_sign * W[_INJ, j]  # E10
+                tau -= W[_L2, j]
+                tau, _ks1, _ks2, _kp1, _kp2, dz, dxi = core.law(
+                    tau, W[_S, j], S[S_X + State.z, j], S[S_X + State.xi, j], P
+                )
+                W[_TAU, j] = tau + W[_GETA, j] * S[S_X + State.eta, j]
+                W[_DX + State.z, j] = dz
+                W[_DX + State.xi, j] = dxi
+                W[_DX + State.eta, j] = W[_DS, j] * W[_INJ, j]  # (25)
             # physical input and pressure through the controller's model, saturation
             for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                p, u, tau_applied = core.applied_input(w[_TAU, j], w[_QM, j], xc[State.qh2, j], params[j])
-                w[_P, j] = p
-                w[_U, j] = u
-                w[_TAUAPP, j] = tau_applied
+                P = lane_params(key, F, j)
+                p, u, tau_applied = core.applied_input(W[_TAU, j], W[_QM, j], S[S_X + State.qh2, j], P)
+                W[_P, j] = p
+                W[_U, j] = u
+                W[_TAUAPP, j] = tau_applied
             # observer, driven by the applied control
             for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                d1, d2, d3 = core.observer_rhs(w[_QM, j], xc[State.qh1, j], xc[State.qh2, j], xc[State.qh3, j],
-                                               w[_TAUAPP, j], params[j])  # fmt: skip
-                dx[State.qh1, j] = d1
-                dx[State.qh2, j] = d2
-                dx[State.qh3, j] = d3
-            # plant (36), divergence, statistics, metrics, explicit Euler
+                P = lane_params(key, F, j)
+                qh1, qh2, qh3 = S[S_X + State.qh1, j], S[S_X + State.qh2, j], S[S_X + State.qh3, j]
+                d1, d2, d3 = core.observer_rhs(W[_QM, j], qh1, qh2, qh3, W[_TAUAPP, j], P)
+                W[_DX + State.qh1, j] = d1
+                W[_DX + State.qh2, j] = d2
+                W[_DX + State.qh3, j] = d3
+            # plant (36), the finiteness test, full-rate statistics as closed_loop: selects, no branch per lane
             for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                P = params[j]
-                kk = k[j]
-                h = dt[j]
-                q = y[0, j]
-                qdot = y[1, j]
-                p = w[_P, j]
-                u = w[_U, j]
-                ddq = plant_given(q, qdot, p, tt[bb, 3, j], P)
-                if not (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(dx[State.qh2, j])
-                        and math.isfinite(dx[State.z, j])):  # fmt: skip
-                    acc[A_DIV, j] = 1.0
-                    acc[A_TDIV, j] = kk * h
-                    acc[A_DONE, j] = 1.0
-                    continue
-                # full-rate statistics, as closed_loop
-                if kk > 0:
-                    du = abs(u - acc[A_UPREV, j])
-                    acc[A_TV, j] += du
-                    if du > acc[A_MDU, j]:
-                        acc[A_MDU, j] = du
-                acc[A_UPREV, j] = u
-                acc[A_MP, j] = max(acc[A_MP, j], abs(p))
-                # recorded samples: the RMSE (37) sums and the reaching time (A6)
-                if kk % decimation[j] == 0:
-                    eq = tt[bb, 0, j] - q
-                    ev = tt[bb, 1, j] - qdot
-                    acc[A_SQ, j] += eq * eq
-                    acc[A_SQD, j] += ev * ev
-                    acs = abs(w[_S, j])
-                    if acc[A_ROWS, j] == 0.0:
-                        tol = acc[A_BOUND, j]
-                        if tol < 0.0:  # relative: a fraction of |s(t0)|; the tolerance itself if s(t0) = 0
-                            acc[A_BOUND, j] = -tol * acs if acs != 0.0 else -tol
-                    if not (acs <= acc[A_BOUND, j]):  # NaN counts as outside
-                        acc[A_LOUT, j] = kk
-                    acc[A_LREC, j] = kk
-                    acc[A_ROWS, j] += 1.0
-                # explicit Euler (q' = q'' integrated; q' of plant_rhs is the state's qdot itself)
-                q += h * qdot
-                qdot += h * ddq
-                y[0, j] = q
-                y[1, j] = qdot
-                for i in range(N_STATE):
-                    xc[i, j] += h * dx[i, j]
-                kk += 1
-                k[j] = kk
-                if not (math.isfinite(q) and math.isfinite(qdot)) or abs(q) > P.q_bound or abs(qdot) > P.qdot_bound:
-                    acc[A_DIV, j] = 1.0
-                    acc[A_TDIV, j] = kk * h
-                    acc[A_DONE, j] = 1.0
+                P = lane_params(key, F, j)
+                p = W[_P, j]
+                u = W[_U, j]
+                ddq = plant_given(S[S_Q, j], S[S_QDOT, j], p, tt[3, j, bb], P)
+                W[_DDQ, j] = ddq
+                on = W[_LIVE, j] != 0.0
+                finite = (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(W[_DX + State.qh2, j])
+                          and math.isfinite(W[_DX + State.z, j]))  # fmt: skip
+                go = on and finite
+                W[_GO, j] = 1.0 if go else 0.0
+                W[_STOP1, j] = 1.0 if on and not finite else 0.0  # diverged at t = k dt, before the update
+                du = abs(u - S[S_ACC + A_UPREV, j])
+                later = go and S[S_K, j] > 0.0
+                S[S_ACC + A_TV, j] = S[S_ACC + A_TV, j] + du if later else S[S_ACC + A_TV, j]
+                S[S_ACC + A_MDU, j] = du if later and du > S[S_ACC + A_MDU, j] else S[S_ACC + A_MDU, j]
+                S[S_ACC + A_UPREV, j] = u if go else S[S_ACC + A_UPREV, j]
+                S[S_ACC + A_MP, j] = max(S[S_ACC + A_MP, j], abs(p)) if go else S[S_ACC + A_MP, j]
+            # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6
+            for j in range(n):
+                kk = S[S_K, j]
+                rec = W[_GO, j] != 0.0 and kk == S[S_ACC + A_NEXT, j]
+                eq = tt[0, j, bb] - S[S_Q, j]
+                ev = tt[1, j, bb] - S[S_QDOT, j]
+                S[S_ACC + A_SQ, j] = S[S_ACC + A_SQ, j] + eq * eq if rec else S[S_ACC + A_SQ, j]
+                S[S_ACC + A_SQD, j] = S[S_ACC + A_SQD, j] + ev * ev if rec else S[S_ACC + A_SQD, j]
+                acs = abs(W[_S, j])
+                tol = S[S_ACC + A_BOUND, j]
+                first = rec and S[S_ACC + A_ROWS, j] == 0.0 and tol < 0.0  # relative: a fraction of |s(t0)|
+                bound = (-tol * acs if acs != 0.0 else -tol) if first else tol
+                S[S_ACC + A_BOUND, j] = bound
+                out = rec and not (acs <= bound)  # NaN counts as outside
+                S[S_ACC + A_LOUT, j] = kk if out else S[S_ACC + A_LOUT, j]
+                S[S_ACC + A_LREC, j] = kk if rec else S[S_ACC + A_LREC, j]
+                S[S_ACC + A_ROWS, j] = S[S_ACC + A_ROWS, j] + 1.0 if rec else S[S_ACC + A_ROWS, j]
+                S[S_ACC + A_NEXT, j] = S[S_ACC + A_NEXT, j] + S[S_DEC, j] if rec else S[S_ACC + A_NEXT, j]
+            # explicit Euler (q' = q'' integrated; q' of plant_rhs is the state's qdot itself), written out
+            # per state (an inner loop would keep the lane loop from vectorising)
+            for j in range(n):
+                go = W[_GO, j] != 0.0
+                h = S[S_DT, j]
+                q = S[S_Q, j]
+                qdot = S[S_QDOT, j]
+                S[S_Q, j] = q + h * qdot if go else q
+                S[S_QDOT, j] = qdot + h * W[_DDQ, j] if go else qdot
+                S[S_X + 0, j] = S[S_X + 0, j] + h * W[_DX + 0, j] if go else S[S_X + 0, j]
+                S[S_X + 1, j] = S[S_X + 1, j] + h * W[_DX + 1, j] if go else S[S_X + 1, j]
+                S[S_X + 2, j] = S[S_X + 2, j] + h * W[_DX + 2, j] if go else S[S_X + 2, j]
+                S[S_X + 3, j] = S[S_X + 3, j] + h * W[_DX + 3, j] if go else S[S_X + 3, j]
+                S[S_X + 4, j] = S[S_X + 4, j] + h * W[_DX + 4, j] if go else S[S_X + 4, j]
+                S[S_X + 5, j] = S[S_X + 5, j] + h * W[_DX + 5, j] if go else S[S_X + 5, j]
+            # the bound test after the update (divergence at (k + 1) dt), steps taken, done
+            for j in range(n):
+                P = lane_params(key, F, j)
+                go = W[_GO, j] != 0.0
+                stop1 = W[_STOP1, j] != 0.0
+                kk = S[S_K, j]
+                h = S[S_DT, j]
+                q1 = S[S_Q, j]
+                qdot1 = S[S_QDOT, j]
+                S[S_K, j] = kk + 1.0 if go else kk
+                stop2 = go and (not (math.isfinite(q1) and math.isfinite(qdot1)) or abs(q1) > P.q_bound
+                                or abs(qdot1) > P.qdot_bound)  # fmt: skip
+                stop = stop1 or stop2
+                S[S_ACC + A_DIV, j] = 1.0 if stop else S[S_ACC + A_DIV, j]
+                S[S_ACC + A_TDIV, j] = (kk * h if stop1 else (kk + 1.0) * h) if stop else S[S_ACC + A_TDIV, j]
+                done = stop or (go and kk + 1.0 >= S[S_N, j])
+                S[S_ACC + A_DONE, j] = 1.0 if done else S[S_ACC + A_DONE, j]
         b0 += n_sub
     running = 0
     for j in range(n):
-        if acc[A_DONE, j] == 0.0:
-            if k[j] >= n_steps[j]:
-                acc[A_DONE, j] = 1.0
-            else:
-                running += 1
+        if S[S_ACC + A_DONE, j] == 0.0:
+            running += 1
     return running
+
+
+_compiled: dict[tuple, object] = {}
+
+
+def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int) -> int:
+    """:func:`advance` for structure key ``key``. Its specialisation is compiled (or loaded from the
+    cache) by its literal signature, once per process, and called directly: numba's literal
+    dispatch would first type the call with a plain integer, which for this kernel takes seconds."""
+    if JIT_DISABLED:
+        return advance(key, F, S, noise, n_block)
+    sig = (numba.types.literal(int(key)), numba.typeof(F), numba.typeof(S), numba.typeof(noise), numba.int64)
+    entry = _compiled.get(sig)
+    if entry is None:
+        entry = _compiled[sig] = advance.compile(sig)
+    return entry(int(key), F, S, noise, int(n_block))

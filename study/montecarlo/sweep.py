@@ -83,14 +83,13 @@ class Estimate:
 def estimate(cfg: MonteCarloConfig, n_draws: int, workers: int, steps_per_s: float | None = None) -> Estimate:
     """The cost of ``n_draws`` draws on ``workers`` workers; pure arithmetic on the config."""
     from softsmc import batch, lanes
-    from softsmc.signals import N_STATE
 
     sim = cfg.sim_config()
     runs = n_draws * len(cfg.schemes)
     steps = float(runs) * sim.n_steps
     # per worker: the lanes' noise block and their parameters, state and accumulators (nothing per step)
-    per_lane = 8.0 * (min(batch.DEFAULT_BLOCK, sim.n_steps) + 2 + N_STATE + lanes.N_ACC + 4)
-    per_lane += lanes.record_dtype().itemsize
+    # (its noise block, lane state, column of the lane matrix, scratch rows and time terms)
+    per_lane = 8.0 * (min(batch.DEFAULT_BLOCK, sim.n_steps) + lanes.N_S + lanes.N_ROWS + lanes.N_W + 4 * lanes.SUB)
     worker = per_lane * batch.DEFAULT_LANES * min(workers, max(n_draws, 1))
     rate = steps_per_s or NOMINAL_STEPS_PER_S
     return Estimate(draws=n_draws, runs=runs, steps=steps, table_bytes=float(runs) * ROW_BYTES * COPIES,
@@ -109,11 +108,14 @@ def check_fits(est: Estimate) -> Estimate:
 
 
 def chunk_size(cfg: MonteCarloConfig, n: int, workers: int) -> int:
-    """Draws per task: ``[run] chunk`` if set, else about 10 tasks per worker, at most 10 draws each
-    (a task's draws run as lanes of the batched evaluator, one group per scheme)."""
+    """Draws per task: ``[run] chunk`` if set, else about 4 tasks per worker, at most
+    ``batch.DEFAULT_LANES`` draws each (a task's draws run as lanes of the batched evaluator, one
+    group per scheme: the more lanes, the less each of its loops costs per lane)."""
+    from softsmc import batch
+
     if cfg.chunk > 0:
         return cfg.chunk
-    return max(1, min(10, math.ceil(n / (10 * max(1, workers)))))
+    return max(1, min(batch.DEFAULT_LANES, math.ceil(n / (4 * max(1, workers)))))
 
 
 def run_range(bounds: tuple[int, int], cfg: MonteCarloConfig, seed: int) -> pd.DataFrame:

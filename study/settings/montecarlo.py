@@ -121,7 +121,7 @@ class Run(Section):
     """How the draws are sent to the workers (results do not depend on it)."""
 
     chunk: int = setting(0, ge=0, unit="draws",
-                         doc="draws per task; 0 = automatic (about 10 tasks per worker, at most 10 draws each)")
+                         doc="draws per task; 0 = automatic (about 4 tasks per worker, at most 64 draws each)")
 
 
 class MonteCarloSettings(Section):

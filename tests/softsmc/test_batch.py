@@ -78,6 +78,33 @@ def test_every_scheme_batched_equals_scalar(mixed):
     assert (batched.loc[batched.diverged == 1, "t_diverged"] < 0.6).all()
 
 
+def _specialised(monkeypatch, mixed, schemes):
+    """The runs of ``schemes`` with every structure key specialised (however few runs share it)."""
+    from softsmc import batch, lanes
+
+    monkeypatch.setattr(batch, "SPECIALISE_MIN", 1)
+    runs, scalar = mixed
+    keep = [i for i, r in enumerate(runs) if r.scheme in schemes]
+    sub = [runs[i] for i in keep]
+    keys = {lanes.structure_key(batch.prepare(r).params) for r in sub}
+    assert 0 not in keys and len(keys) == len(schemes)  # one specialisation per scheme, none generic
+    _assert_same(evaluate(sub, lanes=4, block=1000), scalar.iloc[keep].reset_index(drop=True), sub)
+    compiled = keys if lanes.JIT_DISABLED else {sig[0].literal_value for sig in lanes._compiled}
+    assert keys <= compiled
+
+
+def test_specialised_kernels_equal_scalar(monkeypatch, mixed):
+    """The kernel compiled for a structure key (codes and exponents as constants, vectorised) gives
+    the scalar loop's numbers for each of the paper's five schemes, divergence and noise included."""
+    _specialised(monkeypatch, mixed, softsmc.SCHEME_NAMES)
+
+
+@pytest.mark.slow
+def test_specialised_kernels_equal_scalar_for_ablations(monkeypatch, mixed):
+    """The same for the ablations (each its own structure key: about 15 s of compilation each)."""
+    _specialised(monkeypatch, mixed, tuple(s for s in softsmc.SCHEMES if s not in softsmc.SCHEME_NAMES))
+
+
 def test_lane_count_and_block_do_not_change_numbers(mixed):
     """One lane, more lanes than runs, and blocks that cut the noise stream anywhere: the same
     numbers to the bit (the trajectories are the same sequence of float operations)."""

@@ -78,7 +78,7 @@ def test_a_sweep_that_cannot_fit_in_memory_is_refused_at_once(tmp_path, monkeypa
 
     huge = mc.estimate(mc.load_config(overrides=["simulation.T=1e6", "simulation.dt=1e-6"]), 1, workers=2)
     short = mc.estimate(mc.load_config(overrides=["simulation.T=0.05", "simulation.decimation=1"]), 1, workers=2)
-    assert huge.worker_bytes < 8 * batch.DEFAULT_LANES * (batch.DEFAULT_BLOCK + 200)  # + state and record
+    assert huge.worker_bytes < 8 * batch.DEFAULT_LANES * (batch.DEFAULT_BLOCK + 500)  # + state and scratch
     assert short.worker_bytes < huge.worker_bytes and huge.fits  # a block at most, however long the run
 
 
