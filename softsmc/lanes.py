@@ -18,9 +18,9 @@ codes and the exponents their parts use (2/3 and 1/2 of the HOSM observer, 3/4 o
 ...), when each of them is one of :data:`EXPONENTS`. :func:`advance` is compiled once per key
 with those as constants (numba literal dispatch, cached on disk), so every branch on a code or
 an exponent is decided at compile time, and :func:`lane_params` (generated from the record
-layout) hands the part kernels a CoreParams whose other fields are loads from F. Key 0 is the
-generic kernel: everything read from F, for readings such as a searched exponent
-(``study explain``); it is the same code, not vectorised.
+layout) hands the part kernels a CoreParams whose other fields are loads from F. Key 0 runs
+:func:`advance_generic`: the same steps with everything read from F and a branch around each
+finished lane, for readings such as a searched exponent (``study explain``); it does not vectorise.
 
 What depends on time only, the reference (q_d, q_d', q_d'') and the disturbance signal, is
 computed first for a sub-block of :data:`SUB` steps of every lane (once for lanes at the same
@@ -387,6 +387,163 @@ def advance(key, F, S, noise, n_block):
     return running
 
 
+@kernel
+def advance_generic(F, S, noise, n_block):
+    """:func:`advance` for the generic key 0: the same steps, every field read from ``F``, with a
+    branch around each finished lane instead of selects. Nothing in it is constant, so nothing
+    vectorises; what it gains is overlap: one step of every lane is six short loops over the lanes, one per part of
+    :func:`softsmc.core.control` and :func:`softsmc.core.plant_rhs` (observer coupling, surface,
+    law, input and saturation, observer, then plant + statistics + explicit Euler), each calling
+    the same part kernel as the scalar loop in the same order: short loop bodies let the CPU
+    overlap the lanes' independent chains. The tests are :func:`softsmc.core.closed_loop`'s:
+    the finiteness test (divergence at t), then the bound test after the Euler update
+    (divergence at (k + 1) dt). Returns the number of lanes still running.
+    """
+    n = F.shape[1]
+    has_noise = noise.shape[0] > 0
+    tt = np.zeros((4, n, SUB))
+    w = np.zeros((_DX, n))
+    dx = np.zeros((N_STATE, n))
+    y = S[S_Q:S_QDOT + 1]
+    xc = S[S_X:S_X + N_STATE]
+    acc = S[S_ACC:S_ACC + N_ACC]
+    k = S[S_K]
+    dt = S[S_DT]
+    n_steps = S[S_N]
+    decimation = S[S_DEC]
+    b0 = 0
+    while b0 < n_block:
+        n_sub = min(SUB, n_block - b0)
+        time_terms(F, S, n_sub, tt)
+        for bb in range(n_sub):
+            b = b0 + bb
+            # observer coupling: errors (E3, (9)) and what the law cancels of the injection
+            for j in range(n):
+                if acc[A_DONE, j] != 0.0:
+                    continue
+                if k[j] >= n_steps[j]:
+                    acc[A_DONE, j] = 1.0
+                    continue
+                P = lane_params(0, F, j)
+                qm = y[0, j] + noise[b, j] if has_noise else y[0, j]
+                qd = tt[0, j, bb]
+                w[_QM, j] = qm
+                w[_E1, j] = qm - qd
+                w[_E2H, j] = xc[State.qh2, j] - (qd if P.e2h_literal else tt[1, j, bb])
+                cancel, inj, g_eta = core.observer_coupling(xc[State.qh1, j] - qm, P)
+                w[_CAN, j] = cancel
+                w[_INJ, j] = inj
+                w[_GETA, j] = g_eta
+            # surface
+            for j in range(n):
+                if acc[A_DONE, j] != 0.0:
+                    continue
+                P = lane_params(0, F, j)
+                s, _sb, l1, l2, ds, _sing, _zb, _nb = core.surface(w[_E1, j], w[_E2H, j], xc[State.qh2, j], P)
+                w[_S, j] = s
+                w[_L1, j] = l1
+                w[_L2, j] = l2
+                w[_DS, j] = ds
+            # model feedforward, equivalent terms, reaching law
+            for j in range(n):
+                if acc[A_DONE, j] != 0.0:
+                    continue
+                P = lane_params(0, F, j)
+                tau = w[_CAN, j] + ctl.model_feedforward(w[_QM, j], xc[State.qh2, j], tt[2, j, bb], xc[State.qh3, j],
+                                                         P.use_q3)  # fmt: skip
+                tau -= w[_L1, j]
+                tau -= P.sto_sign * w[_INJ, j]  # E10
+                tau -= w[_L2, j]
+                tau, _ks1, _ks2, _kp1, _kp2, dz, dxi = core.law(tau, w[_S, j], xc[State.z, j], xc[State.xi, j], P)
+                w[_TAU, j] = tau + w[_GETA, j] * xc[State.eta, j]
+                dx[State.z, j] = dz
+                dx[State.xi, j] = dxi
+                dx[State.eta, j] = w[_DS, j] * w[_INJ, j]  # (25)
+            # physical input and pressure through the controller's model, saturation
+            for j in range(n):
+                if acc[A_DONE, j] != 0.0:
+                    continue
+                P = lane_params(0, F, j)
+                p, u, tau_applied = core.applied_input(w[_TAU, j], w[_QM, j], xc[State.qh2, j], P)
+                w[_P, j] = p
+                w[_U, j] = u
+                w[_TAUAPP, j] = tau_applied
+            # observer, driven by the applied control
+            for j in range(n):
+                if acc[A_DONE, j] != 0.0:
+                    continue
+                P = lane_params(0, F, j)
+                d1, d2, d3 = core.observer_rhs(w[_QM, j], xc[State.qh1, j], xc[State.qh2, j], xc[State.qh3, j],
+                                               w[_TAUAPP, j], P)  # fmt: skip
+                dx[State.qh1, j] = d1
+                dx[State.qh2, j] = d2
+                dx[State.qh3, j] = d3
+            # plant (36), divergence, statistics, metrics, explicit Euler
+            for j in range(n):
+                if acc[A_DONE, j] != 0.0:
+                    continue
+                P = lane_params(0, F, j)
+                kk = k[j]
+                h = dt[j]
+                q = y[0, j]
+                qdot = y[1, j]
+                p = w[_P, j]
+                u = w[_U, j]
+                ddq = plant_given(q, qdot, p, tt[3, j, bb], P)
+                if not (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(dx[State.qh2, j])
+                        and math.isfinite(dx[State.z, j])):  # fmt: skip
+                    acc[A_DIV, j] = 1.0
+                    acc[A_TDIV, j] = kk * h
+                    acc[A_DONE, j] = 1.0
+                    continue
+                # full-rate statistics, as closed_loop
+                if kk > 0:
+                    du = abs(u - acc[A_UPREV, j])
+                    acc[A_TV, j] += du
+                    if du > acc[A_MDU, j]:
+                        acc[A_MDU, j] = du
+                acc[A_UPREV, j] = u
+                acc[A_MP, j] = max(acc[A_MP, j], abs(p))
+                # recorded samples: the RMSE (37) sums and the reaching time (A6)
+                if kk == acc[A_NEXT, j]:  # the next multiple of the decimation
+                    eq = tt[0, j, bb] - q
+                    ev = tt[1, j, bb] - qdot
+                    acc[A_SQ, j] += eq * eq
+                    acc[A_SQD, j] += ev * ev
+                    acs = abs(w[_S, j])
+                    if acc[A_ROWS, j] == 0.0:
+                        tol = acc[A_BOUND, j]
+                        if tol < 0.0:  # relative: a fraction of |s(t0)|; the tolerance itself if s(t0) = 0
+                            acc[A_BOUND, j] = -tol * acs if acs != 0.0 else -tol
+                    if not (acs <= acc[A_BOUND, j]):  # NaN counts as outside
+                        acc[A_LOUT, j] = kk
+                    acc[A_LREC, j] = kk
+                    acc[A_ROWS, j] += 1.0
+                    acc[A_NEXT, j] += decimation[j]
+                # explicit Euler (q' = q'' integrated; q' of plant_rhs is the state's qdot itself)
+                q += h * qdot
+                qdot += h * ddq
+                y[0, j] = q
+                y[1, j] = qdot
+                for i in range(N_STATE):
+                    xc[i, j] += h * dx[i, j]
+                kk += 1.0
+                k[j] = kk
+                if not (math.isfinite(q) and math.isfinite(qdot)) or abs(q) > P.q_bound or abs(qdot) > P.qdot_bound:
+                    acc[A_DIV, j] = 1.0
+                    acc[A_TDIV, j] = kk * h
+                    acc[A_DONE, j] = 1.0
+        b0 += n_sub
+    running = 0
+    for j in range(n):
+        if acc[A_DONE, j] == 0.0:
+            if k[j] >= n_steps[j]:
+                acc[A_DONE, j] = 1.0
+            else:
+                running += 1
+    return running
+
+
 _compiled: dict[tuple, object] = {}
 
 
@@ -394,6 +551,8 @@ def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int)
     """:func:`advance` for structure key ``key``. Its specialisation is compiled (or loaded from the
     cache) by its literal signature, once per process, and called directly: numba's literal
     dispatch would first type the call with a plain integer, which for this kernel takes seconds."""
+    if key == 0:
+        return advance_generic(F, S, noise, n_block)
     if JIT_DISABLED:
         return advance(key, F, S, noise, n_block)
     sig = (numba.types.literal(int(key)), numba.typeof(F), numba.typeof(S), numba.typeof(noise), numba.int64)
