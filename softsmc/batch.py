@@ -262,6 +262,7 @@ def evaluate(
     progress: Callable[[int], None] | None = None,
     lanes: int = DEFAULT_LANES,
     block: int = DEFAULT_BLOCK,
+    specialise: bool = True,
 ) -> pd.DataFrame:
     """The :data:`METRICS` of every run, one row per run in the order given.
 
@@ -271,7 +272,9 @@ def evaluate(
     lockstep by the compiled kernel :func:`softsmc.lanes.advance`, ``block`` steps per call, a
     finished slot taking the group's next run. Runs may differ in everything (dt, horizon,
     decimation, noise, gains, errata readings). ``progress``, if given, is called with the number
-    of runs just finished. The numbers equal :func:`evaluate_scalar`'s (tested to 1e-9 relative,
+    of runs just finished. ``specialise=False`` runs every group on the generic kernel (for callers
+    whose structure keys change from call to call, where a 15 s compilation per new key would
+    cost more than it saves). The numbers equal :func:`evaluate_scalar`'s (tested to 1e-9 relative,
     NaN where it is NaN); the trajectories are the scalar loop's to the last bit.
     """
     if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
@@ -287,7 +290,7 @@ def evaluate(
     groups: dict[tuple[int, ...], list[tuple[int, Prepared]]] = {}
     for key, members in by_key.items():  # one structure key per group; the generic kernel by part codes
         for i, p in members:
-            generic = key == 0 or len(members) < SPECIALISE_MIN
+            generic = key == 0 or len(members) < SPECIALISE_MIN or not specialise
             groups.setdefault((0, *p.codes) if generic else (key,), []).append((i, p))
     rows: list[dict | None] = [None] * len(prepared)
     for gkey, items in groups.items():

@@ -85,7 +85,9 @@ def _chunks(items: list, n: int) -> list[list]:
 def _evaluate_chunk(runs):
     from softsmc import batch
 
-    return batch.evaluate(runs)
+    # the trials' structure keys (errata readings, exponents) change from batch to batch: a specialised
+    # kernel would be compiled (about 15 s) for keys used a few times only, so the generic one runs
+    return batch.evaluate(runs, specialise=False)
 
 
 def make_evaluator(executor: parallel.Executor) -> search.Evaluator:
@@ -94,7 +96,7 @@ def make_evaluator(executor: parallel.Executor) -> search.Evaluator:
     from softsmc import batch
 
     if executor.n_workers == 1 and executor.backend == "threads":
-        return lambda runs: batch.evaluate(list(runs))
+        return lambda runs: batch.evaluate(list(runs), specialise=False)  # as _evaluate_chunk
 
     def evaluate(runs):
         parts = executor.map(_evaluate_chunk, _chunks(list(runs), executor.n_workers), quiet=True)

@@ -99,6 +99,16 @@ def test_specialised_kernels_equal_scalar(monkeypatch, mixed):
     _specialised(monkeypatch, mixed, softsmc.SCHEME_NAMES)
 
 
+def test_specialise_false_gives_the_same_bits():
+    """Eight runs of one structure key go to its specialised kernel by default, to the generic one
+    with specialise=False (explain's choice): the same numbers to the bit."""
+    runs = [Run("hosm-lsm", {"config": SimConfig(T=0.3)}, noise_sigma=1e-4 * i, noise_seed=i) for i in range(8)]
+    a = evaluate(runs)
+    b = evaluate(runs, specialise=False)
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    assert a["rmse_angle_deg"].nunique() == 8  # the lanes differ
+
+
 @pytest.mark.slow
 def test_specialised_kernels_equal_scalar_for_ablations(monkeypatch, mixed):
     """The same for the ablations (each its own structure key: about 15 s of compilation each)."""
