@@ -8,8 +8,9 @@ of its time. These are a few multiplications, one to three divisions and no call
 
 Both the scalar loop (:func:`softsmc.core.closed_loop`) and the batched one use them, so
 their trajectories stay equal to the last bit. They are not libm's bits: a run differs
-from one with ``math.pow``/``math.sin`` by rounding, which moves the metrics of a 50 s
-run by about 1e-12 relative (measured before the switch; the regression tolerances are far wider).
+from one with ``math.pow``/``math.sin`` by rounding only: a last-bit change of the 2/3 power
+moved the metrics of ten 50 s runs (five schemes, two disturbances) by at most 1.2e-12 relative
+(measured before the switch); the regression tolerances are far wider, and pass unchanged.
 
 - :func:`cbrt`: the real cube root, at most about 0.7 ulp from the exact value for positive
   normal numbers (tested against 40-digit decimals).
