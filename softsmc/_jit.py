@@ -103,6 +103,47 @@ def inline_kernel(fn):
     return _register(numba.njit(inline="always", **_OPTIONS)(fn))
 
 
+if JIT_DISABLED:
+
+    def fixed_shape(arr, rows: int, cols: int):
+        """``arr`` (C-contiguous float64, ``rows * cols`` elements) as a (rows, cols) view."""
+        return arr.reshape(rows, cols)
+
+else:
+    from llvmlite import ir
+    from numba.core import types
+    from numba.core.imputils import impl_ret_borrowed
+    from numba.extending import intrinsic
+    from numba.np.arrayobj import make_array, populate_array
+
+    @intrinsic
+    def fixed_shape(typingctx, arr, rows, cols):
+        """``arr`` (C-contiguous float64, ``rows * cols`` elements: the caller checks) as a (rows, cols)
+        view whose shape and strides are compile-time constants (``rows`` and ``cols`` literal ints).
+
+        Why: numba indexes a 2-D array through its runtime shape, so the compiler cannot prove that two
+        rows of one array do not overlap, and before it vectorises a loop over the columns it emits a
+        runtime check for every pair of rows the loop touches (thousands of comparisons for the lanes'
+        step, or no vectorisation at all). With constant strides the rows are provably apart."""
+        if not (isinstance(rows, types.IntegerLiteral) and isinstance(cols, types.IntegerLiteral)):
+            return None
+        if not (isinstance(arr, types.Array) and arr.dtype == types.float64 and arr.layout == "C"):
+            return None
+        retty = types.Array(types.float64, 2, "C")
+
+        def codegen(context, builder, sig, args):
+            src = make_array(sig.args[0])(context, builder, args[0])
+            dst = make_array(retty)(context, builder)
+            r, c = sig.args[1].literal_value, sig.args[2].literal_value
+            intp = context.get_value_type(types.intp)
+            populate_array(dst, data=src.data, shape=[ir.Constant(intp, r), ir.Constant(intp, c)],
+                           strides=[ir.Constant(intp, c * 8), ir.Constant(intp, 8)], itemsize=src.itemsize,
+                           meminfo=src.meminfo, parent=src.parent)  # fmt: skip
+            return impl_ret_borrowed(context, builder, retty, dst._getvalue())
+
+        return retty(arr, rows, cols), codegen
+
+
 def generated_kernel(fn):
     """Like :func:`inline_kernel`, for a function generated at import (no source file): it is only
     ever inlined into a cached kernel, so it is not cached on its own."""

@@ -100,8 +100,9 @@ def evaluate_scalar(run: Run) -> dict[str, float]:
 #: lanes (slots) advanced together by one call of the compiled kernel (see docs/performance.md)
 DEFAULT_LANES = 64
 #: fewest runs of one structure key that get the kernel specialised for it (a specialisation takes
-#: about 15 s to compile the first time, then comes from the cache); fewer share the generic kernel
-SPECIALISE_MIN = 8
+#: about 15 s to compile the first time, then comes from the cache, and always computes
+#: softsmc.lanes.WIDTH lanes, used or not); fewer share the generic kernel
+SPECIALISE_MIN = 16
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
 
@@ -198,62 +199,111 @@ def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int
     return out
 
 
-def _run_group(items: list[tuple[int, Prepared]], key: int, lanes: int, block: int, rows: list,
-               progress: Callable[[int], None] | None) -> None:
-    """Evaluate runs of one structure key (0: generic, runs of one scheme) on a pool of ``lanes``
-    slots: each slot holds one run; when it finishes (or diverges) its metrics go to ``rows[i]`` and
-    the slot takes the next run."""
-    from softsmc import lanes as ln
-    from softsmc.signals import N_STATE
+class _NoiseSource:
+    """The noise streams of :func:`noise_stream`, drawn block by block and shared by runs with one seed.
 
-    n = min(lanes, len(items))
-    F = np.zeros((ln.N_ROWS, n))  # the lane matrix: one column of CoreParams fields per lane
-    S = ln.new_state(n)  # the lane state, and views of its rows
-    y, xc, acc = S[ln.S_Q:ln.S_QDOT + 1], S[ln.S_X:ln.S_X + N_STATE], S[ln.S_ACC:ln.S_ACC + ln.N_ACC]
-    k, dt, n_steps, dec = S[ln.S_K], S[ln.S_DT], S[ln.S_N], S[ln.S_DEC]
-    noisy = any(p.run.noise_sigma > 0.0 for _, p in items)
-    noise = np.zeros((block if noisy else 0, n))
-    slot: list[tuple[int, Prepared] | None] = [None] * n
-    gens: list[np.random.Generator | None] = [None] * n
-    queue = iter(items)
+    The schemes of one Monte Carlo draw measure through the same noise stream; groups advance in
+    lockstep (:func:`evaluate`), so the lanes of different schemes ask for the same block of the same
+    seed in one round, and it is drawn once instead of once per scheme (a normal draw costs about
+    half a lane-step here). A seed's generator is kept while a lane uses it; blocks only for the round.
+    """
 
-    def load(j: int) -> None:
-        item = slot[j] = next(queue, None)
-        gens[j] = None
-        if noisy:
-            noise[:, j] = 0.0
+    def __init__(self) -> None:
+        # seed -> [generator, position, start of the block drawn this round, that block (standard normals)]
+        self._streams: dict[int, list] = {}
+        self._used: set[int] = set()
+
+    def normals(self, seed: int, start: int, m: int) -> np.ndarray:
+        """Standard normals ``start .. start + m`` of stream ``seed`` (``default_rng(seed)``)."""
+        self._used.add(seed)
+        st = self._streams.get(seed)
+        if st is not None and st[2] == start and len(st[3]) >= m:
+            return st[3][:m]
+        if st is None or start < st[1]:  # a new stream, or a lane behind the others: start it again
+            st = self._streams[seed] = [np.random.default_rng(seed), 0, -1, np.empty(0)]
+        if start > st[1]:
+            st[0].standard_normal(start - st[1])  # skipped (same stream: blocks concatenate to the whole)
+        st[3] = st[0].standard_normal(m)
+        st[1], st[2] = start + m, start
+        return st[3]
+
+    def end_round(self) -> None:
+        """Forget this round's blocks, and the streams no lane asked for."""
+        for seed in list(self._streams):
+            if seed in self._used:
+                self._streams[seed][2], self._streams[seed][3] = -1, np.empty(0)
+            else:
+                del self._streams[seed]
+        self._used.clear()
+
+
+class _Group:
+    """Runs of one structure key (0: generic, runs of one scheme) on a pool of slots advanced by one
+    kernel: each slot holds one run; when it finishes (or diverges) its metrics go to ``rows[i]`` and
+    the slot takes the next run. :meth:`advance` runs one block of steps."""
+
+    def __init__(self, items: list[tuple[int, Prepared]], key: int, lanes: int, block: int, rows: list) -> None:
+        from softsmc import lanes as ln
+        from softsmc.signals import N_STATE
+
+        self.ln, self.key, self.block, self.rows = ln, key, block, rows
+        n = min(lanes, len(items))
+        width = n
+        if key != 0:  # the specialised kernel is WIDTH lanes wide: at most WIDTH slots, the other columns finished
+            n = min(n, ln.WIDTH)
+            width = ln.WIDTH
+        self.n = n
+        self.F = np.zeros((ln.N_ROWS, width))  # the lane matrix: one column of CoreParams fields per lane
+        self.S = S = ln.new_state(width)  # the lane state, and views of its rows
+        self.y, self.xc = S[ln.S_Q:ln.S_QDOT + 1], S[ln.S_X:ln.S_X + N_STATE]
+        self.acc = S[ln.S_ACC:ln.S_ACC + ln.N_ACC]
+        self.k, self.dt, self.n_steps, self.dec = S[ln.S_K], S[ln.S_DT], S[ln.S_N], S[ln.S_DEC]
+        self.noisy = any(p.run.noise_sigma > 0.0 for _, p in items)
+        self.noise = np.zeros((width, block if self.noisy else 0))  # lane by lane: a row is drawn in one piece
+        self.slot: list[tuple[int, Prepared] | None] = [None] * n
+        self.queue = iter(items)
+        for j in range(n):
+            self._load(j)
+        self.F[:, n:] = self.F[:, :1]  # unused columns: finished lanes with a real run's parameters
+
+    @property
+    def active(self) -> bool:
+        return any(s is not None for s in self.slot)
+
+    def _load(self, j: int) -> None:
+        ln, acc = self.ln, self.acc
+        item = self.slot[j] = next(self.queue, None)
+        if self.noisy:
+            self.noise[j] = 0.0
         if item is None:
             acc[ln.A_DONE, j] = 1.0
-            n_steps[j] = 0
+            self.n_steps[j] = 0
             return
         pr = item[1]
         cfg = pr.config
-        F[:, j] = ln.lane_matrix_column(pr.params)
-        dt[j], n_steps[j], dec[j], k[j] = cfg.dt, cfg.n_steps, cfg.decimation, 0
-        y[:, j] = pr.y0
-        xc[:, j] = pr.xc0
+        self.F[:, j] = ln.lane_matrix_column(pr.params)
+        self.dt[j], self.n_steps[j], self.dec[j], self.k[j] = cfg.dt, cfg.n_steps, cfg.decimation, 0
+        self.y[:, j] = pr.y0
+        self.xc[:, j] = pr.xc0
         ln.reset_acc(acc, j, pr.run.reaching_tol, pr.run.reaching_relative)
-        if pr.run.noise_sigma > 0.0:  # the stream of noise_stream, drawn block by block
-            gens[j] = np.random.default_rng(pr.run.noise_seed)
 
-    for j in range(n):
-        load(j)
-    while any(s is not None for s in slot):
-        for j in range(n):
-            g = gens[j]
-            if g is not None and acc[ln.A_DONE, j] == 0.0:
-                m = int(min(block, n_steps[j] - k[j]))
-                noise[:m, j] = g.standard_normal(m) * slot[j][1].run.noise_sigma
-        ln.run(key, F, S, noise, block)
+    def advance(self, source: _NoiseSource) -> int:
+        """One block of steps of every slot; returns how many runs finished."""
+        ln, acc, k = self.ln, self.acc, self.k
+        for j in range(self.n):
+            item = self.slot[j]
+            if self.noisy and item is not None and acc[ln.A_DONE, j] == 0.0 and item[1].run.noise_sigma > 0.0:
+                m = int(min(self.block, self.n_steps[j] - k[j]))  # the stream of noise_stream, block by block
+                self.noise[j, :m] = source.normals(item[1].run.noise_seed, int(k[j]), m) * item[1].run.noise_sigma
+        ln.run(self.key, self.F, self.S, self.noise, self.block)
         finished = 0
-        for j in range(n):
-            item = slot[j]
+        for j in range(self.n):
+            item = self.slot[j]
             if item is not None and acc[ln.A_DONE, j] != 0.0:
-                rows[item[0]] = lane_metrics(acc, j, int(k[j]), float(dt[j]), int(dec[j]))
+                self.rows[item[0]] = lane_metrics(acc, j, int(k[j]), float(self.dt[j]), int(self.dec[j]))
                 finished += 1
-                load(j)
-        if progress is not None and finished:
-            progress(finished)
+                self._load(j)
+        return finished
 
 
 def evaluate(
@@ -268,9 +318,11 @@ def evaluate(
 
     Runs are grouped by structure key (:func:`softsmc.lanes.structure_key`; a key shared by fewer
     than :data:`SPECIALISE_MIN` runs, and key 0, go to the generic kernel, grouped by scheme); each
-    group runs on ``lanes`` slots advanced in
-    lockstep by the compiled kernel :func:`softsmc.lanes.advance`, ``block`` steps per call, a
-    finished slot taking the group's next run. Runs may differ in everything (dt, horizon,
+    group runs on ``lanes`` slots (at most :data:`softsmc.lanes.WIDTH` for a specialised kernel)
+    advanced in lockstep by the compiled kernel (:func:`softsmc.lanes.run`), ``block`` steps per
+    call, a finished slot taking the group's next run. The groups take turns a block at a time, so
+    that runs with the same noise seed (the schemes of one Monte Carlo draw) share its draws
+    (:class:`_NoiseSource`). Runs may differ in everything (dt, horizon,
     decimation, noise, gains, errata readings). ``progress``, if given, is called with the number
     of runs just finished. ``specialise=False`` runs every group on the generic kernel (for callers
     whose structure keys change from call to call, where a 15 s compilation per new key would
@@ -293,7 +345,16 @@ def evaluate(
             generic = key == 0 or len(members) < SPECIALISE_MIN or not specialise
             groups.setdefault((0, *p.codes) if generic else (key,), []).append((i, p))
     rows: list[dict | None] = [None] * len(prepared)
+    pools = []
     for gkey, items in groups.items():
         items.sort(key=lambda it: -it[1].config.n_steps)  # longest first: the short ones fill the tail
-        _run_group(items, gkey[0], lanes, block, rows, progress)
+        pools.append(_Group(items, gkey[0], lanes, block, rows))
+    source = _NoiseSource()
+    while pools:  # the groups in lockstep, a block each per round: runs with one noise seed share its draws
+        for pool in pools:
+            finished = pool.advance(source)
+            if progress is not None and finished:
+                progress(finished)
+        source.end_round()
+        pools = [p for p in pools if p.active]
     return pd.DataFrame(rows, columns=list(METRIC_NAMES))

@@ -11,7 +11,7 @@ and the accumulators of the metrics of :data:`softsmc.batch.METRICS` (no recorde
     S        float64[N_S, L]      the lane state (:func:`new_state`): q, q', the controller state
                                   (:data:`softsmc.signals.STATE_NAMES`), the accumulators
                                   (:data:`ACC_NAMES`), steps taken, dt, steps to take, decimation
-    noise    float64[n_block, L]  this block's measurement noise on q (rad); zero rows = none
+    noise    float64[L, n_block]  this block's measurement noise on q (rad), lane by lane; no columns = none
 
 Specialisation: lanes of one group share a structure key (:func:`structure_key`): the part
 codes and the exponents their parts use (2/3 and 1/2 of the HOSM observer, 3/4 of the FTSM,
@@ -49,7 +49,7 @@ from numba import literally
 
 from softsmc import controllers as ctl
 from softsmc import core
-from softsmc._jit import JIT_DISABLED, generated_kernel, inline_kernel, kernel
+from softsmc._jit import JIT_DISABLED, fixed_shape, generated_kernel, inline_kernel, kernel
 from softsmc.disturbances import disturbance
 from softsmc.plant import acceleration, inertia
 from softsmc.signals import N_STATE, State
@@ -186,16 +186,21 @@ _DIST_ROWS = tuple(ROW[f"dist_{c}"] for c in ("amplitude", "frequency", "phase",
 
 
 @kernel
-def time_terms(F, S, n_sub, tt):
-    """Fill ``tt[:, j, b]`` = (q_d, q_d', q_d'', d) of lane ``j`` at step ``S[S_K, j] + b``, b < n_sub; a lane at
-    the same step, step size and trajectory as the lane before it copies that lane's reference."""
+def time_terms(F, S, noise, b0, n_sub, tt):
+    """Fill ``tt[:, j, b]`` = (q_d, q_d', q_d'', d, noise) of lane ``j`` at step ``S[S_K, j] + b``, b < n_sub,
+    the noise from column ``b0 + b`` of the block's ``noise`` (if it has columns). A lane at the same step and
+    step size as the lane before it copies that lane's reference if their trajectories are the same, and its
+    disturbance signal if their disturbances are."""
     for j in range(F.shape[1]):
         if S[S_ACC + A_DONE, j] != 0.0:
             continue
         h = S[S_DT, j]
         shared = j > 0 and S[S_ACC + A_DONE, j - 1] == 0.0 and S[S_K, j] == S[S_K, j - 1] and h == S[S_DT, j - 1]
+        shared_d = shared
         for r in _TRAJ_ROWS:
             shared = shared and F[r, j] == F[r, j - 1]
+        for r in _DIST_ROWS:
+            shared_d = shared_d and F[r, j] == F[r, j - 1]
         kind = F[_TRAJ_ROWS[0], j]
         c0, c1, c2, c3 = F[_TRAJ_ROWS[1], j], F[_TRAJ_ROWS[2], j], F[_TRAJ_ROWS[3], j], F[_TRAJ_ROWS[4], j]
         amp, freq, phase = F[_DIST_ROWS[0], j], F[_DIST_ROWS[1], j], F[_DIST_ROWS[2], j]
@@ -211,166 +216,128 @@ def time_terms(F, S, n_sub, tt):
                 tt[0, j, b] = qd
                 tt[1, j, b] = qd1
                 tt[2, j, b] = qd2
-        for b in range(n_sub):  # a loop of its own: straight-line, so it vectorises
-            tt[3, j, b] = disturbance((S[S_K, j] + b) * h, amp, freq, phase, bias, step, step_time)
+        if shared_d:
+            for b in range(n_sub):
+                tt[3, j, b] = tt[3, j - 1, b]
+        else:
+            for b in range(n_sub):  # a loop of its own: straight-line, so it vectorises
+                tt[3, j, b] = disturbance((S[S_K, j] + b) * h, amp, freq, phase, bias, step, step_time)
+        if noise.shape[1] > 0:
+            for b in range(n_sub):
+                tt[4, j, b] = noise[j, b0 + b]
 
 
-#: rows of the per-step scratch array ``W[N_W, L]``: what one phase of the step hands the next, then the
-#: controller state's rates (N_STATE rows), then 1.0 for a lane that takes this step, q'', 1.0 for a
-#: lane whose step is finite (it is taken), 1.0 for a lane that diverged before its update
+#: rows of the generic kernel's per-step scratch array ``w[_DX, L]``: what one phase of the step hands the next
 _QM, _E1, _E2H, _CAN, _INJ, _GETA, _S, _L1, _L2, _DS, _TAU, _TAUAPP, _P, _U = range(14)
 _DX = 14
-_LIVE, _DDQ, _GO, _STOP1 = _DX + N_STATE, _DX + N_STATE + 1, _DX + N_STATE + 2, _DX + N_STATE + 3
-N_W = _STOP1 + 1
 assert N_STATE == 6, "advance writes the Euler update of the six controller states out"
+
+#: lanes of the specialised kernel: its lane matrix and state are exactly this wide (a compile-time
+#: constant, so that the compiler sees constant row strides; unused columns are finished lanes)
+WIDTH = 64
 
 
 @kernel
 def advance(key, F, S, noise, n_block):
     """Advance every unfinished lane by up to ``n_block`` steps (see the module docstring).
 
-    ``key`` is the lanes' common :func:`structure_key` (0: generic); the kernel is compiled once per
+    ``key`` is the lanes' common :func:`structure_key` (not 0); the kernel is compiled once per
     key (numba literal dispatch, cached on disk), with that key's part codes and exponents as
     constants. ``F`` is the lane matrix (:func:`lane_matrix_column`), ``S`` the lane state
-    (:data:`N_S` rows, see :func:`new_state`), ``noise[b, j]`` the measurement noise of lane j at
-    this block's step b (no rows: none).
+    (:data:`N_S` rows, see :func:`new_state`), both exactly :data:`WIDTH` lanes wide (checked by
+    :func:`run`), ``noise[j, b]`` the measurement noise of lane j at this block's step b (no
+    columns: none).
 
-    One step of every lane is six short loops over the lanes, one per part of
-    :func:`softsmc.core.control` and :func:`softsmc.core.plant_rhs` (observer coupling, surface,
-    law, input and saturation, observer, then plant + statistics + explicit Euler), each calling
-    the same part kernel as the scalar loop in the same order. The loops hold no branch around a
-    lane: every lane is computed, and a finished lane's state and accumulators are kept by
-    selects, so a loop with constant parts is straight-line code over the lanes, which the
-    compiler vectorises. The tests are :func:`softsmc.core.closed_loop`'s: the finiteness test
-    (divergence at t), then the bound test after the Euler update (divergence at (k + 1) dt).
-    Returns the number of lanes still running.
+    One step of every lane is one loop over the lanes whose body is :func:`softsmc.core.control`
+    and :func:`softsmc.core.plant_rhs` written as their parts (observer coupling, surface, law,
+    input and saturation, observer, plant), calling the same part kernels as the scalar loop in
+    the same order, then the statistics, the explicit-Euler update and the divergence tests. The
+    body holds no branch around a lane: every lane is computed, and a finished lane's state and
+    accumulators are kept by selects, so with constant parts it is straight-line code, which the
+    compiler vectorises across lanes (and within which it shares what two parts compute alike,
+    such as the drift f(q1, qh2) of the feedforward and of the observer). The tests are
+    :func:`softsmc.core.closed_loop`'s: the finiteness test (divergence at t), then the bound
+    test after the Euler update (divergence at (k + 1) dt). Returns the number of lanes still
+    running.
     """
     literally(key)
-    n = F.shape[1]
-    has_noise = noise.shape[0] > 0
-    tt = np.zeros((4, n, SUB))
-    W = np.zeros((N_W, n))
+    n = WIDTH
+    F = fixed_shape(F, N_ROWS, WIDTH)  # constant strides: see softsmc._jit.fixed_shape
+    S = fixed_shape(S, N_S, WIDTH)
+    has_noise = noise.shape[1] > 0
+    tt = np.zeros((5, n, SUB))
     for j in range(n):
         if S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] >= S[S_N, j]:
             S[S_ACC + A_DONE, j] = 1.0
     b0 = 0
     while b0 < n_block:
         n_sub = min(SUB, n_block - b0)
-        time_terms(F, S, n_sub, tt)
+        time_terms(F, S, noise, b0, n_sub, tt)
         for bb in range(n_sub):
-            b = b0 + bb
-            # observer coupling: errors (E3, (9)) and what the law cancels of the injection
             for j in range(n):
                 P = lane_params(key, F, j)
-                W[_LIVE, j] = 1.0 if S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] < S[S_N, j] else 0.0
-                qm = S[S_Q, j] + noise[b, j] if has_noise else S[S_Q, j]
-                qd = tt[0, j, bb]
-                W[_QM, j] = qm
-                W[_E1, j] = qm - qd
-                W[_E2H, j] = S[S_X + State.qh2, j] - (qd if P.e2h_literal else tt[1, j, bb])
-                cancel, inj, g_eta = core.observer_coupling(S[S_X + State.qh1, j] - qm, P)
-                W[_CAN, j] = cancel
-                W[_INJ, j] = inj
-                W[_GETA, j] = g_eta
-            # surface
-            for j in range(n):
-                P = lane_params(key, F, j)
-                s, _sb, l1, l2, ds, _sing, _zb, _nb = core.surface(W[_E1, j], W[_E2H, j], S[S_X + State.qh2, j], P)
-                W[_S, j] = s
-                W[_L1, j] = l1
-                W[_L2, j] = l2
-                W[_DS, j] = ds
-            # model feedforward, equivalent terms, reaching law
-            for j in range(n):
-                P = lane_params(key, F, j)
-                qh2, qh3 = S[S_X + State.qh2, j], S[S_X + State.qh3, j]
-                tau = W[_CAN, j] + ctl.model_feedforward(W[_QM, j], qh2, tt[2, j, bb], qh3, P.use_q3)
-                tau -= W[_L1, j]
-                tau -= P.sto_sign * W[_INJ, j]  # E10
-                tau -= W[_L2, j]
-                tau, _ks1, _ks2, _kp1, _kp2, dz, dxi = core.law(
-                    tau, W[_S, j], S[S_X + State.z, j], S[S_X + State.xi, j], P
-                )
-                W[_TAU, j] = tau + W[_GETA, j] * S[S_X + State.eta, j]
-                W[_DX + State.z, j] = dz
-                W[_DX + State.xi, j] = dxi
-                W[_DX + State.eta, j] = W[_DS, j] * W[_INJ, j]  # (25)
-            # physical input and pressure through the controller's model, saturation
-            for j in range(n):
-                P = lane_params(key, F, j)
-                p, u, tau_applied = core.applied_input(W[_TAU, j], W[_QM, j], S[S_X + State.qh2, j], P)
-                W[_P, j] = p
-                W[_U, j] = u
-                W[_TAUAPP, j] = tau_applied
-            # observer, driven by the applied control
-            for j in range(n):
-                P = lane_params(key, F, j)
+                kk = S[S_K, j]
+                h = S[S_DT, j]
+                live = S[S_ACC + A_DONE, j] == 0.0 and kk < S[S_N, j]
+                q = S[S_Q, j]
+                qdot = S[S_QDOT, j]
                 qh1, qh2, qh3 = S[S_X + State.qh1, j], S[S_X + State.qh2, j], S[S_X + State.qh3, j]
-                d1, d2, d3 = core.observer_rhs(W[_QM, j], qh1, qh2, qh3, W[_TAUAPP, j], P)
-                W[_DX + State.qh1, j] = d1
-                W[_DX + State.qh2, j] = d2
-                W[_DX + State.qh3, j] = d3
-            # plant (36), the finiteness test, full-rate statistics as closed_loop: selects, no branch per lane
-            for j in range(n):
-                P = lane_params(key, F, j)
-                p = W[_P, j]
-                u = W[_U, j]
-                ddq = plant_given(S[S_Q, j], S[S_QDOT, j], p, tt[3, j, bb], P)
-                W[_DDQ, j] = ddq
-                on = W[_LIVE, j] != 0.0
-                finite = (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(W[_DX + State.qh2, j])
-                          and math.isfinite(W[_DX + State.z, j]))  # fmt: skip
-                go = on and finite
-                W[_GO, j] = 1.0 if go else 0.0
-                W[_STOP1, j] = 1.0 if on and not finite else 0.0  # diverged at t = k dt, before the update
+                z, xi, eta = S[S_X + State.z, j], S[S_X + State.xi, j], S[S_X + State.eta, j]
+                qd, qd1, qd2, dist = tt[0, j, bb], tt[1, j, bb], tt[2, j, bb], tt[3, j, bb]
+                # control (core.control): errors (E3, (9)), coupling, surface, law, input, observer
+                qm = q + tt[4, j, bb] if has_noise else q
+                e1 = qm - qd
+                e2h = qh2 - (qd if P.e2h_literal else qd1)
+                cancel, inj, g_eta = core.observer_coupling(qh1 - qm, P)
+                s, _sb, l1, l2, ds, _sing, _zb, _nb = core.surface(e1, e2h, qh2, P)
+                tau = cancel + ctl.model_feedforward(qm, qh2, qd2, qh3, P.use_q3)
+                tau -= l1
+                tau -= P.sto_sign * inj  # E10
+                tau -= l2
+                tau, _ks1, _ks2, _kp1, _kp2, dz, dxi = core.law(tau, s, z, xi, P)
+                tau += g_eta * eta
+                deta = ds * inj  # (25)
+                p, u, tau_applied = core.applied_input(tau, qm, qh2, P)
+                d1, d2, d3 = core.observer_rhs(qm, qh1, qh2, qh3, tau_applied, P)
+                # plant (36), the finiteness test (divergence at t = k dt, before the update)
+                ddq = plant_given(q, qdot, p, dist, P)
+                finite = math.isfinite(u) and math.isfinite(ddq) and math.isfinite(d2) and math.isfinite(dz)
+                go = live and finite
+                stop1 = live and not finite
+                # full-rate statistics, as closed_loop
                 du = abs(u - S[S_ACC + A_UPREV, j])
-                later = go and S[S_K, j] > 0.0
+                later = go and kk > 0.0
                 S[S_ACC + A_TV, j] = S[S_ACC + A_TV, j] + du if later else S[S_ACC + A_TV, j]
                 S[S_ACC + A_MDU, j] = du if later and du > S[S_ACC + A_MDU, j] else S[S_ACC + A_MDU, j]
                 S[S_ACC + A_UPREV, j] = u if go else S[S_ACC + A_UPREV, j]
                 S[S_ACC + A_MP, j] = max(S[S_ACC + A_MP, j], abs(p)) if go else S[S_ACC + A_MP, j]
-            # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6
-            for j in range(n):
-                kk = S[S_K, j]
-                rec = W[_GO, j] != 0.0 and kk == S[S_ACC + A_NEXT, j]
-                eq = tt[0, j, bb] - S[S_Q, j]
-                ev = tt[1, j, bb] - S[S_QDOT, j]
+                # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6
+                rec = go and kk == S[S_ACC + A_NEXT, j]
+                eq = qd - q
+                ev = qd1 - qdot
                 S[S_ACC + A_SQ, j] = S[S_ACC + A_SQ, j] + eq * eq if rec else S[S_ACC + A_SQ, j]
                 S[S_ACC + A_SQD, j] = S[S_ACC + A_SQD, j] + ev * ev if rec else S[S_ACC + A_SQD, j]
-                acs = abs(W[_S, j])
+                acs = abs(s)
                 tol = S[S_ACC + A_BOUND, j]
                 first = rec and S[S_ACC + A_ROWS, j] == 0.0 and tol < 0.0  # relative: a fraction of |s(t0)|
-                bound = (-tol * acs if acs != 0.0 else -tol) if first else tol
-                S[S_ACC + A_BOUND, j] = bound
-                out = rec and not (acs <= bound)  # NaN counts as outside
+                S[S_ACC + A_BOUND, j] = (-tol * acs if acs != 0.0 else -tol) if first else tol
+                out = rec and not (acs <= S[S_ACC + A_BOUND, j])  # NaN counts as outside
                 S[S_ACC + A_LOUT, j] = kk if out else S[S_ACC + A_LOUT, j]
                 S[S_ACC + A_LREC, j] = kk if rec else S[S_ACC + A_LREC, j]
                 S[S_ACC + A_ROWS, j] = S[S_ACC + A_ROWS, j] + 1.0 if rec else S[S_ACC + A_ROWS, j]
                 S[S_ACC + A_NEXT, j] = S[S_ACC + A_NEXT, j] + S[S_DEC, j] if rec else S[S_ACC + A_NEXT, j]
-            # explicit Euler (q' = q'' integrated; q' of plant_rhs is the state's qdot itself), written out
-            # per state (an inner loop would keep the lane loop from vectorising)
-            for j in range(n):
-                go = W[_GO, j] != 0.0
-                h = S[S_DT, j]
-                q = S[S_Q, j]
-                qdot = S[S_QDOT, j]
-                S[S_Q, j] = q + h * qdot if go else q
-                S[S_QDOT, j] = qdot + h * W[_DDQ, j] if go else qdot
-                S[S_X + 0, j] = S[S_X + 0, j] + h * W[_DX + 0, j] if go else S[S_X + 0, j]
-                S[S_X + 1, j] = S[S_X + 1, j] + h * W[_DX + 1, j] if go else S[S_X + 1, j]
-                S[S_X + 2, j] = S[S_X + 2, j] + h * W[_DX + 2, j] if go else S[S_X + 2, j]
-                S[S_X + 3, j] = S[S_X + 3, j] + h * W[_DX + 3, j] if go else S[S_X + 3, j]
-                S[S_X + 4, j] = S[S_X + 4, j] + h * W[_DX + 4, j] if go else S[S_X + 4, j]
-                S[S_X + 5, j] = S[S_X + 5, j] + h * W[_DX + 5, j] if go else S[S_X + 5, j]
-            # the bound test after the update (divergence at (k + 1) dt), steps taken, done
-            for j in range(n):
-                P = lane_params(key, F, j)
-                go = W[_GO, j] != 0.0
-                stop1 = W[_STOP1, j] != 0.0
-                kk = S[S_K, j]
-                h = S[S_DT, j]
-                q1 = S[S_Q, j]
-                qdot1 = S[S_QDOT, j]
+                # explicit Euler (q' = q'' integrated; q' of plant_rhs is the state's qdot itself)
+                q1 = q + h * qdot
+                qdot1 = qdot + h * ddq
+                S[S_Q, j] = q1 if go else q
+                S[S_QDOT, j] = qdot1 if go else qdot
+                S[S_X + State.qh1, j] = qh1 + h * d1 if go else qh1
+                S[S_X + State.qh2, j] = qh2 + h * d2 if go else qh2
+                S[S_X + State.qh3, j] = qh3 + h * d3 if go else qh3
+                S[S_X + State.z, j] = z + h * dz if go else z
+                S[S_X + State.xi, j] = xi + h * dxi if go else xi
+                S[S_X + State.eta, j] = eta + h * deta if go else eta
+                # the bound test after the update (divergence at (k + 1) dt), steps taken, done
                 S[S_K, j] = kk + 1.0 if go else kk
                 stop2 = go and (not (math.isfinite(q1) and math.isfinite(qdot1)) or abs(q1) > P.q_bound
                                 or abs(qdot1) > P.qdot_bound)  # fmt: skip
@@ -400,8 +367,8 @@ def advance_generic(F, S, noise, n_block):
     (divergence at (k + 1) dt). Returns the number of lanes still running.
     """
     n = F.shape[1]
-    has_noise = noise.shape[0] > 0
-    tt = np.zeros((4, n, SUB))
+    has_noise = noise.shape[1] > 0
+    tt = np.zeros((5, n, SUB))
     w = np.zeros((_DX, n))
     dx = np.zeros((N_STATE, n))
     y = S[S_Q:S_QDOT + 1]
@@ -414,9 +381,8 @@ def advance_generic(F, S, noise, n_block):
     b0 = 0
     while b0 < n_block:
         n_sub = min(SUB, n_block - b0)
-        time_terms(F, S, n_sub, tt)
+        time_terms(F, S, noise, b0, n_sub, tt)
         for bb in range(n_sub):
-            b = b0 + bb
             # observer coupling: errors (E3, (9)) and what the law cancels of the injection
             for j in range(n):
                 if acc[A_DONE, j] != 0.0:
@@ -425,7 +391,7 @@ def advance_generic(F, S, noise, n_block):
                     acc[A_DONE, j] = 1.0
                     continue
                 P = lane_params(0, F, j)
-                qm = y[0, j] + noise[b, j] if has_noise else y[0, j]
+                qm = y[0, j] + tt[4, j, bb] if has_noise else y[0, j]
                 qd = tt[0, j, bb]
                 w[_QM, j] = qm
                 w[_E1, j] = qm - qd
@@ -548,11 +514,20 @@ _compiled: dict[tuple, object] = {}
 
 
 def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int) -> int:
-    """:func:`advance` for structure key ``key``. Its specialisation is compiled (or loaded from the
-    cache) by its literal signature, once per process, and called directly: numba's literal
-    dispatch would first type the call with a plain integer, which for this kernel takes seconds."""
+    """:func:`advance` for structure key ``key`` (:func:`advance_generic` for key 0). A specialisation
+    is compiled (or loaded from the cache) by its literal signature, once per process, and called
+    directly: numba's literal dispatch would first type the call with a plain integer, which for
+    this kernel takes seconds. Its arrays must be :data:`WIDTH` lanes wide and C-contiguous (the
+    kernel's strides are constants)."""
+    if noise.ndim != 2 or noise.shape[0] != F.shape[1] or 0 < noise.shape[1] < n_block:
+        raise ValueError(f"lanes.run: noise must have one row per lane ({F.shape[1]}) and no columns or at least "
+                         f"n_block = {n_block}, got shape {noise.shape}")
     if key == 0:
         return advance_generic(F, S, noise, n_block)
+    for name, a, rows in (("F", F, N_ROWS), ("S", S, N_S)):
+        if a.shape != (rows, WIDTH) or a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise ValueError(f"lanes.run: {name} must be a C-contiguous float64 array of shape ({rows}, {WIDTH}), "
+                             f"got {a.dtype} {a.shape}")
     if JIT_DISABLED:
         return advance(key, F, S, noise, n_block)
     sig = (numba.types.literal(int(key)), numba.typeof(F), numba.typeof(S), numba.typeof(noise), numba.int64)

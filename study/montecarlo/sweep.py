@@ -88,9 +88,9 @@ def estimate(cfg: MonteCarloConfig, n_draws: int, workers: int, steps_per_s: flo
     runs = n_draws * len(cfg.schemes)
     steps = float(runs) * sim.n_steps
     # per worker: the lanes' noise block and their parameters, state and accumulators (nothing per step)
-    # (its noise block, lane state, column of the lane matrix, scratch rows and time terms)
-    per_lane = 8.0 * (min(batch.DEFAULT_BLOCK, sim.n_steps) + lanes.N_S + lanes.N_ROWS + lanes.N_W + 4 * lanes.SUB)
-    worker = per_lane * batch.DEFAULT_LANES * min(workers, max(n_draws, 1))
+    # (its noise block, lane state, column of the lane matrix and time terms), for every scheme at once
+    per_lane = 8.0 * (min(batch.DEFAULT_BLOCK, sim.n_steps) + lanes.N_S + lanes.N_ROWS + 5 * lanes.SUB)
+    worker = per_lane * max(batch.DEFAULT_LANES, lanes.WIDTH) * len(cfg.schemes) * min(workers, max(n_draws, 1))
     rate = steps_per_s or NOMINAL_STEPS_PER_S
     return Estimate(draws=n_draws, runs=runs, steps=steps, table_bytes=float(runs) * ROW_BYTES * COPIES,
                     worker_bytes=worker, available_bytes=available_memory(), seconds=steps / rate / workers,

@@ -72,13 +72,16 @@ def test_a_sweep_that_cannot_fit_in_memory_is_refused_at_once(tmp_path, monkeypa
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "100000000 draws x 5 schemes = 500000000 runs" in err and "is available" in err and "GiB" in err
-    # a worker holds one noise block per lane of the batched evaluator, never a whole run: a horizon of
-    # 1e12 steps needs no more worker memory than one of a block
-    from softsmc import batch
+    # a worker holds one noise block per lane of the batched evaluator (the schemes' groups advance in
+    # turn, each with its lanes), never a whole run: a horizon of 1e12 steps needs no more worker
+    # memory than one of a block
+    from softsmc import batch, lanes
 
-    huge = mc.estimate(mc.load_config(overrides=["simulation.T=1e6", "simulation.dt=1e-6"]), 1, workers=2)
+    cfg = mc.load_config(overrides=["simulation.T=1e6", "simulation.dt=1e-6"])
+    huge = mc.estimate(cfg, 1, workers=2)
     short = mc.estimate(mc.load_config(overrides=["simulation.T=0.05", "simulation.decimation=1"]), 1, workers=2)
-    assert huge.worker_bytes < 8 * batch.DEFAULT_LANES * (batch.DEFAULT_BLOCK + 500)  # + state and scratch
+    bound = 8 * max(batch.DEFAULT_LANES, lanes.WIDTH) * len(cfg.schemes) * (batch.DEFAULT_BLOCK + 500)
+    assert huge.worker_bytes < bound  # + state and time terms
     assert short.worker_bytes < huge.worker_bytes and huge.fits  # a block at most, however long the run
 
 
