@@ -519,15 +519,15 @@ def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int)
     directly: numba's literal dispatch would first type the call with a plain integer, which for
     this kernel takes seconds. Its arrays must be :data:`WIDTH` lanes wide and C-contiguous (the
     kernel's strides are constants)."""
+    for name, a, rows in (("F", F, N_ROWS), ("S", S, N_S)):
+        if key != 0 and (a.shape != (rows, WIDTH) or a.dtype != np.float64 or not a.flags.c_contiguous):
+            raise ValueError(f"lanes.run: {name} must be a C-contiguous float64 array of shape ({rows}, {WIDTH}), "
+                             f"got {a.dtype} {a.shape}{'' if a.flags.c_contiguous else ' (not C-contiguous)'}")
     if noise.ndim != 2 or noise.shape[0] != F.shape[1] or 0 < noise.shape[1] < n_block:
         raise ValueError(f"lanes.run: noise must have one row per lane ({F.shape[1]}) and no columns or at least "
                          f"n_block = {n_block}, got shape {noise.shape}")
     if key == 0:
         return advance_generic(F, S, noise, n_block)
-    for name, a, rows in (("F", F, N_ROWS), ("S", S, N_S)):
-        if a.shape != (rows, WIDTH) or a.dtype != np.float64 or not a.flags.c_contiguous:
-            raise ValueError(f"lanes.run: {name} must be a C-contiguous float64 array of shape ({rows}, {WIDTH}), "
-                             f"got {a.dtype} {a.shape}")
     if JIT_DISABLED:
         return advance(key, F, S, noise, n_block)
     sig = (numba.types.literal(int(key)), numba.typeof(F), numba.typeof(S), numba.typeof(noise), numba.int64)

@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     est = sweep.check_fits(sweep.estimate(cfg, args.draws, workers))
     print(f"montecarlo: {est.describe()}", file=sys.stderr, flush=True)
     with atomic_dir(out, command=COMMAND, inputs=inputs) as tmp:
-        warm_cache(cfg)
+        warm_cache(cfg, sweep.chunk_size(cfg, args.draws, workers))
         if est.seconds > LOUD_S:
             est = est.with_speed(calibrate(cfg))
             print(f"montecarlo: calibrated on this machine: about {human_duration(est.seconds)} "

@@ -141,17 +141,26 @@ def run_draw(draw: DrawParams, cfg: MonteCarloConfig) -> list[dict]:
     return run_chunk([draw], cfg)
 
 
-def warm_cache(cfg: MonteCarloConfig) -> None:
-    """Compile the batched loop once (numba writes its on-disk cache) before workers start."""
+def warm_cache(cfg: MonteCarloConfig, draws: int = 1) -> None:
+    """Compile the batched loop that chunks of ``draws`` draws will run, once, before workers start
+    (numba writes its on-disk cache, from which every worker loads it). From
+    :data:`softsmc.batch.SPECIALISE_MIN` draws a chunk runs the kernels specialised per scheme,
+    which take about 15 s each to compile the first time on a machine."""
+    from softsmc import batch
+
     tiny = replace(cfg, T=10 * cfg.dt, decimation=1)
-    draw = DrawParams(1.0, 1.0, 0.0, 0.0, False, 0.0, 0.0, 1.0, 1.0, 1.0, 1e-6, 0.0, 0)
-    run_draw(draw, tiny)
+    n = batch.SPECIALISE_MIN if draws >= batch.SPECIALISE_MIN else 1
+    run_chunk([DrawParams(1.0, 1.0, 0.0, 0.0, False, 0.0, 0.0, 1.0, 1.0, 1.0, 1e-6, 0.0, d, draw=d)
+               for d in range(n)], tiny)  # fmt: skip
 
 
-def calibrate(cfg: MonteCarloConfig, steps: int = 50_000, draws: int = 4) -> float:
+def calibrate(cfg: MonteCarloConfig, steps: int = 10_000, draws: int | None = None) -> float:
     """Batched-loop speed on this machine: steps per second of one worker evaluating a chunk of
-    ``draws`` draws x every scheme over ``steps`` steps (after :func:`warm_cache`); used only to
-    print an estimate."""
+    ``draws`` draws (default: a full kernel, :data:`softsmc.lanes.WIDTH`) x every scheme over
+    ``steps`` steps (after :func:`warm_cache`); used only to print an estimate."""
+    from softsmc import lanes
+
+    draws = lanes.WIDTH if draws is None else draws
     short = replace(cfg, T=steps * cfg.dt, decimation=max(1, steps // 100))
     chunk = [DrawParams(1.0, 1.0, 0.0, 0.0, False, 0.0, 0.0, 1.0, 1.0, 1.0, 1e-6, 0.0, d, draw=d)
              for d in range(draws)]  # fmt: skip

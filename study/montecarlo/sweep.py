@@ -27,9 +27,9 @@ from study.montecarlo.draws import make_draws, run_chunk, warm_cache
 ROW_BYTES = 200
 #: copies of the metrics table alive at once (the chunks, their concatenation, the parquet buffer)
 COPIES = 3
-#: batched-loop steps per second per worker assumed before calibration (about 10 M measured on
-#: this class of machine, docs/performance.md)
-NOMINAL_STEPS_PER_S = 1.0e7
+#: batched-loop steps per second per worker assumed before calibration (about 25 M measured with
+#: two workers on this class of machine, docs/performance.md)
+NOMINAL_STEPS_PER_S = 2.5e7
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,7 @@ def run_sweep(
     ex = parallel.Executor(scheduler, workers or 0, dask_processes)
     size = chunk_size(cfg, n_draws, ex.n_workers)
     bounds = [(a, min(a + size, n_draws)) for a in range(0, n_draws, size)]
-    warm_cache(cfg)
+    warm_cache(cfg, size)
     task = functools.partial(run_range, cfg=cfg, seed=seed)
     parts = ex.map(task, bounds, desc="montecarlo", unit="draw", weights=[b - a for a, b in bounds],
                    quiet=not progress)

@@ -144,6 +144,50 @@ def test_noise_stream_is_drawn_in_blocks():
         np.testing.assert_array_equal(parts, whole)
 
 
+def test_noise_source_serves_every_block_of_the_stream():
+    """The shared noise source returns the stream's normals wherever a lane asks: the same block twice
+    (a second scheme of the draw), the next block, a block ahead (skipped draws) and one behind (the
+    stream started again); a stream no lane asked for in a round is dropped."""
+    from softsmc.batch import _NoiseSource
+
+    whole = np.random.default_rng(5).standard_normal(2000)
+    src = _NoiseSource()
+    for start, m in ((0, 100), (0, 100), (0, 60), (100, 50), (400, 7), (40, 30), (70, 1000)):
+        np.testing.assert_array_equal(src.normals(5, start, m), whole[start:start + m], err_msg=f"{start}+{m}")
+        src.end_round()
+    np.testing.assert_array_equal(src.normals(6, 0, 3), np.random.default_rng(6).standard_normal(3))
+    src.end_round()
+    assert set(src._streams) == {6}
+    src.end_round()
+    assert src._streams == {}
+
+
+def test_schemes_sharing_a_noise_seed_match_scalar():
+    """Groups advance in turn and share the draws of a seed: runs of two schemes on one seed with other
+    sigmas, another step size (its block positions differ) and a shorter horizon all get their own
+    stream (noise_stream) to the bit, with the specialised kernel (32 runs per scheme) and generic."""
+    runs = []
+    for i in range(32):
+        for s in ("hosm-lsm", "sto-lsm"):
+            runs.append(Run(s, {"config": SimConfig(T=0.05 if i % 5 else 0.03, dt=1e-4 if i % 3 else 2e-4)},
+                            noise_sigma=1e-3 * (1 + i % 4), noise_seed=i % 7))  # fmt: skip
+    runs.append(Run("proposed", {"config": SimConfig(T=0.05)}, noise_sigma=2e-3, noise_seed=3))
+    _assert_same(evaluate(runs, block=128), _scalar(runs), runs)
+
+
+def test_lanes_run_refuses_arrays_of_the_wrong_shape():
+    from softsmc import lanes
+
+    key = lanes.structure_key(softsmc.batch.prepare(Run("proposed")).params)
+    F, S = np.zeros((lanes.N_ROWS, lanes.WIDTH)), lanes.new_state(lanes.WIDTH)
+    with pytest.raises(ValueError, match=r"lanes.run: F must be .* shape \(\d+, 64\)"):
+        lanes.run(key, F[:, :8].copy(), S, np.zeros((lanes.WIDTH, 0)), 10)
+    with pytest.raises(ValueError, match="lanes.run: S must be"):
+        lanes.run(key, F, np.asfortranarray(S), np.zeros((lanes.WIDTH, 0)), 10)
+    with pytest.raises(ValueError, match="lanes.run: noise must have one row per lane"):
+        lanes.run(key, F, S, np.zeros((lanes.WIDTH, 5)), 10)
+
+
 def test_noise_changes_the_run_and_matches_scalar():
     cfg = {"config": SimConfig(T=0.5)}
     runs = [Run("proposed", cfg), Run("proposed", cfg, noise_sigma=1e-3, noise_seed=1),
@@ -217,6 +261,10 @@ b = np.array([list(evaluate_scalar(r).values()) for r in runs])
 assert (np.isnan(a) == np.isnan(b)).all()
 ok = ~np.isnan(b)
 assert np.allclose(a[ok], b[ok], rtol=1e-9, atol=0.0), np.abs(a - b)
+import softsmc.batch as batch
+batch.SPECIALISE_MIN = 1  # the specialised kernel too (its fixed-width view is a reshape here)
+c = evaluate(runs, block=2).to_numpy()
+assert (np.isnan(c) == np.isnan(b)).all() and np.allclose(c[ok], b[ok], rtol=1e-9, atol=0.0), np.abs(c - b)
 print("ok")
 """
 
