@@ -2,11 +2,12 @@
 
 :func:`softsmc.core.closed_loop` is one run: one dependent chain of roots, divisions and
 powers per step, on which the CPU mostly waits. Here the step loop is the outer loop and
-the lanes the inner one, and the lane loops are straight-line code that the compiler turns
+the lanes the inner one, and the lane loop is straight-line code that the compiler turns
 into vector instructions (4 lanes per instruction with AVX2). Each lane keeps only its state
 and the accumulators of the metrics of :data:`softsmc.batch.METRICS` (no recorded signals):
 
-    F        float64[N_ROWS, L]   the lane matrix: lane j's CoreParams fields in column j
+    F        float64[N_ROWS, L]   the lane matrix: lane j's CoreParams fields in column j (L = WIDTH
+                                  for a specialised kernel)
                                   (:data:`softsmc.core.RECORD_LAYOUT` order; codes and flags as floats)
     S        float64[N_S, L]      the lane state (:func:`new_state`): q, q', the controller state
                                   (:data:`softsmc.signals.STATE_NAMES`), the accumulators
@@ -18,24 +19,28 @@ codes and the exponents their parts use (2/3 and 1/2 of the HOSM observer, 3/4 o
 ...), when each of them is one of :data:`EXPONENTS`. :func:`advance` is compiled once per key
 with those as constants (numba literal dispatch, cached on disk), so every branch on a code or
 an exponent is decided at compile time, and :func:`lane_params` (generated from the record
-layout) hands the part kernels a CoreParams whose other fields are loads from F. Key 0 runs
+layout) hands the part kernels a CoreParams whose other fields are loads from F. The kernel is
+:data:`WIDTH` lanes wide and views F and S with compile-time strides
+(:func:`softsmc._jit.fixed_shape`), so that the compiler can prove their rows apart; without
+that it guards a vectorised loop with runtime overlap checks between every pair of rows. Key 0 runs
 :func:`advance_generic`: the same steps with everything read from F and a branch around each
 finished lane, for readings such as a searched exponent (``study explain``); it does not vectorise.
 
 What depends on time only, the reference (q_d, q_d', q_d'') and the disturbance signal, is
 computed first for a sub-block of :data:`SUB` steps of every lane (once for lanes at the same
-time on the same trajectory and step), out of the dependent chain of the step. The step itself
+time on the same trajectory, or disturbance, and step), out of the dependent chain of the step,
+and the block's noise is laid beside it (:func:`time_terms`). The step itself
 is the glue of :func:`softsmc.core.control` and :func:`softsmc.core.plant_rhs` around the very
 same part kernels (``core.observer_coupling``, ``core.surface``, ``core.law``,
-``core.applied_input``, ``core.observer_rhs``, the plant (36)), in the same order, cut into one
-short loop over the lanes per part (:func:`advance`), with the same explicit-Euler update and
-divergence tests, written as selects. A lane's trajectory is thus the scalar run's to the last
+``core.applied_input``, ``core.observer_rhs``, the plant (36)), in the same order, as the body
+of one loop over the lanes (:func:`advance`), with the same explicit-Euler update and divergence
+tests, written as selects. A lane's trajectory is thus the scalar run's to the last
 bit (tested for every scheme through the metrics; vector instructions round as the scalar
 ones do, and numba contracts nothing into fused multiply-adds). Only the RMSE (37) sums run
 sequentially instead of numpy's pairwise ``mean``: a relative difference of order 1e-13 at most.
 
 :func:`advance` runs one block of steps; the caller (:func:`softsmc.batch.evaluate`) feeds
-each lane's noise block by block from its own generator, so memory stays bounded, progress
+each lane's noise block by block from its seed's generator, so memory stays bounded, progress
 and Ctrl-C are handled between blocks, and a finished lane's slot takes the next run.
 """
 
