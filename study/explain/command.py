@@ -77,9 +77,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _chunks(items: list, n: int) -> list[list]:
-    k = max(1, -(-len(items) // n))
-    return [items[i:i + k] for i in range(0, len(items), k)]
+def _steps(run) -> int:
+    cfg = run.kwargs.get("config")
+    return cfg.n_steps if cfg is not None else 1
+
+
+def balanced_chunks(runs: list, n: int) -> list[list[int]]:
+    """The indices of ``runs`` in at most ``n`` chunks of about equal cost (Euler steps), largest
+    first to the least loaded chunk. Consecutive runs with one noise stream and horizon (the schemes
+    of one trial) stay together, so that they share their noise draws (softsmc.batch); each chunk
+    keeps the runs' order. Trials cost up to 250 times each other (T 10-50 s, dt 1e-3 to 1e-5 s),
+    so equal counts of runs left one worker idle while the other finished."""
+    units: list[list] = []
+    for i, r in enumerate(runs):
+        key = (r.noise_seed, r.noise_sigma, _steps(r))
+        if units and key == units[-1][0]:
+            units[-1][1].append(i)
+        else:
+            units.append([key, [i]])
+    chunks: list[list[int]] = [[] for _ in range(max(1, min(n, len(units))))]
+    load = [0] * len(chunks)
+    for _, idx in sorted(units, key=lambda u: -sum(_steps(runs[i]) for i in u[1])):
+        w = load.index(min(load))
+        chunks[w] += idx
+        load[w] += sum(_steps(runs[i]) for i in idx)
+    return [sorted(c) for c in chunks if c]
 
 
 def _evaluate_chunk(runs):
@@ -92,15 +114,20 @@ def _evaluate_chunk(runs):
 
 def make_evaluator(executor: parallel.Executor) -> search.Evaluator:
     """``runs -> metrics``: :func:`softsmc.batch.evaluate` in this process (one worker), else split in
-    contiguous chunks (runs are ordered by trial, then scheme) over the executor's workers."""
+    chunks of about equal cost (:func:`balanced_chunks`) over the executor's workers, the rows put
+    back in the runs' order."""
     from softsmc import batch
 
     if executor.n_workers == 1 and executor.backend == "threads":
         return lambda runs: batch.evaluate(list(runs), specialise=False)  # as _evaluate_chunk
 
     def evaluate(runs):
-        parts = executor.map(_evaluate_chunk, _chunks(list(runs), executor.n_workers), quiet=True)
-        return pd.concat(parts, ignore_index=True)
+        runs = list(runs)
+        chunks = balanced_chunks(runs, executor.n_workers)
+        parts = executor.map(_evaluate_chunk, [[runs[i] for i in c] for c in chunks], quiet=True)
+        out = pd.concat(parts, ignore_index=True)
+        out.index = [i for c in chunks for i in c]
+        return out.sort_index().reset_index(drop=True)
 
     return evaluate
 

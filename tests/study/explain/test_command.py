@@ -268,3 +268,21 @@ def test_cmaes_sampler_is_seeded_and_stays_in_the_space(planted, tmp_path):
     pd.testing.assert_frame_equal(runs[0][cols], runs[1][cols])
     assert runs[0]["param:z0"].between(0.2, 5.0).all() and runs[0]["param:amplitude"].between(0.2, 5.0).all()
     assert runs[0]["param:z0"].nunique() > 8  # it samples, not repeats the reference
+
+
+def test_balanced_chunks_split_trials_by_cost_and_keep_each_trial_whole():
+    """Trials (consecutive runs on one noise stream and horizon) go whole to the least loaded worker,
+    largest first: costs 100, 10, 10, 10, 60 (steps x runs) on two workers give {100} and {60, 10, 10, 10}."""
+    from softsmc import SimConfig
+    from softsmc.batch import Run
+    from study.explain.command import balanced_chunks
+
+    def trial(seed, T):
+        return [Run(s, {"config": SimConfig(T=T, dt=0.1, decimation=1)}, noise_seed=seed) for s in ("a", "b")]
+
+    runs = trial(1, 5.0) + trial(2, 0.5) + trial(3, 0.5) + trial(4, 0.5) + trial(5, 3.0)
+    chunks = balanced_chunks(runs, 2)
+    assert sorted(i for c in chunks for i in c) == list(range(10))
+    assert chunks == [[0, 1], [2, 3, 4, 5, 6, 7, 8, 9]]
+    assert balanced_chunks(runs, 1) == [list(range(10))]
+    assert balanced_chunks(runs[:2], 4) == [[0, 1]]  # never more chunks than trials
