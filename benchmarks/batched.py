@@ -14,7 +14,7 @@ between :func:`softsmc.batch.evaluate` and :func:`softsmc.batch.evaluate_scalar`
 of runs (every scheme, ablations included; measurement noise, another step and decimation, a
 diverging disturbance), and whether their NaN patterns are equal.
 
-``python benchmarks/batched.py [--T 50] [--lanes 16] [--repeat 3]`` prints both as a table.
+``python benchmarks/batched.py [--T 50] [--lanes 64] [--repeat 3]`` prints both as a table.
 """
 
 from __future__ import annotations

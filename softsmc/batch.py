@@ -100,7 +100,7 @@ def evaluate_scalar(run: Run) -> dict[str, float]:
 #: lanes (slots) advanced together by one call of the compiled kernel (see docs/performance.md)
 DEFAULT_LANES = 64
 #: fewest runs of one structure key that get the kernel specialised for it (a specialisation takes
-#: about 15 s to compile the first time, then comes from the cache, and always computes
+#: about 5 s to compile the first time, then comes from the cache, and always computes
 #: softsmc.lanes.WIDTH lanes, used or not); fewer share the generic kernel
 SPECIALISE_MIN = 16
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
@@ -325,7 +325,7 @@ def evaluate(
     (:class:`_NoiseSource`). Runs may differ in everything (dt, horizon,
     decimation, noise, gains, errata readings). ``progress``, if given, is called with the number
     of runs just finished. ``specialise=False`` runs every group on the generic kernel (for callers
-    whose structure keys change from call to call, where a 15 s compilation per new key would
+    whose structure keys change from call to call, where a 5 s compilation per new key would
     cost more than it saves). The numbers equal :func:`evaluate_scalar`'s (tested to 1e-9 relative,
     NaN where it is NaN); the trajectories are the scalar loop's to the last bit.
     """

@@ -107,8 +107,9 @@ def balanced_chunks(runs: list, n: int) -> list[list[int]]:
 def _evaluate_chunk(runs):
     from softsmc import batch
 
-    # the trials' structure keys (errata readings, exponents) change from batch to batch: a specialised
-    # kernel would be compiled (about 15 s) for keys used a few times only, so the generic one runs
+    # the trials' structure keys (errata readings, exponents) change from batch to batch, and a batch
+    # holds a few runs of each: a specialised kernel would be compiled (about 5 s) for keys used a few
+    # times only, and compute 64 lanes for those few, so the generic one runs
     return batch.evaluate(runs, specialise=False)
 
 

@@ -145,7 +145,7 @@ def warm_cache(cfg: MonteCarloConfig, draws: int = 1) -> None:
     """Compile the batched loop that chunks of ``draws`` draws will run, once, before workers start
     (numba writes its on-disk cache, from which every worker loads it). From
     :data:`softsmc.batch.SPECIALISE_MIN` draws a chunk runs the kernels specialised per scheme,
-    which take about 15 s each to compile the first time on a machine."""
+    which take about 5 s each to compile the first time on a machine."""
     from softsmc import batch
 
     tiny = replace(cfg, T=10 * cfg.dt, decimation=1)

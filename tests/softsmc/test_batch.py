@@ -111,7 +111,7 @@ def test_specialise_false_gives_the_same_bits():
 
 @pytest.mark.slow
 def test_specialised_kernels_equal_scalar_for_ablations(monkeypatch, mixed):
-    """The same for the ablations (each its own structure key: about 15 s of compilation each)."""
+    """The same for the ablations (each its own structure key: about 5 s of compilation each)."""
     _specialised(monkeypatch, mixed, tuple(s for s in softsmc.SCHEMES if s not in softsmc.SCHEME_NAMES))
 
 
