@@ -100,16 +100,21 @@ def test_specialised_kernels_equal_scalar(monkeypatch, mixed):
 
 
 def test_specialise_false_gives_the_same_bits():
-    """Eight runs of one structure key go to its specialised kernel by default, to the generic one
-    with specialise=False (explain's choice): the same numbers to the bit."""
-    runs = [Run("hosm-lsm", {"config": SimConfig(T=0.3)}, noise_sigma=1e-4 * i, noise_seed=i) for i in range(8)]
+    """SPECIALISE_MIN runs of one structure key go to its specialised kernel by default, to the generic
+    one with specialise=False (explain's choice): the same numbers to the bit."""
+    from softsmc import batch, lanes
+
+    n = batch.SPECIALISE_MIN
+    runs = [Run("hosm-lsm", {"config": SimConfig(T=0.3)}, noise_sigma=1e-4 * i, noise_seed=i) for i in range(n)]
+    key = lanes.structure_key(batch.prepare(runs[0]).params)
+    lanes._compiled.clear()
     a = evaluate(runs)
+    assert lanes.JIT_DISABLED or {sig[0].literal_value for sig in lanes._compiled} == {key}  # it ran specialised
     b = evaluate(runs, specialise=False)
     pd.testing.assert_frame_equal(a, b, check_exact=True)
-    assert a["rmse_angle_deg"].nunique() == 8  # the lanes differ
+    assert a["rmse_angle_deg"].nunique() == n  # the lanes differ
 
 
-@pytest.mark.slow
 def test_specialised_kernels_equal_scalar_for_ablations(monkeypatch, mixed):
     """The same for the ablations (each its own structure key: about 5 s of compilation each)."""
     _specialised(monkeypatch, mixed, tuple(s for s in softsmc.SCHEMES if s not in softsmc.SCHEME_NAMES))
