@@ -18,7 +18,9 @@ number of trials already in the study, so the random start-up draws are not repl
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -71,12 +73,59 @@ def _optuna():
     return optuna
 
 
-def storage(path: Path):
-    """The journal storage of ``path`` (created if missing)."""
-    optuna = _optuna()
-    from optuna.storages.journal import JournalFileBackend
+def _journal_backend_class():
+    from optuna.storages.journal import BaseJournalBackend
 
-    return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    class AppendJournal(BaseJournalBackend):
+        """optuna's journal file format (one JSON log per line), appended without an fsync per log.
+
+        optuna's own ``JournalFileBackend`` takes a lock file and calls fsync for every log it appends,
+        and a trial appends about 60 (one per parameter): a sixth of ``explain``'s time went to it on
+        this machine. Here each append is one ``write`` of whole lines to the file opened with
+        ``O_APPEND``, which a local file system applies as a unit, so processes sharing the journal do
+        not interleave their lines; a process killed between trials loses nothing (the data is in the
+        operating system's hands); only a crash of the machine itself can lose the last logs, which
+        ``--resume`` then simply runs again. A reader stops before a line still being written. The file
+        opens with optuna's ``JournalFileBackend`` too (tested)."""
+
+        def __init__(self, path: str) -> None:
+            self._path = path
+            self._fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            self._offsets = [0]  # byte offset of log i, as far as read
+
+        def read_logs(self, log_number_from: int) -> list[dict]:
+            n = min(log_number_from, len(self._offsets) - 1)
+            out = []
+            with open(self._path, "rb") as f:
+                f.seek(self._offsets[n])
+                for line in f:
+                    if not line.endswith(b"\n"):
+                        break  # being written by another process: read it next time
+                    if n + 1 == len(self._offsets):
+                        self._offsets.append(self._offsets[n] + len(line))
+                    if n >= log_number_from:
+                        out.append(json.loads(line))
+                    n += 1
+            return out
+
+        def append_logs(self, logs: list[dict]) -> None:
+            data = "".join(json.dumps(log, separators=(",", ":")) + "\n" for log in logs).encode()
+            while data:
+                data = data[os.write(self._fd, data):]
+
+        def __del__(self) -> None:
+            fd, self._fd = getattr(self, "_fd", None), None
+            if fd is not None:
+                os.close(fd)
+
+    return AppendJournal
+
+
+def storage(path: Path):
+    """The journal storage of ``path`` (created if missing): optuna's journal format, appended without
+    an fsync per log (see the backend's docstring)."""
+    optuna = _optuna()
+    return optuna.storages.JournalStorage(_journal_backend_class()(str(path)))
 
 
 def make_sampler(name: str, seed: int):

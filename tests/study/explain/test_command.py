@@ -286,3 +286,26 @@ def test_balanced_chunks_split_trials_by_cost_and_keep_each_trial_whole():
     assert chunks == [[0, 1], [2, 3, 4, 5, 6, 7, 8, 9]]
     assert balanced_chunks(runs, 1) == [list(range(10))]
     assert balanced_chunks(runs[:2], 4) == [[0, 1]]  # never more chunks than trials
+
+
+def test_journal_is_optunas_format_and_skips_a_line_being_written(tmp_path):
+    """The append-only journal (study.explain.search.storage) opens with optuna's own JournalFileBackend
+    with every trial, and a reader does not take a half-written last line for a log."""
+    import optuna
+    from optuna.storages.journal import JournalFileBackend
+
+    from study.explain import search
+
+    path = tmp_path / "j.journal"
+    st = optuna.create_study(storage=search.storage(path), study_name="s", sampler=optuna.samplers.RandomSampler(1))
+    st.optimize(lambda t: t.suggest_float("x", 0.0, 1.0) ** 2, n_trials=5)
+    theirs = optuna.load_study(study_name="s", storage=optuna.storages.JournalStorage(JournalFileBackend(str(path))))
+    assert [t.params for t in theirs.trials] == [t.params for t in st.trials] and len(st.trials) == 5
+    backend = search._journal_backend_class()(str(path))
+    n = len(backend.read_logs(0))
+    with open(path, "ab") as f:
+        f.write(b'{"op_code": 0, "worker_id": "x", "study_na')  # another process, mid-write
+    assert len(backend.read_logs(0)) == n and backend.read_logs(n) == []
+    with open(path, "ab") as f:
+        f.write(b'me": "t2", "directions": [1]}\n')
+    assert backend.read_logs(n) == [{"op_code": 0, "worker_id": "x", "study_name": "t2", "directions": [1]}]
