@@ -208,30 +208,36 @@ class _NoiseSource:
     half a lane-step here). A seed's generator is kept while a lane uses it; blocks only for the round.
     """
 
+    @dataclass
+    class _Stream:
+        gen: np.random.Generator  # default_rng(seed), drawn up to ``pos``
+        pos: int = 0
+        start: int = -1  # start of the block drawn this round (-1: none)
+        block: np.ndarray = field(default_factory=lambda: np.empty(0))  # that block, standard normals
+
     def __init__(self) -> None:
-        # seed -> [generator, position, start of the block drawn this round, that block (standard normals)]
-        self._streams: dict[int, list] = {}
+        self._streams: dict[int, _NoiseSource._Stream] = {}
         self._used: set[int] = set()
 
     def normals(self, seed: int, start: int, m: int) -> np.ndarray:
         """Standard normals ``start .. start + m`` of stream ``seed`` (``default_rng(seed)``)."""
         self._used.add(seed)
         st = self._streams.get(seed)
-        if st is not None and st[2] == start and len(st[3]) >= m:
-            return st[3][:m]
-        if st is None or start < st[1]:  # a new stream, or a lane behind the others: start it again
-            st = self._streams[seed] = [np.random.default_rng(seed), 0, -1, np.empty(0)]
-        if start > st[1]:
-            st[0].standard_normal(start - st[1])  # skipped (same stream: blocks concatenate to the whole)
-        st[3] = st[0].standard_normal(m)
-        st[1], st[2] = start + m, start
-        return st[3]
+        if st is not None and st.start == start and len(st.block) >= m:
+            return st.block[:m]
+        if st is None or start < st.pos:  # a new stream, or a lane behind the others: start it again
+            st = self._streams[seed] = self._Stream(np.random.default_rng(seed))
+        if start > st.pos:
+            st.gen.standard_normal(start - st.pos)  # skipped (same stream: blocks concatenate to the whole)
+        st.block = st.gen.standard_normal(m)
+        st.pos, st.start = start + m, start
+        return st.block
 
     def end_round(self) -> None:
         """Forget this round's blocks, and the streams no lane asked for."""
         for seed in list(self._streams):
             if seed in self._used:
-                self._streams[seed][2], self._streams[seed][3] = -1, np.empty(0)
+                self._streams[seed].start, self._streams[seed].block = -1, np.empty(0)
             else:
                 del self._streams[seed]
         self._used.clear()

@@ -78,8 +78,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _steps(run) -> int:
-    cfg = run.kwargs.get("config")
-    return cfg.n_steps if cfg is not None else 1
+    from softsmc import SimConfig
+
+    return (run.kwargs.get("config") or SimConfig()).n_steps  # a Run without a config runs SimConfig()
 
 
 def balanced_chunks(runs: list, n: int) -> list[list[int]]:
