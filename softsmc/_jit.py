@@ -142,9 +142,3 @@ else:
             return impl_ret_borrowed(context, builder, retty, dst._getvalue())
 
         return retty(arr, rows, cols), codegen
-
-
-def generated_kernel(fn):
-    """Like :func:`inline_kernel`, for a function generated at import (no source file): it is only
-    ever inlined into a cached kernel, so it is not cached on its own."""
-    return fn if JIT_DISABLED else numba.njit(inline="always", **_OPTIONS)(fn)

@@ -15,7 +15,9 @@ noise_sigma`` (rad, added to the measured angle at every step); none when sigma 
 
 from __future__ import annotations
 
+import heapq
 import math
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -99,10 +101,17 @@ def evaluate_scalar(run: Run) -> dict[str, float]:
 
 #: lanes (slots) advanced together by one call of the compiled kernel (see docs/performance.md)
 DEFAULT_LANES = 64
-#: fewest runs of one structure key that get the kernel specialised for it (a specialisation takes
-#: about 5 s to compile the first time, then comes from the cache, and always computes
-#: softsmc.lanes.WIDTH lanes, used or not); fewer share the generic kernel
-SPECIALISE_MIN = 16
+#: fewest runs of one structure key that get a kernel specialised for it, the narrow one
+#: (softsmc.lanes.NARROW lanes, computed used or not: 8 runs there go as fast as on the generic
+#: kernel); fewer share the generic kernel. A specialisation takes about 5 s to compile the first
+#: time on a machine, then comes from the on-disk cache.
+SPECIALISE_MIN = 8
+#: fewest runs of one structure key that get the wide specialised kernel (softsmc.lanes.WIDTH lanes);
+#: fewer cycle through the narrow kernel's slots, which is faster than leaving wide lanes unused
+WIDE_MIN = 48
+#: a specialised group whose running lanes fall below this share of its kernel's width, with no
+#: run left to load, goes on on the generic kernel (below it the generic one is faster per run)
+TAIL_SHARE = 0.4
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
 
@@ -202,75 +211,98 @@ def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int
 class _NoiseSource:
     """The noise streams of :func:`noise_stream`, drawn block by block and shared by runs with one seed.
 
-    The schemes of one Monte Carlo draw measure through the same noise stream; groups advance in
-    lockstep (:func:`evaluate`), so the lanes of different schemes ask for the same block of the same
-    seed in one round, and it is drawn once instead of once per scheme (a normal draw costs about
-    half a lane-step here). A seed's generator is kept while a lane uses it; blocks only for the round.
+    The schemes of one Monte Carlo draw (or one ``study explain`` trial) measure through the same
+    noise stream; the groups of :func:`evaluate` advance in lockstep, within a round of each
+    other, so the lanes of different schemes ask for the same block of the same seed at about the
+    same time, and it is drawn once instead of once per scheme (a normal draw costs about half a
+    lane-step here). Each stream keeps its last :attr:`KEEP` blocks; a stream no lane asked for in
+    the last :meth:`forget` period is dropped. Safe to share between threads.
     """
+
+    #: blocks kept per stream: groups are at most a round apart, so the block a lane asks for is one of these
+    KEEP = 3
 
     @dataclass
     class _Stream:
         gen: np.random.Generator  # default_rng(seed), drawn up to ``pos``
         pos: int = 0
-        start: int = -1  # start of the block drawn this round (-1: none)
-        block: np.ndarray = field(default_factory=lambda: np.empty(0))  # that block, standard normals
+        blocks: list = field(default_factory=list)  # the last KEEP blocks drawn: (start, standard normals)
+        used: bool = True  # asked for since the last forget()
 
     def __init__(self) -> None:
         self._streams: dict[int, _NoiseSource._Stream] = {}
-        self._used: set[int] = set()
+        self._lock = threading.Lock()
 
     def normals(self, seed: int, start: int, m: int) -> np.ndarray:
-        """Standard normals ``start .. start + m`` of stream ``seed`` (``default_rng(seed)``)."""
-        self._used.add(seed)
-        st = self._streams.get(seed)
-        if st is not None and st.start == start and len(st.block) >= m:
-            return st.block[:m]
-        if st is None or start < st.pos:  # a new stream, or a lane behind the others: start it again
-            st = self._streams[seed] = self._Stream(np.random.default_rng(seed))
-        if start > st.pos:
-            st.gen.standard_normal(start - st.pos)  # skipped (same stream: blocks concatenate to the whole)
-        st.block = st.gen.standard_normal(m)
-        st.pos, st.start = start + m, start
-        return st.block
+        """Standard normals ``start .. start + m`` of stream ``seed`` (``default_rng(seed)``); read only."""
+        with self._lock:
+            st = self._streams.get(seed)
+            if st is not None:
+                st.used = True
+                for s0, blk in st.blocks:
+                    if s0 == start and len(blk) >= m:
+                        return blk[:m]
+            if st is None or start < st.pos:  # a new stream, or a block no longer kept: start it again
+                st = self._streams[seed] = self._Stream(np.random.default_rng(seed))
+            if start > st.pos:
+                st.gen.standard_normal(start - st.pos)  # skipped (same stream: blocks concatenate to the whole)
+            blk = st.gen.standard_normal(m)
+            blk.flags.writeable = False
+            st.pos = start + m
+            st.blocks = [*st.blocks[-(self.KEEP - 1):], (start, blk)]
+            return blk
 
-    def end_round(self) -> None:
-        """Forget this round's blocks, and the streams no lane asked for."""
-        for seed in list(self._streams):
-            if seed in self._used:
-                self._streams[seed].start, self._streams[seed].block = -1, np.empty(0)
-            else:
+    def forget(self) -> None:
+        """Drop the streams nobody asked for since the last call."""
+        with self._lock:
+            for seed in [s for s, st in self._streams.items() if not st.used]:
                 del self._streams[seed]
-        self._used.clear()
+            for st in self._streams.values():
+                st.used = False
 
 
 class _Group:
     """Runs of one structure key (0: generic, runs of one scheme) on a pool of slots advanced by one
     kernel: each slot holds one run; when it finishes (or diverges) its metrics go to ``rows[i]`` and
-    the slot takes the next run. :meth:`advance` runs one block of steps."""
+    the slot takes the next run. :meth:`advance` runs one block of steps.
+
+    A specialised kernel computes all of its lanes, finished or not. When no run is left to load
+    and fewer than :data:`TAIL_SHARE` of its lanes still run (runs of unequal lengths end one by
+    one), the group moves them to the generic kernel, which skips finished lanes: same state
+    layout, same steps to the bit, only the running columns copied."""
 
     def __init__(self, items: list[tuple[int, Prepared]], key: int, lanes: int, block: int, rows: list) -> None:
         from softsmc import lanes as ln
-        from softsmc.signals import N_STATE
 
         self.ln, self.key, self.block, self.rows = ln, key, block, rows
+        self.rounds = 0  # blocks advanced
+        self.cost = sum(p.config.n_steps for _, p in items)  # Euler steps of its runs, to order the groups
         n = min(lanes, len(items))
         width = n
-        if key != 0:  # the specialised kernel is WIDTH lanes wide: at most WIDTH slots, the other columns finished
-            n = min(n, ln.WIDTH)
-            width = ln.WIDTH
+        if key != 0:  # a specialised kernel is WIDTH or NARROW lanes wide: that many slots at most, the rest finished
+            width = ln.WIDTH if len(items) >= WIDE_MIN else ln.NARROW
+            n = min(n, width)
         self.n = n
         self.F = np.zeros((ln.N_ROWS, width))  # the lane matrix: one column of CoreParams fields per lane
-        self.S = S = ln.new_state(width)  # the lane state, and views of its rows
-        self.y, self.xc = S[ln.S_Q:ln.S_QDOT + 1], S[ln.S_X:ln.S_X + N_STATE]
-        self.acc = S[ln.S_ACC:ln.S_ACC + ln.N_ACC]
-        self.k, self.dt, self.n_steps, self.dec = S[ln.S_K], S[ln.S_DT], S[ln.S_N], S[ln.S_DEC]
+        self._bind(ln.new_state(width))
         self.noisy = any(p.run.noise_sigma > 0.0 for _, p in items)
         self.noise = np.zeros((width, block if self.noisy else 0))  # lane by lane: a row is drawn in one piece
         self.slot: list[tuple[int, Prepared] | None] = [None] * n
         self.queue = iter(items)
+        self.left = len(items)  # runs not loaded yet
         for j in range(n):
             self._load(j)
         self.F[:, n:] = self.F[:, :1]  # unused columns: finished lanes with a real run's parameters
+
+    def _bind(self, S: np.ndarray) -> None:
+        """``S`` as the lane state, and views of its rows."""
+        from softsmc.signals import N_STATE
+
+        ln = self.ln
+        self.S = S
+        self.y, self.xc = S[ln.S_Q:ln.S_QDOT + 1], S[ln.S_X:ln.S_X + N_STATE]
+        self.acc = S[ln.S_ACC:ln.S_ACC + ln.N_ACC]
+        self.k, self.dt, self.n_steps, self.dec = S[ln.S_K], S[ln.S_DT], S[ln.S_N], S[ln.S_DEC]
 
     @property
     def active(self) -> bool:
@@ -279,6 +311,7 @@ class _Group:
     def _load(self, j: int) -> None:
         ln, acc = self.ln, self.acc
         item = self.slot[j] = next(self.queue, None)
+        self.left -= item is not None
         if self.noisy:
             self.noise[j] = 0.0
         if item is None:
@@ -302,6 +335,7 @@ class _Group:
                 m = int(min(self.block, self.n_steps[j] - k[j]))  # the stream of noise_stream, block by block
                 self.noise[j, :m] = source.normals(item[1].run.noise_seed, int(k[j]), m) * item[1].run.noise_sigma
         ln.run(self.key, self.F, self.S, self.noise, self.block)
+        self.rounds += 1
         finished = 0
         for j in range(self.n):
             item = self.slot[j]
@@ -309,7 +343,19 @@ class _Group:
                 self.rows[item[0]] = lane_metrics(acc, j, int(k[j]), float(self.dt[j]), int(self.dec[j]))
                 finished += 1
                 self._load(j)
+        running = [j for j in range(self.n) if self.slot[j] is not None]
+        if self.key != 0 and self.left == 0 and 0 < len(running) < TAIL_SHARE * self.F.shape[1]:
+            self._to_generic(running)
         return finished
+
+    def _to_generic(self, running: list[int]) -> None:
+        """Continue the runs in slots ``running`` on the generic kernel, their columns only."""
+        self.key = 0
+        self.F = np.ascontiguousarray(self.F[:, running])
+        self._bind(np.ascontiguousarray(self.S[:, running]))
+        self.noise = np.ascontiguousarray(self.noise[running])
+        self.slot = [self.slot[j] for j in running]
+        self.n = len(running)
 
 
 def evaluate(
@@ -319,26 +365,32 @@ def evaluate(
     lanes: int = DEFAULT_LANES,
     block: int = DEFAULT_BLOCK,
     specialise: bool = True,
+    workers: int = 1,
 ) -> pd.DataFrame:
     """The :data:`METRICS` of every run, one row per run in the order given.
 
     Runs are grouped by structure key (:func:`softsmc.lanes.structure_key`; a key shared by fewer
     than :data:`SPECIALISE_MIN` runs, and key 0, go to the generic kernel, grouped by scheme); each
-    group runs on ``lanes`` slots (at most :data:`softsmc.lanes.WIDTH` for a specialised kernel)
-    advanced in lockstep by the compiled kernel (:func:`softsmc.lanes.run`), ``block`` steps per
-    call, a finished slot taking the group's next run. The groups take turns a block at a time, so
-    that runs with the same noise seed (the schemes of one Monte Carlo draw) share its draws
-    (:class:`_NoiseSource`). Runs may differ in everything (dt, horizon,
-    decimation, noise, gains, errata readings). ``progress``, if given, is called with the number
-    of runs just finished. ``specialise=False`` runs every group on the generic kernel (for callers
-    whose structure keys change from call to call, where a 5 s compilation per new key would
-    cost more than it saves). The numbers equal :func:`evaluate_scalar`'s (tested to 1e-9 relative,
-    NaN where it is NaN); the trajectories are the scalar loop's to the last bit.
+    group runs on ``lanes`` slots advanced in lockstep by the compiled kernel
+    (:func:`softsmc.lanes.run`), ``block`` steps per call, a finished slot taking the group's next
+    run. A specialised group has at most :data:`softsmc.lanes.NARROW` slots, or
+    :data:`softsmc.lanes.WIDTH` from :data:`WIDE_MIN` runs. The groups take turns a block at a
+    time (the one fewest blocks along goes next), so that runs with the same noise seed (the
+    schemes of one Monte Carlo draw) share its draws (:class:`_NoiseSource`); ``workers`` threads
+    take those turns (the kernels release the GIL), with the same results for any number. Runs
+    may differ in everything (dt, horizon, decimation, noise, gains, errata readings).
+    ``progress``, if given, is called with the number of runs just finished (from one thread at a
+    time). ``specialise=False`` runs every group on the generic kernel (for callers whose
+    structure keys change from call to call, where a 5 s compilation per new key would cost more
+    than it saves). The numbers equal :func:`evaluate_scalar`'s (tested to 1e-9 relative, NaN
+    where it is NaN); the trajectories are the scalar loop's to the last bit.
     """
     if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
         raise ValueError(f"evaluate: lanes = {lanes!r} must be an integer >= 1")
     if isinstance(block, bool) or not isinstance(block, int) or block < 1:
         raise ValueError(f"evaluate: block = {block!r} must be an integer >= 1")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"evaluate: workers = {workers!r} must be an integer >= 1")
     prepared = [prepare(r) for r in runs]
     from softsmc.lanes import structure_key
 
@@ -355,12 +407,60 @@ def evaluate(
     for gkey, items in groups.items():
         items.sort(key=lambda it: -it[1].config.n_steps)  # longest first: the short ones fill the tail
         pools.append(_Group(items, gkey[0], lanes, block, rows))
-    source = _NoiseSource()
-    while pools:  # the groups in lockstep, a block each per round: runs with one noise seed share its draws
-        for pool in pools:
-            finished = pool.advance(source)
-            if progress is not None and finished:
-                progress(finished)
-        source.end_round()
-        pools = [p for p in pools if p.active]
+    pools.sort(key=lambda g: -g.cost)  # the most work first: it then never waits for a free thread
+    _advance_all([p for p in pools if p.active], workers, progress)
     return pd.DataFrame(rows, columns=list(METRIC_NAMES))
+
+
+def _advance_all(pools: list[_Group], workers: int, progress: Callable[[int], None] | None) -> None:
+    """Advance the groups a block at a time until every run is done, on ``workers`` threads (this one
+    among them): a free thread takes the waiting group fewest blocks along (the earliest given on a
+    tie), so that the groups stay within a round of each other and share their noise draws. An error
+    or Ctrl-C in any thread stops the others after their current block and is raised here."""
+    source = _NoiseSource()
+    lock = threading.Lock()
+    waiting = [(0, i, g) for i, g in enumerate(pools)]  # a heap: (blocks advanced, order, group)
+    order = {id(g): i for i, g in enumerate(pools)}
+    errors: list[BaseException] = []
+    stop = threading.Event()
+    turns = 0
+
+    def work() -> None:
+        nonlocal turns
+        group = None
+        while True:
+            with lock:
+                if group is not None and group.active:
+                    heapq.heappush(waiting, (group.rounds, order[id(group)], group))
+                if stop.is_set() or not waiting:
+                    return  # the groups still running are in other threads' hands, which go on with them
+                group = heapq.heappop(waiting)[2]
+                turns += 1
+                if turns % (2 * len(pools)) == 0:  # about every second round
+                    source.forget()
+            finished = group.advance(source)
+            if progress is not None and finished:
+                with lock:
+                    progress(finished)
+
+    def helper() -> None:
+        try:
+            work()
+        except BaseException as exc:  # handed to the calling thread, which raises it
+            errors.append(exc)
+            stop.set()
+
+    threads = [threading.Thread(target=helper, daemon=True, name=f"softsmc-batch-{i}")
+               for i in range(min(workers, len(pools)) - 1)]  # fmt: skip
+    for t in threads:
+        t.start()
+    try:
+        work()
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        for t in threads:
+            t.join()
+    if errors:
+        raise errors[0]

@@ -21,6 +21,10 @@ def sgn(x: float) -> float:
     return 0.0
 
 
+#: the exponents for which :func:`apow` takes a shortcut instead of ``math.pow`` (in its order)
+SHORTCUTS: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0, -0.25, 2.0 / 3.0, 1.0 / 3.0)
+
+
 @kernel
 def apow(ax: float, a: float) -> float:
     """``ax^a`` for ``ax >= 0``.

@@ -16,15 +16,17 @@ and the accumulators of the metrics of :data:`softsmc.batch.METRICS` (no recorde
 
 Specialisation: lanes of one group share a structure key (:func:`structure_key`): the part
 codes and the exponents their parts use (2/3 and 1/2 of the HOSM observer, 3/4 of the FTSM,
-...), when each of them is one of :data:`EXPONENTS`. :func:`advance` is compiled once per key
-with those as constants (numba literal dispatch, cached on disk), so every branch on a code or
-an exponent is decided at compile time, and :func:`lane_params` (generated from the record
-layout) hands the part kernels a CoreParams whose other fields are loads from F. The kernel is
-:data:`WIDTH` lanes wide and views F and S with compile-time strides
+...), when each of them is one of :data:`EXPONENTS`, or, for the FTSM's a2, any value that is
+none of apow's shortcuts (a general exponent, :mod:`softsmc._exponent`: ``study explain``
+searches a2 over an interval). :func:`advance` is compiled once per key and width with those as
+constants (numba literal dispatch, cached on disk), so every branch on a code or an exponent is
+decided at compile time, and :func:`lane_params` (generated per key from the record layout)
+hands the part kernels a CoreParams whose other fields are loads from F. The kernel is
+:data:`WIDTH` or :data:`NARROW` lanes wide and views F and S with compile-time strides
 (:func:`softsmc._jit.fixed_shape`), so that the compiler can prove their rows apart; without
 that it guards a vectorised loop with runtime overlap checks between every pair of rows. Key 0 runs
 :func:`advance_generic`: the same steps with everything read from F and a branch around each
-finished lane, for readings such as a searched exponent (``study explain``); it does not vectorise.
+finished lane, for the readings no key covers; it does not vectorise.
 
 What depends on time only, the reference (q_d, q_d', q_d'') and the disturbance signal, is
 computed first for a sub-block of :data:`SUB` steps of every lane (once for lanes at the same
@@ -51,11 +53,14 @@ import math
 import numba
 import numpy as np
 from numba import literally
+from numba.extending import overload
 
 from softsmc import controllers as ctl
 from softsmc import core
-from softsmc._jit import JIT_DISABLED, fixed_shape, generated_kernel, inline_kernel, kernel
+from softsmc._exponent import general
+from softsmc._jit import JIT_DISABLED, fixed_shape, inline_kernel, kernel
 from softsmc.disturbances import disturbance
+from softsmc.kernels import SHORTCUTS
 from softsmc.plant import acceleration, inertia
 from softsmc.signals import N_STATE, State
 from softsmc.trajectories import reference
@@ -82,10 +87,17 @@ A_DONE, A_DIV, A_TDIV, A_SQ, A_SQD, A_ROWS, A_BOUND, A_LOUT, A_LREC, A_TV, A_MDU
 
 #: exponents a structure key can carry as constants (index 0: not one of them, or not used)
 EXPONENTS: tuple[float, ...] = (math.nan, 0.5, 2.0 / 3.0, 1.0 / 3.0, 0.75, 1.0, 1.5, 2.0)
+#: the index of a general exponent: read from F as a :func:`softsmc._exponent.general` value, known to be
+#: none of apow's shortcuts (so its powers are math.pow, with no branch)
+GENERAL = 15
+#: the exponents a key may carry as general, with the shifts at which the parts use them as exponents
+#: (each must miss apow's shortcuts too): a2 of the FTSM (27), and a2 - 1 of its singular term (29), E9
+_GENERAL_OK: dict[str, tuple[float, ...]] = {"a2": (0.0, -1.0)}
 #: the fields a structure key fixes: the part codes (bits, width), then the exponents each part uses
 _CODE_FIELDS = (("observer", 1, 1), ("surface", 2, 2), ("law", 4, 2))
 _EXP_FIELDS = ("p1", "p2", "a2", "a3", "b3", "a", "b", "b2", "kp2_power")
-_EXP_SHIFT = {name: 6 + 3 * i for i, name in enumerate(_EXP_FIELDS)}
+_EXP_BITS = 4
+_EXP_SHIFT = {name: 6 + _EXP_BITS * i for i, name in enumerate(_EXP_FIELDS)}
 #: the exponents each part code reads (the others are not encoded and need not be in EXPONENTS)
 _USES = {("observer", core.OBS_HOSM): ("p1", "p2"), ("surface", core.SURF_FTSM): ("a2",),
          ("surface", core.SURF_NFTSM): ("a3", "b3"), ("surface", core.SURF_PROPOSED): ("a", "b", "b2"),
@@ -97,9 +109,11 @@ N_ROWS = len(core.RECORD_LAYOUT)
 
 def structure_key(P) -> int:
     """The structure key of a lane's :class:`~softsmc.core.CoreParams`: 0 (generic: every field read
-    from the lane matrix) unless every exponent its parts use is one of :data:`EXPONENTS`; then bit 0
-    is set and the part codes and those exponents are encoded, so that :func:`advance` compiled for
-    this key has them as constants (a loop of straight-line code the compiler can vectorise)."""
+    from the lane matrix) unless every exponent its parts use is one of :data:`EXPONENTS`, or general
+    (:data:`_GENERAL_OK`: the FTSM's a2, when neither a2 nor a2 - 1 is a shortcut of
+    :func:`softsmc.kernels.apow`); then bit 0 is set and the part codes and those exponents are
+    encoded, so that :func:`advance` compiled for this key has them as constants, or as general
+    exponents (:mod:`softsmc._exponent`): a loop of straight-line code the compiler can vectorise."""
     key = 1
     for name, shift, width in _CODE_FIELDS:
         code = int(getattr(P, name))
@@ -108,9 +122,14 @@ def structure_key(P) -> int:
         key |= code << shift
         for ename in _USES.get((name, code), ()):
             value = float(getattr(P, ename))
-            if value not in EXPONENTS[1:]:
+            if value in EXPONENTS[1:]:
+                index = EXPONENTS.index(value)
+            elif ename in _GENERAL_OK and math.isfinite(value) and all(
+                    value + d not in SHORTCUTS for d in _GENERAL_OK[ename]):  # fmt: skip
+                index = GENERAL
+            else:
                 return 0
-            key |= EXPONENTS.index(value) << _EXP_SHIFT[ename]
+            key |= index << _EXP_SHIFT[ename]
     return key
 
 
@@ -119,29 +138,57 @@ def lane_matrix_column(P) -> np.ndarray:
     return np.array([float(v) for v in P], dtype=np.float64)
 
 
-def _lane_params_source() -> str:
-    """Source of ``lane_params(key, F, j)``: lane j's CoreParams, the key's constants in place of its rows."""
+def _lane_params_source(key: int) -> str:
+    """Source of ``lane_params(key, F, j)`` for one key: lane j's CoreParams, the key's part codes and
+    exponents as constants (a general exponent as a :func:`softsmc._exponent.general` load), every
+    other field a load from F. Key 0 (generic): every field a load."""
     lines = ["def lane_params(key, F, j):"]
     for name, kind in core.RECORD_LAYOUT:
         i = ROW[name]
-        row = f"F[{i}, j]"
         # an int field (a code) stays a float: compared with integer constants it is the same, and a
         # float-to-int conversion would keep the loop from vectorising
-        expr = f"{row} != 0.0" if kind is bool else row
-        for cname, shift, width in _CODE_FIELDS:
-            if name == cname:
-                expr = f"(((key >> {shift}) & {(1 << width) - 1}) if key & 1 else {expr})"
-        if name in _EXP_SHIFT:
-            expr = f"(EXPONENTS[(key >> {_EXP_SHIFT[name]}) & 7] if key & 1 else {expr})"
+        expr = f"F[{i}, j] != 0.0" if kind is bool else f"F[{i}, j]"
+        if key & 1:
+            for cname, shift, width in _CODE_FIELDS:
+                if name == cname:
+                    expr = repr(float((key >> shift) & ((1 << width) - 1)))
+            if name in _EXP_SHIFT:
+                index = (key >> _EXP_SHIFT[name]) & ((1 << _EXP_BITS) - 1)
+                expr = f"general({expr})" if index == GENERAL else f"EXPONENTS[{index}]"
         lines.append(f"    v{i} = {expr}  # {name}")
     lines.append(f"    return CoreParams({', '.join(f'v{i}' for i in range(N_ROWS))})")
     return "\n".join(lines) + "\n"
 
 
-_ns: dict = {"CoreParams": core.CoreParams, "EXPONENTS": EXPONENTS}
-exec(_lane_params_source(), _ns)  # noqa: S102 - generated from RECORD_LAYOUT, nothing external
-#: lane j's CoreParams from the lane matrix (generated; inlined into advance, so not cached on its own)
-lane_params = generated_kernel(_ns["lane_params"])
+_generated: dict[tuple[int, bool], object] = {}
+
+
+def _lane_params_for(key: int, python: bool = False):
+    """The function of :func:`_lane_params_source` for ``key`` (built once per key), for numba or, with
+    ``python``, to run in Python (where a general exponent is the float itself)."""
+    fn = _generated.get((key, python))
+    if fn is None:
+        ns: dict = {"CoreParams": core.CoreParams, "EXPONENTS": EXPONENTS,
+                    "general": float if python else general}  # fmt: skip
+        exec(_lane_params_source(key), ns)  # noqa: S102 - generated from RECORD_LAYOUT, nothing external
+        fn = _generated[key, python] = ns["lane_params"]
+    return fn
+
+
+def lane_params(key, F, j):
+    """Lane j's CoreParams from the lane matrix, with the constants of structure key ``key``
+    (:func:`_lane_params_source`). In a kernel, ``key`` must be a compile-time constant (a literal):
+    the function is generated for it and inlined; called from Python it runs the same source."""
+    return _lane_params_for(int(key), python=True)(key, F, j)
+
+
+if not JIT_DISABLED:
+
+    @overload(lane_params, inline="always", prefer_literal=True)
+    def _lane_params_overload(key, F, j):
+        if isinstance(key, numba.types.IntegerLiteral):
+            return _lane_params_for(key.literal_value)
+        return None
 
 
 #: rows of the lane state ``S[N_S, L]``: q (rad), q' (rad/s), the controller state, the accumulators,
@@ -240,10 +287,16 @@ assert N_STATE == 6, "advance writes the Euler update of the six controller stat
 #: lanes of the specialised kernel: its lane matrix and state are exactly this wide (a compile-time
 #: constant, so that the compiler sees constant row strides; unused columns are finished lanes)
 WIDTH = 64
+#: lanes of the narrow specialised kernel, for a few runs of one key (study explain: 16 trials per call).
+#: Not fewer: the compiler interleaves four 4-lane vectors, whose independent chains the CPU overlaps;
+#: 8 lanes run at half the speed per lane (two chains), 16 at the wide kernel's for most schemes
+NARROW = 16
+#: the widths a specialised kernel is compiled for
+WIDTHS = (NARROW, WIDTH)
 
 
 @kernel
-def advance(key, F, S, noise, n_block):
+def advance(key, width, F, S, noise, n_block):
     """Advance every unfinished lane by up to ``n_block`` steps (see the module docstring).
 
     ``key`` is the lanes' common :func:`structure_key` (not 0); the kernel is compiled once per
@@ -266,9 +319,10 @@ def advance(key, F, S, noise, n_block):
     running.
     """
     literally(key)
-    n = WIDTH
-    F = fixed_shape(F, N_ROWS, WIDTH)  # constant strides: see softsmc._jit.fixed_shape
-    S = fixed_shape(S, N_S, WIDTH)
+    literally(width)
+    n = width
+    F = fixed_shape(F, N_ROWS, width)  # constant strides: see softsmc._jit.fixed_shape
+    S = fixed_shape(S, N_S, width)
     has_noise = noise.shape[1] > 0
     tt = np.zeros((5, n, SUB))
     for j in range(n):
@@ -524,19 +578,23 @@ def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int)
     directly: numba's literal dispatch would first type the call with a plain integer, which for
     this kernel takes seconds. Its arrays must be :data:`WIDTH` lanes wide and C-contiguous (the
     kernel's strides are constants)."""
+    width = F.shape[1] if F.ndim == 2 else -1
     for name, a, rows in (("F", F, N_ROWS), ("S", S, N_S)):
-        if key != 0 and (a.shape != (rows, WIDTH) or a.dtype != np.float64 or not a.flags.c_contiguous):
-            raise ValueError(f"lanes.run: {name} must be a C-contiguous float64 array of shape ({rows}, {WIDTH}), "
-                             f"got {a.dtype} {a.shape}{'' if a.flags.c_contiguous else ' (not C-contiguous)'}")
+        if key != 0 and (a.shape not in ((rows, w) for w in WIDTHS) or a.shape[1] != width
+                         or a.dtype != np.float64 or not a.flags.c_contiguous):
+            raise ValueError(f"lanes.run: {name} must be a C-contiguous float64 array of shape ({rows}, W), "
+                             f"W one of {WIDTHS} and the same for F and S, got {a.dtype} {a.shape}"
+                             f"{'' if a.flags.c_contiguous else ' (not C-contiguous)'}")
     if noise.ndim != 2 or noise.shape[0] != F.shape[1] or 0 < noise.shape[1] < n_block:
         raise ValueError(f"lanes.run: noise must have one row per lane ({F.shape[1]}) and no columns or at least "
                          f"n_block = {n_block}, got shape {noise.shape}")
     if key == 0:
         return advance_generic(F, S, noise, n_block)
     if JIT_DISABLED:
-        return advance(key, F, S, noise, n_block)
-    sig = (numba.types.literal(int(key)), numba.typeof(F), numba.typeof(S), numba.typeof(noise), numba.int64)
+        return advance(key, width, F, S, noise, n_block)
+    sig = (numba.types.literal(int(key)), numba.types.literal(int(width)), numba.typeof(F), numba.typeof(S),
+           numba.typeof(noise), numba.int64)
     entry = _compiled.get(sig)
     if entry is None:
         entry = _compiled[sig] = advance.compile(sig)
-    return entry(int(key), F, S, noise, int(n_block))
+    return entry(int(key), int(width), F, S, noise, int(n_block))

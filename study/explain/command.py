@@ -108,20 +108,22 @@ def balanced_chunks(runs: list, n: int) -> list[list[int]]:
 def _evaluate_chunk(runs):
     from softsmc import batch
 
-    # the trials' structure keys (errata readings, exponents) change from batch to batch, and a batch
-    # holds a few runs of each: a specialised kernel would be compiled (about 5 s) for keys used a few
-    # times only, and compute 64 lanes for those few, so the generic one runs
-    return batch.evaluate(runs, specialise=False)
+    return batch.evaluate(runs)
 
 
 def make_evaluator(executor: parallel.Executor) -> search.Evaluator:
-    """``runs -> metrics``: :func:`softsmc.batch.evaluate` in this process (one worker), else split in
-    chunks of about equal cost (:func:`balanced_chunks`) over the executor's workers, the rows put
-    back in the runs' order."""
+    """``runs -> metrics``: :func:`softsmc.batch.evaluate` in this process, on the executor's threads
+    (``--scheduler local``), else split in chunks of about equal cost (:func:`balanced_chunks`) over
+    the executor's workers, the rows put back in the runs' order.
+
+    In one call the runs of a structure key (a scheme under given errata readings: about nine keys
+    in a search, each compiled once, in about 5 s, then cached) fill a specialised kernel's lanes;
+    split over workers they would be half as many per kernel, and a kernel's speed per lane falls
+    below 16 lanes."""
     from softsmc import batch
 
-    if executor.n_workers == 1 and executor.backend == "threads":
-        return lambda runs: batch.evaluate(list(runs), specialise=False)  # as _evaluate_chunk
+    if executor.backend == "threads":
+        return lambda runs: batch.evaluate(list(runs), workers=executor.n_workers)
 
     def evaluate(runs):
         runs = list(runs)

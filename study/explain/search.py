@@ -113,10 +113,10 @@ def _journal_backend_class():
             while data:
                 data = data[os.write(self._fd, data):]
 
-        def __del__(self) -> None:
+        def __del__(self, _close=os.close) -> None:  # os itself may be gone at interpreter exit
             fd, self._fd = getattr(self, "_fd", None), None
             if fd is not None:
-                os.close(fd)
+                _close(fd)
 
     return AppendJournal
 
@@ -128,11 +128,65 @@ def storage(path: Path):
     return optuna.storages.JournalStorage(_journal_backend_class()(str(path)))
 
 
+def _batch_tpe_class():
+    """optuna's TPESampler, converting each finished trial's parameters once (if this optuna's sampler
+    converts them as 5.x does; else the sampler itself)."""
+    import inspect
+
+    optuna = _optuna()
+    base = optuna.samplers.TPESampler
+    convert = getattr(base, "_get_internal_repr", None)
+    if convert is None or list(inspect.signature(convert).parameters) != ["self", "trials", "search_space", "study"]:
+        return base
+
+    class BatchTPESampler(base):
+        """TPE that converts a finished trial's parameters to the estimators' representation once.
+
+        To sample one trial, TPE fits two Parzen estimators to the trials so far, and builds their
+        observations by converting every trial's parameters again, a Python loop over trials x
+        parameters: at 2000 trials x 37 parameters that was half of the sampler's time (about 40 of
+        80 ms a trial). A finished trial's parameters never change, so their conversion is kept per
+        trial and search space; running trials (the batch's earlier ones, which TPE counts among
+        the bad) are converted afresh. The observations, and so the samples, are the same to the
+        bit (tested against TPESampler)."""
+
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self._converted: dict[tuple, dict[int, tuple | None]] = {}
+
+        def _get_internal_repr(self, trials, search_space, study):
+            import numpy as np
+
+            names, dists = tuple(search_space), tuple(search_space.values())
+            key = (study._study_id, tuple(search_space.items()))
+            memo = self._converted.get(key)
+            if memo is None:
+                if len(self._converted) >= 64:
+                    self._converted.clear()
+                memo = self._converted[key] = {}
+            rows = []
+            for trial in trials:
+                finished = trial.state.is_finished()
+                row = memo.get(trial.number, False) if finished else False
+                if row is False:
+                    params = self._get_params(trial, study)
+                    row = (tuple(d.to_internal_repr(params[n]) for n, d in zip(names, dists, strict=True))
+                           if search_space.keys() <= params.keys() else None)  # fmt: skip
+                    if finished:
+                        memo[trial.number] = row
+                if row is not None:
+                    rows.append(row)
+            columns = list(zip(*rows, strict=True)) if rows else [() for _ in names]
+            return {n: np.asarray(c) for n, c in zip(names, columns, strict=True)}
+
+    return BatchTPESampler
+
+
 def make_sampler(name: str, seed: int):
     """A seeded sampler: ``tpe`` (multivariate TPE) or ``cmaes`` (needs the ``cmaes`` package)."""
     optuna = _optuna()
     if name == "tpe":
-        return optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=10)
+        return _batch_tpe_class()(seed=seed, multivariate=True, n_startup_trials=10)
     if name == "cmaes":
         try:
             import cmaes  # noqa: F401

@@ -144,12 +144,13 @@ def run_draw(draw: DrawParams, cfg: MonteCarloConfig) -> list[dict]:
 def warm_cache(cfg: MonteCarloConfig, draws: int = 1) -> None:
     """Compile the batched loop that chunks of ``draws`` draws will run, once, before workers start
     (numba writes its on-disk cache, from which every worker loads it). From
-    :data:`softsmc.batch.SPECIALISE_MIN` draws a chunk runs the kernels specialised per scheme,
-    which take about 5 s each to compile the first time on a machine."""
+    :data:`softsmc.batch.SPECIALISE_MIN` draws a chunk runs the kernels specialised per scheme (the
+    narrow ones, the wide ones from :data:`softsmc.batch.WIDE_MIN`), which take about 5 s each to
+    compile the first time on a machine."""
     from softsmc import batch
 
     tiny = replace(cfg, T=10 * cfg.dt, decimation=1)
-    n = batch.SPECIALISE_MIN if draws >= batch.SPECIALISE_MIN else 1
+    n = min(draws, batch.WIDE_MIN)  # as many as pick the same kernels
     run_chunk([DrawParams(1.0, 1.0, 0.0, 0.0, False, 0.0, 0.0, 1.0, 1.0, 1.0, 1e-6, 0.0, d, draw=d)
                for d in range(n)], tiny)  # fmt: skip
 

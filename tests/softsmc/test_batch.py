@@ -99,20 +99,91 @@ def test_specialised_kernels_equal_scalar(monkeypatch, mixed):
     _specialised(monkeypatch, mixed, softsmc.SCHEME_NAMES)
 
 
-def test_specialise_false_gives_the_same_bits():
-    """SPECIALISE_MIN runs of one structure key go to its specialised kernel by default, to the generic
-    one with specialise=False (explain's choice): the same numbers to the bit."""
+def _compiled_widths(lanes) -> set[tuple[int, int]]:
+    return {(sig[0].literal_value, sig[1].literal_value) for sig in lanes._compiled}
+
+
+@pytest.mark.parametrize("which", ["narrow", "wide"])
+def test_specialise_false_gives_the_same_bits(which):
+    """SPECIALISE_MIN runs of one structure key go to its narrow specialised kernel by default, WIDE_MIN
+    runs to the wide one, and to the generic one with specialise=False: the same numbers to the bit."""
     from softsmc import batch, lanes
 
-    n = batch.SPECIALISE_MIN
+    n, width = (batch.SPECIALISE_MIN, lanes.NARROW) if which == "narrow" else (batch.WIDE_MIN, lanes.WIDTH)
     runs = [Run("hosm-lsm", {"config": SimConfig(T=0.3)}, noise_sigma=1e-4 * i, noise_seed=i) for i in range(n)]
     key = lanes.structure_key(batch.prepare(runs[0]).params)
     lanes._compiled.clear()
     a = evaluate(runs)
-    assert lanes.JIT_DISABLED or {sig[0].literal_value for sig in lanes._compiled} == {key}  # it ran specialised
+    assert lanes.JIT_DISABLED or _compiled_widths(lanes) == {(key, width)}  # it ran specialised, this wide
     b = evaluate(runs, specialise=False)
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     assert a["rmse_angle_deg"].nunique() == n  # the lanes differ
+
+
+def test_a_group_ending_unevenly_finishes_on_the_generic_kernel(monkeypatch):
+    """Runs of one key with very different horizons: once fewer than TAIL_SHARE of the narrow kernel's
+    lanes still run, they go on on the generic kernel, with the same numbers to the bit and the
+    scalar loop's numbers."""
+    from softsmc import batch
+
+    moved = []
+    real = batch._Group._to_generic
+    monkeypatch.setattr(batch._Group, "_to_generic", lambda self, running: (moved.append(len(running)),
+                                                                            real(self, running))[1])  # fmt: skip
+    runs = [Run("proposed", {"config": SimConfig(T=0.02 if i < 11 else 0.2 + 0.05 * i)}, noise_sigma=1e-3,
+                noise_seed=i % 3) for i in range(14)]  # fmt: skip
+    a = evaluate(runs, block=200)
+    assert moved == [3]  # 3 of the 16 lanes ran on: moved once, with those three
+    pd.testing.assert_frame_equal(a, evaluate(runs, specialise=False, block=200), check_exact=True)
+    _assert_same(a, _scalar(runs), runs)
+
+
+def test_general_exponent_kernel_equals_scalar():
+    """HOSM+FTSM with a2 off the shortcut exponents (study explain searches it over an interval): the
+    specialised kernel takes a2 as a general exponent (powers by math.pow, no branch) and gives the
+    scalar loop's numbers, and the generic kernel's to the bit, under both readings of E9, with noise
+    and a diverging run."""
+    from softsmc import batch, lanes
+    from softsmc.errata import Variants
+    from softsmc.gainsets import load_gain_set
+
+    sg = load_gain_set("simulation")["hosm-ftsm"]
+    runs = []
+    for i, a2 in enumerate((0.6, 0.66, 0.9, 0.7)):
+        gains = sg.__class__(sg.observer, sg.surface.__class__(sg.surface.lam21, sg.surface.lam22, a2), sg.controller)
+        for e9 in ("reference", "literal"):
+            kw = {"config": SimConfig(T=0.4), "gains": gains, "variants": Variants(E9=e9)}
+            runs.append(Run("hosm-ftsm", kw, noise_sigma=1e-3 * (i % 2), noise_seed=i))
+    runs[-1] = Run("hosm-ftsm", {**runs[-1].kwargs, "disturbance": Disturbance(amplitude=1e7)})
+    keys = {lanes.structure_key(batch.prepare(r).params) for r in runs}
+    assert len(keys) == 1 and 0 not in keys  # one for every a2 (the E9 reading is a flag the kernel reads)
+    assert all((k >> lanes._EXP_SHIFT["a2"]) & 15 == lanes.GENERAL for k in keys)
+    lanes._compiled.clear()
+    a = evaluate(runs, block=1000)
+    assert lanes.JIT_DISABLED or _compiled_widths(lanes) == {(k, lanes.NARROW) for k in keys}
+    div = a["diverged"].to_numpy()
+    assert div[-1] == 1.0 and div[0::2].sum() == 0.0  # the E9 reference runs on; the huge disturbance diverges
+    pd.testing.assert_frame_equal(a, evaluate(runs, specialise=False, block=1000), check_exact=True)
+    _assert_same(a, _scalar(runs), runs)
+
+
+def test_threads_give_the_same_numbers_and_pass_errors_on(mixed, monkeypatch):
+    """workers=2 advances the groups on two threads: the same numbers to the bit; an error in a group
+    (whichever thread runs it) is raised by evaluate."""
+    from softsmc import batch
+
+    runs, _ = mixed
+    pd.testing.assert_frame_equal(evaluate(runs, lanes=3, workers=2), evaluate(runs, lanes=3), check_exact=True)
+    real = batch._Group.advance
+
+    def advance(self, source):
+        if self.rounds == 2 and self.slot and self.slot[0] is not None and self.slot[0][1].run.scheme == "proposed":
+            raise RuntimeError("a planted failure")
+        return real(self, source)
+
+    monkeypatch.setattr(batch._Group, "advance", advance)
+    with pytest.raises(RuntimeError, match="a planted failure"):
+        evaluate(runs, lanes=3, block=100, workers=2)
 
 
 def test_specialised_kernels_equal_scalar_for_ablations(monkeypatch, mixed):
@@ -151,19 +222,25 @@ def test_noise_stream_is_drawn_in_blocks():
 
 def test_noise_source_serves_every_block_of_the_stream():
     """The shared noise source returns the stream's normals wherever a lane asks: the same block twice
-    (a second scheme of the draw), the next block, a block ahead (skipped draws) and one behind (the
-    stream started again); a stream no lane asked for in a round is dropped."""
+    (a second scheme of the draw), a shorter piece of it (a run's last block), the next block, a block
+    ahead (skipped draws), a kept earlier block (a group a round behind: not drawn again), and one
+    behind those kept (the stream started again); a stream nobody asked for between two forget()
+    calls is dropped. The blocks are read-only (they are shared)."""
     from softsmc.batch import _NoiseSource
 
     whole = np.random.default_rng(5).standard_normal(2000)
     src = _NoiseSource()
-    for start, m in ((0, 100), (0, 100), (0, 60), (100, 50), (400, 7), (40, 30), (70, 1000)):
-        np.testing.assert_array_equal(src.normals(5, start, m), whole[start:start + m], err_msg=f"{start}+{m}")
-        src.end_round()
+    for start, m, pos in ((0, 100, 100), (0, 100, 100), (0, 60, 100), (100, 50, 150), (400, 7, 407),
+                          (100, 50, 407), (40, 30, 70), (70, 1000, 1070)):  # fmt: skip
+        got = src.normals(5, start, m)
+        np.testing.assert_array_equal(got, whole[start:start + m], err_msg=f"{start}+{m}")
+        assert src._streams[5].pos == pos, f"{start}+{m}"  # served from what is kept, or drawn
+        assert not got.flags.writeable
+    src.forget()  # stream 5 was asked for: kept
     np.testing.assert_array_equal(src.normals(6, 0, 3), np.random.default_rng(6).standard_normal(3))
-    src.end_round()
+    src.forget()
     assert set(src._streams) == {6}
-    src.end_round()
+    src.forget()
     assert src._streams == {}
 
 
@@ -185,7 +262,7 @@ def test_lanes_run_refuses_arrays_of_the_wrong_shape():
 
     key = lanes.structure_key(softsmc.batch.prepare(Run("proposed")).params)
     F, S = np.zeros((lanes.N_ROWS, lanes.WIDTH)), lanes.new_state(lanes.WIDTH)
-    with pytest.raises(ValueError, match=r"lanes.run: F must be .* shape \(\d+, 64\)"):
+    with pytest.raises(ValueError, match=r"lanes.run: F must be .* shape \(\d+, W\), W one of \(16, 64\)"):
         lanes.run(key, F[:, :8].copy(), S, np.zeros((lanes.WIDTH, 0)), 10)
     with pytest.raises(ValueError, match="lanes.run: S must be"):
         lanes.run(key, F, np.asfortranarray(S), np.zeros((lanes.WIDTH, 0)), 10)
@@ -247,6 +324,8 @@ def test_bad_arguments():
         evaluate([], lanes=0)
     with pytest.raises(ValueError, match="block"):
         evaluate([], block=True)
+    with pytest.raises(ValueError, match="workers"):
+        evaluate([], workers=0)
     with pytest.raises(TypeError, match="noise"):
         evaluate([Run("proposed", {"noise": np.zeros(3)})])
     with pytest.raises(ValueError, match="reaching_tol"):

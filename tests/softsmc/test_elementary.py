@@ -124,7 +124,7 @@ def test_structure_key_fixes_codes_and_used_exponents_only():
     assert key & 1
     # the lane matrix round trip: the generated lane parameters equal the record, codes as floats
     F = np.repeat(lanes.lane_matrix_column(P)[:, None], 3, axis=1)
-    params = lanes.lane_params if JIT_DISABLED else lanes.lane_params.py_func
+    params = lanes.lane_params
     assert np.array_equal([float(v) for v in params(0, F, 1)], [float(v) for v in P], equal_nan=True)
     unused = {"a2", "a3", "b3", "a", "b", "b2"}  # exponents of surfaces HOSM+LSM does not have: NaN
     got = params(key, F, 1)._asdict()
@@ -137,3 +137,36 @@ def test_structure_key_fixes_codes_and_used_exponents_only():
     assert lanes.structure_key(P._replace(a2=0.6)) == key
     # another part code: another key
     assert lanes.structure_key(P._replace(surface=P.surface + 1)) != key
+
+
+def test_structure_key_takes_the_ftsm_exponent_as_general_unless_it_or_a2_minus_1_is_a_shortcut():
+    from softsmc import SimConfig
+    from softsmc.batch import Run, prepare
+
+    P = prepare(Run("hosm-ftsm", {"config": SimConfig(T=0.01)})).params
+    shift = lanes._EXP_SHIFT["a2"]
+    assert (lanes.structure_key(P) >> shift) & 15 == lanes.EXPONENTS.index(0.75)  # the reference: a constant
+    general = lanes.structure_key(P._replace(a2=0.66))
+    assert (general >> shift) & 15 == lanes.GENERAL
+    assert lanes.structure_key(P._replace(a2=0.61)) == general  # one key for every such a2
+    assert lanes.structure_key(P._replace(a2=1.75)) == 0  # a2 - 1 = 3/4: a shortcut of apow
+    assert lanes.structure_key(P._replace(a2=math.nan)) == 0
+    assert lanes.structure_key(P._replace(a2=0.66, p1=0.6)) == 0  # the observer's exponents cannot be general
+    # the generated lane parameters hand the value itself (a general exponent) to the parts
+    F = lanes.lane_matrix_column(P._replace(a2=0.66))[:, None]
+    assert float(lanes.lane_params(general, F, 0).a2) == 0.66
+
+
+def test_shortcuts_are_the_exponents_apow_tests():
+    """softsmc.kernels.SHORTCUTS (what a general exponent must miss) lists exactly the exponents apow
+    compares its argument with."""
+    import ast
+    import inspect
+
+    from softsmc import kernels
+
+    fn = kernels.apow if JIT_DISABLED else kernels.apow.py_func
+    tested = [eval(compile(ast.Expression(node.comparators[0]), "apow", "eval"), {})  # constants: 0.5, 2.0 / 3.0
+              for node in ast.walk(ast.parse(inspect.getsource(fn)))
+              if isinstance(node, ast.Compare) and isinstance(node.left, ast.Name) and node.left.id == "a"]
+    assert tested == list(kernels.SHORTCUTS)

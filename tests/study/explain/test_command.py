@@ -309,3 +309,32 @@ def test_journal_is_optunas_format_and_skips_a_line_being_written(tmp_path):
     with open(path, "ab") as f:
         f.write(b'me": "t2", "directions": [1]}\n')
     assert backend.read_logs(n) == [{"op_code": 0, "worker_id": "x", "study_name": "t2", "directions": [1]}]
+
+
+def test_batch_tpe_sampler_samples_what_optunas_tpe_samples():
+    """explain's TPE keeps each finished trial's converted parameters; asked in batches (the trials of a
+    batch running while the next are sampled), it samples what optuna's TPESampler samples, to the bit."""
+    import optuna
+
+    from study.explain import search
+
+    cls = search._batch_tpe_class()
+    assert cls is not optuna.samplers.TPESampler  # this optuna converts as 5.x does: the memo is in use
+
+    def params(sampler_cls):
+        study = optuna.create_study(sampler=sampler_cls(seed=3, multivariate=True, n_startup_trials=10))
+        for _ in range(6):
+            asked = [study.ask() for _ in range(8)]
+            for t in asked:
+                x = t.suggest_float("x", -2.0, 2.0)
+                y = t.suggest_float("y", 1e-3, 1.0, log=True)
+                c = t.suggest_categorical("c", ["a", "b", "c"])
+                n = t.suggest_int("n", 0, 5)
+                t.set_user_attr("v", (x - 0.3) ** 2 + abs(math.log10(y) + 1) + (c != "b") + 0.1 * n)
+            for t in asked:
+                study.tell(t, t.user_attrs["v"])
+        return [t.params for t in study.trials], study.sampler
+
+    ours, sampler = params(cls)
+    assert ours == params(optuna.samplers.TPESampler)[0] and len(ours) == 48
+    assert sum(len(m) for m in sampler._converted.values()) >= 38  # finished trials were kept, not reconverted
