@@ -7,7 +7,7 @@ into vector instructions (4 lanes per instruction with AVX2). Each lane keeps on
 and the accumulators of the metrics of :data:`softsmc.batch.METRICS` (no recorded signals):
 
     F        float64[N_ROWS, L]   the lane matrix: lane j's CoreParams fields in column j (L = WIDTH
-                                  for a specialised kernel)
+                                  or NARROW for a specialised kernel)
                                   (:data:`softsmc.core.RECORD_LAYOUT` order; codes and flags as floats)
     S        float64[N_S, L]      the lane state (:func:`new_state`): q, q', the controller state
                                   (:data:`softsmc.signals.STATE_NAMES`), the accumulators
@@ -300,11 +300,11 @@ def advance(key, width, F, S, noise, n_block):
     """Advance every unfinished lane by up to ``n_block`` steps (see the module docstring).
 
     ``key`` is the lanes' common :func:`structure_key` (not 0); the kernel is compiled once per
-    key (numba literal dispatch, cached on disk), with that key's part codes and exponents as
-    constants. ``F`` is the lane matrix (:func:`lane_matrix_column`), ``S`` the lane state
-    (:data:`N_S` rows, see :func:`new_state`), both exactly :data:`WIDTH` lanes wide (checked by
-    :func:`run`), ``noise[j, b]`` the measurement noise of lane j at this block's step b (no
-    columns: none).
+    key and ``width`` (one of :data:`WIDTHS`; numba literal dispatch, cached on disk), with that
+    key's part codes and exponents as constants. ``F`` is the lane matrix
+    (:func:`lane_matrix_column`), ``S`` the lane state (:data:`N_S` rows, see :func:`new_state`),
+    both exactly ``width`` lanes wide (checked by :func:`run`), ``noise[j, b]`` the measurement
+    noise of lane j at this block's step b (no columns: none).
 
     One step of every lane is one loop over the lanes whose body is :func:`softsmc.core.control`
     and :func:`softsmc.core.plant_rhs` written as their parts (observer coupling, surface, law,
@@ -576,8 +576,8 @@ def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int)
     """:func:`advance` for structure key ``key`` (:func:`advance_generic` for key 0). A specialisation
     is compiled (or loaded from the cache) by its literal signature, once per process, and called
     directly: numba's literal dispatch would first type the call with a plain integer, which for
-    this kernel takes seconds. Its arrays must be :data:`WIDTH` lanes wide and C-contiguous (the
-    kernel's strides are constants)."""
+    this kernel takes seconds. Its arrays must be one of :data:`WIDTHS` lanes wide (the width it is
+    compiled for) and C-contiguous (the kernel's strides are constants)."""
     width = F.shape[1] if F.ndim == 2 else -1
     for name, a, rows in (("F", F, N_ROWS), ("S", S, N_S)):
         if key != 0 and (a.shape not in ((rows, w) for w in WIDTHS) or a.shape[1] != width
