@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from study.config import StudyConfig
@@ -155,8 +156,6 @@ def _batch_tpe_class():
             self._converted: dict[tuple, dict[int, tuple | None]] = {}
 
         def _get_internal_repr(self, trials, search_space, study):
-            import numpy as np
-
             names, dists = tuple(search_space), tuple(search_space.values())
             key = (study._study_id, tuple(search_space.items()))
             memo = self._converted.get(key)
