@@ -55,15 +55,10 @@ else:
 
     @intrinsic
     def general(typingctx, x):
-        """``x`` (a float) as a general exponent."""
-        if not isinstance(x, types.Float):
+        """``x`` (a float64) as a general exponent."""
+        if x != types.float64:
             return None
-
-        def codegen(context, builder, sig, args):
-            v = args[0]
-            return v if sig.args[0] == types.float64 else builder.fpext(v, ir.DoubleType())
-
-        return general_exponent(x), codegen
+        return general_exponent(x), lambda context, builder, sig, args: args[0]
 
     @intrinsic
     def _value(typingctx, a):

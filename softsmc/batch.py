@@ -419,22 +419,21 @@ def _advance_all(pools: list[_Group], workers: int, progress: Callable[[int], No
     or Ctrl-C in any thread stops the others after their current block and is raised here."""
     source = _NoiseSource()
     lock = threading.Lock()
-    waiting = [(0, i, g) for i, g in enumerate(pools)]  # a heap: (blocks advanced, order, group)
-    order = {id(g): i for i, g in enumerate(pools)}
+    waiting = [(0, i, g) for i, g in enumerate(pools)]  # a heap: (blocks advanced, order given, group)
     errors: list[BaseException] = []
     stop = threading.Event()
     turns = 0
 
     def work() -> None:
         nonlocal turns
-        group = None
+        group, i = None, -1
         while True:
             with lock:
                 if group is not None and group.active:
-                    heapq.heappush(waiting, (group.rounds, order[id(group)], group))
+                    heapq.heappush(waiting, (group.rounds, i, group))
                 if stop.is_set() or not waiting:
                     return  # the groups still running are in other threads' hands, which go on with them
-                group = heapq.heappop(waiting)[2]
+                _, i, group = heapq.heappop(waiting)
                 turns += 1
                 if turns % (2 * len(pools)) == 0:  # about every second round
                     source.forget()

@@ -89,7 +89,7 @@ def _specialised(monkeypatch, mixed, schemes):
     keys = {lanes.structure_key(batch.prepare(r).params) for r in sub}
     assert 0 not in keys and len(keys) == len(schemes)  # one specialisation per scheme, none generic
     _assert_same(evaluate(sub, lanes=4, block=1000), scalar.iloc[keep].reset_index(drop=True), sub)
-    compiled = keys if lanes.JIT_DISABLED else {sig[0].literal_value for sig in lanes._compiled}
+    compiled = keys if lanes.JIT_DISABLED else {key for key, _ in _compiled_widths(lanes)}
     assert keys <= compiled
 
 
