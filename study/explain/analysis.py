@@ -19,6 +19,8 @@ DETERMINED = 0.25
 
 
 def completed(study) -> list:
+    """The completed trials of an Optuna study, or of every stage of a
+    :class:`study.explain.stages.Outcome` (as points of the whole space)."""
     return [t for t in study.trials if t.state.name == "COMPLETE" and t.value is not None]
 
 
@@ -44,7 +46,8 @@ def importances(study, space: Space, seed: int = 0) -> pd.Series:
         return pd.Series(dtype=float)
     try:
         ev = optuna.importance.PedAnovaImportanceEvaluator()
-        imp = optuna.importance.get_param_importances(study, evaluator=ev, params=list(space.names))
+        names = [n for n in space.sampled_names if n in study.best_trial.params]
+        imp = optuna.importance.get_param_importances(study, evaluator=ev, params=names)
     except (ValueError, RuntimeError, ZeroDivisionError):
         return pd.Series(dtype=float)
     return pd.Series(imp, dtype=float).sort_values(ascending=False)
@@ -52,7 +55,12 @@ def importances(study, space: Space, seed: int = 0) -> pd.Series:
 
 def positions(trials: list, space: Space) -> np.ndarray:
     """Unit positions (0..1 in each range) of ``trials``: one row per trial, one column per parameter."""
-    return np.array([[p.unit_position(t.params[p.name]) for p in space.params] for t in trials])
+    return np.array([[p.unit_position(_value(p, t.params)) for p in space.params] for t in trials])
+
+
+def _value(p, point):
+    """The value of parameter ``p`` at ``point`` (its exact choice resolved)."""
+    return p.value_of(point)
 
 
 def spread(trials: list, space: Space) -> pd.DataFrame:
@@ -60,7 +68,7 @@ def spread(trials: list, space: Space) -> pd.DataFrame:
     the range (categorical: the number of distinct choices), and whether it is well determined."""
     rows = []
     for p in space.params:
-        vals = [t.params[p.name] for t in trials]
+        vals = [_value(p, t.params) for t in trials]
         best = vals[0]
         if p.kind == "categorical":
             distinct = sorted(set(map(str, vals)))
@@ -104,7 +112,7 @@ def plausibility(best_params: dict, space: Space, imp: pd.Series) -> pd.DataFram
     """Per parameter: the best value, its plausible range (from the space file), inside or not, importance."""
     rows = []
     for p in space.params:
-        v = best_params[p.name]
+        v = _value(p, best_params)
         if p.kind == "categorical":
             rng = " / ".join(map(str, p.choices))
             pl = " / ".join(map(str, p.plausible)) if p.plausible else "any"

@@ -4,8 +4,11 @@
                             [--experiment] [--seed S] [--workers W] [--scheduler local|dask|tcp://HOST:PORT]
                             [--resume] [--sampler tpe|cmaes] [--out DIR]
 
-One Optuna study (:mod:`study.explain.search`) fits one configuration shared by the five schemes
-to the printed values (:mod:`study.explain.objective`); ``--per-scheme`` adds one study per scheme.
+The default ``--strategy staged`` (:mod:`study.explain.stages`) fits each scheme alone first, then one
+configuration shared by the five schemes, its first trials the per-scheme bests and their
+combinations, then refines the best categorical readings with CMA-ES. ``--strategy joint`` is one
+Optuna study (:mod:`study.explain.search`) of the shared configuration; ``--per-scheme`` adds one
+study per scheme. Both fit the printed values by :mod:`study.explain.objective`.
 Outputs go atomically into DIR (:func:`study.io.atomic_dir`); ``--resume`` copies DIR's journal
 into the new folder first and continues the same study, so the old DIR stays whole until the new
 one is complete. ``--experiment`` appends the twin search of :mod:`study.explain.experiment`.
@@ -25,11 +28,12 @@ import pandas as pd
 from study import config as config_mod
 from study import parallel
 from study.cli import progress
-from study.explain import objective, report, search
+from study.explain import objective, report, search, stages
 from study.explain import space as space_mod
 from study.io import StudyError, atomic_dir, check_out
 
 DEFAULT_TRIALS = 200
+STRATEGIES = ("staged", "joint")
 DEFAULT_BATCH = 16
 #: trials of the --experiment twin search: each costs about 4 CPU-seconds (a 40 s run of four schemes)
 EXPERIMENT_TRIALS = 60
@@ -54,7 +58,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--paper", default=None, metavar="FILE",
                    help="the printed values to fit, a CSV with a scheme column and the target columns "
                         "(default data/paper/table2.csv)")
-    p.add_argument("--per-scheme", action="store_true", help="also fit each scheme alone")
+    p.add_argument("--strategy", choices=STRATEGIES, default="staged",
+                   help="staged (default): each scheme alone, then the shared configuration seeded with their bests "
+                        "and combinations, then CMA-ES refinement of the best categorical readings; joint: one "
+                        "search of the shared configuration (with --per-scheme, one per scheme too)")
+    p.add_argument("--per-scheme", action="store_true",
+                   help="with --strategy joint: also fit each scheme alone (the staged strategy always does)")
     p.add_argument("--experiment", action="store_true",
                    help="also run the experiment twin search (study.explain.experiment) and append its section")
     p.add_argument("--experiment-trials", type=int, default=EXPERIMENT_TRIALS, metavar="N",
@@ -175,35 +184,33 @@ def run(args) -> int:
     if args.resume and not (out / search.JOURNAL).is_file():
         raise StudyError(f"--resume: {out} holds no {search.JOURNAL} (no study to continue); run without --resume")
 
-    problems = [search.Problem(search.SHARED, base.schemes, targets, paper, space, base)]
-    if args.per_scheme:
-        problems += [search.Problem(f"{search.PER_SCHEME}{s}", (s,), targets, paper, space, base)
-                     for s in base.schemes]
-    budgets = _budgets(args.budget, len(problems))
+    shared = search.Problem(search.SHARED, base.schemes, targets, paper, space, base)
     evaluate = make_evaluator(executor)
     t0 = time.perf_counter()
     with atomic_dir(out, command="python -m study explain", inputs=inputs) as tmp:
         if args.resume:
             shutil.copy2(out / search.JOURNAL, tmp / search.JOURNAL)
         store = search.storage(tmp / search.JOURNAL)
-        total = trials * len(problems) if trials is not None else None
-        studies = []
-        with progress(total=total, desc="explain", unit="trial", quiet=args.quiet) as bar:
-            for problem, budget in zip(problems, budgets, strict=True):
-                study = search.open_study(store, problem, args.sampler, args.seed, args.resume)
-                search.run_study(study, problem, evaluate, trials=trials, budget_s=budget, batch=args.batch, bar=bar)
-                studies.append(study)
+        if args.strategy == "staged":
+            budget = stages.Budget.of(trials if trials is not None else 0)
+            total = stages.total_trials(budget, len(base.schemes)) if trials is not None else None
+            with progress(total=total, desc="explain", unit="trial", quiet=args.quiet) as bar:
+                outcomes = stages.staged(store, shared, evaluate, budget, sampler=args.sampler, seed=args.seed,
+                                         resume=args.resume, batch=args.batch, bar=bar, budget_s=args.budget)
+        else:
+            outcomes = _joint(store, shared, args, trials, evaluate)
         experiment_md = ""
         if experiment is not None:
             # its own study, journal experiment_optuna.journal, starts afresh on every run (--resume
             # continues the explain studies only); the worker count is resolved (0 = one per CPU)
             experiment_md = experiment.run(tmp, trials=args.experiment_trials, seed=args.seed,
                                            workers=executor.n_workers, progress=not args.quiet)
-        files = write_outputs(tmp, problems, studies, evaluate, space, reference, args.seed, experiment_md)
-        n = {p.name: len(s.trials) for p, s in zip(problems, studies, strict=True)}
-        best = studies[0].best_value
-    print(f"explain: {', '.join(f'{k} {v} trials' for k, v in n.items())} in {time.perf_counter() - t0:.1f} s; "
-          f"best D = {best:.4g}")
+        files = write_outputs(tmp, outcomes, evaluate, space, reference, args.seed, experiment_md,
+                              paper_path=paper_path)
+        n = sum(len(o.trials) for o in outcomes)
+        best = outcomes[0].best.value
+    print(f"explain: {n} trials ({args.strategy}: {len(outcomes)} problems) in {time.perf_counter() - t0:.1f} s; "
+          f"best shared D = {best:.4g}")
     print(f"wrote {out}/: " + ", ".join(files))
     return 0
 
@@ -219,6 +226,23 @@ def _read_paper(path: str) -> pd.DataFrame:
     return df
 
 
+def _joint(store, shared, args, trials, evaluate) -> list:
+    """``--strategy joint``: one TPE study of the shared configuration (and one per scheme with --per-scheme)."""
+    problems = [shared]
+    if args.per_scheme:
+        problems += [search.Problem(f"{search.PER_SCHEME}{s}", (s,), shared.targets, shared.paper, shared.space,
+                                    shared.base) for s in shared.schemes]
+    budgets = _budgets(args.budget, len(problems))
+    total = trials * len(problems) if trials is not None else None
+    outcomes = []
+    with progress(total=total, desc="explain", unit="trial", quiet=args.quiet) as bar:
+        for problem, budget in zip(problems, budgets, strict=True):
+            study = search.open_study(store, problem, args.sampler, args.seed, args.resume)
+            search.run_study(study, problem, evaluate, trials=trials, budget_s=budget, batch=args.batch, bar=bar)
+            outcomes.append(stages.Outcome(problem, [study]))
+    return outcomes
+
+
 def _budgets(budget: float | None, n: int) -> list[float | None]:
     if budget is None:
         return [None] * n
@@ -227,15 +251,17 @@ def _budgets(budget: float | None, n: int) -> list[float | None]:
     return [budget / 2] + [budget / 2 / (n - 1)] * (n - 1)
 
 
-def write_outputs(tmp: Path, problems, studies, evaluate, space, reference, seed: int,
-                  experiment_md: str = "") -> list[str]:
-    """Every output of the finished studies into ``tmp`` (``experiment_md``: the ``--experiment``
-    section, whose files are already there); returns the files written (relative)."""
+def write_outputs(tmp: Path, outcomes, evaluate, space, reference, seed: int, experiment_md: str = "",
+                  paper_path: str = "") -> list[str]:
+    """Every output of the finished stages into ``tmp`` (``outcomes``: the shared problem's first;
+    ``experiment_md``: the ``--experiment`` section, whose files are already there); returns the files
+    written (relative)."""
     from study.explain import analysis
 
-    fits = [report.make_fit(p, s, evaluate) for p, s in zip(problems, studies, strict=True)]
+    fits = [report.make_fit(o, evaluate) for o in outcomes]
     shared = fits[0]
-    sets = space.fixed + space.sets(shared.study.best_trial.params, shared.problem.base)
+    plausible = report.best_plausible(outcomes[0], evaluate)
+    sets = space.fixed + space.sets(shared.point, shared.problem.base)
     report.write_best(tmp / "best.toml", shared, sets)
     shared.table.to_csv(tmp / "fit.csv", index=False)
     files = ["best.toml", "fit.csv"]
@@ -245,7 +271,7 @@ def write_outputs(tmp: Path, problems, studies, evaluate, space, reference, seed
         files.append("fit_per_scheme.csv")
     report.write_trials(tmp / "trials.parquet", fits)
     files.append("trials.parquet")
-    imps = {f.problem.name: analysis.importances(f.study, space, seed) for f in fits}
+    imps = {f.problem.name: analysis.importances(f.outcome.main, space, seed) for f in fits}
     figs = tmp / "figures"
     figs.mkdir()
     cfg = shared.problem.base
@@ -256,7 +282,18 @@ def write_outputs(tmp: Path, problems, studies, evaluate, space, reference, seed
     report.fig6_figure(shared.best, shared.problem.base, shared.problem.schemes).savefig(
         figs / "fig6_best_vs_reference.png", dpi=dpi)
     files += ["figures/convergence.png", "figures/importances.png", "figures/fig6_best_vs_reference.png"]
+    if plausible is not None:
+        psets = space.fixed + space.sets(plausible.point, plausible.problem.base)
+        report.write_best(tmp / "best_plausible.toml", plausible, psets)
+        plausible.table.to_csv(tmp / "fit_plausible.csv", index=False)
+        files += ["best_plausible.toml", "fit_plausible.csv"]
+    mech = report.mechanisms(fits)
+    mech.to_csv(tmp / "mechanisms.csv", index=False)
+    report.mechanism_figure(fits, cfg).savefig(figs / "mechanisms.png", dpi=dpi)
+    files += ["mechanisms.csv", "figures/mechanisms.png"]
     files += ["report.md", "summary.md", search.JOURNAL]
     files += sorted(p.relative_to(tmp).as_posix() for p in tmp.glob("experiment_*") if p.is_file())
-    report.write_report(tmp, fits, imps, space=space, sets=sets, files=files, experiment_md=experiment_md)
+    skipped = shared.problem.paper.skipped(shared.problem.schemes, shared.problem.targets)
+    report.write_report(tmp, fits, imps, space=space, sets=sets, files=files, experiment_md=experiment_md,
+                        plausible=plausible, mech=mech, skipped=skipped)
     return files

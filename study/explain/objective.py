@@ -9,7 +9,13 @@ square of r over every (scheme, target) cell:
 so D = ln 2 means "on average within a factor of 2". A cell whose run diverged, or whose value is
 NaN (a reaching time never reached) or not positive, counts as |r| = :data:`PENALTY` (a factor
 e^10), and no finite cell counts more than that, so a diverged scheme is always the worst outcome
-and D stays finite. The printed values are read from ``data/paper/table2.csv``
+and D stays finite.
+
+A printed cell may be **undefined** (empty or NaN in the table): a reaching time that never
+happens. Such a cell is fitted as undefined: |r| = 0 when the simulated reaching time is undefined
+too (and the run did not diverge), :data:`PENALTY` when it is a number. An undefined RMSE has no
+such meaning (an RMSE always exists for a run that did not diverge): that cell is skipped, and the
+report says so (:meth:`Paper.skipped`). The printed values are read from ``data/paper/table2.csv``
 (:func:`study.tables.read_paper`) and only ever compared against; they never enter a result.
 """
 
@@ -29,6 +35,8 @@ from study.io import StudyError
 PENALTY = 10.0
 #: the columns that can be fitted
 TARGETS = ("rmse_angle_deg", "rmse_velocity_deg_s", "reaching_time_s")
+#: the column whose printed cell may be undefined (a reaching time never reached) and is then fitted as such
+UNDEFINED_OK = "reaching_time_s"
 
 
 def parse_targets(text: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -60,15 +68,30 @@ class Paper:
         return cls({s: {t: float(df.loc[s, t]) for t in TARGETS if t in df.columns} for s in df.index})
 
     def check(self, schemes: Sequence[str], targets: Sequence[str], where: str = "paper table") -> None:
+        """Every (scheme, target) cell is a positive number, or undefined (NaN; see the module doc)."""
         for s in schemes:
+            if s not in self.values:
+                raise StudyError(f"{where}: no row for scheme {s!r}")
             for t in targets:
-                v = self.values.get(s, {}).get(t, math.nan)
-                if not (math.isfinite(v) and v > 0):
-                    raise StudyError(f"{where}: no positive printed value for {s} {t} (found {v!r})")
+                if t not in self.values[s]:
+                    raise StudyError(f"{where}: no column {t!r}")
+                v = self.values[s][t]
+                if not (math.isnan(v) or (math.isfinite(v) and v > 0)):
+                    raise StudyError(f"{where}: printed value for {s} {t} must be a positive number or empty "
+                                     f"(undefined), found {v!r}")
+        if all(math.isnan(self.values[s][t]) and t != UNDEFINED_OK for s in schemes for t in targets):
+            raise StudyError(f"{where}: every cell to fit is empty")
+
+    def skipped(self, schemes: Sequence[str], targets: Sequence[str]) -> list[tuple[str, str]]:
+        """The cells left out of D: undefined printed values of columns other than the reaching time."""
+        return [(s, t) for s in schemes for t in targets if t != UNDEFINED_OK and math.isnan(self.values[s][t])]
 
 
 def log_ratio(simulated: float, printed: float, diverged: bool = False) -> float:
-    """ln(simulated / printed), capped at +-PENALTY; +PENALTY for a diverged, NaN or non-positive value."""
+    """ln(simulated / printed), capped at +-PENALTY; +PENALTY for a diverged, NaN or non-positive value.
+    An undefined printed value (NaN) is matched by an undefined simulated one (0) and by nothing else."""
+    if math.isnan(printed):
+        return 0.0 if not diverged and math.isnan(simulated) else PENALTY
     if diverged or not (math.isfinite(simulated) and simulated > 0):
         return PENALTY
     return float(np.clip(math.log(simulated / printed), -PENALTY, PENALTY))
@@ -84,6 +107,8 @@ def cells(metrics: pd.DataFrame, paper: Paper, targets: Sequence[str]) -> pd.Dat
     for _, m in metrics.iterrows():
         for t in targets:
             p = paper.values[m["scheme"]][t]
+            if math.isnan(p) and t != UNDEFINED_OK:
+                continue  # skipped (Paper.skipped)
             v = float(m[t])
             rows.append({"scheme": m["scheme"], "target": t, "paper": p, "fitted": v,
                          "log_ratio": log_ratio(v, p, bool(m["diverged"]))})

@@ -23,8 +23,8 @@ import math
 import os
 import time
 import warnings
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -54,8 +54,11 @@ class Problem:
     schemes : the schemes whose numbers are fitted with one configuration.
     targets : the fitted columns (:data:`study.explain.objective.TARGETS`).
     paper : the printed values.
-    space : the search space.
+    space : the search space (the whole of it: a point is turned into a configuration by it).
     base : the base configuration (the space's ``fixed`` overrides applied).
+    searched : the names of the parameters this study samples (None: all of them).
+    fixed : the values of the parameters it does not sample (a point of the space, as a trial's
+        parameters); a parameter in neither stays at the base configuration.
     """
 
     name: str
@@ -64,6 +67,17 @@ class Problem:
     paper: objective.Paper
     space: Space
     base: StudyConfig
+    searched: tuple[str, ...] | None = None
+    fixed: Mapping[str, object] = field(default_factory=dict)
+
+    @property
+    def sampled(self) -> Space:
+        """The part of the space this study samples."""
+        return self.space if self.searched is None else self.space.subspace(self.searched)
+
+    def point(self, params: Mapping[str, object]) -> dict:
+        """The whole point of a trial of this study: its parameters over the fixed ones."""
+        return {**self.fixed, **params}
 
 
 def _optuna():
@@ -71,6 +85,9 @@ def _optuna():
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    # CmaEsSampler's x0 and sigma0 (the refinement's start, study.explain.stages) are deprecated from optuna
+    # 4.9 and kept until 6.0 (pyproject pins optuna < 6)
+    warnings.filterwarnings("ignore", message=r"`(x0|sigma0)` has been deprecated", category=FutureWarning)
     return optuna
 
 
@@ -181,11 +198,15 @@ def _batch_tpe_class():
     return BatchTPESampler
 
 
-def make_sampler(name: str, seed: int):
-    """A seeded sampler: ``tpe`` (multivariate TPE) or ``cmaes`` (needs the ``cmaes`` package)."""
+def make_sampler(name: str, seed: int, x0: Mapping[str, float] | None = None, sigma0: float | None = None):
+    """A seeded sampler: ``tpe`` (multivariate TPE) or ``cmaes`` (needs the ``cmaes`` package), CMA-ES
+    started at ``x0`` with step ``sigma0`` (a fraction of each range) when given."""
     optuna = _optuna()
     if name == "tpe":
         return _batch_tpe_class()(seed=seed, multivariate=True, n_startup_trials=10)
+    if name == "cmaes" and x0 is not None:
+        return optuna.samplers.CmaEsSampler(x0=dict(x0), sigma0=sigma0, seed=seed, warn_independent_sampling=False,
+                                            independent_sampler=optuna.samplers.RandomSampler(seed=seed))
     if name == "cmaes":
         try:
             import cmaes  # noqa: F401
@@ -198,21 +219,30 @@ def make_sampler(name: str, seed: int):
     raise StudyError(f"--sampler {name!r}: valid: {', '.join(SAMPLERS)}")
 
 
-def open_study(store, problem: Problem, sampler_name: str, seed: int, resume: bool):
-    """Create the study of ``problem`` in ``store`` (or reopen it with ``resume``)."""
+def open_study(store, problem: Problem, sampler_name: str, seed: int, resume: bool,
+               enqueue: Sequence[Mapping[str, object]] = (), x0: Mapping[str, float] | None = None,
+               sigma0: float | None = None):
+    """Create the study of ``problem`` in ``store`` (or reopen it with ``resume``). A new study's first
+    trial is the reference reading, then the points ``enqueue`` (restricted to what it samples)."""
     optuna = _optuna()
     existing = {s.study_name: s for s in optuna.get_all_study_summaries(store)} if resume else {}
     n_before = existing[problem.name].n_trials if problem.name in existing else 0
     study = optuna.create_study(study_name=problem.name, storage=store, direction="minimize",
-                                sampler=make_sampler(sampler_name, seed + n_before), load_if_exists=resume)
+                                sampler=make_sampler(sampler_name, seed + n_before, x0, sigma0),
+                                load_if_exists=resume)
+    names = set(problem.sampled.sampled_names)
     if not resume or problem.name not in existing:
         study.set_user_attr("schemes", list(problem.schemes))
         study.set_user_attr("targets", list(problem.targets))
+        study.set_user_attr("fixed", json.dumps(dict(problem.fixed)))
         # the first trial is the reference reading itself: the best found is never worse than it
-        study.enqueue_trial(problem.space.reference(problem.base))
+        ref = problem.space.reference(problem.base)
+        study.enqueue_trial({k: v for k, v in ref.items() if k in names})
     elif list(study.user_attrs.get("targets", [])) != list(problem.targets):
         raise StudyError(f"--resume: the study {problem.name!r} fitted --targets "
                          f"{','.join(study.user_attrs.get('targets', []))}, not {','.join(problem.targets)}")
+    for point in enqueue:
+        study.enqueue_trial({k: v for k, v in point.items() if k in names})
     return study
 
 
@@ -245,12 +275,17 @@ def evaluate_points(problem: Problem, points: Sequence[dict], evaluate: Evaluato
     return out
 
 
+#: the physics of a run kept with every trial (issue 21): the columns of softsmc.batch.METRICS that say
+#: whether a reading is a physical setup, as far as this version of the library computes them
+PHYSICS = ("peak_pressure_kPa", "min_inertia_kgm2", "max_abs_q_rad", "negative_inertia_s", "max_control_rate_Nm_s")
+
+
 def _attrs(res: dict, targets: Sequence[str]) -> dict:
     attrs = {"error": res["error"]}
     if res["metrics"] is not None:
         for _, row in res["metrics"].iterrows():
             attrs[f"diverged:{row['scheme']}"] = bool(row["diverged"])
-            for t in targets:
+            for t in (*targets, *(c for c in PHYSICS if c in row.index and c not in targets)):
                 v = float(row[t])
                 attrs[f"{t}:{row['scheme']}"] = v if math.isfinite(v) else None
     return attrs
@@ -271,7 +306,8 @@ def run_study(study, problem: Problem, evaluate: Evaluator, *, trials: int | Non
             break
         k = batch if trials is None else min(batch, trials - done)
         asked = [study.ask() for _ in range(k)]
-        points = [{p.name: p.suggest(t) for p in problem.space.params} for t in asked]
+        sampled = problem.sampled
+        points = [problem.point(sampled.suggest(t)) for t in asked]
         results = evaluate_points(problem, points, evaluate)
         for t, res in zip(asked, results, strict=True):
             for key, v in _attrs(res, problem.targets).items():

@@ -12,10 +12,21 @@ list as ``simulation.qh0[2]``), its kind and its range, and a ``source`` string 
     high = 20.0
     source = "A4: z(0) > 0 is not given; ..."
 
+A numeric parameter may also name **exact natural values** (``exact = [0.0, 0.1]``): the values a
+paper's code would hold exactly (an initial estimate of 0, a state on the reference trajectory, no
+noise, a round horizon). The parameter is then a mixture, ``exact value | range``: the sampler first
+picks one of the exact values or ``"range"`` (the categorical ``NAME:exact``), and only in the last
+case the continuous value. A continuous draw lands on an exact value with probability zero, and some
+effects exist only there (a velocity estimate of exactly 0 leaves the FTSM's negative power a
+floating-point residue as its base at t = 0, E9), so without the mixture the search cannot find them.
+Each exact value is checked against the simulation config like a bound; it need not lie in the range.
+
 A categorical parameter has ``choices`` and may set other keys with each choice
 (``also = { "simulation.decimation" = [1, 10, 100] }``, one value per choice). ``fixed`` (a list of
 ``KEY=VALUE``) is applied to the base configuration before the search; ``[not_searched]`` names
-settings the simulator cannot express, with the reason, so that the report lists them.
+settings the simulator cannot express, with the reason, so that the report lists them. ``[physics]``
+(``p_max_Pa``, ``max_abs_q_rad``, ``source``) bounds a physically plausible run
+(:mod:`study.explain.physics`).
 
 :func:`load` checks everything before any run: unknown keys, wrong types, empty ranges, and every
 bound of every parameter is resolved through :class:`study.config.StudyConfig`, so an unknown config
@@ -33,12 +44,13 @@ from pathlib import Path
 
 from softsmc.params import data_dir
 from study.config import StudyConfig
+from study.explain.physics import Bounds
 from study.io import StudyError, read_toml
 
 DEFAULT_SPACE = data_dir() / "configs" / "explain.toml"
 KINDS = ("float", "log-float", "int", "categorical")
-_TOP = ("schema_version", "description", "fixed", "params", "not_searched")
-_FIELDS = {"float": ("low", "high"), "log-float": ("low", "high"), "int": ("low", "high"),
+_TOP = ("schema_version", "description", "fixed", "params", "not_searched", "physics")
+_FIELDS = {"float": ("low", "high", "exact"), "log-float": ("low", "high", "exact"), "int": ("low", "high", "exact"),
            "categorical": ("choices", "also")}
 _COMMON = ("key", "kind", "source", "plausible")
 _INDEXED = re.compile(r"^(?P<key>[\w.-]+)\[(?P<i>\d+)\]$")
@@ -59,6 +71,9 @@ class Param:
     source : where the range comes from (paper section, physics, A-id, E-id).
     plausible : the sub-range (numeric) or the choices (categorical) argued physically or from
         the paper; the report says whether the best reading lies in it. Default: the whole range.
+        An exact value counts as plausible.
+    exact : exact natural values of a numeric kind (see the module docstring): the parameter is the
+        mixture ``exact value | range``, chosen by the categorical :attr:`exact_name`.
     """
 
     name: str
@@ -70,9 +85,48 @@ class Param:
     choices: tuple = ()
     also: Mapping[str, tuple] = field(default_factory=dict)
     plausible: tuple = ()
+    exact: tuple = ()
 
-    def suggest(self, trial):
-        """The value an Optuna trial proposes for this parameter."""
+    #: the choice of the mixture's categorical that means "the continuous range"
+    RANGE = "range"
+
+    @property
+    def exact_name(self) -> str:
+        """The name of the mixture's categorical (``NAME:exact``): one of :attr:`exact` or ``"range"``."""
+        return f"{self.name}:exact"
+
+    @property
+    def exact_choices(self) -> list:
+        return [*self.exact, self.RANGE]
+
+    def suggest(self, trial) -> dict:
+        """What an Optuna trial proposes for this parameter: ``{name: value}``, and with exact values
+        also ``{exact_name: choice}``. The continuous value is always drawn (a fixed search space, which
+        multivariate TPE needs), and ignored when an exact value is chosen (:meth:`value_of`)."""
+        out = {}
+        if self.exact:
+            out[self.exact_name] = trial.suggest_categorical(self.exact_name, self.exact_choices)
+        out[self.name] = self._suggest_one(trial)
+        return out
+
+    def value_of(self, point: Mapping[str, object]):
+        """The value this parameter takes at ``point`` (a trial's parameters): the exact value chosen, or
+        the continuous one; KeyError if the point does not hold the parameter."""
+        if self.exact and self.exact_name in point and point[self.exact_name] != self.RANGE:
+            return point[self.exact_name]
+        return point[self.name]
+
+    def distributions(self) -> dict:
+        """``name -> optuna distribution`` of what :meth:`suggest` draws."""
+        import optuna
+
+        out = {}
+        if self.exact:
+            out[self.exact_name] = optuna.distributions.CategoricalDistribution(self.exact_choices)
+        out[self.name] = self.distribution()
+        return out
+
+    def _suggest_one(self, trial):
         if self.kind == "float":
             return trial.suggest_float(self.name, self.low, self.high)
         if self.kind == "log-float":
@@ -100,7 +154,7 @@ class Param:
         return (value - self.low) / (self.high - self.low)
 
     def is_plausible(self, value) -> bool:
-        if not self.plausible:
+        if not self.plausible or value in self.exact:
             return True
         if self.kind == "categorical":
             return value in self.plausible
@@ -124,10 +178,41 @@ class Space:
     fixed: tuple[str, ...] = ()
     not_searched: Mapping[str, str] = field(default_factory=dict)
     description: str = ""
+    physics: Bounds = field(default_factory=Bounds)
 
     @property
     def names(self) -> tuple[str, ...]:
+        """The parameters' names (one per :class:`Param`)."""
         return tuple(p.name for p in self.params)
+
+    @property
+    def sampled_names(self) -> tuple[str, ...]:
+        """Every name a trial draws: each parameter's, and ``NAME:exact`` of each mixture."""
+        return tuple(n for p in self.params for n in ((p.exact_name, p.name) if p.exact else (p.name,)))
+
+    def suggest(self, trial) -> dict:
+        """A trial's point: every name of :attr:`sampled_names` with its drawn value."""
+        point: dict = {}
+        for p in self.params:
+            point.update(p.suggest(trial))
+        return point
+
+    def values(self, point: Mapping[str, object]) -> dict:
+        """``name -> value`` of each parameter at ``point`` (exact choices resolved); parameters the point
+        does not hold are left out."""
+        out = {}
+        for p in self.params:
+            try:
+                out[p.name] = p.value_of(point)
+            except KeyError:
+                continue
+        return out
+
+    def subspace(self, names) -> Space:
+        """The space of the parameters ``names`` only (the others stay at the base configuration)."""
+        keep = set(names)
+        return Space(tuple(p for p in self.params if p.name in keep), self.source, self.fixed, self.not_searched,
+                     self.description, self.physics)
 
     def __getitem__(self, name: str) -> Param:
         return next(p for p in self.params if p.name == name)
@@ -137,13 +222,16 @@ class Space:
         return cfg.with_(sets=self.fixed) if self.fixed else cfg
 
     def sets(self, values: Mapping[str, object], base: StudyConfig) -> tuple[str, ...]:
-        """The ``--set`` overrides of a point of the space (list elements merged into their list)."""
+        """The ``--set`` overrides of a point of the space (a trial's parameters, exact choices resolved;
+        list elements merged into their list)."""
         assigned: dict[str, object] = {}
         lists: dict[str, list] = {}
         for p in self.params:
-            if p.name not in values:
+            try:
+                value = p.value_of(values)
+            except KeyError:
                 continue
-            for key, v in p.assignments(values[p.name]).items():
+            for key, v in p.assignments(value).items():
                 m = _INDEXED.match(key)
                 if m:
                     k = m["key"]
@@ -157,8 +245,9 @@ class Space:
 
     def reference(self, base: StudyConfig) -> dict[str, object]:
         """The point of the space that ``base`` itself is: each parameter's value in ``base``, for the
-        parameters whose base value lies in their range (a categorical's other keys matching too);
-        the others are left out (e.g. lambda13 = None, "equal to lambda11", E8)."""
+        parameters whose base value lies in their range or is one of its exact values (a categorical's
+        other keys matching too); the others are left out (e.g. lambda13 = None, "equal to lambda11",
+        E8). A mixture's choice is the exact value when the base value is one, else ``"range"``."""
         out: dict[str, object] = {}
         for p in self.params:
             try:
@@ -170,8 +259,14 @@ class Space:
             if p.kind == "categorical":
                 if v in p.choices and all(values[k] == p.assignments(v)[k] for k in values):
                     out[p.name] = v
+            elif _is_number(v) and p.exact and v in p.exact:
+                out[p.exact_name] = p.exact[p.exact.index(v)]
+                if p.low <= v <= p.high:
+                    out[p.name] = int(v) if p.kind == "int" else float(v)
             elif _is_number(v) and p.low <= v <= p.high and (p.kind != "int" or float(v).is_integer()):
                 out[p.name] = int(v) if p.kind == "int" else float(v)
+                if p.exact:
+                    out[p.exact_name] = Param.RANGE
         return out
 
     def config(self, values: Mapping[str, object], base: StudyConfig) -> StudyConfig:
@@ -279,7 +374,22 @@ def parse(doc: dict, where: str, base: StudyConfig) -> Space:
             keys[key] = name
         _check_against_config(p, base, where)
         params.append(p)
-    return Space(tuple(params), where, tuple(fixed), dict(not_searched), str(doc.get("description", "")))
+    return Space(tuple(params), where, tuple(fixed), dict(not_searched), str(doc.get("description", "")),
+                 _physics(doc.get("physics", {}), where))
+
+
+def _physics(table, where: str) -> Bounds:
+    """The ``[physics]`` table: ``p_max_Pa``, ``max_abs_q_rad`` and their ``source`` (all optional)."""
+    if not isinstance(table, dict):
+        raise StudyError(f"{where}: [physics] must be a table")
+    valid = ("p_max_Pa", "max_abs_q_rad", "source")
+    bad = [k for k in table if k not in valid]
+    if bad:
+        raise StudyError(f"{where}: [physics]: unknown key {bad[0]!r}; valid: {list(valid)}")
+    try:
+        return Bounds(**table)
+    except (ValueError, TypeError) as exc:
+        raise StudyError(f"{where}: {exc}") from None
 
 
 def _param(name: str, spec, where: str) -> Param:
@@ -337,13 +447,24 @@ def _param(name: str, spec, where: str) -> Param:
         if len(plausible) != 2 or not all(_is_number(x) for x in plausible) or not low <= plausible[0] <= \
                 plausible[1] <= high:
             raise StudyError(f"{at}: plausible must be [lo, hi] with low <= lo <= hi <= high")
-    return Param(name, key, kind, spec["source"], low=low, high=high, plausible=tuple(plausible))
+    exact = spec.get("exact", [])
+    exact = exact if isinstance(exact, list) else [exact]
+    for v in exact:
+        if not _is_number(v) or (kind == "int" and not isinstance(v, int)):
+            raise StudyError(f"{at}: exact must be a list of finite {'integers' if kind == 'int' else 'numbers'}, "
+                             f"found {v!r}")
+        if kind == "log-float" and v <= 0:
+            raise StudyError(f"{at}: exact value {v!r} of a log-float must be > 0")
+    if len(set(exact)) != len(exact):
+        raise StudyError(f"{at}: exact values must be distinct, found {exact}")
+    exact = tuple(float(v) if kind != "int" else v for v in exact)
+    return Param(name, key, kind, spec["source"], low=low, high=high, plausible=tuple(plausible), exact=exact)
 
 
 def _check_against_config(p: Param, base: StudyConfig, where: str) -> None:
     """Resolve the configuration at every bound (numeric) or choice: an unknown key or refused value is named."""
-    points = p.choices if p.kind == "categorical" else (p.low, p.high)
-    space = Space((p,), where)
+    points = p.choices if p.kind == "categorical" else (p.low, p.high, *p.exact)
+    space = Space((Param(p.name, p.key, p.kind, p.source, p.low, p.high, p.choices, p.also),), where)
     for v in points:
         m = _INDEXED.match(p.key)
         if m:

@@ -59,7 +59,8 @@ def planted(tmp_path_factory):
     m[["scheme", "rmse_angle_deg", "rmse_velocity_deg_s"]].to_csv(paper, index=False)
     space = _space(tmp)
     out = tmp / "out"
-    args = ["explain", "--space", space, "--paper", str(paper), "--targets", TARGETS, "--trials", "40",
+    args = ["explain", "--strategy", "joint", "--space", space, "--paper", str(paper), "--targets", TARGETS,
+            "--trials", "40",
             "--batch", "8", "--seed", "3", "--workers", "1", "--out", str(out), "--quiet"]
     assert main(args) == 0
     return tmp, out, m.set_index("scheme"), args
@@ -68,7 +69,10 @@ def planted(tmp_path_factory):
 def test_planted_truth_is_found(planted):
     _, out, truth, _ = planted
     fit = pd.read_csv(out / "fit.csv")
-    assert list(fit.columns) == ["scheme", "target", "paper", "fitted", "reference", "log_ratio"]
+    assert list(fit.columns[:6]) == ["scheme", "target", "paper", "fitted", "reference", "log_ratio"]
+    # the physics of the best reading's runs (issue 21): each run of this tame space is plausible
+    assert {"diverged", "peak_pressure_kPa", "plausible"} <= set(fit.columns)
+    assert fit["plausible"].all() and not fit["diverged"].any()
     assert len(fit) == len(SCHEMES) * 2
     # the "paper" values are the planted numbers, and the fit reproduces them within 5 %
     for _, r in fit.iterrows():

@@ -40,8 +40,32 @@ def test_the_printed_table_is_read_for_every_scheme_and_target():
     p = objective.Paper.read()
     assert p.values["hosm-ftsm"]["rmse_angle_deg"] == 26.4 and p.values["proposed"]["reaching_time_s"] == 1.52
     p.check(list(p.values), objective.TARGETS)
-    with pytest.raises(StudyError, match="no positive printed value for nosuch rmse_angle_deg"):
+    with pytest.raises(StudyError, match="no row for scheme 'nosuch'"):
         p.check(["nosuch"], ("rmse_angle_deg",))
+    bad = objective.Paper({"proposed": {"rmse_angle_deg": -1.0, "reaching_time_s": math.nan}})
+    with pytest.raises(StudyError, match="proposed rmse_angle_deg must be a positive number or empty"):
+        bad.check(["proposed"], ("rmse_angle_deg",))
+    bad.check(["proposed"], ("reaching_time_s",))  # an undefined reaching time is accepted
+    assert bad.skipped(["proposed"], ("reaching_time_s",)) == []
+
+
+def test_an_undefined_printed_cell_is_fitted_as_undefined_or_skipped():
+    """A printed reaching time that never happens (NaN) is matched by an undefined simulated one and by
+    nothing else; an undefined printed RMSE is skipped (left out of D), and listed as such."""
+    paper = objective.Paper({"a": {"reaching_time_s": math.nan, "rmse_angle_deg": math.nan},
+                             "b": {"reaching_time_s": 2.0, "rmse_angle_deg": 1.0}})
+    m = pd.DataFrame({"scheme": ["a", "b"], "diverged": [0.0, 0.0], "reaching_time_s": [math.nan, 2.0],
+                      "rmse_angle_deg": [5.0, math.e]})
+    targets = ("reaching_time_s", "rmse_angle_deg")
+    c = objective.cells(m, paper, targets)
+    assert list(zip(c["scheme"], c["target"], c["log_ratio"], strict=True)) == [
+        ("a", "reaching_time_s", 0.0), ("b", "reaching_time_s", 0.0), ("b", "rmse_angle_deg", 1.0)]
+    assert objective.distance(m, paper, targets) == pytest.approx(math.sqrt(1 / 3))
+    assert paper.skipped(["a", "b"], targets) == [("a", "rmse_angle_deg")]
+    m2 = m.assign(reaching_time_s=[3.0, 2.0])  # a number where the paper's is undefined
+    assert objective.cells(m2, paper, targets)["log_ratio"].iloc[0] == objective.PENALTY
+    m3 = m.assign(diverged=[1.0, 0.0])  # a diverged run does not match "never reached"
+    assert objective.cells(m3, paper, targets)["log_ratio"].iloc[0] == objective.PENALTY
 
 
 def test_targets_parse_and_refuse_unknown_columns():

@@ -1,0 +1,261 @@
+"""The staged search of ``python -m study explain`` (issue 21): narrow optima that act together.
+
+One joint search of 37 dimensions, a few hundred trials, misses optima that are narrow in several
+settings at once (the singular HOSM+FTSM reading needs E9 literal, E3 reference, a2 in a window of
+about 0.06 and q̂2(0) exactly 0). The staged search finds them in three stages:
+
+1. **Each scheme alone** (``per-scheme:<scheme>``): TPE over the parameters that move that scheme
+   (:func:`relevant`: its own gains, the errata that concern its parts, and every setting all schemes
+   share), the others held at the reference. One trial is one run, a fifth of a shared trial.
+2. **All schemes together** (``shared``): TPE over the whole space, its first trials enqueued: the
+   reference, every scheme's best alone, and their combinations (:func:`combinations`: the settings
+   each scheme alone owns, from its own best, over the shared settings of each scheme's best in turn).
+3. **Refinement** (``refine:<study>:<i>``): the categorical readings become an outer loop. For each
+   of the best :data:`REFINE_GROUPS` distinct categorical readings of stage 1 or 2 (every categorical
+   and every exact-value choice of :mod:`study.explain.space` held fixed), CMA-ES over the continuous
+   settings, started at that reading's best trial (a restart for each reading).
+
+Every study lives in the one journal; a trial's whole point is its parameters over its study's
+fixed ones (:meth:`study.explain.search.Problem.point`, kept in the study's ``fixed`` attribute), so
+every trial of every stage can be read back as a point of the whole space (:class:`TrialView`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+
+import softsmc
+from study.explain import search
+from study.explain.search import Problem
+from study.explain.space import Param, Space
+
+#: distinct categorical readings refined with CMA-ES, per study
+REFINE_GROUPS = 2
+#: CMA-ES's initial step, as a fraction of each range
+REFINE_SIGMA = 0.08
+#: the trials of refinement, as a fraction of the stage's TPE trials (split over the groups)
+REFINE_SHARE = 0.5
+
+_COMPLETE = SimpleNamespace(name="COMPLETE")
+
+
+@dataclass(frozen=True)
+class TrialView:
+    """A completed trial of any stage, as a point of the whole space.
+
+    ``study`` names its Optuna study, ``number`` is its number there, ``params`` the whole point
+    (the trial's parameters over its study's fixed ones), ``user_attrs`` its fitted numbers.
+    """
+
+    study: str
+    number: int
+    value: float
+    params: Mapping[str, object]
+    user_attrs: Mapping[str, object] = field(default_factory=dict)
+
+    @property
+    def state(self):
+        return _COMPLETE
+
+
+@dataclass
+class Outcome:
+    """What the stages found for one problem: its studies (the TPE study first) and their trials.
+
+    ``trials`` is every completed trial of those studies, in the order they ran (TPE study, then
+    each refinement), each as a :class:`TrialView`; :attr:`best` is the lowest D, the earliest on ties.
+    """
+
+    problem: Problem
+    studies: list = field(default_factory=list)
+
+    @property
+    def main(self):
+        return self.studies[0]
+
+    @property
+    def trials(self) -> list[TrialView]:
+        out = []
+        for st in self.studies:
+            fixed = json.loads(st.user_attrs.get("fixed", "{}"))
+            for t in st.trials:
+                if t.state.name == "COMPLETE" and t.value is not None:
+                    out.append(TrialView(st.study_name, t.number, float(t.value), {**fixed, **t.params},
+                                         dict(t.user_attrs)))
+        return out
+
+    @property
+    def best(self) -> TrialView:
+        trials = self.trials
+        return min(trials, key=lambda t: t.value) if trials else None
+
+
+# ---------------------------------------------------------------- which settings move which scheme
+def concerns(key: str, scheme: str) -> bool:
+    """Whether the config key ``key`` (``--set`` syntax) can change a run of ``scheme``: a gain of
+    another scheme's table or an erratum that concerns none of its parts cannot."""
+    parts = key.split("[")[0].split(".")
+    spec = softsmc.get_scheme(scheme)
+    lineage = {scheme} | ({spec.parent} if spec.parent else set())
+    if parts[0] == "gains" and len(parts) >= 2:
+        return parts[1] in lineage
+    if parts[0] == "variants" and len(parts) >= 2:
+        if parts[1] in softsmc.SCHEMES:
+            return parts[1] in lineage and (len(parts) < 3 or parts[2] in spec.errata)
+        return parts[1] in spec.errata or parts[1] not in softsmc.ERRATA
+    return True
+
+
+def _keys(p: Param) -> tuple[str, ...]:
+    return tuple(p.assignments(p.choices[0] if p.kind == "categorical" else p.low))
+
+
+def relevant(space: Space, scheme: str) -> tuple[str, ...]:
+    """The parameters of ``space`` that can move ``scheme`` (any of their keys concerns it)."""
+    return tuple(p.name for p in space.params if any(concerns(k, scheme) for k in _keys(p)))
+
+
+def own(space: Space, schemes: Sequence[str]) -> dict[str, tuple[str, ...]]:
+    """Per scheme, the parameters that move it and no other of ``schemes`` (its own gains and errata)."""
+    rel = {s: set(relevant(space, s)) for s in schemes}
+    return {s: tuple(n for n in space.names if n in rel[s] and all(n not in rel[r] for r in schemes if r != s))
+            for s in schemes}
+
+
+def _names_of(space: Space, names: Sequence[str]) -> set[str]:
+    """Every sampled name (with ``NAME:exact``) of the parameters ``names``."""
+    keep = set(names)
+    return {n for p in space.params if p.name in keep for n in ((p.exact_name, p.name) if p.exact else (p.name,))}
+
+
+def combinations(space: Space, reference: Mapping[str, object], bests: Mapping[str, Mapping[str, object]]
+                 ) -> list[dict]:
+    """Points that combine each scheme's best alone (``bests``: scheme -> point): for each scheme s in
+    turn (and for the reference), its best point's shared settings with every scheme's own settings
+    (:func:`own`) from that scheme's best. Duplicates are left out."""
+    schemes = list(bests)
+    owned = {s: _names_of(space, names) for s, names in own(space, schemes).items()}
+    mine = {}
+    for s in schemes:
+        mine.update({k: v for k, v in bests[s].items() if k in owned[s]})
+    out, seen = [], set()
+    for donor in [None, *schemes]:
+        point = dict(reference)
+        if donor is not None:
+            point.update(bests[donor])
+        point.update(mine)
+        key = json.dumps(point, sort_keys=True, default=str)
+        if key not in seen:
+            seen.add(key)
+            out.append(point)
+    return out
+
+
+# ---------------------------------------------------------------- refinement
+def categorical_names(space: Space) -> tuple[str, ...]:
+    """The names held fixed in a refinement: every categorical and every exact-value choice."""
+    return tuple(n for p in space.params
+                 for n in ((p.name,) if p.kind == "categorical" else ((p.exact_name,) if p.exact else ())))
+
+
+def reading_of(space: Space, point: Mapping[str, object]) -> tuple:
+    """The categorical reading of a point (:func:`categorical_names`' values, missing as None)."""
+    return tuple(point.get(n) for n in categorical_names(space))
+
+
+def groups(space: Space, trials: Sequence[TrialView], n: int) -> list[TrialView]:
+    """The best trial of each of the ``n`` best distinct categorical readings among ``trials``."""
+    best: dict[tuple, TrialView] = {}
+    for t in sorted(trials, key=lambda t: (t.value, t.study, t.number)):
+        best.setdefault(reading_of(space, t.params), t)
+    return sorted(best.values(), key=lambda t: t.value)[:n]
+
+
+def refine_problem(problem: Problem, leader: TrialView, index: int) -> tuple[Problem, dict[str, float]]:
+    """The refinement study of ``leader``'s categorical reading: CMA-ES over the continuous parameters
+    ``problem`` samples (a mixture's only when it is on its range), everything else fixed at the leader's
+    point. Returns the problem and CMA-ES's start (the leader's continuous values)."""
+    sampled = problem.sampled
+    cont = [p for p in sampled.params if p.kind != "categorical"
+            and not (p.exact and leader.params.get(p.exact_name, Param.RANGE) != Param.RANGE)]
+    x0 = {}
+    for p in cont:
+        v = leader.params.get(p.name)
+        if v is None or not (math.isfinite(float(v)) and p.low <= v <= p.high):
+            v = p.low if p.kind == "int" else (p.low + p.high) / 2
+        x0[p.name] = int(v) if p.kind == "int" else float(v)
+    names = tuple(p.name for p in cont)
+    fixed = {k: v for k, v in leader.params.items() if k not in names}
+    # named after the reading, so that --resume reopens the refinement of the same reading
+    tag = hashlib.sha1(json.dumps(reading_of(problem.space, leader.params), default=str).encode()).hexdigest()[:8]
+    sub = replace(problem, name=f"refine:{problem.name}:{index}:{tag}", searched=names, fixed=fixed)
+    return sub, x0
+
+
+# ---------------------------------------------------------------- the stages
+@dataclass(frozen=True)
+class Budget:
+    """Trials per stage: ``tpe`` for each TPE study (shared and per scheme), ``refine`` in all for the
+    refinements of one study (split over its groups)."""
+
+    tpe: int
+    refine: int
+
+    @classmethod
+    def of(cls, trials: int) -> Budget:
+        return cls(trials, int(round(REFINE_SHARE * trials)))
+
+
+def run_problem(store, problem: Problem, evaluate, budget: Budget, *, sampler: str, seed: int, resume: bool,
+                batch: int, bar=None, enqueue: Sequence[Mapping] = (), budget_s: float | None = None) -> Outcome:
+    """Stage 1 or 2 for ``problem`` (a TPE study, ``enqueue`` first), then its refinements (stage 3)."""
+    study = search.open_study(store, problem, sampler, seed, resume, enqueue=enqueue)
+    tpe_s = None if budget_s is None else budget_s * (1 - REFINE_SHARE)
+    search.run_study(study, problem, evaluate, trials=budget.tpe if budget_s is None else None, budget_s=tpe_s,
+                     batch=batch, bar=bar)
+    outcome = Outcome(problem, [study])
+    leaders = groups(problem.space, outcome.trials, REFINE_GROUPS) if budget.refine > 0 else []
+    for i, leader in enumerate(leaders):
+        sub, x0 = refine_problem(problem, leader, i)
+        if not sub.searched:
+            continue
+        n = max(1, budget.refine // len(leaders))
+        st = search.open_study(store, sub, "cmaes", seed + 1 + i, resume, x0=x0, sigma0=REFINE_SIGMA)
+        per_s = None if budget_s is None else budget_s * REFINE_SHARE / len(leaders)
+        # the leader first and alone: CMA-ES samples only once a trial of its search space is complete
+        search.run_study(st, sub, evaluate, trials=1, budget_s=None, batch=1, bar=bar)
+        search.run_study(st, sub, evaluate, trials=None if per_s is not None else max(0, n - 1), budget_s=per_s,
+                         batch=batch, bar=bar)
+        outcome.studies.append(st)
+    return outcome
+
+
+def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, seed: int, resume: bool, batch: int,
+           bar=None, budget_s: float | None = None) -> list[Outcome]:
+    """The three stages for ``shared``'s schemes: one :class:`Outcome` per scheme alone, then the shared one
+    (returned first)."""
+    per: list[Outcome] = []
+    n = len(shared.schemes)
+    share = None if budget_s is None else budget_s / 2 / max(1, n)
+    reference = shared.space.reference(shared.base)
+    for s in shared.schemes:
+        names = relevant(shared.space, s)
+        p = replace(shared, name=f"{search.PER_SCHEME}{s}", schemes=(s,), searched=names,
+                    fixed={k: v for k, v in reference.items() if k not in _names_of(shared.space, names)})
+        per.append(run_problem(store, p, evaluate, budget, sampler=sampler, seed=seed, resume=resume, batch=batch,
+                               bar=bar, budget_s=share))
+    bests = {o.problem.schemes[0]: dict(o.best.params) for o in per if o.best is not None}
+    combos = combinations(shared.space, reference, bests) if len(bests) > 1 else []
+    main = run_problem(store, shared, evaluate, budget, sampler=sampler, seed=seed, resume=resume, batch=batch,
+                       bar=bar, enqueue=combos, budget_s=None if budget_s is None else budget_s / 2)
+    return [main, *per]
+
+
+def total_trials(budget: Budget, n_schemes: int) -> int:
+    """Trials the stages add (for a progress bar): TPE and refinement for the shared study and each scheme."""
+    return (n_schemes + 1) * (budget.tpe + budget.refine)
