@@ -1,0 +1,259 @@
+"""The staged search of ``explain`` (issue 21): exact natural values, which settings move which scheme,
+combinations of per-scheme bests, refinement of categorical readings, and planted answers recovered."""
+
+from __future__ import annotations
+
+import math
+import textwrap
+
+import optuna
+import pandas as pd
+import pytest
+
+from softsmc import batch
+from study import config
+from study.__main__ import main
+from study.explain import space, stages
+from study.explain.space import Param
+from study.io import StudyError
+
+
+@pytest.fixture(scope="module")
+def base():
+    return config.load(sets=["simulation.T=1.0"])
+
+
+def _space(tmp_path, text: str, base):
+    p = tmp_path / "space.toml"
+    p.write_text(textwrap.dedent(text))
+    return space.load(p, base)
+
+
+MIXTURE = """
+[params.qh2_0]
+key = "simulation.qh0[1]"
+kind = "float"
+low = -0.5
+high = 0.5
+exact = [0.0]
+source = "A4"
+[params.q0]
+key = "simulation.q0"
+kind = "float"
+low = -0.1
+high = 0.3
+exact = [0.0, 0.1]
+source = "A4"
+[params.E9]
+key = "variants.E9"
+kind = "categorical"
+choices = ["reference", "literal"]
+source = "E9"
+[params.a2]
+key = "gains.hosm-ftsm.a2"
+kind = "float"
+low = 0.55
+high = 0.95
+source = "E9"
+[params.sigma]
+key = "gains.proposed.sigma"
+kind = "log-float"
+low = 0.002
+high = 0.2
+source = "E7"
+"""
+
+
+def test_an_exact_value_is_a_choice_beside_the_range(tmp_path, base):
+    s = _space(tmp_path, MIXTURE, base)
+    p = s["qh2_0"]
+    assert p.exact == (0.0,) and p.exact_name == "qh2_0:exact" and p.exact_choices == [0.0, "range"]
+    assert s.sampled_names[:2] == ("qh2_0:exact", "qh2_0")
+    # the exact choice wins over the continuous draw; "range" takes the draw
+    assert p.value_of({"qh2_0:exact": 0.0, "qh2_0": 0.37}) == 0.0
+    assert p.value_of({"qh2_0:exact": "range", "qh2_0": 0.37}) == 0.37
+    assert p.value_of({"qh2_0": 0.25}) == 0.25  # a point of a joint study without the mixture's choice
+    cfg = s.config({"qh2_0:exact": 0.0, "qh2_0": 0.37, "q0:exact": 0.1, "q0": -0.05}, base)
+    assert cfg["simulation"]["qh0"][1] == 0.0 and cfg["simulation"]["q0"] == 0.1
+    cfg = s.config({"qh2_0:exact": "range", "qh2_0": 0.37, "q0:exact": "range", "q0": -0.05}, base)
+    assert cfg["simulation"]["qh0"][1] == 0.37 and cfg["simulation"]["q0"] == -0.05
+    # the reference (qh2(0) = 0, q(0) = 0) is the exact choices
+    ref = s.reference(base)
+    assert ref["qh2_0:exact"] == 0.0 and ref["q0:exact"] == 0.0
+    # an exact value is plausible whatever the plausible range
+    assert Param("x", "k", "float", "s", 0.0, 1.0, plausible=(0.4, 0.6), exact=(0.0,)).is_plausible(0.0)
+
+
+def test_a_sampler_lands_on_the_exact_value_that_a_continuous_draw_never_hits(tmp_path, base):
+    """The point of the mixture: with a continuous range alone the probability of qh2(0) = 0 exactly is 0."""
+    s = _space(tmp_path, MIXTURE, base)
+    st = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+    vals = []
+    for _ in range(40):
+        t = st.ask()
+        point = s.suggest(t)
+        vals.append(s.values(point)["qh2_0"])
+        st.tell(t, 0.0)
+    assert 8 <= sum(v == 0.0 for v in vals) <= 32  # about half, by the choice
+    assert all(v == 0.0 or -0.5 <= v <= 0.5 for v in vals)
+
+
+@pytest.mark.parametrize("field, value, fragment", [
+    ("exact", "['a']", "exact must be a list of finite numbers"),
+    ("exact", "[0.0, 0.0]", "exact values must be distinct"),
+])
+def test_bad_exact_values_are_one_line_errors(tmp_path, base, field, value, fragment):
+    text = f"""
+    [params.q0]
+    key = "simulation.q0"
+    kind = "float"
+    low = -0.1
+    high = 0.3
+    {field} = {value}
+    source = "A4"
+    """
+    with pytest.raises(StudyError, match=fragment):
+        _space(tmp_path, text, base)
+
+
+def test_an_exact_value_the_config_refuses_is_named(tmp_path, base):
+    text = """
+    [params.z0]
+    key = "simulation.z0"
+    kind = "float"
+    low = 0.5
+    high = 2.0
+    exact = [-1.0]
+    source = "A4"
+    """
+    with pytest.raises(StudyError, match=r"params.z0 = -1.0"):
+        _space(tmp_path, text, base)
+
+
+def test_the_default_space_gives_exact_values_to_the_natural_settings():
+    s = space.load()
+    for name, value in {"qh2_0": 0.0, "qh1_0": 0.0, "qh3_0": 0.0, "q0": 0.0, "qdot0": 0.0, "xi0": 0.0,
+                        "z0": 1.0, "bias": 0.0, "phase": 0.0, "noise_sigma": 0.0, "T": 50.0}.items():
+        assert value in s[name].exact, name
+    assert s.physics.p_max_Pa == 1.0e5 and s.physics.max_abs_q_rad == pytest.approx(math.pi)
+
+
+def test_which_settings_move_which_scheme(tmp_path, base):
+    s = _space(tmp_path, MIXTURE, base)
+    assert stages.relevant(s, "hosm-ftsm") == ("qh2_0", "q0", "E9", "a2")
+    assert stages.relevant(s, "proposed") == ("qh2_0", "q0", "sigma")
+    assert stages.relevant(s, "sto-lsm") == ("qh2_0", "q0")
+    assert stages.own(s, ["hosm-ftsm", "proposed"]) == {"hosm-ftsm": ("E9", "a2"), "proposed": ("sigma",)}
+    # E9 concerns the FTSM surface only (the errata registry); E2 every HOSM scheme
+    assert stages.concerns("variants.E2", "proposed") and not stages.concerns("variants.E2", "sto-lsm")
+    assert stages.concerns("variants.hosm-ftsm.E9", "hosm-ftsm")
+    assert not stages.concerns("variants.hosm-ftsm.E9", "proposed")
+
+
+def test_combinations_put_each_schemes_own_settings_over_each_shared_best(tmp_path, base):
+    s = _space(tmp_path, MIXTURE, base)
+    ref = s.reference(base)
+    bests = {"hosm-ftsm": {**ref, "E9": "literal", "a2": 0.68, "q0:exact": "range", "q0": 0.2},
+             "proposed": {**ref, "sigma": 0.05, "qh2_0:exact": "range", "qh2_0": 0.3}}
+    combos = stages.combinations(s, ref, bests)
+    assert len(combos) == 3
+    for c in combos:  # every combination carries every scheme's own best settings
+        assert c["E9"] == "literal" and c["a2"] == 0.68 and c["sigma"] == 0.05
+    # the shared settings come from the reference, then from each scheme's best in turn
+    assert combos[0]["q0:exact"] == 0.0 and combos[0]["qh2_0:exact"] == 0.0
+    assert combos[1]["q0:exact"] == "range" and combos[1]["q0"] == 0.2 and combos[1]["qh2_0:exact"] == 0.0
+    assert combos[2]["qh2_0:exact"] == "range" and combos[2]["q0:exact"] == 0.0
+
+
+def test_refinement_holds_the_categorical_reading_and_searches_the_rest(tmp_path, base):
+    s = _space(tmp_path, MIXTURE, base)
+    from study.explain import objective, search
+
+    prob = search.Problem("shared", ("hosm-ftsm",), ("rmse_angle_deg",), objective.Paper({}), s, base)
+    a = stages.TrialView("shared", 3, 0.5, {"qh2_0:exact": 0.0, "qh2_0": 0.2, "q0:exact": "range", "q0": 0.05,
+                                             "E9": "literal", "a2": 0.7, "sigma": 0.01})
+    b = stages.TrialView("shared", 4, 0.7, {**a.params, "a2": 0.6})  # the same reading, worse
+    c = stages.TrialView("shared", 5, 0.9, {**a.params, "E9": "reference"})
+    assert stages.groups(s, [b, c, a], 5) == [a, c]
+    sub, x0 = stages.refine_problem(prob, a, 0)
+    # qh2_0 sits on its exact value: not searched; q0 is on its range: searched from the leader's value
+    assert set(sub.searched) == {"q0", "a2", "sigma"} and x0 == {"q0": 0.05, "a2": 0.7, "sigma": 0.01}
+    assert sub.fixed["E9"] == "literal" and sub.fixed["qh2_0:exact"] == 0.0
+    assert sub.point({"q0": 0.0, "a2": 0.66, "sigma": 0.02})["E9"] == "literal"
+
+
+# ---------------------------------------------------------------- planted answers, end to end
+PLANT_FIXED = ["refinement.T=0.2", "output.recording=false",
+               "output.errata_effects=false", "output.ablations=false", "output.figure_width_px=400",
+               "output.figure_height_px=300"]
+PLANT_SPACE = """
+description = "planted test space"
+fixed = [{fixed}]
+[params.T]
+key = "simulation.T"
+kind = "float"
+low = 2.0
+high = 6.0
+exact = [2.0, 4.0, 6.0]
+source = "test"
+[params.qh2_0]
+key = "simulation.qh0[1]"
+kind = "float"
+low = -0.5
+high = 0.5
+exact = [0.0]
+source = "test"
+[params.E9]
+key = "variants.E9"
+kind = "categorical"
+choices = ["reference", "literal"]
+source = "test"
+[params.a2]
+key = "gains.hosm-ftsm.a2"
+kind = "float"
+low = 0.55
+high = 0.95
+source = "test"
+[params.z0]
+key = "simulation.z0"
+kind = "log-float"
+low = 0.2
+high = 5.0
+exact = [1.0]
+source = "test"
+"""
+#: the planted reading: the singular HOSM+FTSM start (E9 literal, a2 in its narrow window, qh2(0) = 0 exactly)
+PLANT = ["simulation.T=2.0", "variants.E9=\"literal\"", "gains.hosm-ftsm.a2=0.68", "simulation.z0=1.6",
+         "simulation.qh0=[0.0, 0.0, 0.0]"]
+PLANT_SCHEMES = ("hosm-ftsm", "proposed")
+
+
+def test_a_planted_singular_reading_is_recovered(tmp_path):
+    """A Table-2-shaped table computed by the evaluator from a singular HOSM+FTSM reading inside the space
+    (with a reaching time that never happens for one scheme, accepted as undefined) is found again by the
+    staged search to D <= 0.10, where a continuous range alone could not hold qh2(0) = 0."""
+    fixed = [*PLANT_FIXED, f'schemes.run={list(PLANT_SCHEMES)!r}'.replace("'", '"')]
+    cfg = config.load(sets=fixed + PLANT)
+    m = batch.evaluate([cfg.batch_run(s) for s in PLANT_SCHEMES])
+    m.insert(0, "scheme", list(PLANT_SCHEMES))
+    ftsm = m.set_index("scheme").loc["hosm-ftsm"]
+    assert ftsm["peak_pressure_kPa"] > 1e3  # the planted reading is the singular start-up spike
+    assert math.isnan(ftsm["reaching_time_s"])  # and its reaching time never happens: an undefined cell
+    paper = tmp_path / "paper.csv"
+    m[["scheme", "rmse_angle_deg", "rmse_velocity_deg_s", "reaching_time_s"]].to_csv(paper, index=False)
+    sp = tmp_path / "space.toml"
+    sp.write_text(textwrap.dedent(PLANT_SPACE.format(fixed=", ".join(f"'{s}'" for s in fixed))))
+    out = tmp_path / "out"
+    args = ["explain", "--space", str(sp), "--paper", str(paper), "--trials", "48", "--batch", "8", "--seed", "0",
+            "--workers", "1", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    fit = pd.read_csv(out / "fit.csv")
+    d = math.sqrt(float((fit["log_ratio"] ** 2).mean()))
+    assert d <= 0.10, fit
+    trials = pd.read_parquet(out / "trials.parquet")
+    assert {"per-scheme:hosm-ftsm", "per-scheme:proposed", "shared"} <= set(trials["problem"])
+    # the physics of the singular run is reported, and judged unphysical
+    mech = pd.read_csv(out / "mechanisms.csv")
+    row = mech[(mech["scheme"] == "hosm-ftsm") & (mech["reading"] == "shared best")].iloc[0]
+    assert not row["plausible"] and "peak pressure" in row["mechanism"]
+    assert "attr:peak_pressure_kPa:hosm-ftsm" in trials.columns
