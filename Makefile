@@ -47,15 +47,21 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
 
-# the committed summaries of docs/reproduction.md ("What it takes to reproduce the printed numbers")
-EXPLAIN_ARGS ?= --trials 400 --seed 0 --workers 1
+# the committed summaries of docs/reproduction.md ("What it takes to reproduce the printed numbers"):
+# the staged search (each scheme alone, then the shared configuration, then CMA-ES refinement), all targets
+# and the angle column alone
+EXPLAIN_ARGS ?= --trials 300 --seed 0
 explain: $(STAMP)
-	$(VPY) -m study explain $(EXPLAIN_ARGS) --per-scheme --out results/explain --quiet
+	$(VPY) -m study explain $(EXPLAIN_ARGS) --out results/explain --quiet
 	$(VPY) -m study explain $(EXPLAIN_ARGS) --targets rmse_angle_deg --out results/explain-angle --quiet
 	mkdir -p docs/explain
-	cp results/explain/best.toml results/explain/fit.csv results/explain/fit_per_scheme.csv results/explain/summary.md docs/explain/
-	cp results/explain/figures/convergence.png results/explain/figures/fig6_best_vs_reference.png docs/explain/
+	cp results/explain/best.toml results/explain/best_plausible.toml results/explain/fit.csv \
+	    results/explain/fit_plausible.csv results/explain/fit_per_scheme.csv results/explain/mechanisms.csv \
+	    results/explain/summary.md docs/explain/
+	cp results/explain/figures/convergence.png results/explain/figures/fig6_best_vs_reference.png \
+	    results/explain/figures/mechanisms.png docs/explain/
 	cp results/explain-angle/fit.csv docs/explain/angle_fit.csv
+	cp results/explain-angle/fit_per_scheme.csv docs/explain/angle_fit_per_scheme.csv
 	cp results/explain-angle/summary.md docs/explain/angle_summary.md
 
 # the committed summaries of docs/experiment.md ("What it takes to reproduce the printed experiment RMSEs");

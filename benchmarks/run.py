@@ -13,7 +13,9 @@ Measured side by side in one run:
    and how it scales with the number of workers;
 5. the batched evaluator of issue 12 (:mod:`benchmarks.batched`): its steps per second against
    the scalar loop's for each paper scheme, and the agreement of its metrics;
-6. ``python -m study explain --trials N`` end to end, when the command is available.
+6. ``python -m study explain`` end to end, when the command is available: ``--strategy joint --trials N``
+   (the speed target's 2000 trials of the shared configuration) and the staged search at ``make explain``'s
+   budget (``--trials 300``: each scheme alone, the shared configuration, CMA-ES refinements).
 
 Usage: ``.venv/bin/python benchmarks/run.py [--quick] [--mc-draws N] [--scaling-draws N]
 [--explain-trials N]``.
@@ -171,22 +173,28 @@ def bench_batched(T: float, repeat: int) -> dict:
 EXPLAIN_TIMEOUT_S = 660
 
 
-def bench_explain(tmp: Path, trials: int) -> dict:
-    """Wall time of ``python -m study explain --trials N --out DIR``, or why it was skipped."""
+#: the staged search's budget of ``make explain`` (EXPLAIN_ARGS), timed beside the joint 2000 trials
+STAGED_TRIALS = 300
+
+
+def bench_explain(tmp: Path, trials: int, strategy: str = "joint") -> dict:
+    """Wall time of ``python -m study explain --strategy S --trials N --out DIR``, or why it was skipped."""
     helped = subprocess.run([sys.executable, "-m", "study", "explain", "--help"], cwd=ROOT, capture_output=True,
                             text=True)  # fmt: skip
     if helped.returncode != 0:
         tail = (helped.stderr.strip().splitlines() or [""])[-1]
         return {"skipped": f"`python -m study explain --help` exited {helped.returncode}: {tail}"}
-    out = tmp / "explain"
-    cmd = [sys.executable, "-m", "study", "explain", "--trials", str(trials), "--out", str(out)]
+    out = tmp / f"explain-{strategy}"
+    cmd = [sys.executable, "-m", "study", "explain", "--strategy", strategy, "--trials", str(trials), "--out",
+           str(out), "--quiet"]
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=EXPLAIN_TIMEOUT_S)
     except subprocess.TimeoutExpired:
-        return {"trials": trials, "timeout": True, "wall_s": time.perf_counter() - t0}
+        return {"trials": trials, "strategy": strategy, "timeout": True, "wall_s": time.perf_counter() - t0}
     wall = time.perf_counter() - t0
-    res = {"trials": trials, "wall_s": wall, "rc": proc.returncode, "stderr": proc.stderr.strip().splitlines()[-3:]}
+    res = {"trials": trials, "strategy": strategy, "wall_s": wall, "rc": proc.returncode,
+           "stderr": proc.stderr.strip().splitlines()[-3:], "stdout": proc.stdout.strip().splitlines()[-2:]}
     return res
 
 
@@ -215,7 +223,7 @@ def _study_split(t: dict) -> tuple[list[str], float | None]:
 
 def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict | None, st: dict | None,
                  mc: dict | None, scaling: list[dict], quick: bool, bt: dict | None = None,
-                 ex: dict | None = None) -> None:
+                 ex: list | None = None) -> None:
     L: list[str] = []
     L += ["# Performance", "",
           "Written by `make bench` (`.venv/bin/python benchmarks/run.py`); do not edit by hand.",
@@ -344,21 +352,29 @@ def _batched_section(bt: dict | None) -> list[str]:
     return L
 
 
-def _explain_section(ex: dict | None) -> list[str]:
+def _explain_section(runs: list | None) -> list[str]:
     L = ["## 6. `python -m study explain`", ""]
-    if ex is None:
+    if not runs:
         return L + ["Skipped.", ""]
+    for ex in runs:
+        L += _explain_run(ex)
+    return L
+
+
+def _explain_run(ex: dict) -> list[str]:
+    L: list[str] = []
+    cmd = f"python -m study explain --strategy {ex.get('strategy', 'joint')} --trials {ex.get('trials')}"
+    target = ("target: 2000 trials in at most 6 minutes" if ex.get("strategy", "joint") == "joint" else
+              "make explain's budget for one of its two runs; target: both within 10 minutes")
     if "skipped" in ex:
         return L + [f"Skipped: {ex['skipped']}.", ""]
     if ex.get("timeout"):
-        return L + [f"`python -m study explain --trials {ex['trials']}` did not finish within {ex['wall_s']:.0f} s "
-                    "(stopped; target: 2000 trials in at most 10 minutes).", ""]
+        return L + [f"`{cmd}` did not finish within {ex['wall_s']:.0f} s (stopped; {target}).", ""]
     if ex["rc"] != 0:
-        return L + [f"`python -m study explain --trials {ex['trials']}` failed (exit {ex['rc']}): "
-                    f"`{' '.join(ex['stderr'])}`.", ""]
-    return L + [f"`python -m study explain --trials {ex['trials']} --out DIR` end to end (subprocess, default "
-                f"settings): **{ex['wall_s']:.0f} s** wall ({ex['wall_s'] / 60:.1f} min; target: 2000 trials in "
-                "at most 10 minutes).", ""]
+        return L + [f"`{cmd}` failed (exit {ex['rc']}): `{' '.join(ex['stderr'])}`.", ""]
+    said = " ".join(x for x in ex.get("stdout", []) if x.startswith("explain:"))
+    return L + [f"`{cmd} --out DIR` end to end (subprocess, default settings otherwise): **{ex['wall_s']:.0f} s** "
+                f"wall ({ex['wall_s'] / 60:.1f} min; {target}). It said: `{said}`", ""]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -408,8 +424,10 @@ def main(argv: list[str] | None = None) -> int:
                 mc["figure"] = f"img/{img.name}"
         n_ex = min(args.explain_trials, 50) if q else args.explain_trials
         if n_ex > 0:
-            print(f"bench: python -m study explain --trials {n_ex}", file=sys.stderr)
-            ex = bench_explain(tmp, n_ex)
+            ex = []
+            for strategy, n in (("joint", n_ex), ("staged", min(STAGED_TRIALS, n_ex))):
+                print(f"bench: python -m study explain --strategy {strategy} --trials {n}", file=sys.stderr)
+                ex.append(bench_explain(tmp, n, strategy))
     out = Path(args.out)
     write_report(out, info, cvp, cold, pr, st, mc, scaling, q, bt, ex)
     print(f"wrote {out}")

@@ -247,32 +247,43 @@ def open_study(store, problem: Problem, sampler_name: str, seed: int, resume: bo
 
 
 def evaluate_points(problem: Problem, points: Sequence[dict], evaluate: Evaluator) -> list[dict]:
-    """The value and fitted numbers of each point (``name -> value``) of the space, in one evaluator call.
+    """The value and fitted numbers of each point of the space, in one evaluator call.
 
     Returns one dict per point: ``value`` (the distance D), ``metrics`` (one row per scheme) and
     ``error`` (a configuration the library refuses: ``value`` is then the penalty).
     """
-    out: list[dict] = []
+    return evaluate_many([(problem, points)], evaluate)[0]
+
+
+def evaluate_many(items: Sequence[tuple[Problem, Sequence[dict]]], evaluate: Evaluator) -> list[list[dict]]:
+    """:func:`evaluate_points` of several problems' points in one evaluator call (so that the batched
+    loop sees all their runs as lanes at once); one list of results per item."""
+    outs: list[list[dict]] = []
     runs, owner = [], []
-    for i, values in enumerate(points):
-        try:
-            cfg = problem.space.config(values, problem.base)
-        except StudyError as exc:
-            out.append({"value": objective.PENALTY, "metrics": None, "error": str(exc)})
-            continue
-        out.append({"value": math.nan, "metrics": None, "error": ""})
-        for s in problem.schemes:
-            runs.append(cfg.batch_run(s))
-            owner.append((i, s))
+    for k, (problem, points) in enumerate(items):
+        out: list[dict] = []
+        for i, values in enumerate(points):
+            try:
+                cfg = problem.space.config(values, problem.base)
+            except StudyError as exc:
+                out.append({"value": objective.PENALTY, "metrics": None, "error": str(exc)})
+                continue
+            out.append({"value": math.nan, "metrics": None, "error": ""})
+            for s in problem.schemes:
+                runs.append(cfg.batch_run(s))
+                owner.append((k, i, s))
+        outs.append(out)
     if runs:
         df = evaluate(runs)
-        df.insert(0, "scheme", [s for _, s in owner])
-        df.insert(0, "point", [i for i, _ in owner])
-        for i, grp in df.groupby("point", sort=False):
-            m = grp.drop(columns="point").reset_index(drop=True)
-            out[i]["metrics"] = m
-            out[i]["value"] = objective.distance(m, problem.paper, problem.targets)
-    return out
+        df.insert(0, "scheme", [s for _, _, s in owner])
+        df.insert(0, "point", [i for _, i, _ in owner])
+        df.insert(0, "item", [k for k, _, _ in owner])
+        for (k, i), grp in df.groupby(["item", "point"], sort=False):
+            problem = items[k][0]
+            m = grp.drop(columns=["item", "point"]).reset_index(drop=True)
+            outs[k][i]["metrics"] = m
+            outs[k][i]["value"] = objective.distance(m, problem.paper, problem.targets)
+    return outs
 
 
 #: the physics of a run kept with every trial (issue 21): the columns of softsmc.batch.METRICS that say
@@ -297,26 +308,38 @@ def run_study(study, problem: Problem, evaluate: Evaluator, *, trials: int | Non
 
     Returns the number of trials added. ``bar`` (a tqdm bar) is advanced per trial and shows the best value.
     """
+    return run_studies([(study, problem)], evaluate, trials=trials, budget_s=budget_s, batch=batch, bar=bar)
+
+
+def run_studies(pairs: Sequence[tuple[object, Problem]], evaluate: Evaluator, *, trials: int | None,
+                budget_s: float | None, batch: int, bar=None) -> int:
+    """:func:`run_study` for several studies in lockstep: each asks a batch, all their runs go to the
+    evaluator in one call, each is told. ``trials`` is per study. Returns the trials added to each."""
     t0 = time.monotonic()
     done = 0
-    while True:
+    while pairs:
         if trials is not None and done >= trials:
             break
         if budget_s is not None and time.monotonic() - t0 >= budget_s and done > 0:
             break
         k = batch if trials is None else min(batch, trials - done)
-        asked = [study.ask() for _ in range(k)]
-        sampled = problem.sampled
-        points = [problem.point(sampled.suggest(t)) for t in asked]
-        results = evaluate_points(problem, points, evaluate)
-        for t, res in zip(asked, results, strict=True):
-            for key, v in _attrs(res, problem.targets).items():
-                t.set_user_attr(key, v)
-            study.tell(t, res["value"])
+        asked = [[study.ask() for _ in range(k)] for study, _ in pairs]
+        items = []
+        for (_, problem), ts in zip(pairs, asked, strict=True):
+            sampled = problem.sampled
+            items.append((problem, [problem.point(sampled.suggest(t)) for t in ts]))
+        results = evaluate_many(items, evaluate)
+        for (study, problem), ts, res in zip(pairs, asked, results, strict=True):
+            for t, r in zip(ts, res, strict=True):
+                for key, v in _attrs(r, problem.targets).items():
+                    t.set_user_attr(key, v)
+                study.tell(t, r["value"])
         done += k
         if bar is not None:
-            bar.update(k)
-            bar.set_postfix_str(f"{problem.name} best D = {study.best_value:.4g}")
+            bar.update(k * len(pairs))
+            best = min(study.best_value for study, _ in pairs)
+            bar.set_postfix_str(f"{pairs[0][1].name if len(pairs) == 1 else f'{len(pairs)} studies'} best D = "
+                                f"{best:.4g}")
     return done
 
 

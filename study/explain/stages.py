@@ -211,48 +211,63 @@ class Budget:
         return cls(trials, int(round(REFINE_SHARE * trials)))
 
 
-def run_problem(store, problem: Problem, evaluate, budget: Budget, *, sampler: str, seed: int, resume: bool,
-                batch: int, bar=None, enqueue: Sequence[Mapping] = (), budget_s: float | None = None) -> Outcome:
-    """Stage 1 or 2 for ``problem`` (a TPE study, ``enqueue`` first), then its refinements (stage 3)."""
-    study = search.open_study(store, problem, sampler, seed, resume, enqueue=enqueue)
-    tpe_s = None if budget_s is None else budget_s * (1 - REFINE_SHARE)
-    search.run_study(study, problem, evaluate, trials=budget.tpe if budget_s is None else None, budget_s=tpe_s,
-                     batch=batch, bar=bar)
-    outcome = Outcome(problem, [study])
-    leaders = groups(problem.space, outcome.trials, REFINE_GROUPS) if budget.refine > 0 else []
-    for i, leader in enumerate(leaders):
-        sub, x0 = refine_problem(problem, leader, i)
-        if not sub.searched:
-            continue
-        n = max(1, budget.refine // len(leaders))
-        st = search.open_study(store, sub, "cmaes", seed + 1 + i, resume, x0=x0, sigma0=REFINE_SIGMA)
-        per_s = None if budget_s is None else budget_s * REFINE_SHARE / len(leaders)
-        # the leader first and alone: CMA-ES samples only once a trial of its search space is complete
-        search.run_study(st, sub, evaluate, trials=1, budget_s=None, batch=1, bar=bar)
-        search.run_study(st, sub, evaluate, trials=None if per_s is not None else max(0, n - 1), budget_s=per_s,
-                         batch=batch, bar=bar)
+def tpe_stage(store, problems: Sequence[Problem], evaluate, budget: Budget, *, sampler: str, seed: int,
+              resume: bool, batch: int, bar=None, enqueue: Sequence[Mapping] = (),
+              budget_s: float | None = None) -> list[Outcome]:
+    """Stage 1 or 2: one TPE study per problem (``enqueue`` first after the reference), run in lockstep."""
+    studies = [search.open_study(store, p, sampler, seed, resume, enqueue=enqueue) for p in problems]
+    search.run_studies(list(zip(studies, problems, strict=True)), evaluate,
+                       trials=budget.tpe if budget_s is None else None, budget_s=budget_s, batch=batch, bar=bar)
+    return [Outcome(p, [st]) for p, st in zip(problems, studies, strict=True)]
+
+
+def refine_stage(store, outcomes: Sequence[Outcome], evaluate, budget: Budget, *, seed: int, resume: bool,
+                 batch: int, bar=None, budget_s: float | None = None) -> None:
+    """Stage 3: for each outcome, CMA-ES over the continuous settings of each of its best
+    :data:`REFINE_GROUPS` categorical readings, started at that reading's best trial; all refinements in
+    lockstep. Their studies are appended to the outcomes."""
+    if budget.refine <= 0 and budget_s is None:
+        return
+    pairs, owners = [], []
+    for outcome in outcomes:
+        for i, leader in enumerate(groups(outcome.problem.space, outcome.trials, REFINE_GROUPS)):
+            sub, x0 = refine_problem(outcome.problem, leader, i)
+            if not sub.searched:
+                continue
+            st = search.open_study(store, sub, "cmaes", seed + 1 + i, resume, x0=x0, sigma0=REFINE_SIGMA)
+            pairs.append((st, sub))
+            owners.append(outcome)
+    if not pairs:
+        return
+    # the leaders first and alone: CMA-ES samples only once a trial of its search space is complete
+    search.run_studies(pairs, evaluate, trials=1, budget_s=None, batch=1, bar=bar)
+    n = max(1, budget.refine // REFINE_GROUPS)
+    search.run_studies(pairs, evaluate, trials=None if budget_s is not None else max(0, n - 1), budget_s=budget_s,
+                       batch=batch, bar=bar)
+    for (st, _), outcome in zip(pairs, owners, strict=True):
         outcome.studies.append(st)
-    return outcome
 
 
 def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, seed: int, resume: bool, batch: int,
            bar=None, budget_s: float | None = None) -> list[Outcome]:
-    """The three stages for ``shared``'s schemes: one :class:`Outcome` per scheme alone, then the shared one
-    (returned first)."""
-    per: list[Outcome] = []
-    n = len(shared.schemes)
-    share = None if budget_s is None else budget_s / 2 / max(1, n)
+    """The three stages for ``shared``'s schemes: the shared :class:`Outcome` first, then one per scheme alone.
+    With ``budget_s`` (seconds), each of the four phases (per-scheme TPE and refinement, shared TPE and
+    refinement) gets a quarter of it instead of trial counts."""
+    quarter = None if budget_s is None else budget_s / 4
     reference = shared.space.reference(shared.base)
+    per_problems = []
     for s in shared.schemes:
         names = relevant(shared.space, s)
-        p = replace(shared, name=f"{search.PER_SCHEME}{s}", schemes=(s,), searched=names,
-                    fixed={k: v for k, v in reference.items() if k not in _names_of(shared.space, names)})
-        per.append(run_problem(store, p, evaluate, budget, sampler=sampler, seed=seed, resume=resume, batch=batch,
-                               bar=bar, budget_s=share))
+        per_problems.append(replace(
+            shared, name=f"{search.PER_SCHEME}{s}", schemes=(s,), searched=names,
+            fixed={k: v for k, v in reference.items() if k not in _names_of(shared.space, names)}))
+    kw = dict(seed=seed, resume=resume, batch=batch, bar=bar, budget_s=quarter)
+    per = tpe_stage(store, per_problems, evaluate, budget, sampler=sampler, **kw)
+    refine_stage(store, per, evaluate, budget, **kw)
     bests = {o.problem.schemes[0]: dict(o.best.params) for o in per if o.best is not None}
     combos = combinations(shared.space, reference, bests) if len(bests) > 1 else []
-    main = run_problem(store, shared, evaluate, budget, sampler=sampler, seed=seed, resume=resume, batch=batch,
-                       bar=bar, enqueue=combos, budget_s=None if budget_s is None else budget_s / 2)
+    (main,) = tpe_stage(store, [shared], evaluate, budget, sampler=sampler, enqueue=combos, **kw)
+    refine_stage(store, [main], evaluate, budget, **kw)
     return [main, *per]
 
 
