@@ -193,7 +193,7 @@ def run(args) -> int:
         store = search.storage(tmp / search.JOURNAL)
         if args.strategy == "staged":
             budget = stages.Budget.of(trials if trials is not None else 0)
-            total = stages.total_trials(budget, len(base.schemes)) if trials is not None else None
+            total = stages.total_trials(budget, shared) if trials is not None else None
             with progress(total=total, desc="explain", unit="trial", quiet=args.quiet) as bar:
                 outcomes = stages.staged(store, shared, evaluate, budget, sampler=args.sampler, seed=args.seed,
                                          resume=args.resume, batch=args.batch, bar=bar, budget_s=args.budget)

@@ -97,13 +97,17 @@ def attrs_row(attrs: Mapping[str, object], scheme: str, columns) -> dict:
 #: STARTUP_S seconds
 STARTUP_SHARE = 0.5
 STARTUP_S = 2.0
+#: an angle RMSE above this (deg) that is not a start-up transient is a run that does not follow q_d
+#: (q_d swings 0.8 rad = 46 deg about its mean)
+PERSISTENT_DEG = 5.0
 
 
-def mechanism(run, row: Mapping, bounds: Bounds, noise_sigma: float = 0.0) -> str:
+def mechanism(run, row: Mapping, bounds: Bounds, noise_sigma: float = 0.0, measured: bool = False) -> str:
     """What makes a run's Table 2 numbers what they are, in a few words.
 
-    ``run`` is the run table (:func:`study.simulation.run_table`: ``t``, ``err_q``, ``p``, ``q``),
-    ``row`` its metrics (:func:`softsmc.batch.evaluate`), ``noise_sigma`` the measurement noise (rad).
+    ``run`` is the run table (:func:`study.simulation.run_table`: ``t``, ``err_q``), ``row`` its metrics
+    (:func:`softsmc.batch.evaluate`), ``noise_sigma`` the measurement noise (rad) and ``measured`` whether
+    the angle RMSE is read on the measured angle (A9), where the noise sets a floor.
     """
     if bool(_get(row, "diverged") == 1.0):
         return f"diverged at t = {_get(row, 't_diverged'):.3g} s"
@@ -112,13 +116,16 @@ def mechanism(run, row: Mapping, bounds: Bounds, noise_sigma: float = 0.0) -> st
     total = float(e2.sum())
     early = float(e2[t < STARTUP_S].sum())
     parts = []
-    if total > 0 and early / total >= STARTUP_SHARE:
+    startup = total > 0 and early / total >= STARTUP_SHARE
+    if startup:
         parts.append(f"a start-up transient: {100 * early / total:.0f} % of the squared angle error in the first "
                      f"{STARTUP_S:g} s")
+    rmse_deg = _get(row, "rmse_angle_deg")
+    if not startup and math.isfinite(rmse_deg) and rmse_deg > PERSISTENT_DEG:
+        parts.append("no tracking: the error persists over the run")
     bad = violations(row, bounds)
     if bad:
         parts.append("unphysical: " + ", ".join(bad))
-    rmse = math.radians(_get(row, "rmse_angle_deg"))
-    if noise_sigma > 0 and math.isfinite(rmse) and rmse < 1.5 * noise_sigma:
+    if measured and noise_sigma > 0 and math.isfinite(rmse_deg) and math.radians(rmse_deg) < 1.5 * noise_sigma:
         parts.append(f"the measurement noise (sigma = {math.degrees(noise_sigma):.3g} deg) sets the angle RMSE")
-    return "; ".join(parts) if parts else "tracking (the error is spread over the run, the physics plausible)"
+    return "; ".join(parts) if parts else "tracking: the error is spread over the run, the physics plausible"

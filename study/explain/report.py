@@ -120,7 +120,8 @@ def mechanisms(fits: Sequence[Fit]) -> pd.DataFrame:
             row = {"scheme": s, "reading": label, "D": math.sqrt(float(np.mean(d**2))) if len(d) else math.nan}
             row.update({c: float(m[c]) for c in (*objective.TARGETS, *search.PHYSICS) if c in m.index})
             row["plausible"] = physics.plausible(m, fit.problem.space.physics)
-            row["mechanism"] = physics.mechanism(run, m, fit.problem.space.physics, sig)
+            measured = fit.best["metrics"].get("angle_rmse", "true") == "measured"
+            row["mechanism"] = physics.mechanism(run, m, fit.problem.space.physics, sig, measured)
             rows.append(row)
     return pd.DataFrame(rows)
 

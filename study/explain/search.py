@@ -221,9 +221,10 @@ def make_sampler(name: str, seed: int, x0: Mapping[str, float] | None = None, si
 
 def open_study(store, problem: Problem, sampler_name: str, seed: int, resume: bool,
                enqueue: Sequence[Mapping[str, object]] = (), x0: Mapping[str, float] | None = None,
-               sigma0: float | None = None):
+               sigma0: float | None = None, with_reference: bool = True):
     """Create the study of ``problem`` in ``store`` (or reopen it with ``resume``). A new study's first
-    trial is the reference reading, then the points ``enqueue`` (restricted to what it samples)."""
+    trial is the reference reading (unless not ``with_reference``), then the points ``enqueue``
+    (restricted to what it samples)."""
     optuna = _optuna()
     existing = {s.study_name: s for s in optuna.get_all_study_summaries(store)} if resume else {}
     n_before = existing[problem.name].n_trials if problem.name in existing else 0
@@ -236,8 +237,9 @@ def open_study(store, problem: Problem, sampler_name: str, seed: int, resume: bo
         study.set_user_attr("targets", list(problem.targets))
         study.set_user_attr("fixed", json.dumps(dict(problem.fixed)))
         # the first trial is the reference reading itself: the best found is never worse than it
-        ref = problem.space.reference(problem.base)
-        study.enqueue_trial({k: v for k, v in ref.items() if k in names})
+        if with_reference:
+            ref = problem.space.reference(problem.base)
+            study.enqueue_trial({k: v for k, v in ref.items() if k in names})
     elif list(study.user_attrs.get("targets", [])) != list(problem.targets):
         raise StudyError(f"--resume: the study {problem.name!r} fitted --targets "
                          f"{','.join(study.user_attrs.get('targets', []))}, not {','.join(problem.targets)}")
@@ -311,19 +313,21 @@ def run_study(study, problem: Problem, evaluate: Evaluator, *, trials: int | Non
     return run_studies([(study, problem)], evaluate, trials=trials, budget_s=budget_s, batch=batch, bar=bar)
 
 
-def run_studies(pairs: Sequence[tuple[object, Problem]], evaluate: Evaluator, *, trials: int | None,
+def run_studies(pairs: Sequence[tuple[object, Problem]], evaluate: Evaluator, *, trials: int | Sequence[int] | None,
                 budget_s: float | None, batch: int, bar=None) -> int:
     """:func:`run_study` for several studies in lockstep: each asks a batch, all their runs go to the
-    evaluator in one call, each is told. ``trials`` is per study. Returns the trials added to each."""
+    evaluator in one call, each is told. ``trials`` is per study (one number, or one per study). Returns
+    the number of rounds' trials added (the largest count)."""
     t0 = time.monotonic()
     done = 0
+    wanted = None if trials is None else ([trials] * len(pairs) if isinstance(trials, int) else list(trials))
     while pairs:
-        if trials is not None and done >= trials:
+        if wanted is not None and done >= max(wanted, default=0):
             break
         if budget_s is not None and time.monotonic() - t0 >= budget_s and done > 0:
             break
-        k = batch if trials is None else min(batch, trials - done)
-        asked = [[study.ask() for _ in range(k)] for study, _ in pairs]
+        ks = [batch if wanted is None else max(0, min(batch, w - done)) for w in (wanted or [0] * len(pairs))]
+        asked = [[study.ask() for _ in range(k)] for (study, _), k in zip(pairs, ks, strict=True)]
         items = []
         for (_, problem), ts in zip(pairs, asked, strict=True):
             sampled = problem.sampled
@@ -334,13 +338,20 @@ def run_studies(pairs: Sequence[tuple[object, Problem]], evaluate: Evaluator, *,
                 for key, v in _attrs(r, problem.targets).items():
                     t.set_user_attr(key, v)
                 study.tell(t, r["value"])
-        done += k
+        done += max(ks)
         if bar is not None:
-            bar.update(k * len(pairs))
-            best = min(study.best_value for study, _ in pairs)
+            bar.update(sum(ks))
+            best = min((v for v in (_best_value(study) for study, _ in pairs) if v is not None), default=math.nan)
             bar.set_postfix_str(f"{pairs[0][1].name if len(pairs) == 1 else f'{len(pairs)} studies'} best D = "
                                 f"{best:.4g}")
     return done
+
+
+def _best_value(study) -> float | None:
+    try:
+        return study.best_value
+    except ValueError:  # no completed trial yet
+        return None
 
 
 def trials_table(study, problem: Problem) -> pd.DataFrame:

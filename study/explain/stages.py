@@ -2,7 +2,8 @@
 
 One joint search of 37 dimensions, a few hundred trials, misses optima that are narrow in several
 settings at once (the singular HOSM+FTSM reading needs E9 literal, E3 reference, a2 in a window of
-about 0.06 and q̂2(0) exactly 0). The staged search finds them in three stages:
+about 0.06 and q̂2(0) exactly 0). The staged search finds them in stages, each for every scheme alone
+first (1, 3, 4), then for the shared configuration (2, 3, 4):
 
 1. **Each scheme alone** (``per-scheme:<scheme>``): TPE over the parameters that move that scheme
    (:func:`relevant`: its own gains, the errata that concern its parts, and every setting all schemes
@@ -10,7 +11,12 @@ about 0.06 and q̂2(0) exactly 0). The staged search finds them in three stages:
 2. **All schemes together** (``shared``): TPE over the whole space, its first trials enqueued: the
    reference, every scheme's best alone, and their combinations (:func:`combinations`: the settings
    each scheme alone owns, from its own best, over the shared settings of each scheme's best in turn).
-3. **Refinement** (``refine:<study>:<i>``): the categorical readings become an outer loop. For each
+3. **Polish** (``polish:<study>:<round>``): from the best point so far, every other choice of every
+   categorical and of every exact-value choice, one at a time (a greedy coordinate step over the
+   discrete readings; :data:`POLISH_ROUNDS` rounds, each from the best point of the round before).
+   A narrow optimum that needs one more discrete setting (a round horizon, an erratum reading) is
+   one trial away from a point TPE found near it.
+4. **Refinement** (``refine:<study>:<i>:<tag>``): the categorical readings become an outer loop. For each
    of the best :data:`REFINE_GROUPS` distinct categorical readings of stage 1 or 2 (every categorical
    and every exact-value choice of :mod:`study.explain.space` held fixed), CMA-ES over the continuous
    settings, started at that reading's best trial (a restart for each reading).
@@ -36,6 +42,10 @@ from study.explain.space import Param, Space
 
 #: distinct categorical readings refined with CMA-ES, per study
 REFINE_GROUPS = 2
+#: rounds of the polish stage (one-at-a-time changes of the discrete readings)
+POLISH_ROUNDS = 2
+#: trials of each block of the coordinate stage: the TPE budget divided by this
+BLOCK_SHARE = 8
 #: CMA-ES's initial step, as a fraction of each range
 REFINE_SIGMA = 0.08
 #: the trials of refinement, as a fraction of the stage's TPE trials (split over the groups)
@@ -221,6 +231,101 @@ def tpe_stage(store, problems: Sequence[Problem], evaluate, budget: Budget, *, s
     return [Outcome(p, [st]) for p, st in zip(problems, studies, strict=True)]
 
 
+def blocks(space: Space, schemes: Sequence[str], names: Sequence[str] | None = None) -> list[tuple[str, tuple]]:
+    """The blocks of the coordinate stage: each scheme's own parameters (:func:`own`; a narrow optimum of
+    one scheme, such as the FTSM's a2 with its E9 reading, lies within one block), then the shared ones by
+    what they set: the horizon and step, the initial states, the disturbance, the plant, the limits, the
+    measurement (metrics and noise), the errata readings, anything else. ``names`` restricts the parameters."""
+    keep = set(space.names if names is None else names)
+    owned = own(space, schemes)
+    taken = {n for ns in owned.values() for n in ns}
+    out = [(f"own:{s}", tuple(n for n in ns if n in keep)) for s, ns in owned.items()]
+    groups: dict[str, list[str]] = {}
+    for p in space.params:
+        if p.name in taken or p.name not in keep:
+            continue
+        section, _, rest = p.key.partition(".")
+        if section == "simulation":
+            section = "horizon" if rest.split("[")[0] in ("T", "dt", "decimation") else "initial state"
+        elif section in ("metrics", "noise"):
+            section = "measurement"
+        groups.setdefault(section, []).append(p.name)
+    out += [(g, tuple(ns)) for g, ns in groups.items()]
+    return [(g, ns) for g, ns in out if ns]
+
+
+def block_stage(store, outcome: Outcome, evaluate, *, trials: int, seed: int, resume: bool, batch: int, bar=None,
+                rounds: int = 1) -> None:
+    """Block coordinate descent with TPE: for each block of :func:`blocks` in turn, a TPE study of that
+    block's parameters alone (``trials`` trials, the current best point first), everything else held at
+    the best point so far; ``rounds`` passes. A reading that moves a few settings away from the reference
+    (exact zeros kept) is in reach of it, where a draw of every setting at once moves them all."""
+    problem = outcome.problem
+    for r in range(rounds):
+        for g, names in blocks(problem.space, problem.schemes, problem.searched):
+            best = outcome.best
+            params = [problem.space[n] for n in names]
+            n = trials
+            if all(p.kind == "categorical" for p in params):  # all discrete: no more trials than readings
+                n = min(n, math.prod(len(p.choices) for p in params))
+            sub = replace(problem, name=f"block:{problem.name}:{r}:{g}", searched=names,
+                          fixed={k: v for k, v in best.params.items() if k not in _names_of(problem.space, names)})
+            st = search.open_study(store, sub, "tpe", seed + 200 + r, resume, enqueue=[best.params],
+                                   with_reference=False)
+            search.run_studies([(st, sub)], evaluate, trials=n, budget_s=None, batch=batch, bar=bar)
+            outcome.studies.append(st)
+
+
+def neighbours(space: Space, point: Mapping[str, object], names: Sequence[str] | None = None) -> list[dict]:
+    """``point`` with one discrete choice changed: each other choice of each categorical and of each
+    mixture's exact-value choice (a continuous value is kept; a mixture moved to its range takes the
+    point's continuous value, or the range's middle if it has none). ``names`` restricts the parameters."""
+    keep = set(space.names if names is None else names)
+    out = []
+    for p in space.params:
+        if p.name not in keep:
+            continue
+        if p.kind == "categorical":
+            for c in p.choices:
+                if c != point.get(p.name):
+                    out.append({**point, p.name: c})
+        elif p.exact:
+            for c in p.exact_choices:
+                if c != point.get(p.exact_name):
+                    q = {**point, p.exact_name: c}
+                    if c == Param.RANGE and p.name not in q:
+                        q[p.name] = p.low if p.kind == "int" else (p.low + p.high) / 2
+                    out.append(q)
+    return out
+
+
+def polish_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
+                 rounds: int = POLISH_ROUNDS) -> None:
+    """Stage 3: :data:`POLISH_ROUNDS` greedy rounds, each evaluating every :func:`neighbours` of each
+    outcome's best point (enqueued in a study of their own, all outcomes in lockstep); a round's study is
+    appended to its outcome, whose best point then starts the next round."""
+    for r in range(rounds):
+        pairs, owners, counts = [], [], []
+        for outcome in outcomes:
+            best = outcome.best
+            if best is None:
+                continue
+            names = outcome.problem.searched
+            cand = neighbours(outcome.problem.space, best.params, names)
+            if not cand:
+                continue
+            sub = replace(outcome.problem, name=f"polish:{outcome.problem.name}:{r}")
+            st = search.open_study(store, sub, "tpe", seed + 100 + r, resume, enqueue=cand, with_reference=False)
+            pairs.append((st, sub))
+            owners.append(outcome)
+            counts.append(len(cand))
+        if not pairs:
+            return
+        search.run_studies(pairs, evaluate, trials=counts, budget_s=None, batch=batch, bar=bar)
+        for (st, _), outcome in zip(pairs, owners, strict=True):
+            outcome.studies.append(st)
+
+
 def refine_stage(store, outcomes: Sequence[Outcome], evaluate, budget: Budget, *, seed: int, resume: bool,
                  batch: int, bar=None, budget_s: float | None = None) -> None:
     """Stage 3: for each outcome, CMA-ES over the continuous settings of each of its best
@@ -263,14 +368,23 @@ def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, se
             fixed={k: v for k, v in reference.items() if k not in _names_of(shared.space, names)}))
     kw = dict(seed=seed, resume=resume, batch=batch, bar=bar, budget_s=quarter)
     per = tpe_stage(store, per_problems, evaluate, budget, sampler=sampler, **kw)
+    polish_stage(store, per, evaluate, seed=seed, resume=resume, batch=batch, bar=bar)
     refine_stage(store, per, evaluate, budget, **kw)
     bests = {o.problem.schemes[0]: dict(o.best.params) for o in per if o.best is not None}
     combos = combinations(shared.space, reference, bests) if len(bests) > 1 else []
     (main,) = tpe_stage(store, [shared], evaluate, budget, sampler=sampler, enqueue=combos, **kw)
+    block_stage(store, main, evaluate, trials=max(batch, budget.tpe // BLOCK_SHARE), seed=seed, resume=resume,
+                batch=batch, bar=bar)
+    polish_stage(store, [main], evaluate, seed=seed, resume=resume, batch=batch, bar=bar)
     refine_stage(store, [main], evaluate, budget, **kw)
     return [main, *per]
 
 
-def total_trials(budget: Budget, n_schemes: int) -> int:
-    """Trials the stages add (for a progress bar): TPE and refinement for the shared study and each scheme."""
-    return (n_schemes + 1) * (budget.tpe + budget.refine)
+def total_trials(budget: Budget, shared: Problem) -> int:
+    """Trials the stages add (for a progress bar): TPE, polish (estimated from the reference point's
+    neighbours) and refinement for the shared study and each scheme."""
+    space = shared.space
+    ref = space.reference(shared.base)
+    polish = POLISH_ROUNDS * (len(neighbours(space, ref)) + sum(
+        len(neighbours(space, ref, relevant(space, s))) for s in shared.schemes))
+    return (len(shared.schemes) + 1) * (budget.tpe + budget.refine) + polish

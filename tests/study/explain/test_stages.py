@@ -257,3 +257,15 @@ def test_a_planted_singular_reading_is_recovered(tmp_path):
     row = mech[(mech["scheme"] == "hosm-ftsm") & (mech["reading"] == "shared best")].iloc[0]
     assert not row["plausible"] and "peak pressure" in row["mechanism"]
     assert "attr:peak_pressure_kPa:hosm-ftsm" in trials.columns
+
+
+def test_polish_neighbours_change_one_discrete_choice_each(tmp_path, base):
+    s = _space(tmp_path, MIXTURE, base)
+    point = {"qh2_0:exact": 0.0, "qh2_0": 0.2, "q0:exact": "range", "q0": 0.05, "E9": "reference", "a2": 0.7,
+             "sigma": 0.01}
+    nb = stages.neighbours(s, point)
+    changed = [tuple(k for k in point if n[k] != point[k]) for n in nb]
+    # qh2_0: exact -> range; q0: range -> 0.0 and -> 0.1; E9: reference -> literal; nothing else moves
+    assert sorted(changed) == sorted([("qh2_0:exact",), ("q0:exact",), ("q0:exact",), ("E9",)])
+    assert {n["q0:exact"] for n in nb if n["q0:exact"] != "range"} == {0.0, 0.1}
+    assert stages.neighbours(s, point, names=("E9",)) == [{**point, "E9": "literal"}]
