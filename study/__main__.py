@@ -22,6 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "montecarlo": ("study.montecarlo", "Monte Carlo robustness study (local processes or Dask)"),
     "explain": ("study.explain.command",
                 "fit the unreported settings (A1-A8, errata) to the paper's printed Table 2 (Optuna)"),
+    "explain-planted": ("study.explain.planted",
+                        "feed explain tables computed from readings inside its space: can it find them?"),
     "settings": ("study.settings_command", "print a pipeline's resolved settings (every default) or their JSON schema"),
 }
 

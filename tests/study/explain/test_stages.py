@@ -269,3 +269,26 @@ def test_polish_neighbours_change_one_discrete_choice_each(tmp_path, base):
     assert sorted(changed) == sorted([("qh2_0:exact",), ("q0:exact",), ("q0:exact",), ("E9",)])
     assert {n["q0:exact"] for n in nb if n["q0:exact"] != "range"} == {0.0, 0.1}
     assert stages.neighbours(s, point, names=("E9",)) == [{**point, "E9": "literal"}]
+
+
+def test_explain_planted_reports_how_close_the_search_comes(tmp_path, capsys):
+    """``python -m study explain-planted``: each planting's table is computed and searched; planted.csv
+    says D of what was found (a tame planting, a few trials: D well below the reference's)."""
+    fixed = [*PLANT_FIXED, 'schemes.run=["hosm-lsm", "proposed"]', "simulation.T=2.0"]
+    sp = tmp_path / "space.toml"
+    sp.write_text(textwrap.dedent(PLANT_SPACE.format(fixed=", ".join(f"'{s}'" for s in fixed))))
+    plants = tmp_path / "plants.toml"
+    plants.write_text('[plant.z]\nsets = ["simulation.z0=2.5"]\ndoc = "z(0) moved"\n')
+    out = tmp_path / "out"
+    assert main(["explain-planted", "--plants", str(plants), "--space", str(sp), "--trials", "16", "--batch", "8",
+                 "--workers", "1", "--targets", "rmse_angle_deg,rmse_velocity_deg_s", "--out", str(out),
+                 "--quiet"]) == 0
+    df = pd.read_csv(out / "planted.csv")
+    assert list(df["plant"]) == ["z"] and df["D"].iloc[0] < 0.25 * df["reference_D"].iloc[0]
+    table = pd.read_csv(out / "z_table.csv")
+    cfg = config.load(sets=fixed + ["simulation.z0=2.5"])
+    want = batch.evaluate([cfg.batch_run("proposed")])["rmse_angle_deg"].iloc[0]
+    assert table.set_index("scheme").loc["proposed", "rmse_angle_deg"] == pytest.approx(want, rel=1e-12)
+    assert "explain-planted: 1 plantings" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["explain-planted", "--bogus"])
