@@ -27,16 +27,23 @@ import pandas as pd
 from softsmc import metrics as mt
 
 #: the columns of :func:`evaluate`, in order: (name, unit, meaning)
+#: The first nine are NaN (but diverged, t_diverged, steps and peak_pressure_kPa) when the run diverged; the
+#: physics columns after "steps" describe the run up to its end, diverged or not (issue 21).
 METRICS: tuple[tuple[str, str, str], ...] = (
-    ("rmse_angle_deg", "deg", "RMSE (37) of q against q_d over the recorded samples"),
-    ("rmse_velocity_deg_s", "deg/s", "RMSE (37) of q' against q_d' over the recorded samples"),
-    ("reaching_time_s", "s", "reaching time (A6) over the recorded samples; NaN if |s| ends outside the tolerance"),
+    ("rmse_angle_deg", "deg", "RMSE (37) of q (A9 measured: q_meas) against q_d over the recorded samples"),
+    ("rmse_velocity_deg_s", "deg/s", "RMSE (37) of q' (A10 observer: qh2) against q_d' over the recorded samples"),
+    ("reaching_time_s", "s", "reaching time (A6: a band, NaN if |s| ends outside it; or the first zero crossing of "
+                             "s, NaN if none) over the recorded samples"),
     ("chattering_Nm_s", "N m/s", "total variation of u per second over every step (softsmc.metrics.run_chattering)"),
-    ("peak_pressure_kPa", "kPa", "largest |p| over every step"),
+    ("peak_pressure_kPa", "kPa", "largest |p| over every step (also when the run diverged)"),
     ("max_du_Nm", "N m", "largest step-to-step jump of u over every step"),
-    ("diverged", "", "1 if the run diverged (then every metric above is NaN), else 0"),
+    ("diverged", "", "1 if the run diverged (then every metric above but the peak pressure is NaN), else 0"),
     ("t_diverged", "s", "time of divergence (NaN if none)"),
     ("steps", "", "Euler steps taken"),
+    ("min_inertia_kgm2", "kg m^2", "smallest M(q) of (36) over every state the run reached"),
+    ("max_abs_q_rad", "rad", "largest |q| over every state the run reached"),
+    ("negative_inertia_s", "s", "time spent with M(q) < 0: steps taken from such a state x dt"),
+    ("max_control_rate_Nm_s", "N m/s", "largest |u_k - u_(k-1)| / dt over every step"),
 )
 METRIC_NAMES: tuple[str, ...] = tuple(m[0] for m in METRICS)
 
@@ -52,7 +59,13 @@ class Run:
         (gains, variants, config, trajectory, disturbance, plant, model, limits).
     noise_sigma : standard deviation of the measurement noise on q (rad); 0 = none.
     noise_seed : seed of the noise stream (``numpy.random.default_rng``).
-    reaching_tol, reaching_relative : the tolerance of the reaching time (A6, :func:`softsmc.metrics.reaching_time`).
+    reaching_tol : the tolerance of the reaching-time bands (A6, :func:`softsmc.metrics.reaching_time`).
+    reaching : the reaching-time reading (A6): "relative", "absolute" or "zero-crossing".
+    angle_rmse : the angle RMSE's reading (A9): "true" (q_d - q) or "measured" (q_d - q_meas).
+    velocity_rmse : the velocity RMSE's reading (A10): "true" (q_d' - q') or "observer" (q_d' - qh2).
+
+    The divergence reading (A11) is the ``limits`` of ``kwargs``
+    (:func:`softsmc.readings.divergence_limits`). The readings are :data:`softsmc.readings.READINGS`.
     """
 
     scheme: str
@@ -60,7 +73,9 @@ class Run:
     noise_sigma: float = 0.0
     noise_seed: int = 0
     reaching_tol: float = 0.05
-    reaching_relative: bool = True
+    reaching: str = "relative"
+    angle_rmse: str = "true"
+    velocity_rmse: str = "true"
 
 
 def noise_stream(sigma: float, seed: int, n_steps: int) -> np.ndarray | None:
@@ -70,18 +85,33 @@ def noise_stream(sigma: float, seed: int, n_steps: int) -> np.ndarray | None:
     return np.random.default_rng(seed).standard_normal(n_steps) * sigma
 
 
+#: the recorded signal each RMSE reading compares with its reference (A9, A10)
+ANGLE_SIGNAL = {"true": "q", "measured": "q_meas"}
+VELOCITY_SIGNAL = {"true": "qdot", "observer": "qh2"}
+
+
+def _physics(dt: float, max_du: float, max_abs_p: float, min_inertia: float, max_abs_q: float,
+             negative_steps: float) -> dict[str, float]:
+    """The columns of :data:`METRICS` that describe a run up to its end, diverged or not."""
+    return {"peak_pressure_kPa": max_abs_p / 1e3, "min_inertia_kgm2": min_inertia, "max_abs_q_rad": max_abs_q,
+            "negative_inertia_s": negative_steps * dt, "max_control_rate_Nm_s": max_du / dt}
+
+
 def metrics_of(res, run: Run) -> dict[str, float]:
-    """The :data:`METRICS` of a :class:`softsmc.simulation.Result` (NaN metrics if it diverged)."""
+    """The :data:`METRICS` of a :class:`softsmc.simulation.Result` under the run's readings (A6, A9, A10):
+    NaN tracking metrics if it diverged; the physics columns in any case."""
     st = res.stats
     dt = float(res.config["sim"]["dt"])
     out = dict.fromkeys(METRIC_NAMES, math.nan)
     out.update(diverged=float(res.diverged), t_diverged=res.t_diverged, steps=float(st["steps"]))
+    out.update(_physics(dt, st["max_du"], st["max_abs_p"], st["min_inertia"], st["max_abs_q"],
+                        st["negative_inertia_steps"]))
     if res.diverged:
         return out
     out.update(
-        rmse_angle_deg=math.degrees(mt.rmse(res["qd"], res["q"])),
-        rmse_velocity_deg_s=math.degrees(mt.rmse(res["qd_dot"], res["qdot"])),
-        reaching_time_s=mt.reaching_time(res["t"], res["s"], run.reaching_tol, relative=run.reaching_relative),
+        rmse_angle_deg=math.degrees(mt.rmse(res["qd"], res[ANGLE_SIGNAL[run.angle_rmse]])),
+        rmse_velocity_deg_s=math.degrees(mt.rmse(res["qd_dot"], res[VELOCITY_SIGNAL[run.velocity_rmse]])),
+        reaching_time_s=mt.reaching_time(res["t"], res["s"], run.reaching_tol, mode=run.reaching),
         chattering_Nm_s=mt.run_chattering(st, dt),
         peak_pressure_kPa=st["max_abs_p"] / 1e3,
         max_du_Nm=st["max_du"],
@@ -161,6 +191,10 @@ def prepare(run: Run) -> Prepared:
                         "and noise (noise comes from noise_sigma and noise_seed)")
     if not run.reaching_tol > 0:
         raise ValueError(f"Run.reaching_tol = {run.reaching_tol} must be > 0")
+    from softsmc.readings import check_reading
+
+    for key in ("reaching", "angle_rmse", "velocity_rmse"):
+        check_reading(key, getattr(run, key), "Run.")
     if not (math.isfinite(run.noise_sigma) and run.noise_sigma >= 0.0):
         raise ValueError(f"Run.noise_sigma = {run.noise_sigma} must be >= 0 rad")
     cfg = kw.get("config") or SimConfig()
@@ -179,30 +213,38 @@ def prepare(run: Run) -> Prepared:
     return Prepared(run, P, cfg, y0, xc0)
 
 
-def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int) -> dict[str, float]:
+def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int,
+                 run: Run | None = None) -> dict[str, float]:
     """The :data:`METRICS` of lane ``j`` from its accumulators (:mod:`softsmc.lanes`), by the
-    definitions of :func:`metrics_of`."""
+    definitions of :func:`metrics_of`, under the readings of ``run`` (default: the reference ones)."""
     from softsmc import lanes as ln
 
+    run = run or Run("")
     out = dict.fromkeys(METRIC_NAMES, math.nan)
     diverged = bool(acc[ln.A_DIV, j])
     out.update(diverged=float(diverged), t_diverged=float(acc[ln.A_TDIV, j]), steps=float(steps))
+    out.update(_physics(dt, float(acc[ln.A_MDU, j]), float(acc[ln.A_MP, j]), float(acc[ln.A_MINM, j]),
+                        float(acc[ln.A_MAXQ, j]), float(acc[ln.A_NEGM, j])))
     if diverged:
         return out
     rows = float(acc[ln.A_ROWS, j])
     last_out, last_rec = int(acc[ln.A_LOUT, j]), int(acc[ln.A_LREC, j])
-    if rows == 0 or last_out == last_rec:  # empty, or |s| ends outside the tolerance (A6)
+    cross = int(acc[ln.A_CROSS, j])
+    if run.reaching == "zero-crossing":  # the first sample at 0 or past it (A6); NaN if none
+        reach = float(cross) * dt if rows and cross >= 0 else math.nan
+    elif rows == 0 or last_out == last_rec:  # empty, or |s| ends outside the tolerance (A6)
         reach = math.nan
     elif last_out < 0:  # never outside: the first sample, t = 0
         reach = 0.0
     else:  # the sample after the last one outside, at t = k dt as the loop computes it
         reach = float(last_out + decimation) * dt
+    sq = acc[ln.A_SQM if run.angle_rmse == "measured" else ln.A_SQ, j]
+    sqd = acc[ln.A_SQO if run.velocity_rmse == "observer" else ln.A_SQD, j]
     out.update(
-        rmse_angle_deg=math.degrees(math.sqrt(acc[ln.A_SQ, j] / rows)) if rows else math.nan,
-        rmse_velocity_deg_s=math.degrees(math.sqrt(acc[ln.A_SQD, j] / rows)) if rows else math.nan,
+        rmse_angle_deg=math.degrees(math.sqrt(sq / rows)) if rows else math.nan,
+        rmse_velocity_deg_s=math.degrees(math.sqrt(sqd / rows)) if rows else math.nan,
         reaching_time_s=reach,
         chattering_Nm_s=mt.run_chattering({"steps": steps, "tv_u": float(acc[ln.A_TV, j])}, dt),
-        peak_pressure_kPa=float(acc[ln.A_MP, j]) / 1e3,
         max_du_Nm=float(acc[ln.A_MDU, j]),
     )
     return out
@@ -324,7 +366,7 @@ class _Group:
         self.dt[j], self.n_steps[j], self.dec[j], self.k[j] = cfg.dt, cfg.n_steps, cfg.decimation, 0
         self.y[:, j] = pr.y0
         self.xc[:, j] = pr.xc0
-        ln.reset_acc(acc, j, pr.run.reaching_tol, pr.run.reaching_relative)
+        ln.reset_acc(acc, j, pr.run.reaching_tol, pr.run.reaching == "relative")
 
     def advance(self, source: _NoiseSource) -> int:
         """One block of steps of every slot; returns how many runs finished."""
@@ -340,7 +382,8 @@ class _Group:
         for j in range(self.n):
             item = self.slot[j]
             if item is not None and acc[ln.A_DONE, j] != 0.0:
-                self.rows[item[0]] = lane_metrics(acc, j, int(k[j]), float(self.dt[j]), int(self.dec[j]))
+                self.rows[item[0]] = lane_metrics(acc, j, int(k[j]), float(self.dt[j]), int(self.dec[j]),
+                                                  item[1].run)
                 finished += 1
                 self._load(j)
         running = [j for j in range(self.n) if self.slot[j] is not None]

@@ -388,6 +388,16 @@ def plant_rhs(t: float, y, p: float, P: CoreParams) -> tuple[float, float, float
     return y[1], acc, d1
 
 
+@inline_kernel
+def _physics(stats, q: float, P: CoreParams) -> None:
+    """Fold state q into the run's min_inertia (M(q) of (36)) and max_abs_q; a NaN q changes neither."""
+    M = inertia(q, P.m, P.L)
+    if M < stats[Stat.min_inertia]:
+        stats[Stat.min_inertia] = M
+    if abs(q) > stats[Stat.max_abs_q]:
+        stats[Stat.max_abs_q] = abs(q)
+
+
 @kernel
 def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int, noise, out, hist):
     """Explicit-Euler closed loop, the controller evaluated every step (A4).
@@ -417,9 +427,11 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
     row = 0
     stats[Stat.t_diverged] = math.nan
     stats[Stat.min_neg_power_base] = math.inf
+    stats[Stat.min_inertia] = math.inf
     k = 0
     while k < n_steps:
         t = k * dt
+        _physics(stats, y[0], P)  # the state q_k this step starts from (q_0 included)
         qm = y[0] + noise[k] if has_noise else y[0]
         p = control(t, qm, xc, P, diag, dxc)
         u = diag[Diag.u]
@@ -450,6 +462,8 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
         stats[Stat.min_neg_power_base] = min(stats[Stat.min_neg_power_base], diag[Diag.neg_power_base])
         if P.saturate and (p <= P.p_min or p >= P.p_max):
             stats[Stat.saturated_steps] += 1.0
+        if inertia(y[0], P.m, P.L) < 0.0:
+            stats[Stat.negative_inertia_steps] += 1.0
         if k % decimation == 0 and row < out.shape[0]:
             # the frame of softsmc.signals: loop quantities, state, diagnostics
             frame[Loop.t] = t
@@ -471,6 +485,7 @@ def closed_loop(P: CoreParams, y0, xc0, dt: float, n_steps: int, decimation: int
         for i in range(N_STATE):
             xc[i] += dt * dxc[i]
         k += 1
+        _physics(stats, y[0], P)  # the state reached, also the one the bound test refuses
         if not (math.isfinite(y[0]) and math.isfinite(y[1])) or abs(y[0]) > P.q_bound or abs(y[1]) > P.qdot_bound:
             stats[Stat.diverged] = 1.0
             stats[Stat.t_diverged] = k * dt

@@ -81,9 +81,17 @@ ACC_NAMES: tuple[str, ...] = (
     "max_abs_p",  # largest |p| (Pa)
     "u_prev",  # u of the previous step (N m)
     "next_rec",  # step k of the next recorded sample (the next multiple of the decimation)
+    "sum_e_qm",  # sum over recorded samples of (q_d - q_meas)^2 (rad^2): the measured-angle RMSE (A9)
+    "sum_e_qh2",  # sum over recorded samples of (q_d' - qh2)^2 (rad^2/s^2): the observer-velocity RMSE (A10)
+    "s_first",  # s at the first recorded sample (its sign is the zero crossing's reference, A6)
+    "first_cross",  # step k of the first recorded sample with s = 0 or of the sign opposite to s_first (-1: none)
+    "min_inertia",  # smallest M(q) of (36) over every state reached (kg m^2), as closed_loop's stat
+    "max_abs_q",  # largest |q| over every state reached (rad)
+    "neg_inertia_steps",  # steps taken from a state with M(q) < 0
 )
 N_ACC = len(ACC_NAMES)
-A_DONE, A_DIV, A_TDIV, A_SQ, A_SQD, A_ROWS, A_BOUND, A_LOUT, A_LREC, A_TV, A_MDU, A_MP, A_UPREV, A_NEXT = range(N_ACC)
+(A_DONE, A_DIV, A_TDIV, A_SQ, A_SQD, A_ROWS, A_BOUND, A_LOUT, A_LREC, A_TV, A_MDU, A_MP, A_UPREV, A_NEXT,
+ A_SQM, A_SQO, A_S0, A_CROSS, A_MINM, A_MAXQ, A_NEGM) = range(N_ACC)
 
 #: exponents a structure key can carry as constants (index 0: not one of them, or not used)
 EXPONENTS: tuple[float, ...] = (math.nan, 0.5, 2.0 / 3.0, 1.0 / 3.0, 0.75, 1.0, 1.5, 2.0)
@@ -212,11 +220,16 @@ def new_state(n: int) -> np.ndarray:
 
 def reset_acc(acc: np.ndarray, j: int, reaching_tol: float, relative: bool) -> None:
     """Fresh accumulators for lane ``j``. Until the first sample the bound row holds the tolerance,
-    negated when it is relative (a fraction of |s(t0)|, A6), the absolute bound otherwise."""
+    negated when it is relative (a fraction of |s(t0)|, A6), the absolute bound otherwise. The zero
+    crossing of s (A6) and both RMSE readings (A9, A10) are accumulated for every lane; the run's
+    readings choose among them (:func:`softsmc.batch.lane_metrics`)."""
     acc[:, j] = 0.0
     acc[A_TDIV, j] = math.nan
     acc[A_LOUT, j] = -1.0
     acc[A_LREC, j] = -1.0
+    acc[A_S0, j] = math.nan
+    acc[A_CROSS, j] = -1.0
+    acc[A_MINM, j] = math.inf
     acc[A_BOUND, j] = -reaching_tol if relative else reaching_tol
 
 
@@ -370,16 +383,33 @@ def advance(key, width, F, S, noise, n_block):
                 S[S_ACC + A_MDU, j] = du if later and du > S[S_ACC + A_MDU, j] else S[S_ACC + A_MDU, j]
                 S[S_ACC + A_UPREV, j] = u if go else S[S_ACC + A_UPREV, j]
                 S[S_ACC + A_MP, j] = max(S[S_ACC + A_MP, j], abs(p)) if go else S[S_ACC + A_MP, j]
-                # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6
+                # the physics of the state q_k this step starts from (closed_loop's _physics), M(q) < 0 steps
+                m0 = inertia(q, P.m, P.L)
+                minm = S[S_ACC + A_MINM, j]
+                S[S_ACC + A_MINM, j] = m0 if live and m0 < minm else minm
+                maxq = S[S_ACC + A_MAXQ, j]
+                S[S_ACC + A_MAXQ, j] = abs(q) if live and abs(q) > maxq else maxq
+                S[S_ACC + A_NEGM, j] = S[S_ACC + A_NEGM, j] + 1.0 if go and m0 < 0.0 else S[S_ACC + A_NEGM, j]
+                # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6, A9, A10
                 rec = go and kk == S[S_ACC + A_NEXT, j]
                 eq = qd - q
                 ev = qd1 - qdot
+                em = qd - qm
+                eo = qd1 - qh2
                 S[S_ACC + A_SQ, j] = S[S_ACC + A_SQ, j] + eq * eq if rec else S[S_ACC + A_SQ, j]
                 S[S_ACC + A_SQD, j] = S[S_ACC + A_SQD, j] + ev * ev if rec else S[S_ACC + A_SQD, j]
+                S[S_ACC + A_SQM, j] = S[S_ACC + A_SQM, j] + em * em if rec else S[S_ACC + A_SQM, j]
+                S[S_ACC + A_SQO, j] = S[S_ACC + A_SQO, j] + eo * eo if rec else S[S_ACC + A_SQO, j]
                 acs = abs(s)
                 tol = S[S_ACC + A_BOUND, j]
-                first = rec and S[S_ACC + A_ROWS, j] == 0.0 and tol < 0.0  # relative: a fraction of |s(t0)|
+                rec0 = rec and S[S_ACC + A_ROWS, j] == 0.0  # the first recorded sample
+                first = rec0 and tol < 0.0  # relative: a fraction of |s(t0)|
                 S[S_ACC + A_BOUND, j] = (-tol * acs if acs != 0.0 else -tol) if first else tol
+                s0 = s if rec0 else S[S_ACC + A_S0, j]
+                S[S_ACC + A_S0, j] = s0
+                cross = rec and S[S_ACC + A_CROSS, j] < 0.0 and (s == 0.0 or (s0 > 0.0 and s < 0.0)
+                                                                 or (s0 < 0.0 and s > 0.0))  # fmt: skip
+                S[S_ACC + A_CROSS, j] = kk if cross else S[S_ACC + A_CROSS, j]
                 out = rec and not (acs <= S[S_ACC + A_BOUND, j])  # NaN counts as outside
                 S[S_ACC + A_LOUT, j] = kk if out else S[S_ACC + A_LOUT, j]
                 S[S_ACC + A_LREC, j] = kk if rec else S[S_ACC + A_LREC, j]
@@ -396,6 +426,12 @@ def advance(key, width, F, S, noise, n_block):
                 S[S_X + State.z, j] = z + h * dz if go else z
                 S[S_X + State.xi, j] = xi + h * dxi if go else xi
                 S[S_X + State.eta, j] = eta + h * deta if go else eta
+                # the physics of the state reached (also one the bound test refuses)
+                m1 = inertia(q1, P.m, P.L)
+                minm = S[S_ACC + A_MINM, j]
+                S[S_ACC + A_MINM, j] = m1 if go and m1 < minm else minm
+                maxq = S[S_ACC + A_MAXQ, j]
+                S[S_ACC + A_MAXQ, j] = abs(q1) if go and abs(q1) > maxq else maxq
                 # the bound test after the update (divergence at (k + 1) dt), steps taken, done
                 S[S_K, j] = kk + 1.0 if go else kk
                 stop2 = go and (not (math.isfinite(q1) and math.isfinite(qdot1)) or abs(q1) > P.q_bound
@@ -514,6 +550,11 @@ def advance_generic(F, S, noise, n_block):
                 qdot = y[1, j]
                 p = w[_P, j]
                 u = w[_U, j]
+                m0 = inertia(q, P.m, P.L)  # the physics of the state this step starts from
+                if m0 < acc[A_MINM, j]:
+                    acc[A_MINM, j] = m0
+                if abs(q) > acc[A_MAXQ, j]:
+                    acc[A_MAXQ, j] = abs(q)
                 ddq = plant_given(q, qdot, p, tt[3, j, bb], P)
                 if not (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(dx[State.qh2, j])
                         and math.isfinite(dx[State.z, j])):  # fmt: skip
@@ -529,19 +570,30 @@ def advance_generic(F, S, noise, n_block):
                         acc[A_MDU, j] = du
                 acc[A_UPREV, j] = u
                 acc[A_MP, j] = max(acc[A_MP, j], abs(p))
-                # recorded samples: the RMSE (37) sums and the reaching time (A6)
+                if m0 < 0.0:
+                    acc[A_NEGM, j] += 1.0
+                # recorded samples: the RMSE (37) sums (A9, A10) and the reaching time (A6)
                 if kk == acc[A_NEXT, j]:  # the next multiple of the decimation
                     eq = tt[0, j, bb] - q
                     ev = tt[1, j, bb] - qdot
+                    em = tt[0, j, bb] - w[_QM, j]
+                    eo = tt[1, j, bb] - xc[State.qh2, j]
                     acc[A_SQ, j] += eq * eq
                     acc[A_SQD, j] += ev * ev
-                    acs = abs(w[_S, j])
+                    acc[A_SQM, j] += em * em
+                    acc[A_SQO, j] += eo * eo
+                    sv = w[_S, j]
+                    acs = abs(sv)
                     if acc[A_ROWS, j] == 0.0:
+                        acc[A_S0, j] = sv
                         tol = acc[A_BOUND, j]
                         if tol < 0.0:  # relative: a fraction of |s(t0)|; the tolerance itself if s(t0) = 0
                             acc[A_BOUND, j] = -tol * acs if acs != 0.0 else -tol
                     if not (acs <= acc[A_BOUND, j]):  # NaN counts as outside
                         acc[A_LOUT, j] = kk
+                    s0 = acc[A_S0, j]
+                    if acc[A_CROSS, j] < 0.0 and (sv == 0.0 or (s0 > 0.0 and sv < 0.0) or (s0 < 0.0 and sv > 0.0)):
+                        acc[A_CROSS, j] = kk
                     acc[A_LREC, j] = kk
                     acc[A_ROWS, j] += 1.0
                     acc[A_NEXT, j] += decimation[j]
@@ -554,6 +606,11 @@ def advance_generic(F, S, noise, n_block):
                     xc[i, j] += h * dx[i, j]
                 kk += 1.0
                 k[j] = kk
+                m1 = inertia(q, P.m, P.L)  # the physics of the state reached (also one the bound test refuses)
+                if m1 < acc[A_MINM, j]:
+                    acc[A_MINM, j] = m1
+                if abs(q) > acc[A_MAXQ, j]:
+                    acc[A_MAXQ, j] = abs(q)
                 if not (math.isfinite(q) and math.isfinite(qdot)) or abs(q) > P.q_bound or abs(qdot) > P.qdot_bound:
                     acc[A_DIV, j] = 1.0
                     acc[A_TDIV, j] = kk * h

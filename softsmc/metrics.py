@@ -1,5 +1,5 @@
-"""Metrics of Table 2: RMSE (37), reaching time (A6), chattering (total variation of u per second), and the continuity
-and singularity indicators computed from data by step refinement (A7).
+"""Metrics of Table 2: RMSE (37), reaching time (A6: two bands or the zero crossing), chattering (total variation
+of u per second), and the continuity and singularity indicators computed from data by step refinement (A7).
 
 None of these knows about schemes: they take arrays (or the statistics of a
 :class:`~softsmc.simulation.Result`) and apply one definition to every scheme.
@@ -33,30 +33,42 @@ def tracking_rmse(df) -> tuple[float, float]:
     )
 
 
-def reaching_time(t, s, tol: float, *, relative: bool = True) -> float:
-    """Reaching time (A6): the first time after which |s| stays at or below a tolerance.
+#: the readings of the reaching time (A6, :data:`softsmc.readings.READINGS`): two bands and the zero crossing
+REACHING_MODES = ("relative", "absolute", "zero-crossing")
+
+
+def reaching_time(t, s, tol: float, *, mode: str = "relative") -> float:
+    """Reaching time (A6) in one of its readings.
 
     Parameters
     ----------
     t, s : sample times (s) and surface values.
-    tol : the tolerance; with ``relative`` it is a fraction of |s(t_0)|, so that
-        surfaces of different units (s3 of (31) is an angle, the others rates) are
-        judged alike; otherwise it is in the surface's own unit.
+    tol : the tolerance of the two bands (ignored by "zero-crossing", but checked).
+    mode : "relative": the first time after which |s| stays at or below ``tol`` x |s(t_0)| (``tol``
+        itself if s(t_0) = 0), so that surfaces of different units (s3 of (31) is an angle, the others
+        rates) are judged alike; "absolute": the same with the bound ``tol`` in the surface's own unit;
+        "zero-crossing": :func:`zero_crossing_time`.
 
     Returns
     -------
-    The time of the first sample of the final run of samples with |s| <= tolerance;
-    NaN if the last sample is outside the tolerance (the surface is never reached
-    for good) or the series is empty.
+    For the bands, the time of the first sample of the final run of samples with |s| <= bound;
+    NaN if the last sample is outside the bound (the surface is never reached for good) or the
+    series is empty.
     """
     t = np.asarray(t, dtype=float)
-    s = np.abs(np.asarray(s, dtype=float))
+    s = np.asarray(s, dtype=float)
     if t.shape != s.shape:
         raise ValueError(f"reaching_time: shapes differ, {t.shape} vs {s.shape}")
     if not tol > 0:
         raise ValueError(f"reaching_time: tol = {tol} must be > 0")
+    if mode not in REACHING_MODES:
+        raise ValueError(f"reaching_time: mode = {mode!r} must be one of {list(REACHING_MODES)}")
+    if mode == "zero-crossing":
+        return zero_crossing_time(t, s)
+    s = np.abs(s)
     if s.size == 0:
         return math.nan
+    relative = mode == "relative"
     bound = tol * s[0] if relative else tol
     if relative and s[0] == 0.0:
         bound = tol
@@ -65,6 +77,22 @@ def reaching_time(t, s, tol: float, *, relative: bool = True) -> float:
         return math.nan
     idx = np.flatnonzero(outside)
     return float(t[0] if idx.size == 0 else t[idx[-1] + 1])
+
+
+def zero_crossing_time(t, s) -> float:
+    """Reaching time (A6) as the first zero crossing of s: the time of the first sample at which s is 0
+    or has the sign opposite to s(t_0); t_0 if s(t_0) = 0; NaN if it never happens or the series is
+    empty. A NaN sample is no crossing (and a NaN s(t_0) has no sign: only a sample at 0 then counts)."""
+    t = np.asarray(t, dtype=float)
+    s = np.asarray(s, dtype=float)
+    if t.shape != s.shape:
+        raise ValueError(f"zero_crossing_time: shapes differ, {t.shape} vs {s.shape}")
+    if s.size == 0:
+        return math.nan
+    s0 = s[0]
+    crossed = (s == 0.0) | ((s0 > 0.0) & (s < 0.0)) | ((s0 < 0.0) & (s > 0.0))
+    idx = np.flatnonzero(crossed)
+    return float(t[idx[0]]) if idx.size else math.nan
 
 
 def total_variation(u) -> float:

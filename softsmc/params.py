@@ -75,9 +75,9 @@ class Limits:
     Attributes
     ----------
     p_min, p_max : pressure limits (Pa); None disables saturation (the simulation study has none, A4).
-    q_bound : |q| (rad) beyond which a run is declared diverged; must stay below the
-        zero of M(q) at 5.02 rad.
-    qdot_bound : |q'| (rad/s) beyond which a run is declared diverged.
+    q_bound : |q| (rad) beyond which a run is declared diverged; at most the zero of M(q) at
+        5.02 rad (Q_SINGULAR, beyond which the plant (36) has no meaning), or inf: no bound (A11).
+    qdot_bound : |q'| (rad/s) beyond which a run is declared diverged (inf: no bound, A11).
     """
 
     p_min: float | None = None
@@ -92,8 +92,9 @@ class Limits:
             raise ValueError("Limits: give both p_min and p_max, or neither")
         if self.p_min is not None and not self.p_min < self.p_max:
             raise ValueError(f"Limits: p_min = {self.p_min} must be < p_max = {self.p_max}")
-        if not 0.0 < self.q_bound < Q_SINGULAR:
-            raise ValueError(f"Limits.q_bound = {self.q_bound} violates 0 < q_bound < {Q_SINGULAR:.4f} (zero of M(q))")
+        if not (0.0 < self.q_bound <= Q_SINGULAR or self.q_bound == math.inf):
+            raise ValueError(f"Limits.q_bound = {self.q_bound} violates 0 < q_bound <= {Q_SINGULAR:.5f} (zero of M(q)) "
+                             "or inf (no bound)")
         if not self.qdot_bound > 0.0:
             raise ValueError(f"Limits.qdot_bound = {self.qdot_bound} must be > 0")
 

@@ -45,11 +45,14 @@ SIGNALS: tuple[str, ...] = (
     "k_s1", "k_s2", "k_p1", "k_p2", "singular_term",
 )  # fmt: skip
 
-#: in-loop statistics (full resolution, every step)
+#: in-loop statistics (full resolution, every step). The physics of a run (issue 21) are taken over
+#: every state the run reached, q_0 .. q_steps, the last one included (the one a divergence test
+#: refused): min_inertia = the smallest M(q) of (36) (kg m^2), max_abs_q = the largest |q| (rad);
+#: negative_inertia_steps counts the steps taken from a state with M(q) < 0 (times dt: the time spent there)
 STAT_NAMES: tuple[str, ...] = (
     "steps", "diverged", "t_diverged", "max_du", "tv_u", "max_abs_u", "max_abs_p",
     "max_singular_term", "zero_base_events", "rows", "max_abs_tau", "saturated_steps",
-    "min_neg_power_base",
+    "min_neg_power_base", "min_inertia", "max_abs_q", "negative_inertia_steps",
 )  # fmt: skip
 
 

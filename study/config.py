@@ -20,9 +20,10 @@ from pathlib import Path
 import softsmc
 from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variants
 from softsmc.params import data_dir
+from softsmc.readings import READINGS, divergence_bounds
 from study.io import StudyError, read_toml
 from study.settings import apply_sets, check, library_error, set_origin
-from study.settings.simulation import PER_SCHEME, StudySettings, dump
+from study.settings.simulation import PER_SCHEME, StudySettings, check_divergence_keys, dump
 
 DEFAULT_CONFIG = data_dir() / "configs" / "simulation.toml"
 
@@ -34,7 +35,9 @@ VARIANT_PRESETS = ("reference", "literal")
 
 
 def apply_variant(doc: dict, name: str) -> None:
-    """Apply a ``--variant`` preset: ``reference``, ``literal`` (every erratum literal) or ``E7=literal``."""
+    """Apply a ``--variant`` preset: ``reference``, ``literal`` (every erratum literal), ``E7=literal`` (an
+    erratum's reading) or ``A9=measured`` (a metric reading of :data:`softsmc.readings.READINGS`, which sets
+    ``metrics.<key>``)."""
     v = doc.setdefault("variants", {})
     if name in VARIANT_PRESETS:
         chosen = Variants() if name == "reference" else Variants.literal()
@@ -52,9 +55,35 @@ def apply_variant(doc: dict, name: str) -> None:
                 )
             v[eid] = reading
             return
+        if eid in READINGS:
+            r = READINGS[eid]
+            if reading not in r.choices:
+                raise StudyError(f"--variant {name}: assumption {eid} ({r.title}, metrics.{r.key}) has no reading "
+                                 f"{reading!r}; valid: {list(r.choices)}")
+            doc.setdefault("metrics", {})[r.key] = reading
+            return
     raise StudyError(
-        f"--variant {name!r} unknown; valid: {list(VARIANT_PRESETS)} or ID=READING with ID in {list(ERRATA)}"
+        f"--variant {name!r} unknown; valid: {list(VARIANT_PRESETS)} or ID=READING with ID in "
+        f"{list(ERRATA) + list(READINGS)}"
     )
+
+
+def variant_set(name: str) -> str:
+    """The ``--set`` a ``--variant`` amounts to, to name it in errors: ``variants.E7=literal``,
+    ``metrics.angle_rmse=measured`` for ``A9=measured``, ``variants=literal`` for a preset."""
+    if "=" not in name:
+        return f"variants={name}"
+    eid, reading = (x.strip() for x in name.split("=", 1))
+    return f"metrics.{READINGS[eid].key}={reading}" if eid in READINGS else f"variants.{name}"
+
+
+def check_divergence(data: dict, raw: dict, source: str, sets: tuple[str, ...] = ()) -> None:
+    """Under an A11 reading other than "bound" the divergence bounds of ``[limits]`` do not apply: one given
+    in the file or by ``--set`` is a one-line error (:func:`study.settings.simulation.check_divergence_keys`);
+    in the resolved ``data`` they are None (so a configuration written back from it loads again)."""
+    if check_divergence_keys(data["metrics"]["divergence"], raw, source, sets) is not None:
+        for k in ("q_bound", "qdot_bound"):
+            data["limits"][k] = None
 
 
 def _resolve(doc: dict, source: str, sets: tuple[str, ...] = ()) -> StudyConfig:
@@ -110,6 +139,7 @@ class StudyConfig:
     def from_settings(cls, settings: StudySettings, source: str = "", raw: dict | None = None,
                       sets: tuple[str, ...] = ()) -> StudyConfig:
         data = dump(settings)
+        check_divergence(data, raw or {}, source, tuple(sets))
         cfg = cls(data, source, copy.deepcopy(raw or {}), tuple(sets))
         base = cfg._build(("plant",), lambda: cfg.gain_set().plant)
         data["plant"] = {f.name: getattr(base, f.name) if data["plant"][f.name] is None else data["plant"][f.name]
@@ -136,7 +166,7 @@ class StudyConfig:
             check(StudySettings, {"schemes": {"run": list(schemes)}}, f"--scheme {','.join(schemes)}")
             doc.setdefault("schemes", {})["run"] = list(schemes)
             sets = sets + (f"schemes.run={json.dumps(list(schemes))}",)
-        all_sets = self.sets + tuple(f"variants.{v}" if "=" in v else f"variants={v}" for v in variants) + sets
+        all_sets = self.sets + tuple(variant_set(v) for v in variants) + sets
         return _resolve(doc, self.source, all_sets)
 
     def __getitem__(self, section: str) -> dict:
@@ -182,8 +212,11 @@ class StudyConfig:
         return self._build(("plant",), lambda: PlantParams(**self.data["plant"]))
 
     def limits(self) -> Limits:
+        """The saturation and the divergence bounds: ``[limits]``'s, or those of the A11 reading
+        ``metrics.divergence`` (:func:`softsmc.readings.divergence_bounds`)."""
         lim = self.data["limits"]
-        kw = {"q_bound": lim["q_bound"], "qdot_bound": lim["qdot_bound"]}
+        bounds = divergence_bounds(self.data["metrics"]["divergence"]) or (lim["q_bound"], lim["qdot_bound"])
+        kw = {"q_bound": bounds[0], "qdot_bound": bounds[1]}
         if lim["saturate"]:
             kw.update(p_min=lim["p_min"], p_max=lim["p_max"])
         return self._build(("limits",), lambda: Limits(**kw))
@@ -240,11 +273,12 @@ class StudyConfig:
         }
 
     def batch_run(self, scheme: str):
-        """The :class:`softsmc.batch.Run` of ``scheme`` under this configuration: its simulate arguments,
-        the ``[noise]`` stream's sigma and seed, and the reaching tolerance of ``[metrics]`` (A6)."""
+        """The :class:`softsmc.batch.Run` of ``scheme`` under this configuration: its simulate arguments
+        (the divergence reading A11 in their limits), the ``[noise]`` stream's sigma and seed, and the
+        readings of ``[metrics]`` (A6 with its tolerance, A9, A10)."""
         from softsmc.batch import Run
 
         m, n = self.data["metrics"], self.data["noise"]
         return Run(scheme, self.simulate_kwargs(scheme, with_noise=False), noise_sigma=float(n["sigma"]),
-                   noise_seed=int(n["seed"]), reaching_tol=float(m["reaching_tol"]),
-                   reaching_relative=bool(m["reaching_relative"]))
+                   noise_seed=int(n["seed"]), reaching_tol=float(m["reaching_tol"]), reaching=m["reaching"],
+                   angle_rmse=m["angle_rmse"], velocity_rmse=m["velocity_rmse"])

@@ -200,15 +200,17 @@ def reaching_times(runs: dict[str, pd.DataFrame], cfg) -> dict[str, float]:
     """Reaching time (A6) of each run, as Table 2 computes it (``softsmc.metrics.reaching_time``); NaN: never."""
     m = cfg["metrics"]
     return {s: metrics.reaching_time(df["t"].to_numpy(), df["s"].to_numpy(), m["reaching_tol"],
-                                     relative=m["reaching_relative"]) for s, df in runs.items()}
+                                     mode=m["reaching"]) for s, df in runs.items()}
 
 
 def fig5_notes(schemes: list[str], reaching: dict[str, float], cfg) -> str:
     """Markdown of the Fig. 5 note: each scheme's reaching time (the marker) and the unit of its surface."""
     m = cfg["metrics"]
-    tol = (f"{m['reaching_tol']:g} |s(0)|" if m["reaching_relative"] else f"{m['reaching_tol']:g} (surface units)")
+    tol = (f"{m['reaching_tol']:g} |s(0)|" if m["reaching"] == "relative" else f"{m['reaching_tol']:g} (surface units)")
+    rule = ("s is 0 or has changed sign from s(0) at t_r, the first such sample" if m["reaching"] == "zero-crossing"
+            else f"from t_r on, |s| stays within {tol}")
     lines = ["**Fig. 5: reaching times**", "",
-             f"A marker (diamond) sits at the reaching time t_r (A6): from t_r on, |s| stays within {tol}.", "",
+             f"A marker (diamond) sits at the reaching time t_r (A6): {rule}.", "",
              "| scheme | t_r (s) | s unit |", "|---|---|---|"]
     for s in schemes:
         tr = reaching.get(s, math.nan)

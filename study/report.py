@@ -23,8 +23,11 @@ from study import ablations, tables
 def assumptions(c: dict) -> list[tuple[str, str, str]]:
     """(id, what, value used) of the assumptions A1-A8, from the resolved configuration ``c``."""
     sim, dist, plant, ref = c["simulation"], c["disturbance"], c["plant"], c["refinement"]
-    tol = c["metrics"]["reaching_tol"]
-    band = f"{tol:g} x \\|s(0)\\|" if c["metrics"]["reaching_relative"] else f"{tol:g} (surface units)"
+    m = c["metrics"]
+    tol = m["reaching_tol"]
+    band = f"{tol:g} x \\|s(0)\\|" if m["reaching"] == "relative" else f"{tol:g} (surface units)"
+    a6 = (f"first time after which \\|s\\| <= {band} until the end" if m["reaching"] != "zero-crossing"
+          else "first recorded sample at which s is 0 or has changed sign from s(0)")
     return [
         ("A1", "disturbance channel",
          f"d = {dist['amplitude']:g} sin({dist['frequency']:g} t) in the {dist['channel']} channel"),
@@ -35,7 +38,7 @@ def assumptions(c: dict) -> list[tuple[str, str, str]]:
          f"explicit Euler, T = {sim['T']:g} s, dt = {sim['dt']:g} s, output every {sim['decimation']} steps, "
          f"z(0) = {sim['z0']:g}, start from rest, input saturation {'on' if c['limits']['saturate'] else 'off'}"),
         ("A5", "observer gains reused across schemes", f"gain set '{c['gains']['set']}' of data/paper/gains.toml"),
-        ("A6", "reaching time", f"first time after which \\|s\\| <= {band} until the end"),
+        ("A6", "reaching time", a6),
         ("A7", "continuity / singularity columns",
          f"step refinement dt = {ref['dts']} over {ref['T']:g} s; jump quantile {ref['jump_quantile']}; "
          f"slope thresholds {ref['continuity_slope']} / {ref['singularity_slope']}; "

@@ -25,6 +25,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 import softsmc  # noqa: E402
+from softsmc.readings import READINGS  # noqa: E402
 from study import config as config_mod  # noqa: E402
 from study import tables  # noqa: E402
 from study.io import StudyError, atomic_dir, check_out  # noqa: E402
@@ -42,8 +43,10 @@ class Alternative:
 
     @property
     def metrics_only(self) -> bool:
-        """True if only the metric definitions change (the reference runs can be reused)."""
-        return all(s.startswith("metrics.") for s in self.sets)
+        """True if only the metric definitions change (the reference runs can be reused): every override is a
+        ``metrics.`` key other than a reading that changes the runs (A11 divergence)."""
+        rerun = {f"metrics.{r.key}" for r in READINGS.values() if r.simulates}
+        return all(s.startswith("metrics.") and s.split("=", 1)[0].strip() not in rerun for s in self.sets)
 
 
 def erratum_alternatives() -> tuple[Alternative, ...]:
@@ -60,7 +63,20 @@ def erratum_alternatives() -> tuple[Alternative, ...]:
     )
 
 
-#: the alternatives of the assumptions (A1-A8 are not in the errata registry: declared here, once)
+def reading_alternatives() -> tuple[Alternative, ...]:
+    """One alternative per metric reading of :data:`softsmc.readings.READINGS` other than its reference
+    (``A9-measured``, ...), generated from the registry like :func:`erratum_alternatives`. The readings
+    that change the runs themselves (A11, when a run counts as diverged) are left out: no reference run
+    leaves the divergence bounds, so they would rerun the whole study to the reference numbers."""
+    return tuple(
+        Alternative(f"{r.id}-{reading}", r.id, text, (f"metrics.{r.key}={reading}",))
+        for r in READINGS.values() if not r.simulates
+        for reading, text in r.choices.items()
+        if reading != r.reference
+    )
+
+
+#: the alternatives of the other assumptions (A1-A8 are in no registry: declared here, once)
 ASSUMPTION_ALTERNATIVES: tuple[Alternative, ...] = (
     Alternative("dt-1e-3", "A4", "step dt = 1e-3 s (output 1 kHz)", ("simulation.dt=1e-3", "simulation.decimation=1")),
     Alternative("dt-1e-5", "A4", "step dt = 1e-5 s (output 1 kHz)",
@@ -68,14 +84,14 @@ ASSUMPTION_ALTERNATIVES: tuple[Alternative, ...] = (
     Alternative("tol-0.01", "A6", "reaching tolerance 1 % of |s(0)|", ("metrics.reaching_tol=0.01",)),
     Alternative("tol-0.2", "A6", "reaching tolerance 20 % of |s(0)|", ("metrics.reaching_tol=0.2",)),
     Alternative("tol-abs-0.01", "A6", "absolute reaching tolerance 0.01 (surface units)",
-                ("metrics.reaching_relative=false", "metrics.reaching_tol=0.01")),
+                ("metrics.reaching=absolute", "metrics.reaching_tol=0.01")),
     Alternative("torque-channel", "A1", "d0 = sin t N m in the torque channel", ("disturbance.channel=torque",)),
     Alternative("z0-0.5", "A4", "z(0) = 0.5", ("simulation.z0=0.5",)),
     Alternative("z0-2", "A4", "z(0) = 2", ("simulation.z0=2.0",)),
 )  # fmt: skip
 
-#: every alternative of ``python -m study sensitivity``: the errata readings, then the assumptions
-ALTERNATIVES: tuple[Alternative, ...] = erratum_alternatives() + ASSUMPTION_ALTERNATIVES
+#: every alternative of ``python -m study sensitivity``: the errata readings, the metric readings, the other assumptions
+ALTERNATIVES: tuple[Alternative, ...] = erratum_alternatives() + reading_alternatives() + ASSUMPTION_ALTERNATIVES
 
 
 def get_alternatives(names: list[str] | None) -> list[Alternative]:

@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. simulation.dt=1e-5 or variants.hosm-ftsm.E9=literal")
     p.add_argument("--variant", dest="variants", action="append", default=[], metavar="NAME",
-                   help="errata preset: reference, literal, or ID=READING (e.g. E7=literal)")
+                   help="errata preset: reference, literal, or ID=READING: an erratum's (e.g. E7=literal) or a "
+                        "metric reading's (A6=zero-crossing, A9=measured, A10=observer, A11=never)")
     p.add_argument("--scheme", dest="schemes", action="append", default=None, metavar="NAME",
                    help=f"run only these schemes (repeatable; valid: {', '.join(softsmc.SCHEME_NAMES)})")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

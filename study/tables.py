@@ -36,12 +36,15 @@ def yes_no(flag: bool) -> str:
 
 
 def run_metrics(df: pd.DataFrame, study_config: dict) -> dict:
-    """RMSE of angle and velocity (37), reaching time (A6) of one run table."""
+    """RMSE of angle and velocity (37), reaching time (A6) of one run table, under the readings of
+    ``[metrics]``: the angle RMSE over q or q_meas (A9), the velocity RMSE over q' or qh2 (A10), the
+    reaching time as a band or the first zero crossing of s (A6), as :func:`softsmc.batch.metrics_of`."""
+    from softsmc.batch import ANGLE_SIGNAL, VELOCITY_SIGNAL
+
     m = study_config["metrics"]
-    rmse_q, rmse_v = metrics.tracking_rmse(df)
-    tr = metrics.reaching_time(
-        df["t"].to_numpy(), df["s"].to_numpy(), m["reaching_tol"], relative=m["reaching_relative"]
-    )
+    rmse_q = math.degrees(metrics.rmse(df["qd"].to_numpy(), df[ANGLE_SIGNAL[m["angle_rmse"]]].to_numpy()))
+    rmse_v = math.degrees(metrics.rmse(df["qd_dot"].to_numpy(), df[VELOCITY_SIGNAL[m["velocity_rmse"]]].to_numpy()))
+    tr = metrics.reaching_time(df["t"].to_numpy(), df["s"].to_numpy(), m["reaching_tol"], mode=m["reaching"])
     return {"reaching_time_s": tr, "rmse_angle_deg": rmse_q, "rmse_velocity_deg_s": rmse_v}
 
 

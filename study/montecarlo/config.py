@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from softsmc import SimConfig
+from softsmc.readings import divergence_bounds
 from study.budget import MIN_SAMPLES  # fewer recorded samples per run are refused (the same rule as simulate)
 from study.io import read_toml
 from study.settings import apply_sets
@@ -36,8 +37,9 @@ class MonteCarloConfig:
     gains, trajectory : gain-set and trajectory names.
     schemes : schemes run on every draw.
     variants : erratum readings (``Variants`` keyword arguments), the same for every scheme.
-    reaching_tol, reaching_relative : the A6 reaching-time tolerance.
-    q_bound, qdot_bound : divergence bounds (rad, rad/s).
+    reaching_tol, reaching : the A6 reaching-time tolerance and reading.
+    angle_rmse, velocity_rmse, divergence : the readings of A9, A10, A11 (:data:`softsmc.readings.READINGS`).
+    q_bound, qdot_bound : divergence bounds (rad, rad/s): ``[limits]``'s, or those of the A11 reading.
     amplitude, frequency, phase, bias : disturbance ranges (rad/s^2, rad/s, rad, rad/s^2).
     step_probability, step, step_time : step presence probability, height (rad/s^2), time (s).
     mismatch_m, mismatch_L, mismatch_kp : relative half-widths of the plant mismatch.
@@ -55,7 +57,10 @@ class MonteCarloConfig:
     schemes: tuple[str, ...]
     variants: dict[str, str]
     reaching_tol: float
-    reaching_relative: bool
+    reaching: str
+    angle_rmse: str
+    velocity_rmse: str
+    divergence: str
     q_bound: float
     qdot_bound: float
     amplitude: tuple[float, float]
@@ -83,12 +88,13 @@ class MonteCarloConfig:
 
 def config_from_settings(s: MonteCarloSettings) -> MonteCarloConfig:
     """The sweep's configuration from validated settings (ranges as ``(low, high)`` tuples)."""
-    dist, mis = s.draw.disturbance, s.draw.mismatch
+    dist, mis, m = s.draw.disturbance, s.draw.mismatch, s.metrics
+    q_bound, qdot_bound = divergence_bounds(m.divergence) or (s.limits.q_bound, s.limits.qdot_bound)
     return MonteCarloConfig(
         T=s.simulation.T, dt=s.simulation.dt, decimation=s.simulation.decimation, z0=s.simulation.z0,
         gains=s.gains.set, trajectory=s.trajectory.name, schemes=tuple(s.schemes.run),
-        variants=s.variants.model_dump(), reaching_tol=s.metrics.reaching_tol,
-        reaching_relative=s.metrics.reaching_relative, q_bound=s.limits.q_bound, qdot_bound=s.limits.qdot_bound,
+        variants=s.variants.model_dump(), reaching_tol=m.reaching_tol, reaching=m.reaching, angle_rmse=m.angle_rmse,
+        velocity_rmse=m.velocity_rmse, divergence=m.divergence, q_bound=q_bound, qdot_bound=qdot_bound,
         amplitude=tuple(dist.amplitude), frequency=tuple(dist.frequency), phase=tuple(dist.phase),
         bias=tuple(dist.bias), step_probability=dist.step_probability, step=tuple(dist.step),
         step_time=tuple(dist.step_time), mismatch_m=mis.m, mismatch_L=mis.L, mismatch_kp=mis.kp,

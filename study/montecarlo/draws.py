@@ -107,7 +107,8 @@ def draw_runs(draw: DrawParams, cfg: MonteCarloConfig) -> list[Run]:
               "trajectory": cfg.trajectory, "disturbance": dist, "plant": plant, "model": model,
               "limits": Limits(q_bound=cfg.q_bound, qdot_bound=cfg.qdot_bound)}  # fmt: skip
     return [Run(scheme, kwargs, noise_sigma=draw.noise_sigma, noise_seed=draw.noise_seed,
-                reaching_tol=cfg.reaching_tol, reaching_relative=cfg.reaching_relative)
+                reaching_tol=cfg.reaching_tol, reaching=cfg.reaching, angle_rmse=cfg.angle_rmse,
+                velocity_rmse=cfg.velocity_rmse)
             for scheme in cfg.schemes]  # fmt: skip
 
 
@@ -115,16 +116,17 @@ def run_chunk(draws: list[DrawParams], cfg: MonteCarloConfig, *, lanes: int | No
     """Run every scheme on a chunk of draws (the unit of work sent to a worker) by one call of
     :func:`softsmc.batch.evaluate`; one metric row per (draw, scheme), draw-major.
 
-    Metrics (NaN if the run diverged): RMSE (37) of angle and velocity over the decimated samples;
-    reaching time (A6); chattering = total variation of u per second, peak |p| and largest step
-    jump of u, all over every step.
+    Metrics (NaN if the run diverged, the peak pressure too): RMSE (37) of angle and velocity over the
+    decimated samples (A9, A10); reaching time (A6); chattering = total variation of u per second, peak |p|
+    and largest step jump of u, all over every step.
     """
     runs = [r for d in draws for r in draw_runs(d, cfg)]
     kw = {} if lanes is None else {"lanes": lanes}
     res = evaluate(runs, **kw)
     names = [c for c, _ in _COLUMNS]
-    values = res[[m for _, m in _COLUMNS]].to_numpy()
+    values = res[[m for _, m in _COLUMNS]].to_numpy(copy=True)
     div = res["diverged"].to_numpy()
+    values[div != 0.0] = np.nan  # the evaluator keeps a diverged run's peak pressure; a draw's table does not
     tdiv = res["t_diverged"].to_numpy()
     rows = []
     for i, run in enumerate(runs):

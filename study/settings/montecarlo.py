@@ -29,7 +29,7 @@ from softsmc import ERRATA, Limits, SimConfig
 from study.budget import MIN_SAMPLES
 from study.io import StudyError
 from study.settings.engine import Section, check, library_error, section_from, set_origin, setting
-from study.settings.simulation import Errata, Gains, Metrics, Schemes, TrajectorySection
+from study.settings.simulation import Errata, Gains, Metrics, Schemes, TrajectorySection, check_divergence_keys
 
 
 def _subset(model: type[Section], name: str, keys: Iterable[str], doc: str) -> type[Section]:
@@ -169,4 +169,5 @@ def validate(doc: dict, where: str, sets: Iterable[str] = ()) -> MonteCarloSetti
                          f"{MIN_SAMPLES} are needed for RMSE and reaching time to mean anything: raise T or lower dt "
                          "or decimation")
     _library("limits", lambda: Limits(**settings.limits.model_dump()), where, sets)
+    check_divergence_keys(settings.metrics.divergence, doc, where, sets)
     return settings

@@ -15,12 +15,14 @@ from __future__ import annotations
 import typing
 from typing import Literal
 
-from pydantic import Field, create_model, field_validator
+from pydantic import Field, create_model, field_validator, model_validator
 
 import softsmc
 from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variants, metrics
 from softsmc.disturbances import CHANNELS
-from study.settings.engine import Section, attribute_docs, section_from, setting
+from softsmc.readings import BY_KEY, READINGS, divergence_bounds
+from study.io import StudyError
+from study.settings.engine import Section, attribute_docs, section_from, set_origin, setting
 
 
 def _choices(*names: str):
@@ -108,11 +110,44 @@ class TrajectorySection(Section):
     name: _choices(*softsmc.TRAJECTORIES) = setting("simulation", doc="trajectory of softsmc.TRAJECTORIES")
 
 
-class Metrics(Section):
-    """A6: reaching time = first time after which |s| stays within the tolerance."""
+def _reading(key: str):
+    """A field of ``[metrics]`` for one reading of :data:`softsmc.readings.READINGS`: its choices, the reference
+    reading as default, the registry's doc."""
+    r = BY_KEY[key]
+    return _choices(*r.choices), setting(r.reference, doc=r.doc())
 
-    reaching_tol: float = setting(0.05, gt=0, doc="tolerance: a fraction of |s(0)| (relative) or surface units")
-    reaching_relative: bool = setting(True, doc="the tolerance is relative to |s(0)|")
+
+class _Metrics(Section):
+    """The definitions of Table 2 the paper leaves open (A6, A9, A10, A11 of docs/reproduction.md)."""
+
+    reaching_tol: float = setting(0.05, gt=0, doc="tolerance of the reaching bands (A6): a fraction of |s(0)| "
+                                                  "(relative) or in the unit of s (absolute)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data):
+        if isinstance(data, dict) and "reaching_relative" in data:
+            raise ValueError("has no key reaching_relative any more: use metrics.reaching = \"relative\", "
+                             "\"absolute\" (was reaching_relative = false) or \"zero-crossing\" (A6)")
+        return data
+
+
+Metrics = create_model("Metrics", __base__=_Metrics, __doc__=_Metrics.__doc__,
+                       **{r.key: _reading(r.key) for r in READINGS.values()})
+
+
+def check_divergence_keys(reading: str, raw: dict, where: str,
+                          sets: tuple[str, ...] = ()) -> tuple[float, float] | None:
+    """The divergence bounds of A11 reading ``reading`` (None for "bound": those of ``[limits]``); a
+    ``limits.q_bound`` or ``limits.qdot_bound`` the raw document ``raw`` gives (the file or a ``--set``)
+    together with another reading is a one-line error naming both keys."""
+    bounds = divergence_bounds(reading)
+    given = [k for k in ("q_bound", "qdot_bound") if k in (raw.get("limits") or {})]
+    if bounds is not None and given:
+        origin = set_origin(("limits", given[0]), sets, where) if sets else where
+        raise StudyError(f"{origin}: limits.{given[0]} is set, but metrics.divergence = {reading!r} (A11) replaces "
+                         "the divergence bounds; remove it or use metrics.divergence = \"bound\"")
+    return bounds
 
 
 class Refinement(Section):
@@ -183,7 +218,9 @@ class StudySettings(Section):
     trajectory: TrajectorySection = Field(default_factory=TrajectorySection, description=TrajectorySection.__doc__)
     disturbance: Disturbances = Field(default_factory=Disturbances, description="A1: the lumped disturbance")
     plant: Plant = Field(default_factory=Plant, description=Plant.__doc__)
-    limits: Saturation = Field(default_factory=Saturation, description="A4: saturation and divergence bounds")
+    limits: Saturation = Field(default_factory=Saturation,
+                               description="A4: saturation and divergence bounds (the bounds apply under "
+                                           "metrics.divergence = \"bound\", A11)")
     variants: Errata = Field(default_factory=Errata, description="erratum readings (E1..E11, N1) for every scheme")
     metrics: Metrics = Field(default_factory=Metrics, description=Metrics.__doc__)
     noise: Noise = Field(default_factory=Noise, description="measurement noise on q (none in the reference)")

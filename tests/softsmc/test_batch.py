@@ -17,9 +17,12 @@ import pytest
 import softsmc
 from softsmc import Disturbance, Limits, SimConfig
 from softsmc.batch import METRIC_NAMES, Run, evaluate, evaluate_scalar, noise_stream
+from softsmc.plant import Q_SINGULAR
+from softsmc.readings import divergence_limits
 from tests.tolerances import ALGEBRA_REL
 
-EXACT = ("diverged", "t_diverged", "steps")
+EXACT = ("diverged", "t_diverged", "steps", "min_inertia_kgm2", "max_abs_q_rad", "negative_inertia_s")
+PHYSICS = ("peak_pressure_kPa", "min_inertia_kgm2", "max_abs_q_rad", "negative_inertia_s", "max_control_rate_Nm_s")
 
 
 def _scalar(runs):
@@ -40,11 +43,18 @@ def _assert_same(batched: pd.DataFrame, scalar: pd.DataFrame, runs) -> None:
             np.testing.assert_allclose(a[~nan], b[~nan], rtol=ALGEBRA_REL, atol=0.0, err_msg=name)
 
 
+PER_SCHEME = 9
+
+
 def _mixed_runs(T: float = 0.6):
     """Per scheme: the reference, noise with another step and decimation, a huge disturbance
-    (diverges), a tiny angle bound (diverges), an absolute reaching tolerance."""
+    (diverges), a tiny angle bound (diverges), an absolute reaching tolerance; the other metric
+    readings on a noisy run (measured-angle RMSE A9, observer-velocity RMSE A10, zero crossing A6) and
+    on a run that starts off the surface; the huge disturbance under the divergence readings A11
+    "inertia" and "never" (it swings q past 4.5 rad)."""
     runs = []
     for s in softsmc.SCHEMES:
+        readings = {"angle_rmse": "measured", "velocity_rmse": "observer", "reaching": "zero-crossing"}
         runs += [
             Run(s, {"config": SimConfig(T=T)}),
             Run(s, {"config": SimConfig(T=T * 0.8, dt=2e-4, decimation=3, q0=0.05)}, noise_sigma=1e-3,
@@ -53,7 +63,14 @@ def _mixed_runs(T: float = 0.6):
             Run(s, {"config": SimConfig(T=T, decimation=7), "limits": Limits(q_bound=0.02)}, noise_sigma=1e-4,
                 noise_seed=3),
             Run(s, {"config": SimConfig(T=T / 2, dt=5e-5, decimation=1)}, reaching_tol=0.5,
-                reaching_relative=False),
+                reaching="absolute"),
+            Run(s, {"config": SimConfig(T=T * 0.8, dt=2e-4, decimation=3, q0=0.05)}, noise_sigma=1e-3,
+                noise_seed=11, **readings),
+            Run(s, {"config": SimConfig(T=T, q0=0.2)}, reaching="zero-crossing"),
+            Run(s, {"config": SimConfig(T=T), "disturbance": Disturbance(amplitude=1e7),
+                    "limits": divergence_limits("inertia")}),
+            Run(s, {"config": SimConfig(T=T), "disturbance": Disturbance(amplitude=1e5),
+                    "limits": divergence_limits("never")}, noise_sigma=1e-4, noise_seed=5, **readings),
         ]  # fmt: skip
     return runs
 
@@ -71,9 +88,12 @@ def test_every_scheme_batched_equals_scalar(mixed):
     batched = evaluate(runs, lanes=3, block=1000)
     _assert_same(batched, scalar, runs)
     # the batch really mixes diverged and running lanes within one scheme
-    div = batched["diverged"].to_numpy().reshape(len(softsmc.SCHEMES), 5)
+    div = batched["diverged"].to_numpy().reshape(len(softsmc.SCHEMES), PER_SCHEME)
     assert (div[:, 0] == 0).all() and (div[:, 2] == 1).all() and div[:, 3].sum() >= 5
+    assert (div[:, 7] == 1).all() and (div[:, 8] == 1).all()
     assert np.isnan(batched.loc[batched.diverged == 1, "rmse_angle_deg"]).all()
+    for name in PHYSICS:  # the physics columns describe every run, diverged or not
+        assert batched[name].notna().all(), name
     assert np.isfinite(batched.loc[batched.diverged == 0, "rmse_angle_deg"]).all()
     assert (batched.loc[batched.diverged == 1, "t_diverged"] < 0.6).all()
 
@@ -286,7 +306,7 @@ def test_reaching_time_cases():
     cfg = SimConfig(T=0.5, decimation=5)
     runs = [
         Run("hosm-lsm", {"config": cfg}, reaching_tol=1e-300),  # |s| never that small
-        Run("hosm-lsm", {"config": cfg}, reaching_tol=1e12, reaching_relative=False),
+        Run("hosm-lsm", {"config": cfg}, reaching_tol=1e12, reaching="absolute"),
         Run("hosm-lsm", {"config": cfg}, reaching_tol=0.05),
     ]
     out = evaluate(runs)
@@ -295,6 +315,38 @@ def test_reaching_time_cases():
     assert math.isnan(rt[0]) and rt[1] == 0.0
     if not math.isnan(rt[2]):
         assert rt[2] > 0 and abs(rt[2] / (5 * 1e-4) - round(rt[2] / (5 * 1e-4))) < 1e-9
+
+
+def test_metric_readings_choose_among_one_trajectory():
+    """The readings (A6, A9, A10) change what is read from a run, not the run: on one noisy trajectory the
+    physics columns are the same to the bit under every reading; the measured-angle RMSE has the noise added
+    to the true error in quadrature (sigma = 1 deg), the observer-velocity RMSE differs from the true one;
+    each equals the scalar definition. The divergence readings (A11) end the same diverging run later and
+    later: past 4.5 rad, past the zero of M(q), then only at a non-finite value."""
+    kw = {"config": SimConfig(T=0.5)}
+    sigma = math.radians(1.0)
+    runs = [Run("hosm-lsm", kw, noise_sigma=sigma, noise_seed=4),
+            Run("hosm-lsm", kw, noise_sigma=sigma, noise_seed=4, angle_rmse="measured", velocity_rmse="observer",
+                reaching="zero-crossing"),
+            Run("hosm-lsm", kw, noise_sigma=sigma, noise_seed=4, reaching="absolute", reaching_tol=1e9)]
+    wild = {"config": SimConfig(T=0.5), "disturbance": Disturbance(amplitude=1e5)}
+    runs += [Run("hosm-lsm", {**wild, "limits": divergence_limits(r)}) for r in ("bound", "inertia", "never")]
+    out = evaluate(runs)
+    _assert_same(out, _scalar(runs), runs)
+    ref, alt, band = out.iloc[0], out.iloc[1], out.iloc[2]
+    for name in PHYSICS + ("chattering_Nm_s", "max_du_Nm", "steps"):
+        assert ref[name] == alt[name] == band[name], name
+    # q_meas - q_d = (q - q_d) + noise: the mean squares add (the noise is independent of the error)
+    assert math.sqrt(alt["rmse_angle_deg"] ** 2 - ref["rmse_angle_deg"] ** 2) == pytest.approx(1.0, rel=0.05)
+    assert alt["rmse_velocity_deg_s"] != ref["rmse_velocity_deg_s"]
+    assert band["reaching_time_s"] == 0.0  # an absolute band wider than any |s|: inside from the first sample
+    bound, inertia, never = out.iloc[3], out.iloc[4], out.iloc[5]
+    assert bound["diverged"] == inertia["diverged"] == never["diverged"] == 1.0
+    assert bound["t_diverged"] < inertia["t_diverged"] < never["t_diverged"]
+    assert 4.5 < bound["max_abs_q_rad"] < Q_SINGULAR < inertia["max_abs_q_rad"]
+    assert bound["negative_inertia_s"] == inertia["negative_inertia_s"] == 0.0 < never["negative_inertia_s"]
+    assert inertia["min_inertia_kgm2"] < 0.0 < bound["min_inertia_kgm2"]
+    assert never["max_control_rate_Nm_s"] == never["max_control_rate_Nm_s"]  # filled (not NaN) though it diverged
 
 
 def test_chattering_and_peaks_by_hand():
@@ -307,7 +359,14 @@ def test_chattering_and_peaks_by_hand():
     assert out["steps"] == 2
     assert out["chattering_Nm_s"] == pytest.approx(abs(u[1] - u[0]) / 1e-4, rel=1e-12)
     assert out["max_du_Nm"] == abs(u[1] - u[0])
+    assert out["max_control_rate_Nm_s"] == abs(u[1] - u[0]) / 1e-4
     assert out["peak_pressure_kPa"] == pytest.approx(np.max(np.abs(res["p"])) / 1e3, rel=1e-15)
+    # the three states q_0, q_1 (recorded) and q_2 = q_1 + dt q'_1; M(q) of (36) at the largest |q|
+    q = np.append(res["q"], res["q"][-1] + 1e-4 * res["qdot"][-1])
+    p = softsmc.load_gain_set("simulation").plant
+    assert out["max_abs_q_rad"] == np.max(np.abs(q))
+    assert out["min_inertia_kgm2"] == pytest.approx(p.m * p.L**2 * (1 / 20 - np.max(q**2) / 504), rel=1e-15)
+    assert out["negative_inertia_s"] == 0.0
 
 
 def test_empty_input_and_progress():
@@ -330,6 +389,12 @@ def test_bad_arguments():
         evaluate([Run("proposed", {"noise": np.zeros(3)})])
     with pytest.raises(ValueError, match="reaching_tol"):
         evaluate([Run("proposed", reaching_tol=0.0)])
+    with pytest.raises(ValueError, match=r"Run.angle_rmse = 'noisy' is not a reading of A9 .*'true', 'measured'"):
+        evaluate([Run("proposed", angle_rmse="noisy")])
+    with pytest.raises(ValueError, match="Run.reaching = 'first' is not a reading of A6"):
+        evaluate([Run("proposed", reaching="first")])
+    with pytest.raises(ValueError, match="Run.velocity_rmse = 'qdot' is not a reading of A10"):
+        evaluate([Run("proposed", velocity_rmse="qdot")])
     with pytest.raises(ValueError, match="scheme"):
         evaluate([Run("no-such-scheme")])
 

@@ -193,3 +193,54 @@ def test_a_model_that_knows_the_elastomer_cancels_it():
     assert rmse[2] == pytest.approx(rmse[0], rel=CLOSED_LOOP_REL)
     # the pressure now also holds the elastomer: p ~ (G + k_e q)/k_p
     assert modelled.stats["max_abs_p"] > nominal.stats["max_abs_p"] * 1.5
+
+
+def _inertia(q):
+    from softsmc.plant import inertia
+
+    p = softsmc.load_gain_set("simulation").plant
+    return np.array([inertia(float(x), p.m, p.L) for x in np.atleast_1d(q)])
+
+
+@pytest.mark.parametrize("reading", ["bound", "inertia", "never"])
+def test_physics_statistics_over_every_state_and_the_divergence_readings(reading):
+    """The run's physics (issue 21) by hand from a record of every step: max_abs_q and min_inertia over the
+    recorded states q_0 .. q_(steps-1) and the last state, q_(steps-1) + dt q'_(steps-1) (the Euler update the
+    bound test judged); negative_inertia_steps = the recorded states with M(q) < 0. A huge disturbance swings
+    q past 4.5 rad: "bound" ends the run there (A11), "inertia" past the zero of M(q), "never" only on a
+    non-finite value (then the refused state is q_(steps), recorded as a step start, and not past)."""
+    from softsmc.plant import Q_SINGULAR
+    from softsmc.readings import divergence_limits
+
+    dt = 1e-4
+    res = simulate("hosm-lsm", config=SimConfig(T=0.1, dt=dt, decimation=1),
+                   disturbance=Disturbance(amplitude=1e5), limits=divergence_limits(reading))
+    st, q, qdot = res.stats, res["q"], res["qdot"]
+    assert res.diverged and st["rows"] == st["steps"] == len(q)
+    last = q[-1] + dt * qdot[-1]
+    states = np.append(q, last) if math.isfinite(last) else q
+    assert st["max_abs_q"] == np.max(np.abs(states))
+    assert st["min_inertia"] == np.min(_inertia(states))
+    assert st["negative_inertia_steps"] == np.sum(_inertia(q) < 0.0)
+    if reading == "bound":
+        assert np.max(np.abs(q)) <= 4.5 < abs(last) < Q_SINGULAR and st["negative_inertia_steps"] == 0
+    elif reading == "inertia":
+        assert np.max(np.abs(q)) <= Q_SINGULAR < abs(last) and st["negative_inertia_steps"] == 0
+        assert st["min_inertia"] < 0.0  # the refused state has M(q) < 0
+    else:
+        assert np.max(np.abs(q)) > Q_SINGULAR and st["negative_inertia_steps"] > 0
+
+
+def test_limits_bounds_accept_the_divergence_readings():
+    from softsmc.plant import Q_SINGULAR
+    from softsmc.readings import divergence_limits
+
+    assert divergence_limits("bound") == Limits()
+    assert (divergence_limits("inertia").q_bound, divergence_limits("inertia").qdot_bound) == (Q_SINGULAR, math.inf)
+    assert (divergence_limits("never").q_bound, divergence_limits("never").qdot_bound) == (math.inf, math.inf)
+    sat = Limits(p_min=0.0, p_max=1e5)
+    assert divergence_limits("never", sat).p_max == 1e5  # the saturation stays
+    with pytest.raises(ValueError, match="q_bound = 5.03 violates 0 < q_bound <= 5.01996"):
+        Limits(q_bound=5.03)
+    with pytest.raises(ValueError, match="divergence = 'sometimes' is not a reading of A11"):
+        divergence_limits("sometimes")

@@ -37,7 +37,7 @@ def test_reaching_time_A6_hand_values():
     # relative: bound 0.05 * |s(0)| = 0.05; outside at samples 0, 1, 3 -> reached for good at t[4]
     assert metrics.reaching_time(t, [1.0, 0.5, 0.01, 0.2, 0.01], 0.05) == 4.0
     # absolute: bound 0.3 -> last outside sample is 1 -> t[2]
-    assert metrics.reaching_time(t, [1.0, 0.5, 0.01, 0.2, 0.01], 0.3, relative=False) == 2.0
+    assert metrics.reaching_time(t, [1.0, 0.5, 0.01, 0.2, 0.01], 0.3, mode="absolute") == 2.0
     # the sign does not matter; the bound is inclusive
     assert metrics.reaching_time(t, [-2.0, 0.1, -0.1, 0.1, -0.1], 0.05) == 1.0
     # never reached for good: NaN; every sample inside: the first time
@@ -48,6 +48,26 @@ def test_reaching_time_A6_hand_values():
     assert math.isnan(metrics.reaching_time([], [], 0.05))
     with pytest.raises(ValueError, match="tol"):
         metrics.reaching_time(t, t, 0.0)
+
+
+def test_reaching_time_zero_crossing_A6_hand_values():
+    t = [0.0, 1.0, 2.0, 3.0, 4.0]
+    zc = "zero-crossing"
+    # s(0) > 0: the first sample below 0 (sample 3), not a sample that only comes near 0
+    assert metrics.reaching_time(t, [1.0, 0.5, 1e-300, -0.2, 0.3], 0.05, mode=zc) == 3.0
+    # s(0) < 0: the first sample above 0; a sample exactly at 0 counts (sample 2)
+    assert metrics.reaching_time(t, [-1.0, -0.5, 0.0, 0.2, -0.3], 0.05, mode=zc) == 2.0
+    assert metrics.reaching_time(t, [-1.0, -0.5, -0.1, 0.2, 0.3], 0.05, mode=zc) == 3.0
+    # s(0) = 0 (also -0.0): reached at t_0; never crossed: NaN
+    assert metrics.reaching_time(t, [0.0, 1.0, 2.0, 3.0, 4.0], 0.05, mode=zc) == 0.0
+    assert metrics.reaching_time([5.0, 6.0], [-0.0, 1.0], 0.05, mode=zc) == 5.0
+    assert math.isnan(metrics.reaching_time(t, [1.0, 0.5, 0.1, 0.2, 1e-9], 0.05, mode=zc))
+    # a NaN sample is no crossing; the band tolerance plays no part (any tol > 0 is accepted)
+    assert metrics.reaching_time(t, [1.0, np.nan, np.nan, -1.0, 1.0], 1e9, mode=zc) == 3.0
+    assert metrics.zero_crossing_time(t, [1.0, np.nan, np.nan, -1.0, 1.0]) == 3.0
+    assert math.isnan(metrics.zero_crossing_time([], []))
+    with pytest.raises(ValueError, match="mode = 'zero' must be one of"):
+        metrics.reaching_time(t, t, 0.05, mode="zero")
 
 
 def test_chattering_index_hand_value():

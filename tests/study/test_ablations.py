@@ -49,7 +49,7 @@ def _recomputed(out, scheme: str, study_config: dict) -> dict:
     return {
         "rmse_angle_deg": ra,
         "rmse_velocity_deg_s": rv,
-        "reaching_time_s": metrics.reaching_time(df["t"], df["s"], m["reaching_tol"], relative=m["reaching_relative"]),
+        "reaching_time_s": metrics.reaching_time(df["t"], df["s"], m["reaching_tol"], mode=m["reaching"]),
         # chattering: the definition over every step (tv_u / ((steps - 1) dt)), peak pressure in kPa
         "chattering_Nm_s": st["tv_u"] / ((st["steps"] - 1) * meta["run_config"]["sim"]["dt"]),
         "peak_pressure_kPa": st["max_abs_p"] / 1000.0,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import tomllib
 
@@ -69,7 +70,10 @@ E11 = "reference"
 N1 = "reference"
 [metrics]
 reaching_tol = 0.05
-reaching_relative = true
+reaching = "relative"
+angle_rmse = "true"
+velocity_rmse = "true"
+divergence = "bound"
 [refinement]
 dts = [1.0e-3, 1.0e-4, 1.0e-5]
 T = 10.0
@@ -126,8 +130,10 @@ def test_reference_file_states_no_default_twice():
 
 
 def test_reference_file_names_every_assumption_and_erratum():
+    from softsmc.readings import READINGS
+
     text = config.DEFAULT_CONFIG.read_text()
-    for aid in [f"A{i}" for i in range(1, 9)] + list(ERRATA):
+    for aid in [f"A{i}" for i in range(1, 9)] + list(READINGS) + list(ERRATA):
         assert re.search(rf"\b{aid}\b", text), aid
 
 
@@ -188,7 +194,7 @@ def test_unknown_key_in_a_file_names_the_file_and_the_valid_ones(tmp_path):
     with pytest.raises(StudyError) as exc:
         config.load(path)
     assert str(exc.value) == (f"{path} [metrics]: unknown key 'reaching_tolerance'; valid: reaching_tol, "
-                              "reaching_relative")
+                              "reaching, angle_rmse, velocity_rmse, divergence")
 
 
 @pytest.mark.parametrize("assignment, fragment", [
@@ -205,7 +211,7 @@ def test_unknown_key_in_a_file_names_the_file_and_the_valid_ones(tmp_path):
     ("metrics.reaching_tol=0", "metrics.reaching_tol = 0.0 must be > 0"),
     ("output.figure_dpi=0", "output.figure_dpi = 0 must be >= 1 dpi"),
     ("gains.proposed.a=1.5", "gains.proposed.a = 1.5 violates 0.5 < a < 1.0 (exponent, 1/2 < a < 1)"),
-    ("limits.q_bound=6", "limits.q_bound = 6.0 violates 0 < q_bound < 5.0200"),
+    ("limits.q_bound=6", "limits.q_bound = 6.0 violates 0 < q_bound <= 5.01996"),
     ("plant.m=-1", "plant.m = -1.0 violates 0.0 < m (mass (kg))"),
     ("simulation.T=abc", "simulation.T must be a number, got 'abc'"),
     ("simulation.T=inf", "simulation.T must be a finite number, got inf"),
@@ -337,3 +343,59 @@ def test_noise_changes_the_measured_angle_only_when_on():
 def test_bad_noise_settings_name_the_key(assignment, fragment):
     with pytest.raises(StudyError, match=re.escape(fragment)):
         config.load(sets=[assignment])
+
+
+# ---------------------------------------------------------------- [metrics]: the metric readings A6, A9, A10, A11
+def test_metric_readings_by_variant_and_set_reach_the_batch_run():
+    """--variant A9=measured is --set metrics.angle_rmse=measured; each reading reaches softsmc.batch.Run,
+    the divergence reading the limits (the kernels' bounds); the reference readings are the defaults."""
+    from softsmc.plant import Q_SINGULAR
+    from softsmc.readings import READINGS
+
+    ref = config.load()
+    assert {r.key: ref["metrics"][r.key] for r in READINGS.values()} == {r.key: r.reference for r in READINGS.values()}
+    run = ref.batch_run("proposed")
+    assert (run.reaching, run.angle_rmse, run.velocity_rmse) == ("relative", "true", "true")
+    assert run.kwargs["limits"] == softsmc.Limits()
+    by_variant = ref.with_(variants=["A6=zero-crossing", "A9=measured", "A10=observer", "A11=inertia"])
+    by_set = ref.with_(sets=["metrics.reaching=zero-crossing", "metrics.angle_rmse=measured",
+                             "metrics.velocity_rmse=observer", "metrics.divergence=inertia"])
+    assert by_variant.data == by_set.data
+    run = by_variant.batch_run("hosm-ftsm")
+    assert (run.reaching, run.angle_rmse, run.velocity_rmse) == ("zero-crossing", "measured", "observer")
+    assert (run.kwargs["limits"].q_bound, run.kwargs["limits"].qdot_bound) == (Q_SINGULAR, math.inf)
+    never = ref.with_(variants=["A11=never"])
+    assert never.simulate_kwargs("proposed")["limits"] == softsmc.Limits(q_bound=math.inf, qdot_bound=math.inf)
+    # the bounds that do not apply are None in the resolved configuration, which loads again as it is
+    assert never["limits"]["q_bound"] is None and never["limits"]["qdot_bound"] is None
+    assert config.StudyConfig.from_doc({"metrics": {"divergence": "never"}}).data == never.data
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"variants": ["A9=noisy"]},
+     "--variant A9=noisy: assumption A9 (angle RMSE (37), metrics.angle_rmse) has no reading 'noisy'; "
+     "valid: ['true', 'measured']"),
+    ({"variants": ["A12=x"]}, "ID=READING with ID in ['E1'"),
+    ({"sets": ["metrics.velocity_rmse=qhat"]}, "--set metrics.velocity_rmse=qhat: metrics.velocity_rmse = 'qhat' "
+                                              "must be one of ['true', 'observer']"),
+    ({"sets": ["metrics.reaching_relative=false"]},
+     '--set metrics.reaching_relative=false: metrics has no key reaching_relative any more: use metrics.reaching = '
+     '"relative", "absolute" (was reaching_relative = false) or "zero-crossing" (A6)'),
+    ({"sets": ["limits.q_bound=4", "metrics.divergence=never"]},
+     "--set limits.q_bound=4: limits.q_bound is set, but metrics.divergence = 'never' (A11) replaces the divergence "
+     'bounds; remove it or use metrics.divergence = "bound"'),
+    ({"sets": ["limits.qdot_bound=100"], "variants": ["A11=inertia"]},
+     "--set limits.qdot_bound=100: limits.qdot_bound is set, but metrics.divergence = 'inertia' (A11)"),
+])  # fmt: skip
+def test_bad_metric_readings_are_one_line_errors(kwargs, message):
+    with pytest.raises(StudyError) as exc:
+        config.load().with_(**kwargs)
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_an_old_reaching_relative_key_in_a_file_names_metrics_reaching(tmp_path):
+    path = tmp_path / "old.toml"
+    path.write_text("[metrics]\nreaching_relative = false\n")
+    with pytest.raises(StudyError, match=re.escape(f"{path}: metrics has no key reaching_relative any more: use "
+                                                   "metrics.reaching")):
+        config.load(path)

@@ -46,7 +46,27 @@ def test_every_listed_alternative_is_a_valid_override():
     for alt in sensitivity.ALTERNATIVES:
         cfg.with_(sets=alt.sets)
     concerns = {a.concerns for a in sensitivity.ALTERNATIVES}
-    assert {"E1", "E2", "E3", "E4", "E5", "E6", "E7", "E9", "E10", "E11", "N1", "A1", "A4", "A6"} <= concerns
+    assert {"E1", "E2", "E3", "E4", "E5", "E6", "E7", "E9", "E10", "E11", "N1", "A1", "A4", "A6", "A9",
+            "A10"} <= concerns
+
+
+def test_metric_readings_have_generated_alternatives_that_reuse_the_reference_runs():
+    """One alternative per non-reference metric reading of softsmc.readings (A6, A9, A10), each only a
+    metrics.* override, so it reuses the reference runs; A11 (it changes the runs) has none, and an
+    override of metrics.divergence is never taken for metrics-only."""
+    from softsmc.readings import READINGS
+
+    by_name = {a.name: a for a in sensitivity.ALTERNATIVES}
+    for r in READINGS.values():
+        for reading, text in r.choices.items():
+            name = f"{r.id}-{reading}"
+            if reading == r.reference or r.simulates:
+                assert name not in by_name
+                continue
+            alt = by_name[name]
+            assert alt.sets == (f"metrics.{r.key}={reading}",) and alt.what == text and alt.metrics_only
+    assert not sensitivity.Alternative("x", "A11", "", ("metrics.divergence=never",)).metrics_only
+    assert sensitivity.Alternative("x", "A6", "", ("metrics.reaching_tol=0.1",)).metrics_only
 
 
 def test_unknown_alternative_lists_the_names():

@@ -45,7 +45,7 @@ def _scalar_draw(draw, cfg) -> list[dict]:
             row.update(rmse_q_deg=math.degrees(mt.rmse(res["qd"], res["q"])),
                        rmse_qdot_deg_s=math.degrees(mt.rmse(res["qd_dot"], res["qdot"])),
                        reaching_time_s=mt.reaching_time(res["t"], res["s"], cfg.reaching_tol,
-                                                        relative=cfg.reaching_relative),
+                                                        mode=cfg.reaching),
                        chattering_Nm_s=mt.run_chattering(res.stats, cfg.dt),
                        peak_pressure_kPa=res.stats["max_abs_p"] / 1e3, max_du_Nm=res.stats["max_du"])  # fmt: skip
         row.update(asdict(draw))

@@ -10,6 +10,7 @@ import softsmc
 from softsmc import ERRATA, Limits, SimConfig, Variants
 from study import montecarlo as mc
 from study.io import StudyError
+from study.montecarlo import draws
 from study.settings.montecarlo import MonteCarloSettings
 from study.settings.simulation import Metrics
 from tests.configfiles import commented_defaults
@@ -31,7 +32,10 @@ run = ["sto-lsm", "hosm-lsm", "hosm-nftsm", "hosm-ftsm", "proposed"]
 [variants]
 [metrics]
 reaching_tol = 0.05
-reaching_relative = true
+reaching = "relative"
+angle_rmse = "true"
+velocity_rmse = "true"
+divergence = "bound"
 [limits]
 q_bound = 4.5
 qdot_bound = 1.0e4
@@ -73,7 +77,7 @@ def _tables(d: dict, prefix: str = ""):
 def test_reference_file_documents_every_key_with_its_default():
     shown = _commented_defaults()
     leaves = [(s, k, v) for s, k, v in _tables(MonteCarloSettings().model_dump(mode="json")) if s]
-    assert len(leaves) == 35  # every key of the schema (a section added without a line here fails)
+    assert len(leaves) == 38  # every key of the schema (a section added without a line here fails)
     for section, key, value in leaves:
         assert (section, key) in shown, f"[{section}] {key} not documented"
         assert shown[section, key] == value, (section, key, shown[section, key], value)
@@ -114,6 +118,27 @@ def test_set_values_reach_the_config():
     assert cfg.T == 2.0 and isinstance(cfg.T, float)
     assert cfg.noise_sigma == (0.0, 0.0) and cfg.variants["E7"] == "literal" and cfg.variants["E1"] == "reference"
     assert cfg.schemes == ("proposed", "sto-lsm") and cfg.chunk == 3 and cfg.mismatch_L == 0.5
+
+
+def test_metric_readings_reach_the_sweep_and_its_runs():
+    """[metrics] of the sweep is the simulation schema's: the readings (A6, A9, A10) reach every draw's Run, the
+    divergence reading (A11) its limits; a [limits] bound together with another A11 reading is refused."""
+    import math
+
+    from softsmc.plant import Q_SINGULAR
+
+    ref = mc.load_config()
+    assert (ref.reaching, ref.angle_rmse, ref.velocity_rmse, ref.divergence) == ("relative", "true", "true", "bound")
+    assert (ref.q_bound, ref.qdot_bound) == (Limits().q_bound, Limits().qdot_bound)
+    cfg = mc.load_config(overrides=["metrics.reaching=zero-crossing", "metrics.angle_rmse=measured",
+                                    "metrics.velocity_rmse=observer", "metrics.divergence=inertia"])
+    assert (cfg.q_bound, cfg.qdot_bound) == (Q_SINGULAR, math.inf)
+    run = draws.draw_runs(mc.make_draws(0, 1, cfg)[0], cfg)[0]
+    assert (run.reaching, run.angle_rmse, run.velocity_rmse) == ("zero-crossing", "measured", "observer")
+    assert run.kwargs["limits"] == Limits(q_bound=Q_SINGULAR, qdot_bound=math.inf)
+    with pytest.raises(StudyError, match=r"^--set limits.q_bound=4: limits.q_bound is set, but metrics.divergence = "
+                                         r"'never' \(A11\)"):
+        mc.load_config(overrides=["metrics.divergence=never", "limits.q_bound=4"])
 
 
 @pytest.mark.parametrize("assignment, table", [

@@ -47,7 +47,7 @@ def test_config_file_loads_and_documents_reference_settings():
     ("draw.initial.q0=[0, inf]", "draw.initial.q0 must be a finite number, got inf"),
     ("draw.disturbance.step_probability=1.5", "draw.disturbance.step_probability = 1.5 must be in [0, 1]"),
     ("variants.E1=bogus", "variants.E1 = 'bogus' must be one of ['reference', 'literal']"),
-    ("limits.q_bound=6", "limits.q_bound = 6.0 violates 0 < q_bound < 5.0200"),
+    ("limits.q_bound=6", "limits.q_bound = 6.0 violates 0 < q_bound <= 5.01996"),
 ])  # fmt: skip
 def test_config_rejects_unknown_keys_and_bad_ranges(assignment, message):
     with pytest.raises(StudyError) as exc:
