@@ -214,17 +214,20 @@ def prepare(run: Run) -> Prepared:
 
 
 def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int,
-                 run: Run | None = None) -> dict[str, float]:
+                 prepared: Prepared) -> dict[str, float]:
     """The :data:`METRICS` of lane ``j`` from its accumulators (:mod:`softsmc.lanes`), by the
-    definitions of :func:`metrics_of`, under the readings of ``run`` (default: the reference ones)."""
+    definitions of :func:`metrics_of`, under the readings of the run ``prepared`` resolves. The smallest
+    M(q) is M(q) of (36) at the largest |q| (M falls with |q|: the same number as a running minimum)."""
     from softsmc import lanes as ln
+    from softsmc.plant import inertia
 
-    run = run or Run("")
+    run, P = prepared.run, prepared.params
+    max_q = float(acc[ln.A_MAXQ, j])
     out = dict.fromkeys(METRIC_NAMES, math.nan)
     diverged = bool(acc[ln.A_DIV, j])
     out.update(diverged=float(diverged), t_diverged=float(acc[ln.A_TDIV, j]), steps=float(steps))
-    out.update(_physics(dt, float(acc[ln.A_MDU, j]), float(acc[ln.A_MP, j]), float(acc[ln.A_MINM, j]),
-                        float(acc[ln.A_MAXQ, j]), float(acc[ln.A_NEGM, j])))
+    out.update(_physics(dt, float(acc[ln.A_MDU, j]), float(acc[ln.A_MP, j]), float(inertia(max_q, P.m, P.L)),
+                        max_q, float(acc[ln.A_NEGM, j])))
     if diverged:
         return out
     rows = float(acc[ln.A_ROWS, j])
@@ -366,7 +369,7 @@ class _Group:
         self.dt[j], self.n_steps[j], self.dec[j], self.k[j] = cfg.dt, cfg.n_steps, cfg.decimation, 0
         self.y[:, j] = pr.y0
         self.xc[:, j] = pr.xc0
-        ln.reset_acc(acc, j, pr.run.reaching_tol, pr.run.reaching == "relative")
+        ln.reset_acc(acc, j, pr.run.reaching_tol, pr.run.reaching == "relative", float(pr.y0[0]))
 
     def advance(self, source: _NoiseSource) -> int:
         """One block of steps of every slot; returns how many runs finished."""
@@ -382,8 +385,7 @@ class _Group:
         for j in range(self.n):
             item = self.slot[j]
             if item is not None and acc[ln.A_DONE, j] != 0.0:
-                self.rows[item[0]] = lane_metrics(acc, j, int(k[j]), float(self.dt[j]), int(self.dec[j]),
-                                                  item[1].run)
+                self.rows[item[0]] = lane_metrics(acc, j, int(k[j]), float(self.dt[j]), int(self.dec[j]), item[1])
                 finished += 1
                 self._load(j)
         running = [j for j in range(self.n) if self.slot[j] is not None]

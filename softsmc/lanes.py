@@ -85,13 +85,13 @@ ACC_NAMES: tuple[str, ...] = (
     "sum_e_qh2",  # sum over recorded samples of (q_d' - qh2)^2 (rad^2/s^2): the observer-velocity RMSE (A10)
     "s_first",  # s at the first recorded sample (its sign is the zero crossing's reference, A6)
     "first_cross",  # step k of the first recorded sample with s = 0 or of the sign opposite to s_first (-1: none)
-    "min_inertia",  # smallest M(q) of (36) over every state reached (kg m^2), as closed_loop's stat
-    "max_abs_q",  # largest |q| over every state reached (rad)
+    "max_abs_q",  # largest |q| over every state reached (rad): q(0) (reset_acc), then each Euler update's
+    #               (the smallest M(q) of (36) is M at this |q|: M falls with |q|, in floating point too)
     "neg_inertia_steps",  # steps taken from a state with M(q) < 0
 )
 N_ACC = len(ACC_NAMES)
 (A_DONE, A_DIV, A_TDIV, A_SQ, A_SQD, A_ROWS, A_BOUND, A_LOUT, A_LREC, A_TV, A_MDU, A_MP, A_UPREV, A_NEXT,
- A_SQM, A_SQO, A_S0, A_CROSS, A_MINM, A_MAXQ, A_NEGM) = range(N_ACC)
+ A_SQM, A_SQO, A_S0, A_CROSS, A_MAXQ, A_NEGM) = range(N_ACC)
 
 #: exponents a structure key can carry as constants (index 0: not one of them, or not used)
 EXPONENTS: tuple[float, ...] = (math.nan, 0.5, 2.0 / 3.0, 1.0 / 3.0, 0.75, 1.0, 1.5, 2.0)
@@ -218,18 +218,19 @@ def new_state(n: int) -> np.ndarray:
     return S
 
 
-def reset_acc(acc: np.ndarray, j: int, reaching_tol: float, relative: bool) -> None:
+def reset_acc(acc: np.ndarray, j: int, reaching_tol: float, relative: bool, q0: float = 0.0) -> None:
     """Fresh accumulators for lane ``j``. Until the first sample the bound row holds the tolerance,
     negated when it is relative (a fraction of |s(t0)|, A6), the absolute bound otherwise. The zero
     crossing of s (A6) and both RMSE readings (A9, A10) are accumulated for every lane; the run's
-    readings choose among them (:func:`softsmc.batch.lane_metrics`)."""
+    readings choose among them (:func:`softsmc.batch.lane_metrics`). The largest |q| starts at |q0|, the
+    initial angle (the kernels fold in each state an Euler update reaches)."""
     acc[:, j] = 0.0
     acc[A_TDIV, j] = math.nan
     acc[A_LOUT, j] = -1.0
     acc[A_LREC, j] = -1.0
     acc[A_S0, j] = math.nan
     acc[A_CROSS, j] = -1.0
-    acc[A_MINM, j] = math.inf
+    acc[A_MAXQ, j] = abs(q0)
     acc[A_BOUND, j] = -reaching_tol if relative else reaching_tol
 
 
@@ -383,13 +384,9 @@ def advance(key, width, F, S, noise, n_block):
                 S[S_ACC + A_MDU, j] = du if later and du > S[S_ACC + A_MDU, j] else S[S_ACC + A_MDU, j]
                 S[S_ACC + A_UPREV, j] = u if go else S[S_ACC + A_UPREV, j]
                 S[S_ACC + A_MP, j] = max(S[S_ACC + A_MP, j], abs(p)) if go else S[S_ACC + A_MP, j]
-                # the physics of the state q_k this step starts from (closed_loop's _physics), M(q) < 0 steps
-                m0 = inertia(q, P.m, P.L)
-                minm = S[S_ACC + A_MINM, j]
-                S[S_ACC + A_MINM, j] = m0 if live and m0 < minm else minm
-                maxq = S[S_ACC + A_MAXQ, j]
-                S[S_ACC + A_MAXQ, j] = abs(q) if live and abs(q) > maxq else maxq
-                S[S_ACC + A_NEGM, j] = S[S_ACC + A_NEGM, j] + 1.0 if go and m0 < 0.0 else S[S_ACC + A_NEGM, j]
+                # a step taken from a state with M(q) < 0 (the plant's own M(q), shared with plant_given)
+                negm = go and inertia(q, P.m, P.L) < 0.0
+                S[S_ACC + A_NEGM, j] = S[S_ACC + A_NEGM, j] + 1.0 if negm else S[S_ACC + A_NEGM, j]
                 # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6, A9, A10
                 rec = go and kk == S[S_ACC + A_NEXT, j]
                 eq = qd - q
@@ -426,10 +423,7 @@ def advance(key, width, F, S, noise, n_block):
                 S[S_X + State.z, j] = z + h * dz if go else z
                 S[S_X + State.xi, j] = xi + h * dxi if go else xi
                 S[S_X + State.eta, j] = eta + h * deta if go else eta
-                # the physics of the state reached (also one the bound test refuses)
-                m1 = inertia(q1, P.m, P.L)
-                minm = S[S_ACC + A_MINM, j]
-                S[S_ACC + A_MINM, j] = m1 if go and m1 < minm else minm
+                # the largest |q| of the states reached (also one the bound test refuses; NaN is not larger)
                 maxq = S[S_ACC + A_MAXQ, j]
                 S[S_ACC + A_MAXQ, j] = abs(q1) if go and abs(q1) > maxq else maxq
                 # the bound test after the update (divergence at (k + 1) dt), steps taken, done
@@ -550,11 +544,6 @@ def advance_generic(F, S, noise, n_block):
                 qdot = y[1, j]
                 p = w[_P, j]
                 u = w[_U, j]
-                m0 = inertia(q, P.m, P.L)  # the physics of the state this step starts from
-                if m0 < acc[A_MINM, j]:
-                    acc[A_MINM, j] = m0
-                if abs(q) > acc[A_MAXQ, j]:
-                    acc[A_MAXQ, j] = abs(q)
                 ddq = plant_given(q, qdot, p, tt[3, j, bb], P)
                 if not (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(dx[State.qh2, j])
                         and math.isfinite(dx[State.z, j])):  # fmt: skip
@@ -570,7 +559,7 @@ def advance_generic(F, S, noise, n_block):
                         acc[A_MDU, j] = du
                 acc[A_UPREV, j] = u
                 acc[A_MP, j] = max(acc[A_MP, j], abs(p))
-                if m0 < 0.0:
+                if inertia(q, P.m, P.L) < 0.0:  # a step taken from a state with M(q) < 0
                     acc[A_NEGM, j] += 1.0
                 # recorded samples: the RMSE (37) sums (A9, A10) and the reaching time (A6)
                 if kk == acc[A_NEXT, j]:  # the next multiple of the decimation
@@ -606,10 +595,7 @@ def advance_generic(F, S, noise, n_block):
                     xc[i, j] += h * dx[i, j]
                 kk += 1.0
                 k[j] = kk
-                m1 = inertia(q, P.m, P.L)  # the physics of the state reached (also one the bound test refuses)
-                if m1 < acc[A_MINM, j]:
-                    acc[A_MINM, j] = m1
-                if abs(q) > acc[A_MAXQ, j]:
+                if abs(q) > acc[A_MAXQ, j]:  # the largest |q| of the states reached (also one the bound test refuses)
                     acc[A_MAXQ, j] = abs(q)
                 if not (math.isfinite(q) and math.isfinite(qdot)) or abs(q) > P.q_bound or abs(qdot) > P.qdot_bound:
                     acc[A_DIV, j] = 1.0
