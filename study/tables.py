@@ -135,6 +135,11 @@ def load_runs(out: str | Path) -> tuple[dict[str, pd.DataFrame], pd.DataFrame, d
     if meta.get("kind") != "refinement" or "study_config" not in meta:
         raise StudyError(f"{runs_dir / 'refinement.parquet'}: not a refinement table of this package")
     cfg = meta["study_config"]
+    old = cfg.get("metrics") or {}
+    if "reaching_relative" in old:  # a study written before the metric readings (issue 21): the reference ones
+        m = {k: v for k, v in old.items() if k != "reaching_relative"}
+        m["reaching"] = "relative" if old["reaching_relative"] else "absolute"
+        cfg = {**cfg, "metrics": {"angle_rmse": "true", "velocity_rmse": "true", "divergence": "bound", **m}}
     runs, stats = {}, {}
     for s in cfg["schemes"]["run"]:
         path = runs_dir / f"{s}.parquet"

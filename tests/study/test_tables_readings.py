@@ -53,3 +53,35 @@ def test_table2_metrics_equal_the_batch_definition_under_the_readings():
     assert got == {k: want[k] for k in got}
     ref = tables.run_metrics(res.to_pandas(), config.load(sets=["simulation.T=0.3"]).data)
     assert got["rmse_angle_deg"] != ref["rmse_angle_deg"] and got["rmse_velocity_deg_s"] != ref["rmse_velocity_deg_s"]
+
+
+def test_simulate_variant_a9_changes_table2_and_old_studies_still_read(tmp_path, tiny_sets):
+    """``simulate --variant A9=measured --variant A10=observer`` with measurement noise: Table 2's RMSE columns
+    change, the runs do not; a study folder written before the readings (its stored [metrics] has
+    reaching_relative) is read under the reference readings."""
+    import json
+
+    from study import __main__ as cli
+    from study.io import read_parquet, write_parquet
+
+    sets = [a for s in [*tiny_sets, "noise.sigma=0.01"] for a in ("--set", s)]
+    ref, alt = tmp_path / "ref", tmp_path / "alt"
+    assert cli.main(["simulate", "--out", str(ref), "--quiet", *sets]) == 0
+    assert cli.main(["simulate", "--out", str(alt), "--quiet", *sets, "--variant", "A9=measured",
+                     "--variant", "A10=observer"]) == 0  # fmt: skip
+    a, b = pd.read_csv(ref / "table2.csv"), pd.read_csv(alt / "table2.csv")
+    assert (a["rmse_angle_deg"] != b["rmse_angle_deg"]).all()
+    assert (a["rmse_velocity_deg_s"] != b["rmse_velocity_deg_s"]).all()
+    assert (a["reaching_time_s"].fillna(-1) == b["reaching_time_s"].fillna(-1)).all()
+    run_a, _ = read_parquet(ref / "runs" / "proposed.parquet")
+    run_b, _ = read_parquet(alt / "runs" / "proposed.parquet")
+    pd.testing.assert_frame_equal(run_a, run_b)
+    # the same study as an older version stored it
+    for path in (ref / "runs").glob("*.parquet"):
+        df, meta = read_parquet(path)
+        m = meta["study_config"]["metrics"]
+        for key in ("reaching", "angle_rmse", "velocity_rmse", "divergence"):
+            del m[key]
+        m["reaching_relative"] = True
+        write_parquet(df, path, json.loads(json.dumps(meta)))
+    pd.testing.assert_frame_equal(tables.table2_from_dir(ref).reset_index(drop=True), a, check_dtype=False)
