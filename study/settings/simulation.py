@@ -6,8 +6,9 @@ from it: ``[simulation]`` from :class:`softsmc.SimConfig`, ``[disturbance]`` fro
 default to the gain set's), ``[limits]`` from :class:`~softsmc.Limits`, ``[variants]``
 from :class:`~softsmc.Variants` and ``ERRATA``, ``[gains.<scheme>]`` from the gain
 classes the scheme registry names, the A7 thresholds of ``[refinement]`` from
-:mod:`softsmc.metrics`. The rest (metrics tolerance, refinement steps, output,
-execution) are the study's own and are stated here once.
+:mod:`softsmc.metrics`, the readings of ``[metrics]`` (A6, A9, A10, A11: choices, reference,
+docs) from :data:`softsmc.readings.READINGS`. The rest (reaching tolerance, refinement steps,
+output, execution) are the study's own and are stated here once.
 """
 
 from __future__ import annotations
