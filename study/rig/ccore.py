@@ -26,7 +26,7 @@ import tempfile
 from fractions import Fraction
 from pathlib import Path
 
-from study.io import StudyError
+from study.errors import StudyError
 
 ROOT = Path(__file__).resolve().parents[2]
 CORE_DIR = ROOT / "firmware" / "core"

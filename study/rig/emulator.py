@@ -15,6 +15,7 @@ serves until Ctrl-C)::
 
     python -m study.rig.emulator [--twin FILE] [--fault NAME=VALUE ...] [--seed 1]
     python -m study.rig.emulator --fault pressure_rail_at=1.0 --fault stiffness=0.08
+    python -m study.rig.emulator --core c            # the firmware's C core (study.rig.cemulator)
     python -m study experiment --rig serial:/dev/pts/5 --out results/experiment-pty
 """
 
@@ -368,15 +369,33 @@ class Emulator:
                 self._next += dt
 
 
-class PtyEmulator:
-    """An :class:`Emulator` on a fresh pty, served from a daemon thread. ``port`` is the slave device."""
+#: board logic behind the pty: "py" (study.rig.twin.Board) or "c" (the firmware's C core, study.rig.cemulator)
+CORES = ("py", "c")
 
-    def __init__(self, cfg: TwinConfig | None = None, faults: Faults = Faults(), seed: int | None = 0) -> None:
+
+class PtyEmulator:
+    """An :class:`Emulator` on a fresh pty, served from a daemon thread. ``port`` is the slave device.
+
+    ``core="c"``: the reference firmware's C core instead (:class:`study.rig.cemulator.CoreEmulator`)."""
+
+    def __init__(self, cfg: TwinConfig | None = None, faults: Faults = Faults(), seed: int | None = 0,
+                 core: str = "py") -> None:
+        if core not in CORES:
+            raise ValueError(f"core {core!r}: use one of {', '.join(CORES)}")
+        cls = Emulator
+        if core == "c":
+            from study.rig.cemulator import CoreEmulator as cls
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         os.set_blocking(self.master, False)
         self.port = os.ttyname(self._slave)
-        self.emulator = Emulator(self.master, cfg or load_twin(), faults, seed)
+        try:
+            self.emulator = cls(self.master, cfg or load_twin(), faults, seed)
+        except BaseException:
+            os.close(self.master)
+            os.close(self._slave)
+            raise
+        self.core = core
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self.emulator.serve, args=(self._stop,), daemon=True,
                                         name="firmware-emulator")
@@ -429,14 +448,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--truncate", type=float, default=0.0, help="fraction of frames cut short")
     ap.add_argument("--drop-at", type=float, default=None, help="go silent this many seconds after START")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--core", choices=CORES, default="py",
+                    help="board logic: py (the Python board) or c (the firmware's C core, built with gcc on first use)")
     args = ap.parse_args(argv)
     try:
         faults = Faults(corrupt=args.corrupt, truncate=args.truncate, drop_at=args.drop_at, **dict(args.fault))
     except (TypeError, ValueError) as exc:
         ap.error(str(exc))
-    emu = PtyEmulator(load_twin(args.twin), faults, args.seed)
+    from study.errors import StudyError
+
+    try:
+        emu = PtyEmulator(load_twin(args.twin), faults, args.seed, core=args.core)
+    except StudyError as exc:  # the C core cannot be built here
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # a fault the C core has no switch for
+        ap.error(str(exc))
     print(emu.port, flush=True)
-    print(f"firmware emulator (protocol v{faults.version}) serving on {emu.port} (Ctrl-C to stop)",
+    print(f"firmware emulator ({args.core} core, protocol v{faults.version}) serving on {emu.port} (Ctrl-C to stop)",
           file=sys.stderr, flush=True)
     with emu:
         try:

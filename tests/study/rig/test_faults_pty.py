@@ -39,7 +39,7 @@ def _controller(exp, twin):
                               limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max), z0=exp.z0)
 
 
-def run_fault(exp, twin, faults, duration=2.0, seed=2, monitor=None):
+def run_fault(exp, twin, faults, duration=2.0, seed=2, monitor=None, core="py"):
     """One run of the loop against the emulator with ``faults``; (summary, board vented, peak true pressure, rows).
 
     The link timeout and the board watchdog are widened (0.5 s) so that a loaded test machine (the emulator
@@ -55,7 +55,9 @@ def run_fault(exp, twin, faults, duration=2.0, seed=2, monitor=None):
             rows.append(r)
 
     cal = LinearCalibration(exp.cal_v0, exp.cal_slope)
-    with PtyEmulator(twin, faults, seed=seed) as emu:
+    if core == "c":
+        faults = _for_c_core(faults)
+    with PtyEmulator(twin, faults, seed=seed, core=core) as emu:
         rig = SerialRig(emu.port, twin, cal, watchdog_ms=exp.watchdog_ms, p_max_pa=exp.p_max,
                         p_abort_pa=exp.pressure_abort)
         try:
@@ -99,13 +101,42 @@ FAULTS = {
 }
 
 
-@pytest.mark.parametrize("name", list(FAULTS))
-def test_fault_stops_vents_and_bounds_the_pressure(exp_cfg, twin_cfg, name):
+def _for_c_core(faults):
+    """The C core always enforces p_abort (it has no switch): the faulted reading it sees stays below p_abort in
+    every case here, so the outcome is the host's to find, as with the Python board that ignores it."""
+    import dataclasses
+
+    from study.rig.ccore import CCoreUnavailable, load
+
+    try:
+        load()
+    except CCoreUnavailable as exc:
+        pytest.skip(str(exc))
+    return dataclasses.replace(faults, ignore_p_abort=False)
+
+
+#: the faults also run against the firmware's C core by default (the rest of the matrix is slow)
+C_DEFAULT = ("pressure_rail_0V", "pressure_freeze_board_loop", "pressure_reads_120kPa", "clock_jump_2210s",
+             "reorder", "self_vent")
+#: faults of another firmware's stream (rate_factor): the C core has no such defect to switch on
+C_NONE = ("rate_x10", "rate_div5")
+
+
+def _matrix():
+    for name in FAULTS:
+        yield pytest.param(name, "py", id=name)
+    for name in FAULTS:
+        if name not in C_NONE:
+            yield pytest.param(name, "c", id=f"{name}-c", marks=() if name in C_DEFAULT else (pytest.mark.slow,))
+
+
+@pytest.mark.parametrize(("name", "core"), list(_matrix()))
+def test_fault_stops_vents_and_bounds_the_pressure(exp_cfg, twin_cfg, name, core):
     import dataclasses
 
     faults, reason, says, *mode = FAULTS[name]
     exp = dataclasses.replace(exp_cfg, valve_mode=mode[0]) if mode else exp_cfg
-    summ, vented, p_true_max, rows = run_fault(exp, twin_cfg, faults)
+    summ, vented, p_true_max, rows = run_fault(exp, twin_cfg, faults, core=core)
     assert summ.stop_reason == reason, (summ.stop_reason, summ.stop_detail)
     assert reason in STOP_REASONS and says in summ.stop_detail, summ.stop_detail
     assert vented and summ.vent_acknowledged is True
@@ -142,11 +173,12 @@ def test_pressure_rail_is_caught_by_the_response_check_too(exp_cfg, twin_cfg):
     assert vented and p_true_max < 0.5 * exp.p_max  # stopped within ~75 ms of inflation
 
 
+@pytest.mark.parametrize("core", ["py", "c"])
 @pytest.mark.parametrize("faults", [Faults(latency=0.003, stiffness=STIFF), Faults(t0_us=(1 << 32) - 500_000)],
                          ids=["latency_3ms", "clock_wraps_at_0.5s"])
-def test_healthy_board_completes(exp_cfg, twin_cfg, faults):
+def test_healthy_board_completes(exp_cfg, twin_cfg, faults, core):
     """No false stop: 3 ms of delivery latency, or a true 2**32 wrap of the board clock mid-run."""
-    summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, faults, duration=1.5)
+    summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, faults, duration=1.5, core=core)
     assert summ.stop_reason == "completed", summ.stop_detail
     assert vented and summ.vent_acknowledged is True
     assert summ.duration_host_s == pytest.approx(summ.duration_board_s, rel=TIMING_REL)
