@@ -11,3 +11,17 @@ def ccore_lib():
         return load()
     except CCoreUnavailable as exc:
         pytest.skip(str(exc))
+
+
+@pytest.fixture(scope="session")
+def twin_cfg():
+    from study.rig.config import load_twin
+
+    return load_twin()
+
+
+@pytest.fixture(scope="session")
+def exp_cfg():
+    from study.rig.config import load_experiment
+
+    return load_experiment()
