@@ -5,7 +5,8 @@ VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: reproduce test test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-experiment
+.PHONY: reproduce test test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-experiment \
+        firmware firmware-test
 
 help:
 	@echo "make reproduce         create .venv, install, regenerate the simulation study into results/simulation"
@@ -20,6 +21,8 @@ help:
 	@echo "make check-wheel       build it, install it into a fresh venv and run the study from an empty folder"
 	@echo "make clean             remove results/, .pytest_cache and the numba cache"
 	@echo "make screenshots       every recording tab in the real viewer under Xvfb -> results/screenshots, docs' few -> docs/img"
+	@echo "make firmware          the STM32F103 image -> build/firmware/softsmc-f103.{elf,bin,hex} (installs the toolchain as root)"
+	@echo "make firmware-test     the C core under UBSan+ASan: its unit tests, the protocol vectors, the twin-driven fault tests"
 	@echo "make help              this list"
 
 $(VPY):
@@ -87,3 +90,20 @@ check-wheel: $(STAMP)
 clean:
 	rm -rf results .pytest_cache
 	find softsmc -path "*/__pycache__/numba-*" -prune -exec rm -rf {} +
+
+# ---------------------------------------------------------------- firmware (docs/firmware.md)
+FW_OUT := $(CURDIR)/build/firmware
+
+firmware:
+	firmware/tools/ensure-toolchain.sh
+	$(MAKE) --no-print-directory -C firmware f103 qemu OUT=$(FW_OUT)
+
+# the host build of the core under UBSan and ASan: its unit tests (the protocol's vectors), then the Python
+# tests that drive the same core through ctypes (vectors, lockstep, every pty fault test run on the C core) with
+# the sanitized library (no test here imports matplotlib: ASan's C++ exception interceptor aborts in it)
+firmware-test: $(STAMP)
+	$(MAKE) --no-print-directory -C firmware host-tests OUT=$(FW_OUT)
+	$(FW_OUT)/core-tests-host
+	SOFTSMC_CCORE_SANITIZE=1 ASAN_OPTIONS=detect_leaks=0 LD_PRELOAD=$$(gcc -print-file-name=libasan.so) \
+	    $(VPY) -m pytest -p no:cacheprovider tests/firmware/test_ccore.py tests/firmware/test_cemulator.py \
+	    tests/study/rig/test_faults_pty.py -k "ccore or cemulator" -m "slow or not slow" -q $(PYTEST_ARGS)

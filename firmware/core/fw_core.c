@@ -7,8 +7,9 @@
 
 const fw_conv_t FW_DEFAULT_CONV = {FW_PA_PER_COUNT_Q32, FW_OFFSET_PA_Q32};
 
-_Static_assert(sizeof(fw_info_t) == 20u * 4u, "fw_info_t is 20 x 32-bit fields (the Python binding relies on it)");
-_Static_assert(FW_TX_SIZE >= 4u * FW_MAX_FRAME, "room for an ack and a burst of events");
+/* fw_info_t is 20 x 32-bit fields (the Python binding relies on it) */
+FW_STATIC_ASSERT(sizeof(fw_info_t) == 20u * 4u, info_layout);
+FW_STATIC_ASSERT(FW_TX_SIZE >= 4u * FW_MAX_FRAME, tx_room);  /* an ack and a burst of events */
 
 /* ------------------------------------------------------------------ conversions */
 static int64_t div_floor(int64_t x, int64_t a) { return x >= 0 ? x / a : -((-x + a - 1) / a); }
@@ -21,11 +22,11 @@ static int32_t clamp_counts(int64_t c) {
 }
 
 int32_t fw_counts_at_or_above(const fw_conv_t *c, int32_t pa) {
-    return clamp_counts(div_ceil(((int64_t)pa << 32) + c->offset_pa_q32, c->pa_per_count_q32));
+    return clamp_counts(div_ceil((int64_t)pa * ((int64_t)1 << 32) + c->offset_pa_q32, c->pa_per_count_q32));
 }
 
 int32_t fw_counts_at_or_below(const fw_conv_t *c, int32_t pa) {
-    return clamp_counts(div_floor(((int64_t)pa << 32) + c->offset_pa_q32, c->pa_per_count_q32));
+    return clamp_counts(div_floor((int64_t)pa * ((int64_t)1 << 32) + c->offset_pa_q32, c->pa_per_count_q32));
 }
 
 int32_t fw_pa_floor(const fw_conv_t *c, int32_t counts) {

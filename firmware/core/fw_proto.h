@@ -15,6 +15,9 @@
 #define FW_MAX_PAYLOAD 32u
 #define FW_MAX_FRAME (FW_HEADER_SIZE + FW_MAX_PAYLOAD + FW_CRC_SIZE)
 
+/* C99 compile-time check (no _Static_assert before C11): a negative array size fails the build */
+#define FW_STATIC_ASSERT(cond, name) typedef char fw_static_assert_##name[(cond) ? 1 : -1]
+
 /* frame types */
 enum {
     FW_T_SENSOR = 0x01, FW_T_EVENT = 0x02, FW_T_HEARTBEAT = 0x03, FW_T_START_ACK = 0x04, FW_T_STATUS = 0x05,
@@ -56,14 +59,14 @@ enum { FW_ACK_OK = 0, FW_ACK_VERSION = 1, FW_ACK_LIMITS = 2 };
 /* board states (STATUS.state) */
 enum { FW_IDLE = 0, FW_RUN = 1, FW_LATCHED = 2 };
 
-_Static_assert(FW_HEADER_SIZE + FW_LEN_SENSOR + FW_CRC_SIZE == 22u, "a SENSOR frame is 22 bytes on the wire");
-_Static_assert(FW_LEN_START == 1u + 1u + 2u + 2u + 2u + 4u + 4u, "START payload layout");
-_Static_assert(FW_LEN_START_ACK == FW_LEN_START, "START_ACK echoes START's layout");
-_Static_assert(FW_LEN_EVENT == 2u + 1u + 4u, "EVENT payload layout");
-_Static_assert(FW_LEN_SENSOR == 2u + 2u + 2u + 1u + 1u + 2u, "SENSOR payload layout");
-_Static_assert(FW_LEN_STATUS == 2u + 1u + 1u + 1u, "STATUS payload layout");
-_Static_assert(FW_LEN_PRESSURE == 4u + 2u, "PRESSURE payload layout");
-_Static_assert(FW_MAX_FRAME == 44u, "largest frame");
+FW_STATIC_ASSERT(FW_HEADER_SIZE + FW_LEN_SENSOR + FW_CRC_SIZE == 22u, sensor_frame);
+FW_STATIC_ASSERT(FW_LEN_START == 1u + 1u + 2u + 2u + 2u + 4u + 4u, start);
+FW_STATIC_ASSERT(FW_LEN_START_ACK == FW_LEN_START, start_ack);
+FW_STATIC_ASSERT(FW_LEN_EVENT == 2u + 1u + 4u, event);
+FW_STATIC_ASSERT(FW_LEN_SENSOR == 2u + 2u + 2u + 1u + 1u + 2u, sensor);
+FW_STATIC_ASSERT(FW_LEN_STATUS == 2u + 1u + 1u + 1u, status);
+FW_STATIC_ASSERT(FW_LEN_PRESSURE == 4u + 2u, pressure);
+FW_STATIC_ASSERT(FW_MAX_FRAME == 44u, max_frame);
 
 /* CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor; "123456789" -> 0x29B1 */
 uint16_t fw_crc16(const uint8_t *p, size_t n, uint16_t crc);

@@ -127,7 +127,7 @@ def _matrix():
         yield pytest.param(name, "py", id=name)
     for name in FAULTS:
         if name not in C_NONE:
-            yield pytest.param(name, "c", id=f"{name}-c", marks=() if name in C_DEFAULT else (pytest.mark.slow,))
+            yield pytest.param(name, "c", id=f"{name}-ccore", marks=() if name in C_DEFAULT else (pytest.mark.slow,))
 
 
 @pytest.mark.parametrize(("name", "core"), list(_matrix()))
@@ -173,7 +173,7 @@ def test_pressure_rail_is_caught_by_the_response_check_too(exp_cfg, twin_cfg):
     assert vented and p_true_max < 0.5 * exp.p_max  # stopped within ~75 ms of inflation
 
 
-@pytest.mark.parametrize("core", ["py", "c"])
+@pytest.mark.parametrize("core", ["py", "c"], ids=["py", "ccore"])
 @pytest.mark.parametrize("faults", [Faults(latency=0.003, stiffness=STIFF), Faults(t0_us=(1 << 32) - 500_000)],
                          ids=["latency_3ms", "clock_wraps_at_0.5s"])
 def test_healthy_board_completes(exp_cfg, twin_cfg, faults, core):

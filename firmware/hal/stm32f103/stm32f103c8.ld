@@ -1,0 +1,7 @@
+/* STM32F103C8: 64 KB flash, 20 KB RAM (the mini F103) */
+MEMORY
+{
+    FLASH (rx) : ORIGIN = 0x08000000, LENGTH = 64K
+    RAM (rwx)  : ORIGIN = 0x20000000, LENGTH = 20K
+}
+INCLUDE cm3.ld.inc
