@@ -602,6 +602,10 @@ def _vent_line(plan: Plan, d: dict) -> str:
     if ack is True:
         return "the actuator was vented (the board acknowledged the vent)" if plan.kind == "serial" else \
             "the twin's actuator was vented"
+    by = d.get("vented_by") or ""
+    if by and by != "host":  # protocol v2.1: the board latched on its own; it never acknowledged the VENT
+        return (f"the board did NOT acknowledge the VENT; its flags say its {by} latch vented the actuator: "
+                "check by hand that it is depressurised (close the supply, open the exhaust)")
     return ("a VENT was sent but the board did NOT acknowledge it: check by hand that the actuator is "
             "depressurised (close the supply, open the exhaust)")
 

@@ -81,17 +81,14 @@ uint8_t fw_flags(const fw_t *fw) {
     if (fw->loop_on) f |= FW_FLAG_PRESSURE_LOOP;
     if (fw->cause == FW_CAUSE_OVERPRESSURE) f |= FW_FLAG_OVERPRESSURE;
     if (fw->clamped) f |= FW_FLAG_CLAMPED;
-    if (fw->cause == FW_CAUSE_HOST_VENT || fw->cause == FW_CAUSE_HOST_STOP) f |= FW_FLAG_HOST_VENT;
+    if (fw->host_vent) f |= FW_FLAG_HOST_VENT;
     return f;
 }
 
+static void flush_events(fw_t *fw);
+
 static void send_sensor(fw_t *fw) {
-    for (uint8_t i = 0; i < fw->ev_n; i++) {  /* EVENTs carry the T_US of the SENSOR they precede */
-        uint8_t p[FW_LEN_EVENT];
-        event_payload(p, fw->session, fw->ev_code[i], fw->ev_value[i]);
-        emit(fw, FW_T_EVENT, fw->t_us, p, FW_LEN_EVENT);
-    }
-    fw->ev_n = 0;
+    flush_events(fw);
     uint8_t p[FW_LEN_SENSOR];
     fw_put16(p, fw->session);
     fw_put16(p + 2, fw->last.flex_adc);
@@ -114,6 +111,9 @@ static void send_status(fw_t *fw) {
 
 /* ------------------------------------------------------------------ state machine */
 static void vent(fw_t *fw, uint8_t cause) {
+    if (cause == FW_CAUSE_HOST_VENT || cause == FW_CAUSE_HOST_STOP) {
+        fw->host_vent = 1;
+    }
     if (fw->state == FW_RUN) {
         fw->state = FW_LATCHED;
         fw->cause = cause;
@@ -124,12 +124,20 @@ static void vent(fw_t *fw, uint8_t cause) {
     fw->valves = FW_VENTED_VALVES;
 }
 
+static void flush_events(fw_t *fw) {
+    for (uint8_t i = 0; i < fw->ev_n; i++) {  /* EVENTs carry the T_US of the SENSOR they precede */
+        uint8_t p[FW_LEN_EVENT];
+        event_payload(p, fw->session, fw->ev_code[i], fw->ev_value[i]);
+        emit(fw, FW_T_EVENT, fw->t_us, p, FW_LEN_EVENT);
+    }
+    fw->ev_n = 0;
+}
+
 static void stop(fw_t *fw) {
     if (fw->state == FW_RUN) {
         vent(fw, FW_CAUSE_HOST_STOP);
     }
     fw->state = FW_IDLE;
-    fw->ev_n = 0;  /* not streaming: nothing carries them */
 }
 
 void fw_init(fw_t *fw, const fw_conv_t *conv) {
@@ -162,13 +170,15 @@ static void on_start(fw_t *fw, const fw_frame_t *f) {
     uint32_t p_max = fw_get32(p + 8);
     uint32_t p_abort = fw_get32(p + 12);
     stop(fw);  /* any START first ends what runs: vented, not streaming */
+    fw->ev_n = 0;  /* the old session's EVENTs are not the new one's */
     fw->seq = 0;
+    fw->next_status_ms = fw->uptime_ms + FW_STATUS_PERIOD_MS;
     if (version != FW_PROTOCOL_VERSION) {
         start_ack(fw, (uint8_t)FW_PROTOCOL_VERSION, FW_ACK_VERSION, p);
         return;
     }
     int ok = rate >= FW_RATE_MIN && rate <= FW_RATE_MAX && wd >= FW_WATCHDOG_MIN_MS && wd <= FW_WATCHDOG_MAX_MS
-             && p_max > 0u && p_max <= p_abort && p_abort <= FW_P_ABORT_CEILING_PA;
+             && p_max > 0u && p_max <= p_abort && p_abort <= FW_P_ABORT_CEILING_PA && session != 0u;
     if (!ok) {
         start_ack(fw, version, FW_ACK_LIMITS, p);
         return;
@@ -176,7 +186,7 @@ static void on_start(fw_t *fw, const fw_frame_t *f) {
     fw->state = FW_RUN;
     fw->cause = FW_CAUSE_NONE;
     fw->valves = FW_VENTED_VALVES;  /* vented, not latched, until the first command */
-    fw->loop_on = fw->clamped = fw->adc_fault = 0;
+    fw->loop_on = fw->clamped = fw->adc_fault = fw->host_vent = 0;
     fw->session = session;
     fw->rate_hz = rate;
     fw->watchdog_ms = wd;
@@ -205,8 +215,12 @@ static void on_frame(void *ctx, const fw_frame_t *f) {
     }
     switch (f->type) {
     case FW_T_STOP:
+        fw->host_vent = 1;
+        /* v2.1: the queued EVENTs and VENTED(2) (from RUN) with the session's clock, then the STATUS that
+         * acknowledges the STOP (IDLE, the stopped session, its flags) */
         stop(fw);
-        send_status(fw);  /* back in IDLE: the first STATUS goes now */
+        flush_events(fw);
+        send_status(fw);
         fw->next_status_ms = fw->uptime_ms + FW_STATUS_PERIOD_MS;
         break;
     case FW_T_VALVES:

@@ -47,6 +47,7 @@ typedef struct {
     uint8_t loop_on;      /* PRESSURE mode */
     uint8_t clamped;      /* the active set-point was clamped to p_max */
     uint8_t adc_fault;    /* an ADC fault since the last SENSOR */
+    uint8_t host_vent;    /* v2.1: a host VENT/STOP frame arrived this session (it set the latch or found it set) */
     uint16_t session;
     uint16_t seq;
     uint16_t ack_seq;

@@ -6,7 +6,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define FW_PROTOCOL_VERSION 2u
+/* protocol v2.1: major in the high nibble, minor in the low one (a v2 board sends 2) */
+#define FW_PROTOCOL_VERSION 0x21u
 
 #define FW_SOF0 0xA5u
 #define FW_SOF1 0x5Au

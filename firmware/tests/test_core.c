@@ -78,15 +78,15 @@ static uint8_t raw[FW_TX_SIZE];
 static frames_t fr;
 
 /* docs/protocol.md, worked examples */
-static const uint8_t START[] = {0xa5, 0x5a, 0x10, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x02, 0x00, 0x34, 0x12,
-                                0xc8, 0x00, 0x64, 0x00, 0xa0, 0x86, 0x01, 0x00, 0xd0, 0xfb, 0x01, 0x00, 0x46, 0x2e};
-static const uint8_t START_ACK[] = {0xa5, 0x5a, 0x10, 0x04, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x02, 0x00, 0x34,
+static const uint8_t START[] = {0xa5, 0x5a, 0x10, 0x10, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x21, 0x00, 0x34, 0x12,
+                                0xc8, 0x00, 0x64, 0x00, 0xa0, 0x86, 0x01, 0x00, 0xd0, 0xfb, 0x01, 0x00, 0x1f, 0x80};
+static const uint8_t START_ACK[] = {0xa5, 0x5a, 0x10, 0x04, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x21, 0x00, 0x34,
                                     0x12, 0xc8, 0x00, 0x64, 0x00, 0xa0, 0x86, 0x01, 0x00, 0xd0, 0xfb, 0x01, 0x00,
-                                    0x3d, 0x9a};
+                                    0x64, 0x34};
 static const uint8_t BOOT[] = {0xa5, 0x5a, 0x07, 0x02, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
-                               0x00, 0x00, 0x01, 0x02, 0x00, 0x00, 0x00, 0xaf, 0x87};
+                               0x00, 0x00, 0x01, 0x21, 0x00, 0x00, 0x00, 0x3d, 0x2b};
 static const uint8_t STATUS[] = {0xa5, 0x5a, 0x05, 0x05, 0x01, 0x00, 0x20, 0xa1, 0x07,
-                                 0x00, 0x00, 0x00, 0x00, 0x02, 0x01, 0xeb, 0xb7};
+                                 0x00, 0x00, 0x00, 0x00, 0x21, 0x01, 0x5e, 0xe4};
 static const uint8_t SENSOR[] = {0xa5, 0x5a, 0x0a, 0x01, 0x01, 0x00, 0x88, 0x13, 0x00, 0x00, 0x34,
                                  0x12, 0xdc, 0x05, 0xfa, 0x00, 0x01, 0x00, 0x06, 0x00, 0x2b, 0x99};
 static const uint8_t PRESSURE_60K[] = {0xa5, 0x5a, 0x06, 0x13, 0x2b, 0x00, 0xc8, 0xf5, 0x01,
@@ -123,7 +123,7 @@ static void test_boot_status_start(void) {
 static void started(uint32_t p_max, uint32_t p_abort) {
     uint8_t p[FW_LEN_START];
     fw_init(&fw, 0);
-    start_payload(p, 2, 0x1234, 200, 100, p_max, p_abort);
+    start_payload(p, 0x21, 0x1234, 200, 100, p_max, p_abort);
     host(&fw, FW_T_START, 0, p, FW_LEN_START);
     drain(&fw, raw, sizeof raw, &fr);
 }
@@ -136,7 +136,7 @@ static void test_refusals(void) {
     for (unsigned i = 0; i < sizeof bad / sizeof bad[0]; i++) {
         uint8_t p[FW_LEN_START];
         started(100000, 130000);
-        start_payload(p, 2, 7, (uint16_t)bad[i][0], (uint16_t)bad[i][1], bad[i][2], bad[i][3]);
+        start_payload(p, 0x21, 7, (uint16_t)bad[i][0], (uint16_t)bad[i][1], bad[i][2], bad[i][3]);
         host(&fw, FW_T_START, 0, p, FW_LEN_START);
         drain(&fw, raw, sizeof raw, &fr);
         CHECK(fr.n == 1 && fr.f[0].type == FW_T_START_ACK && fr.f[0].payload[1] == FW_ACK_LIMITS);
@@ -144,10 +144,15 @@ static void test_refusals(void) {
         CHECK(fw.state == FW_IDLE && fw_valves(&fw) == FW_EXHAUST);
     }
     uint8_t p[FW_LEN_START];
-    start_payload(p, 3, 7, 200, 100, 100000, 130000);
+    start_payload(p, 0x21, 0, 200, 100, 100000, 130000);  /* v2.1: session 0 ("no session") is refused */
     host(&fw, FW_T_START, 0, p, FW_LEN_START);
     drain(&fw, raw, sizeof raw, &fr);
-    CHECK(fr.n == 1 && fr.f[0].payload[0] == 2u && fr.f[0].payload[1] == FW_ACK_VERSION && fw.state == FW_IDLE);
+    CHECK(fr.n == 1 && fr.f[0].payload[1] == FW_ACK_LIMITS && fr.f[0].t_us == 0u && fw.state == FW_IDLE);
+    start_payload(p, 2, 7, 200, 100, 100000, 130000);  /* a v2 host */
+    host(&fw, FW_T_START, 0, p, FW_LEN_START);
+    drain(&fw, raw, sizeof raw, &fr);
+    CHECK(fr.n == 1 && fr.f[0].payload[0] == 0x21u && fr.f[0].payload[1] == FW_ACK_VERSION && fw.state == FW_IDLE);
+    CHECK(fr.f[0].seq == 0u && fr.f[0].t_us == 0u);
 }
 
 static void test_watchdog(void) {
@@ -231,6 +236,20 @@ static void test_vent_stop(void) {
           && fr.f[0].payload[2] == FW_IDLE);
     ticks(&fw, 100, 0, 300);  /* IDLE: no SENSOR */
     CHECK(drain(&fw, raw, sizeof raw, &fr) == 0);
+    /* STOP from RUN: EVENT VENTED(2) with the session's clock, then the STATUS that acknowledges it */
+    started(100000, 130000);
+    ticks(&fw, 7, 0, 300);
+    drain(&fw, raw, sizeof raw, &fr);
+    host(&fw, FW_T_STOP, 3, 0, 0);
+    drain(&fw, raw, sizeof raw, &fr);
+    CHECK(fr.n == 2 && fr.f[0].type == FW_T_EVENT && fr.f[0].payload[2] == FW_EV_VENTED
+          && fw_get32(fr.f[0].payload + 3) == FW_CAUSE_HOST_STOP && fr.f[0].t_us == 7000u);
+    CHECK(fr.n == 2 && fr.f[1].type == FW_T_STATUS && fr.f[1].seq == (uint16_t)(fr.f[0].seq + 1u)
+          && fr.f[1].payload[4] == (FW_FLAG_VENTED | FW_FLAG_HOST_VENT) && fw_get16(fr.f[1].payload) == 0x1234u);
+    ticks(&fw, 499, 0, 300);
+    CHECK(drain(&fw, raw, sizeof raw, &fr) == 0);
+    ticks(&fw, 1, 0, 300);  /* then every 0.5 s */
+    CHECK(drain(&fw, raw, sizeof raw, &fr) > 0 && fr.n == 1 && fr.f[0].type == FW_T_STATUS);
 }
 
 static void test_decoder_resync(void) {

@@ -7,7 +7,8 @@ bytes go to the pty, through the same link-fault layer as :class:`study.rig.emul
 
 Faults (:class:`study.rig.emulator.Faults`) that a link, a sensor or a misbehaving clock/stream can cause are
 applied around the core: ``corrupt``, ``truncate``, ``drop_at``, ``latency`` (link); ``pressure_rail_*``,
-``pressure_freeze_at``, ``flex_freeze_at`` (the core's ADC inputs, so its own p_abort check sees them);
+``pressure_freeze_at``, ``pressure_offset_pa``, ``flex_freeze_at`` (the core's ADC inputs, so its own p_abort
+check sees them);
 ``t0_us``, ``clock_step_*``, ``clock_glitch_*``, ``reorder_at``, ``repeat_seq_at`` (the frames it sent are
 rewritten, CRC recomputed); ``self_vent_at`` (the core's emergency-stop input); ``stiffness`` (the twin).
 The faults of another firmware (``ignore_p_abort``, ``ignore_p_max``, ``version``, ``stale_session``,
@@ -28,14 +29,14 @@ from study.rig.ccore import CCore, conversion_q32
 from study.rig.config import TwinConfig
 from study.rig.emulator import Emulator, Faults, twin_for
 from study.rig.sensors import adc_counts
-from study.rig.twin import Twin
+from study.rig.twin import Twin, offset_counts
 
 T = proto.FrameType
 TICK = 0.001           # s, the core's tick
 MAX_CATCH_UP = 200     # ticks run back to back after a stall before the rest are dropped (a frozen board)
 
 #: Faults fields that describe another firmware's defects (value that means "absent")
-FOREIGN = {"ignore_p_abort": False, "ignore_p_max": False, "version": proto.PROTOCOL_VERSION,
+FOREIGN = {"ignore_p_abort": False, "ignore_p_max": False, "ignore_vent": False, "version": proto.PROTOCOL_VERSION,
            "stale_session": None, "rate_factor": 1.0}
 
 
@@ -134,6 +135,8 @@ class CoreEmulator(Emulator):
             self.twin.substep()
         self.max_p_true = max(self.max_p_true, self.twin.p) if self.streaming else self.max_p_true
         fc, pc = self.twin.sample(self.adc_rng)
+        if self.faults.pressure_offset_pa:
+            pc = offset_counts(pc, self.faults.pressure_offset_pa, self.cfg)
         if self._flex_fault is not None:
             fc = self._flex_fault
         if self._pressure_fault is not None:

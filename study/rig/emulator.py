@@ -64,6 +64,8 @@ class Faults:
     pressure_rail_at, pressure_rail_v : the pressure channel reads ``pressure_rail_v`` volts
         (ADC side; 0 V is below the MPX5500DP's 0.2 V floor) from then on.
     pressure_freeze_at : the pressure channel holds its reading from then on.
+    pressure_offset_pa : Pa, the pressure channel reads this much high from power-up (a sensor offset: the
+        v2.1 host's zero check refuses it before anything inflates).
     flex_freeze_at : the flex channel holds its reading from then on.
 
     Board clock (what T_US says; the firmware's own timing stays right)
@@ -88,6 +90,8 @@ class Faults:
         clock from ``stale_t0_us`` (601 s), at ``stale_rate_hz``, until a START.
     ignore_p_abort : the firmware does not enforce p_abort (host-side checks are all there is).
     ignore_p_max : the firmware does not clamp PRESSURE set-points to p_max.
+    ignore_vent : the firmware acknowledges VENT frames (ack_seq, watchdog) but does not act on them: only its
+        watchdog vents once the host falls silent (the v2.1 host must not call that an acknowledged vent).
     version : the protocol version the board speaks (another one: START is refused).
     stiffness : N m/rad, replaces [mechanics].stiffness of the twin (a stiff actuator reaches
         the 150 kPa supply within the angle limits); None keeps the configured one.
@@ -100,6 +104,7 @@ class Faults:
     pressure_rail_at: float | None = None
     pressure_rail_v: float = 0.0
     pressure_freeze_at: float | None = None
+    pressure_offset_pa: float = 0.0
     flex_freeze_at: float | None = None
     t0_us: int = 0
     clock_step_at: float | None = None
@@ -116,6 +121,7 @@ class Faults:
     stale_rate_hz: int = 200
     ignore_p_abort: bool = False
     ignore_p_max: bool = False
+    ignore_vent: bool = False
     version: int = proto.PROTOCOL_VERSION
     stiffness: float | None = None
 
@@ -146,6 +152,7 @@ class Emulator:
         self.fd = fd
         self.faults = faults
         self.board = Board(twin_for(cfg, faults), seed)
+        self.board.pressure_offset_pa = float(faults.pressure_offset_pa)
         self.rng = np.random.default_rng(None if seed is None else seed + 1)
         self.decoder = proto.Decoder()
         self.seq = 0
@@ -235,13 +242,15 @@ class Emulator:
         self.seq = 0
         self._clock0 = self.faults.t0_us
         echo = (rate, wd, p_max, p_abort)
-        if version != self.faults.version:
-            self._send(T.START_ACK, self.faults.version, int(proto.AckStatus.VERSION), session, *echo)
+        self._next_status = time.monotonic() + STATUS_PERIOD  # a refusal: IDLE, STATUS from 0.5 s on
+        if version != self.faults.version:  # v2.1: a refusal is SEQ 0 at T_US 0
+            self._emit(self._frame(T.START_ACK, self.faults.version, int(proto.AckStatus.VERSION), session, *echo,
+                                   t_us=0))
             return
         ok = (RATE_RANGE[0] <= rate <= RATE_RANGE[1] and WATCHDOG_RANGE[0] <= wd <= WATCHDOG_RANGE[1]
-              and 0 < p_max <= p_abort <= P_ABORT_CEILING)
+              and 0 < p_max <= p_abort <= P_ABORT_CEILING and session != 0)
         if not ok:
-            self._send(T.START_ACK, version, int(proto.AckStatus.LIMITS), session, *echo)
+            self._emit(self._frame(T.START_ACK, version, int(proto.AckStatus.LIMITS), session, *echo, t_us=0))
             return
         self.starts += 1
         self._begin(session, rate, wd, p_max, p_abort, clock0=self.faults.t0_us)
@@ -255,16 +264,23 @@ class Emulator:
         if not self.streaming:
             return  # IDLE: only START is acted on
         if f.type == T.STOP:
+            # v2.1: the queued EVENTs and VENTED(2) (from RUN) with the session's clock, then at once the
+            # STATUS that acknowledges the STOP (IDLE, the stopped session, its flags)
             self.board.stop()
+            for code, value in self.board.events:
+                self._send(T.EVENT, self.session, int(code), int(value))
+            self.board.events.clear()
             self.streaming = False
-            self._next_status = time.monotonic()
+            self._send_status()
+            self._next_status = time.monotonic() + STATUS_PERIOD
         elif f.type == T.VALVES:
             self.board.set_valves(f.fields()[0])
         elif f.type == T.PRESSURE:
             self.board.set_pressure(*f.fields())
         elif f.type == T.VENT:
             self.board.host_alive()
-            self.board.vent(proto.VentCause.HOST_VENT)
+            if not self.faults.ignore_vent:
+                self.board.vent(proto.VentCause.HOST_VENT)
         elif f.type == T.HEARTBEAT:
             self.board.host_alive()
 
@@ -336,6 +352,11 @@ class Emulator:
             return
         self._emit(frame, faults=True)
 
+    def _send_status(self) -> None:
+        since_boot = int((time.monotonic() - self._boot) * 1e6)  # IDLE: the clock since power-up
+        self._emit(self._frame(T.STATUS, self.session, int(self.board.state), self.faults.version,
+                               self.board.flags(), t_us=since_boot & 0xFFFFFFFF))
+
     # ------------------------------------------------------------ main loop
     def serve(self, stop: threading.Event) -> None:
         self._next = max(self._next, time.monotonic()) if self.streaming else time.monotonic()
@@ -354,9 +375,7 @@ class Emulator:
             if not self.streaming:
                 if now >= self._next_status:
                     self._next_status = now + STATUS_PERIOD
-                    since_boot = int((now - self._boot) * 1e6)  # IDLE: the clock since power-up
-                    self._emit(self._frame(T.STATUS, self.session, int(self.board.state), self.faults.version,
-                                           self.board.flags(), t_us=since_boot & 0xFFFFFFFF))
+                    self._send_status()
                 continue
             while self.streaming and now >= self._next:
                 # catching up after a stall: still read the host between frames, as an interrupt-driven UART would

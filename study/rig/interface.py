@@ -97,6 +97,12 @@ class StartRefused(StartError):
     reason = "start_refused"
 
 
+class PressureOffset(StartError):
+    """The zero check after START (valves vented, no command yet) found the pressure sensor off zero (v2.1)."""
+
+    reason = "pressure_offset"
+
+
 class EndOfLog(RigError):
     """A replay ran out of recorded samples."""
 

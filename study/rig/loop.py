@@ -19,7 +19,9 @@ deferred, never skips them.
 
 from __future__ import annotations
 
+import gc
 import math
+import os
 import signal
 import time
 from dataclasses import asdict, dataclass, field
@@ -63,6 +65,8 @@ STOP_REASONS = {
     "protocol_version": "the board speaks another protocol version",
     "start_timeout": "no START acknowledgement from the board",
     "start_refused": "the board refused START or acknowledged other limits",
+    "pressure_offset": "the zero check found the pressure sensor off zero with the valves vented (before any command)",
+    "host_stall": "the host loop stalled longer than the board's watchdog or the link timeout (not a board fault)",
 }
 
 
@@ -91,6 +95,9 @@ class RunSummary:
     realtime: bool = False
     paced_by_board: bool = False
     vent_acknowledged: bool | None = False
+    #: who vented as the board reports it: "host" (VENT acknowledged), "watchdog", "overpressure", "board" (the
+    #: board latched on its own and never acknowledged the VENT), "" (no confirmation, or no actuator)
+    vented_by: str = ""
     interval_mean_us: float = math.nan
     jitter_std_us: float = math.nan
     jitter_p99_us: float = math.nan
@@ -112,6 +119,8 @@ class RunSummary:
     #: smallest (observed / required) pressure change of the response check, per valve (NaN: never checked)
     response_margin_inflate: float = math.nan
     response_margin_exhaust: float = math.nan
+    #: ms, the longest the host went between two commands (a host stall shows here; NaN: fewer than 2)
+    host_gap_max_ms: float = math.nan
     counters: dict = field(default_factory=dict)
 
     @property
@@ -136,6 +145,35 @@ def _signal_name(exc: BaseException) -> str:
     if isinstance(exc, Interrupted):
         return signal.Signals(exc.signum).name
     return str(exc) or "SIGINT"
+
+
+class _Steady:
+    """The loop's process settings while it runs (protocol v2.1: a host that does not stall under ordinary
+    load): the garbage collector is frozen and off (its pauses are the longest a CPython loop makes), and the
+    process's scheduling priority is raised where that is allowed (root: nice -5); both restored on exit."""
+
+    def __enter__(self) -> _Steady:
+        self.gc_was = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        self.niced = 0
+        try:
+            os.nice(-5)
+            self.niced = 5
+        except (OSError, AttributeError):  # not allowed (not root) or not POSIX: ordinary priority
+            pass
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.niced:
+            try:
+                os.nice(self.niced)
+            except OSError:
+                pass
+        gc.unfreeze()
+        if self.gc_was:
+            gc.enable()
 
 
 def _twin_of(rig: Rig) -> TwinConfig:
@@ -172,6 +210,11 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
     k = 0
     t_us0 = None
     t_prev = None
+    t_cmd: float | None = None  # perf_counter of the last command sent
+    gap_max = 0.0
+    steady = _Steady() if (realtime or rig.paced) else None
+    if steady is not None:
+        steady.__enter__()
     try:
         if hasattr(controller, "warm_up"):
             controller.warm_up()  # a cold numba cache costs seconds: never inside the watchdog window
@@ -201,6 +244,14 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             stop = monitor.check(s)
             if stop is not None:
                 summ.stop_reason, summ.stop_detail = stop.reason, stop.detail
+                gap = wall - t_cmd if t_cmd is not None else 0.0
+                gap_max = max(gap_max, gap)
+                if stop.reason == "board_watchdog" and gap * 1000 > exp.watchdog_ms:
+                    # the board rightly vented: the host itself went silent for longer than the watchdog
+                    summ.stop_reason = "host_stall"
+                    summ.stop_detail = (f"t = {t:.3f} s: the host loop stalled {gap * 1e3:.0f} ms between two "
+                                        f"commands (> watchdog {exp.watchdog_ms} ms), so the board's watchdog "
+                                        f"vented ({stop.detail})")
                 break
             dropped = rig.dropped_frames
             if dropped > exp.crc_error_limit:
@@ -221,6 +272,9 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             rig.command(cmd)
             monitor.commanded(cmd, s.t_us, getattr(rig, "last_command_seq", None))
             done = time.perf_counter()
+            if t_cmd is not None:
+                gap_max = max(gap_max, done - t_cmd)
+            t_cmd = done
             walls.append(wall)
             computes.append(done - wall)
             t_board.append(s.t_us)
@@ -249,6 +303,10 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
     except KeyboardInterrupt as exc:  # study.cli.Interrupted for SIGINT, SIGTERM, SIGHUP
         summ.stop_reason, summ.stop_detail = "interrupted", f"signal {_signal_name(exc)}"
     finally:
+        if steady is not None:
+            steady.__exit__()
+        if t_cmd is not None and k > 1:
+            summ.host_gap_max_ms = gap_max * 1e3
         try:
             with shielded():  # a second signal waits until the vent and the summary are done
                 _vent(rig, monitor, summ)
@@ -268,6 +326,7 @@ def _vent(rig: Rig, monitor: SafetyMonitor, summ: RunSummary) -> None:
     except Exception as exc:  # noqa: BLE001 - venting must not hide the stop reason
         summ.stop_detail += f" (vent failed: {exc})"
     summ.vent_acknowledged = getattr(rig, "vent_acknowledged", False)
+    summ.vented_by = getattr(rig, "vented_by", None) or ""
 
 
 def _finish(summ: RunSummary, rig: Rig, monitor: SafetyMonitor, k, period, walls, computes, t_board, hosts,

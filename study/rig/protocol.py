@@ -30,8 +30,15 @@ import struct
 from dataclasses import dataclass
 from typing import NamedTuple
 
-#: the protocol version this host and the emulator speak (START / START_ACK byte 0)
-PROTOCOL_VERSION = 2
+#: the protocol version this host and the emulator speak (START / START_ACK byte 0): v2.1 is 0x21, major in
+#: the high nibble, minor in the low one; v2 boards send 2 (v2.0, from before the minor existed)
+PROTOCOL_VERSION = 0x21
+
+
+def version_name(v: int) -> str:
+    """``"2.1"`` for the version byte 0x21, ``"2"`` for a v2 board's 2 (docs/protocol.md, Version)."""
+    v = int(v)
+    return str(v) if v < 0x10 else f"{v >> 4}.{v & 0x0F}"
 
 SOF = b"\xa5\x5a"
 HEADER = struct.Struct("<2sBBHI")  # SOF, LEN, TYPE, SEQ, T_US

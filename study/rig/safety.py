@@ -51,7 +51,13 @@ frozen flex, the stream rate.
     A non-finite reading, a flex voltage outside [volts_min, volts_max] (open or
     shorted sensor), an angle outside [angle_min, angle_max].
 ``pressure_abort``
-    A measured pressure above ``pressure_abort`` [130 kPa], at once.
+    A measured pressure above the host's abort limit, at once: ``pressure_abort`` [130 kPa, what START sends
+    as the board's p_abort] minus the host's abort margin (protocol v2.1, issue 22: a host that aborts at the
+    board's own p_abort overshoots it when the board does not enforce it). The margin is what the chamber can
+    fill, at the model's rate at p_abort, while the host reacts: a sample is up to one period old and another
+    period passes before the VENT goes out, the inflate valve closes ``valve_delay_off`` later and the sensor
+    lags 5 time constants: ``margin = inflate_rate(p_abort) (2 period + valve_delay_off + 5 tau)`` [3.5 kPa at
+    130 kPa and 200 Hz with twin.toml; the true pressure then stays below p_abort without the board's help].
 ``pressure_below_floor``
     The MPX5500DP's output is V = Vs (0.0018 P[kPa] + 0.04) (twin.toml
     ``[pressure_sensor]``): 0 kPa gauge gives Vs x offset = 0.2 V, the bottom of its
@@ -190,7 +196,7 @@ class SafetyLimits:
     period: float
     #: Pa gauge, the command limit
     p_max: float
-    #: Pa gauge, the immediate abort limit
+    #: Pa gauge, the board's p_abort (START); the host aborts ``abort_margin`` below it
     p_abort: float
     #: Pa gauge, lowest plausible reading (0 kPa = the sensor's 0.2 V floor, minus its accuracy)
     p_floor: float
@@ -233,6 +239,13 @@ class SafetyLimits:
     echo_window: float
     #: s, the board must acknowledge a command within this (the echo window, at least the watchdog period)
     ack_window: float
+    #: Pa, the host's abort sits this far below p_abort (see ``pressure_abort``)
+    abort_margin: float = 0.0
+
+    @property
+    def host_abort(self) -> float:
+        """Pa gauge, the host's immediate abort limit: p_abort - abort_margin."""
+        return self.p_abort - self.abort_margin
 
     @classmethod
     def from_configs(cls, exp: ExperimentConfig, twin: TwinConfig) -> SafetyLimits:
@@ -245,6 +258,10 @@ class SafetyLimits:
                              f"and the pressure-response check needs a filling rate there")
         lsb_v = counts_to_volts(1, adc)
         noise_pa = NOISE_LSB * (mpx_pressure(lsb_v, ps) - mpx_pressure(0.0, ps))
+        gain = (ch.temperature / T_ANR) * P_ANR / ch.volume
+        fill = gain * sonic_flow(ch.p_supply + ch.p_atm, exp.pressure_abort + ch.p_atm, ch.conductance_si,
+                                 ch.critical_ratio)
+        margin = max(fill, 0.0) * (2 * exp.period + ch.valve_delay_off + 5 * ps.time_constant)
         return cls(
             period=exp.period, p_max=exp.p_max, p_abort=exp.pressure_abort, p_floor=-exp.pressure_floor_margin,
             p_max_margin=exp.p_max_margin, p_max_grace=exp.p_max_grace, angle_min=exp.angle_min,
@@ -259,6 +276,7 @@ class SafetyLimits:
             rate_window=exp.rate_window, rate_tolerance=exp.rate_tolerance,
             echo_window=max(ch.valve_delay_on, ch.valve_delay_off) + exp.echo_grace,
             ack_window=max(max(ch.valve_delay_on, ch.valve_delay_off) + exp.echo_grace, exp.watchdog_ms / 1000),
+            abort_margin=margin,
         )  # fmt: skip
 
     def inflate_rate(self, p: float) -> float:
@@ -463,9 +481,10 @@ class SafetyMonitor:
             lo, hi = math.degrees(lim.angle_min), math.degrees(lim.angle_max)
             return Stop("sensor_out_of_range", f"angle {math.degrees(s.angle_rad):.1f} deg outside "
                                                f"[{lo:.1f}, {hi:.1f}] deg")
-        if s.pressure_pa > lim.p_abort:
-            return Stop("pressure_abort", f"pressure {s.pressure_pa / 1e3:.1f} kPa above the abort limit "
-                                          f"{lim.p_abort / 1e3:.1f} kPa")
+        if s.pressure_pa > lim.host_abort:
+            return Stop("pressure_abort", f"pressure {s.pressure_pa / 1e3:.1f} kPa above the host's abort limit "
+                                          f"{lim.host_abort / 1e3:.1f} kPa (p_abort {lim.p_abort / 1e3:.1f} kPa - "
+                                          f"margin {lim.abort_margin / 1e3:.1f} kPa)")
         if s.pressure_pa < lim.p_floor:
             return Stop("pressure_below_floor", f"pressure reading {s.pressure_pa / 1e3:.1f} kPa "
                                                 f"({s.pressure_v:.3f} V at the ADC) below the sensor's floor: "

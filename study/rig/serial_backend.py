@@ -30,6 +30,7 @@ from study.rig.interface import (
     Conversion,
     LinkLost,
     PressureCommand,
+    PressureOffset,
     ProtocolMismatch,
     Rig,
     SensorSample,
@@ -59,6 +60,10 @@ class SerialRig(Rig):
     ack_timeout : s to wait for START_ACK.
     vent_timeout : s :meth:`vent` waits for the board to confirm the vent.
     max_clock_step_us : largest board clock step still "ok" and largest step accepted as a wrap.
+    zero_check : v2.1: after START_ACK, while the board still drives the vented valves (no command yet), wait
+        until ``zero_samples`` consecutive readings are within ``zero_tolerance_pa`` of 0 kPa [12.5 kPa: the
+        MPX5500DP's +-2.5 % VFSS accuracy], at most ``zero_timeout`` s (a chamber still exhausting settles);
+        else :class:`PressureOffset` before anything is inflated. Those samples are consumed (SEQ continues).
     """
 
     name = "serial"
@@ -66,7 +71,8 @@ class SerialRig(Rig):
 
     def __init__(self, port: str, cfg: TwinConfig, calibration: AngleMap, *, watchdog_ms: int, p_max_pa: float,
                  p_abort_pa: float, baudrate: int = BAUDRATE, ack_timeout: float = 1.0, vent_timeout: float = 0.2,
-                 max_clock_step_us: int = proto.MAX_CLOCK_STEP_US) -> None:
+                 max_clock_step_us: int = proto.MAX_CLOCK_STEP_US, zero_check: bool = True,
+                 zero_tolerance_pa: float = 12_500.0, zero_samples: int = 10, zero_timeout: float = 1.0) -> None:
         if not 0 < p_max_pa <= p_abort_pa < 2**32:
             raise StudyError(f"serial rig: need 0 < p_max ({p_max_pa} Pa) <= p_abort ({p_abort_pa} Pa)")
         if not 0 < int(watchdog_ms) <= 0xFFFF:
@@ -76,6 +82,8 @@ class SerialRig(Rig):
         except (serial.SerialException, OSError) as exc:
             raise StudyError(f"cannot open serial port {port}: {exc}") from None
         self.port = port
+        self.zero_check, self.zero_tolerance_pa = bool(zero_check), float(zero_tolerance_pa)
+        self.zero_samples, self.zero_timeout = max(1, int(zero_samples)), float(zero_timeout)
         self.conv = Conversion(cfg, calibration)
         self.watchdog_ms = int(watchdog_ms)
         self.p_max_pa = int(round(p_max_pa))
@@ -92,6 +100,9 @@ class SerialRig(Rig):
         self.last_command_seq: int | None = None
         self.vent_seq: int | None = None
         self.vent_acknowledged = False
+        #: who vented, as the board's flags say once it has seen the VENT: "host" (acknowledged), "watchdog",
+        #: "overpressure", "board" (its own reason; the VENT was ignored), None (no confirmation)
+        self.vented_by: str | None = None
         self.skipped = 0
         self.pre_ack_frames = 0
         self.foreign_frames = 0
@@ -130,7 +141,7 @@ class SerialRig(Rig):
         self.events.clear()
         self.skipped = self.pre_ack_frames = self.foreign_frames = 0
         self.started = False
-        self.vent_seq, self.vent_acknowledged = None, False
+        self.vent_seq, self.vent_acknowledged, self.vented_by = None, False, None
         self.last_command_seq = None
         try:
             self.ser.reset_input_buffer()
@@ -148,8 +159,8 @@ class SerialRig(Rig):
                     continue
                 version, status, _, *echo = f.fields()
                 if version != proto.PROTOCOL_VERSION or status == proto.AckStatus.VERSION:
-                    raise ProtocolMismatch(f"the board on {self.port} speaks protocol v{version}; "
-                                           f"this host speaks v{proto.PROTOCOL_VERSION}")
+                    raise ProtocolMismatch(f"the board on {self.port} speaks protocol v{proto.version_name(version)}; "
+                                           f"this host speaks v{proto.version_name(proto.PROTOCOL_VERSION)}")
                 if status != proto.AckStatus.OK:
                     raise StartRefused(f"the board on {self.port} refused START (status {status}): "
                                        f"asked rate {rate} Hz, watchdog {self.watchdog_ms} ms, p_max "
@@ -162,12 +173,31 @@ class SerialRig(Rig):
                 self._dropped_before_ack = self.decoder.dropped  # garbage of a dead session is not this run's
                 self.tracker.frame(f)  # START_ACK is board SEQ 0 of the session
                 self._pending = frames[i + 1:]
+                if self.zero_check:
+                    self._check_zero()
                 return
             if time.perf_counter() >= deadline:
                 raise StartTimeout(f"no START_ACK from {self.port} within {self.ack_timeout:g} s "
                                    f"(session {self.session}; {self.pre_ack_frames} other frames seen): the board is "
                                    f"silent or speaks another protocol version (this host speaks "
-                                   f"v{proto.PROTOCOL_VERSION})")
+                                   f"v{proto.version_name(proto.PROTOCOL_VERSION)})")
+
+    def _check_zero(self) -> None:
+        """The zero check of the pressure sensor (see the class docstring); raises :class:`PressureOffset`."""
+        deadline = time.perf_counter() + self.zero_timeout
+        recent: list[float] = []
+        while True:
+            s = self.read(max(0.05, deadline - time.perf_counter()))
+            recent = (recent + [s.pressure_pa])[-self.zero_samples:]
+            worst = max(recent, key=abs)
+            if len(recent) == self.zero_samples and abs(worst) <= self.zero_tolerance_pa:
+                return
+            if time.perf_counter() >= deadline:
+                raise PressureOffset(f"zero check on {self.port}: the pressure sensor reads {worst / 1e3:.1f} kPa "
+                                     f"with the valves vented (allowed +-{self.zero_tolerance_pa / 1e3:.1f} kPa over "
+                                     f"{self.zero_samples} samples within {self.zero_timeout:g} s): a sensor offset; "
+                                     f"refusing to run")
+            self.heartbeat()  # nothing commanded yet: keep the watchdog fed
 
     def heartbeat(self) -> None:
         self._send(T.HEARTBEAT)
@@ -243,7 +273,13 @@ class SerialRig(Rig):
                 _, _, _, _, flags, ack = f.fields()
                 if (self.vent_seq is not None and flags & proto.FLAG_VENTED
                         and newer_or_equal(ack, self.vent_seq)):
-                    self.vent_acknowledged = True
+                    # v2.1: acknowledged only when the board says a host VENT/STOP reached it (HOST_VENT); a latch
+                    # of its own (a watchdog after an ignored VENT) is named as such, never as an acknowledgement
+                    if flags & proto.FLAG_HOST_VENT:
+                        self.vent_acknowledged, self.vented_by = True, "host"
+                    elif not self.vent_acknowledged:
+                        self.vented_by = ("watchdog" if flags & proto.FLAG_WATCHDOG else
+                                          "overpressure" if flags & proto.FLAG_OVERPRESSURE else "board")
         return newest
 
     def read(self, timeout: float) -> SensorSample:

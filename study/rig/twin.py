@@ -183,6 +183,9 @@ class Board:
         self.clamp_p_max = True
         self.pressure_counts_fault: int | None = None
         self.flex_counts_fault: int | None = None
+        #: Pa, a pressure-sensor offset (fault injection): the channel, and so the board's own measurement, reads
+        #: this much high
+        self.pressure_offset_pa = 0.0
         self.reset()
 
     def reset(self, watchdog_ms: int = 0) -> None:
@@ -196,6 +199,7 @@ class Board:
         self.setpoint: tuple[float, float] | None = None
         self.clamped = False
         self.last_host_us = 0
+        self.host_vent = False  # v2.1: a host VENT/STOP frame arrived this session (it set the latch or found it)
         self.events: list[tuple[proto.Event, int]] = []
         self.bits = proto.VENTED_VALVES
         self.twin.valves = proto.VENTED_VALVES
@@ -254,6 +258,8 @@ class Board:
 
     def vent(self, cause: proto.VentCause = proto.VentCause.HOST_VENT) -> None:
         """Exhaust open, inflate closed, pressure loop off; latched until the next START (RUN -> LATCHED)."""
+        if cause in (proto.VentCause.HOST_VENT, proto.VentCause.HOST_STOP):
+            self.host_vent = True
         if self.state == proto.BoardState.RUN:
             self.state = proto.BoardState.LATCHED
             self.cause = proto.VentCause(cause)
@@ -271,7 +277,7 @@ class Board:
     def measured_pressure(self) -> float:
         """The board's own pressure reading (Pa gauge): the sensed pressure, or the faulted ADC reading."""
         if self.pressure_counts_fault is None:
-            return self.twin.p_sensed
+            return self.twin.p_sensed + self.pressure_offset_pa
         return mpx_pressure(counts_to_volts(self.pressure_counts_fault, self.cfg.adc), self.cfg.pressure_sensor)
 
     def noiseless_counts(self) -> tuple[int, int]:
@@ -321,7 +327,7 @@ class Board:
             f |= proto.FLAG_WATCHDOG
         if self.cause == proto.VentCause.OVERPRESSURE:
             f |= proto.FLAG_OVERPRESSURE
-        if self.cause in (proto.VentCause.HOST_VENT, proto.VentCause.HOST_STOP):
+        if self.host_vent:
             f |= proto.FLAG_HOST_VENT
         if self.setpoint is not None:
             f |= proto.FLAG_PRESSURE_LOOP
@@ -332,6 +338,8 @@ class Board:
     def sample(self) -> tuple[int, int, int, int]:
         """(flex counts, pressure counts, driven valve bits, flags) now, with ADC noise and any channel fault."""
         fc, pc = self.twin.sample(self.rng)
+        if self.pressure_offset_pa:
+            pc = offset_counts(pc, self.pressure_offset_pa, self.cfg)
         if self.flex_counts_fault is not None:
             fc = self.flex_counts_fault
         if self.pressure_counts_fault is not None:
@@ -340,6 +348,13 @@ class Board:
 
     def truth(self) -> dict[str, float]:
         return {"q_true": self.twin.q, "qdot_true": self.twin.qdot, "p_true": self.twin.p}
+
+
+def offset_counts(counts: int, offset_pa: float, cfg: TwinConfig) -> int:
+    """A pressure reading shifted by ``offset_pa`` on the ADC's count grid (clipped to its range)."""
+    adc, ps = cfg.adc, cfg.pressure_sensor
+    per_count = mpx_pressure(counts_to_volts(1, adc), ps) - mpx_pressure(0.0, ps)
+    return int(min(max(counts + round(offset_pa / per_count), 0), adc.full_scale))
 
 
 class SimRig(Rig):
@@ -366,6 +381,7 @@ class SimRig(Rig):
         self._first = True
         self._k = 0
         self.vent_acknowledged = False
+        self.vented_by: str | None = None
         self.last_command_seq = None
 
     def start(self, rate_hz: float) -> None:
@@ -403,6 +419,7 @@ class SimRig(Rig):
     def vent(self) -> bool:
         self.board.vent()
         self.vent_acknowledged = self.board.vented
+        self.vented_by = "host" if self.vent_acknowledged else None
         return self.vent_acknowledged
 
     def close(self) -> None:

@@ -22,11 +22,11 @@ def _hex(s: str) -> bytes:
 
 
 # docs/protocol.md, "Worked examples"
-START = _hex("a5 5a | 10 | 10 | 00 00 | 00 00 00 00 | 02 00 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 | 46 2e")
-START_ACK = _hex("a5 5a 10 04 00 00 00 00 00 00 02 00 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 3d 9a")
-START_ACK_V3 = _hex("a5 5a 10 04 00 00 00 00 00 00 03 01 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 e5 9c")
-BOOT = _hex("a5 5a 07 02 00 00 00 00 00 00 00 00 01 02 00 00 00 af 87")
-STATUS = _hex("a5 5a 05 05 01 00 20 a1 07 00 00 00 00 02 01 eb b7")
+START = _hex("a5 5a | 10 | 10 | 00 00 | 00 00 00 00 | 21 00 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 | 1f 80")
+START_ACK = _hex("a5 5a 10 04 00 00 00 00 00 00 21 00 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 64 34")
+START_ACK_V2 = _hex("a5 5a 10 04 00 00 00 00 00 00 02 01 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 c1 34")
+BOOT = _hex("a5 5a 07 02 00 00 00 00 00 00 00 00 01 21 00 00 00 3d 2b")
+STATUS = _hex("a5 5a 05 05 01 00 20 a1 07 00 00 00 00 21 01 5e e4")
 
 
 def test_crc_check_value(ccore_lib):
@@ -44,14 +44,16 @@ def test_worked_examples_byte_for_byte():
         core.tick(0, 0)
     assert core.tx() == b""
     core.tick(0, 0)
-    assert core.tx() == STATUS  # IDLE: SEQ 1 at 0.5 s since power-up, session 0, v2, VENTED
+    assert core.tx() == STATUS  # IDLE: SEQ 1 at 0.5 s since power-up, session 0, v2.1, VENTED
     core.rx(START)
     assert core.tx() == START_ACK
-    v3 = START[:10] + b"\x03" + START[11:-2]
-    core.rx(proto.SOF + v3[2:] + proto.crc16(v3[2:]).to_bytes(2, "little"))
-    # a v2 board answers a v3 START with VERSION and its own version; the v3 ack of the doc is the mirror image
+    v2 = START[:10] + b"\x02" + START[11:-2]
+    core.rx(proto.SOF + v2[2:] + proto.crc16(v2[2:]).to_bytes(2, "little"))
+    # a v2.1 board answers a v2 START with VERSION and its own version (the doc's example is the mirror image:
+    # a v2 board answering this host); a refusal is SEQ 0 at T_US 0
     ack = proto.Decoder().feed(core.tx())[0]
-    assert ack.fields()[:2] == (2, proto.AckStatus.VERSION) and ack.payload[2:] == START_ACK_V3[12:-2]
+    assert ack.fields()[:2] == (0x21, proto.AckStatus.VERSION) and ack.payload[2:] == START_ACK_V2[12:-2]
+    assert (ack.seq, ack.t_us) == (0, 0)
     assert core.info()["state"] == proto.BoardState.IDLE
 
 
@@ -104,8 +106,8 @@ def _lockstep(seed: int, ms: int = 6000):
     session = 0
     pc = 300
     checked = {"sensor": 0, "events": 0, "latches": 0, "trips": 0, "loop_switches": 0}
-    want_events: list[tuple[int, int]] = []
-    got_events: list[tuple[int, int]] = []
+    want_events: list[tuple[int, int, int]] = []  # (session, code, value)
+    got_events: list[tuple[int, int, int]] = []
     last_valves = None
 
     def send(ftype, *values):
@@ -121,7 +123,7 @@ def _lockstep(seed: int, ms: int = 6000):
         host_seq = 0
         p_max = rng.randrange(40_000, 120_000)
         p_abort = p_max + rng.randrange(0, 40_000)
-        send(T.START, 2, 0, session, 200, 100, p_max, p_abort)
+        send(T.START, proto.PROTOCOL_VERSION, 0, session, 200, 100, p_max, p_abort)
         board.start(100, p_max, p_abort)
         board.events.clear()
         return p_max, p_abort
@@ -143,7 +145,8 @@ def _lockstep(seed: int, ms: int = 6000):
             board.vent(proto.VentCause.HOST_VENT)
         elif r < 0.063 or (board.state != proto.BoardState.RUN and r < 0.07):
             send(T.STOP)
-            board.stop()
+            board.stop()  # v2.1: the core sends the queued EVENTs and VENTED(2) with the STATUS that acks STOP
+            want_events += [(session, int(c), int(v)) for c, v in board.events]
             board.events.clear()
             p_max, p_abort = start()
         elif r < 0.3 and not (k // 1000) % 3 == 2:  # every third second the host falls silent: the watchdog
@@ -171,15 +174,14 @@ def _lockstep(seed: int, ms: int = 6000):
         last_valves = valves
         for f in _frames(core.tx(), dec):
             if f.type == T.SENSOR:  # the emulator sends the board's queued events just before a SENSOR
-                want_events += [(int(c), int(v)) for c, v in board.events]
+                want_events += [(session, int(c), int(v)) for c, v in board.events]
                 board.events.clear()
                 want = (session, fc, pc, board.bits, board.flags(), (host_seq - 1) & 0xFFFF)
                 assert f.fields() == want, (k, f.fields(), want)
                 assert f.t_us == board.t_us
                 checked["sensor"] += 1
             elif f.type == T.EVENT:
-                got_events.append(f.fields()[1:])
-                assert f.fields()[0] == session
+                got_events.append(f.fields())
     assert got_events == want_events
     checked["events"] = len(got_events)
     assert dec.dropped == 0 and dec.seq_gaps == 0

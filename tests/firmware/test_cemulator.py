@@ -26,7 +26,7 @@ def test_command_line_serves_the_c_core(twin_cfg, exp_cfg):
         rig = SerialRig(port, twin_cfg, cal, watchdog_ms=500, p_max_pa=100e3, p_abort_pa=130e3)
         try:
             rig.start(200)
-            assert rig.ack == (2, 0, rig.session, 200, 500, 100_000, 130_000)
+            assert rig.ack == (0x21, 0, rig.session, 200, 500, 100_000, 130_000)
             samples = []
             while not samples or samples[-1].t_us < 400_000:
                 rig.command(ValveCommand(True, False))

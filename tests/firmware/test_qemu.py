@@ -139,14 +139,14 @@ def qemu_board(images):
 
 def test_qemu_firmware_with_the_real_host(qemu_board, twin_cfg, exp_cfg):
     protocol_pty, side_pty = qemu_board
-    side = SideChannel(side_pty, flex=2000, pressure=300)  # 300 counts: 18 kPa
+    side = SideChannel(side_pty, flex=2000, pressure=166)  # 166 counts: 0.07 kPa (the zero check passes)
     cal = LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope)
     # QEMU's board clock runs slow and irregular: a generous watchdog (the host's pace cannot trip it early)
     rig = SerialRig(protocol_pty, twin_cfg, cal, watchdog_ms=2000, p_max_pa=100e3, p_abort_pa=130e3,
                     ack_timeout=5.0, vent_timeout=3.0)
     try:
         rig.start(200)
-        assert rig.ack == (2, 0, rig.session, 200, 2000, 100_000, 130_000)
+        assert rig.ack == (0x21, 0, rig.session, 200, 2000, 100_000, 130_000)
         samples = []
         for _ in range(60):
             rig.command(ValveCommand(True, False))
@@ -158,7 +158,7 @@ def test_qemu_firmware_with_the_real_host(qemu_board, twin_cfg, exp_cfg):
         assert all(b - a == s.frames for a, b, s in zip(seqs, seqs[1:], samples[1:], strict=False))
         assert all(s.t_raw_us == 5000 * s.seq for s in samples)  # no EVENT yet: SENSOR n at n periods
         assert (samples[-1].flex_v, samples[-1].valves) == (pytest.approx(2000 * 3.3 / 4095), proto.INFLATE)
-        assert samples[-1].pressure_pa == pytest.approx(300 * 134.3034 - 22222.2, abs=1.0)
+        assert samples[-1].pressure_pa == pytest.approx(166 * 134.3034 - 22222.2, abs=1.0)
         deadline = time.monotonic() + 5
         while proto.INFLATE not in side.valves and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -175,7 +175,7 @@ def test_qemu_firmware_with_the_real_host(qemu_board, twin_cfg, exp_cfg):
             time.sleep(0.01)
         assert status is not None, "no STATUS after STOP"
         session, state, version, flags = status.fields()
-        assert (session, state, version) == (rig.session, proto.BoardState.IDLE, 2)
+        assert (session, state, version) == (rig.session, proto.BoardState.IDLE, 0x21)
         assert flags & proto.FLAG_VENTED and flags & proto.FLAG_HOST_VENT
         time.sleep(0.3)
         assert side.valves[-1] == proto.EXHAUST

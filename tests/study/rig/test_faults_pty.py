@@ -215,3 +215,34 @@ def test_fault_through_the_command_exits_non_zero(tmp_path, exp_cfg, faults, rea
     assert not (run / "analysis").exists()
     df = read_log(run / "logs" / "proposed")
     assert len(df) == summ["ticks"] and df["z"].abs().max() < 10
+
+
+@pytest.mark.parametrize("core", ["py", "c"], ids=["py", "ccore"])
+def test_a_host_stall_is_named_as_such(exp_cfg, twin_cfg, core):
+    """v2.1 (issue 22): the host itself stops commanding for longer than the board's watchdog (here a sink
+    that blocks 0.35 s at tick 60 on a 100 ms watchdog): the board rightly vents, and the summary names the
+    host's stall, not a board fault."""
+    import dataclasses
+
+    exp = dataclasses.replace(exp_cfg, link_timeout=PTY_LINK_SLACK_S, watchdog_ms=100)
+
+    class Stall:
+        def append(self, row):
+            if row["tick"] == 60:
+                time.sleep(0.35)
+
+    if core == "c":
+        _for_c_core(Faults())
+    cal = LinearCalibration(exp.cal_v0, exp.cal_slope)
+    with PtyEmulator(twin_cfg, Faults(), seed=2, core=core) as emu:
+        rig = SerialRig(emu.port, twin_cfg, cal, watchdog_ms=exp.watchdog_ms, p_max_pa=exp.p_max,
+                        p_abort_pa=exp.pressure_abort)
+        try:
+            summ = run_loop(rig, _controller(exp, twin_cfg), make_policy(exp), exp, scheme="proposed", duration=1.0,
+                            realtime=True, sinks=(Stall(),), twin=twin_cfg)
+        finally:
+            rig.close()
+    assert summ.stop_reason == "host_stall", (summ.stop_reason, summ.stop_detail)
+    assert "stalled" in summ.stop_detail and "watchdog" in summ.stop_detail
+    assert summ.host_gap_max_ms >= 300 and "host_stall" in STOP_REASONS
+    assert summ.vent_acknowledged is True  # the latched board then received the host's VENT (HOST_VENT)

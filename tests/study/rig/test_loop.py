@@ -106,7 +106,8 @@ def test_sensor_out_of_range_stops_and_vents(twin_cfg, exp_cfg):
 def test_overpressure_stops(rig, exp_cfg):
     exp = dataclasses.replace(exp_cfg, pressure_abort=15e3)
     summ = run_loop(rig, Forced(50e3), make_policy(exp), exp, scheme="proposed", duration=3.0, realtime=False)
-    assert summ.stop_reason == "pressure_abort" and "abort limit 15.0 kPa" in summ.stop_detail
+    # v2.1: the host aborts its margin below p_abort (docs/protocol.md, Host side, "Abort margin")
+    assert summ.stop_reason == "pressure_abort" and "(p_abort 15.0 kPa - margin 7.3 kPa)" in summ.stop_detail
     assert rig.board.vented
 
 

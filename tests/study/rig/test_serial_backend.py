@@ -46,7 +46,7 @@ def test_start_waits_for_ack_and_ignores_a_stale_stream(emulator, serial_rig):
     """A board left streaming by a dead session (clock at 601 s, 3 ms latency): none of it is data."""
     emu = emulator(Faults(stale_session=0x5EED, stale_rate_hz=1000, latency=0.003))
     time.sleep(0.2)  # the dead session's stream is flowing
-    rig = serial_rig(emu)
+    rig = serial_rig(emu, zero_check=False)  # v2.1's zero check would consume the first frames looked at here
     rig.start(200)
     assert rig.counters()["pre_ack_frames"] >= 1  # frames in flight behind START were seen and dropped
     samples, _ = _run(rig, 0.3)
@@ -56,13 +56,13 @@ def test_start_waits_for_ack_and_ignores_a_stale_stream(emulator, serial_rig):
     assert samples[0].seq == samples[0].frames and samples[0].t_raw_us == 5000 * samples[0].seq
     assert all(s.t_us < 1_000_000 for s in samples)  # never the dead session's 601 s
     assert _anomalies(samples) == []
-    assert rig.ack == (2, 0, rig.session, 200, 100, 100_000, 130_000)
+    assert rig.ack == (0x21, 0, rig.session, 200, 100, 100_000, 130_000)
 
 
 def test_board_of_another_version_is_refused_with_both_versions(emulator, serial_rig):
-    emu = emulator(Faults(version=3))
+    emu = emulator(Faults(version=2))  # a v2 board
     rig = serial_rig(emu)
-    with pytest.raises(ProtocolMismatch, match="speaks protocol v3; this host speaks v2") as err:
+    with pytest.raises(ProtocolMismatch, match=r"speaks protocol v2; this host speaks v2\.1") as err:
         rig.start(200)
     assert isinstance(err.value, StudyError) and err.value.reason == "protocol_version"
     assert "\n" not in str(err.value)
@@ -110,7 +110,7 @@ def test_frames_of_another_session_are_ignored(emulator, serial_rig):
 
 def test_restart_after_stop_is_a_new_session(emulator, serial_rig):
     emu = emulator()
-    rig = serial_rig(emu)
+    rig = serial_rig(emu, zero_check=False)  # the first sample after START is looked at (v2.1 would consume it)
     rig.start(200)
     first = rig.session
     a, _ = _run(rig, 0.1, INFLATE)
@@ -137,6 +137,53 @@ def test_vent_is_acknowledged_only_by_the_board(emulator, serial_rig):
     s = rig.read(0.5)
     assert s.flags & proto.FLAG_VENTED and s.flags & proto.FLAG_HOST_VENT and s.valves == proto.EXHAUST
     assert (proto.Event.VENTED, proto.VentCause.HOST_VENT) in rig.events
+
+
+def test_an_ignored_vent_is_not_acknowledged_by_a_watchdog_vent(emulator, serial_rig):
+    """v2.1 (issue 22): a board that ignores VENT is vented by its watchdog once the host waits in silence; its
+    SENSOR frames then show VENTED|WATCHDOG with ack_seq past the VENT, but no HOST_VENT: not an acknowledgement,
+    and the host says who vented."""
+    emu = emulator(Faults(ignore_vent=True))
+    rig = serial_rig(emu, vent_timeout=0.4)  # longer than the 100 ms watchdog
+    rig.start(200)
+    _run(rig, 0.1, INFLATE)
+    assert rig.vent() is False and rig.vent_acknowledged is False
+    assert rig.vented_by == "watchdog"
+    assert emu.emulator.board.vented and emu.emulator.board.cause == proto.VentCause.WATCHDOG
+
+
+def test_vent_of_a_latched_board_is_acknowledged(emulator, serial_rig):
+    """v2.1: a board latched on its own (here: an emergency stop) that receives VENT sets HOST_VENT too."""
+    emu = emulator(Faults(self_vent_at=0.05))
+    rig = serial_rig(emu)
+    rig.start(200)
+    samples, _ = _run(rig, 0.1, INFLATE)
+    assert samples[-1].flags & proto.FLAG_VENTED and not samples[-1].flags & proto.FLAG_HOST_VENT
+    assert rig.vent() is True and rig.vented_by == "host"
+    s = rig.read(0.5)
+    assert s.flags & proto.FLAG_HOST_VENT and emu.emulator.board.cause == proto.VentCause.INTERNAL
+
+
+@pytest.mark.parametrize("core", ["py", "c"])
+def test_zero_check_refuses_a_pressure_offset(twin_cfg, serial_rig, core):
+    """v2.1 (issue 22): a +20 kPa sensor offset is invisible during a run; with the valves still vented after
+    START the host's zero check sees it and refuses to run before anything is inflated."""
+    from study.rig.emulator import PtyEmulator
+    from study.rig.interface import PressureOffset
+
+    if core == "c":
+        pytest.importorskip("study.rig.ccore").load()
+    with PtyEmulator(twin_cfg, Faults(pressure_offset_pa=20e3), seed=0, core=core) as emu:
+        rig = serial_rig(emu, zero_timeout=0.3)
+        with pytest.raises(PressureOffset, match=r"reads 2\d\.\d kPa with the valves vented") as err:
+            rig.start(200)
+        assert err.value.reason == "pressure_offset" and "\n" not in str(err.value)
+        assert rig.last_command_seq is None and emu.emulator.board.bits == proto.EXHAUST  # nothing inflated
+        assert emu.emulator.board.twin.p < 1e3
+    with PtyEmulator(twin_cfg, Faults(pressure_offset_pa=5e3), seed=0, core=core) as emu:
+        rig = serial_rig(emu)
+        rig.start(200)  # within the sensor's accuracy: runs
+        assert rig.started
 
 
 def test_vent_over_a_dead_link_is_not_acknowledged(emulator, serial_rig):
@@ -313,18 +360,18 @@ def test_board_state_machine_on_the_wire(emulator):
     # BOOT was sent at power-up, before any host opened the port (pyserial flushes input on open): read it raw
     assert select.select([emu._slave], [], [], 1.0)[0]
     boot = proto.Decoder().feed(os.read(emu._slave, 4096))[0]
-    assert (boot.type, boot.seq, boot.fields()) == (proto.FrameType.EVENT, 0, (0, proto.Event.BOOT, 2))
+    assert (boot.type, boot.seq, boot.fields()) == (proto.FrameType.EVENT, 0, (0, proto.Event.BOOT, 0x21))
     with serial.Serial(emu.port, timeout=0.02) as port:
         idle = _frames(port, 0.6)
         status = [f for f in idle if f.type == proto.FrameType.STATUS]
-        assert status and all(f.fields() == (0, proto.BoardState.IDLE, 2, proto.FLAG_VENTED) for f in status)
+        assert status and all(f.fields() == (0, proto.BoardState.IDLE, 0x21, proto.FLAG_VENTED) for f in status)
         assert not any(f.type == proto.FrameType.SENSOR for f in idle)  # silent but for STATUS: no stream
         # START: the ack is SEQ 0 at T_US 0, then SENSOR from SEQ 1 one period later, all tagged
-        port.write(proto.encode(proto.FrameType.START, 0, 0, 2, 0, 0x4242, 200, 100, 100_000, 130_000))
+        port.write(proto.encode(proto.FrameType.START, 0, 0, 0x21, 0, 0x4242, 200, 100, 100_000, 130_000))
         run = _frames(port, 0.15)
         ack = run[0]
         assert (ack.type, ack.seq, ack.t_us) == (proto.FrameType.START_ACK, 0, 0)
-        assert ack.fields() == (2, proto.AckStatus.OK, 0x4242, 200, 100, 100_000, 130_000)
+        assert ack.fields() == (0x21, proto.AckStatus.OK, 0x4242, 200, 100, 100_000, 130_000)
         sensors = [f for f in run[1:] if f.type == proto.FrameType.SENSOR]
         assert [f.seq for f in sensors[:3]] == [1, 2, 3] and [f.t_us for f in sensors[:3]] == [5000, 10_000, 15_000]
         assert all(f.session == 0x4242 for f in run[1:])  # every board frame after the ack is the session's
