@@ -28,7 +28,7 @@ from study.rig import protocol as proto
 from study.rig.ccore import CCore, conversion_q32
 from study.rig.config import TwinConfig
 from study.rig.emulator import Emulator, Faults, twin_for
-from study.rig.sensors import adc_counts
+from study.rig.sensors import adc_counts, mpx_volts
 from study.rig.twin import Twin, offset_counts
 
 T = proto.FrameType
@@ -98,6 +98,8 @@ class CoreEmulator(Emulator):
         self._bits = proto.VENTED_VALVES
         self._per_tick = max(1, int(round(TICK / cfg.dt)))
         self._run_ms = 0
+        self._period_ms = 5
+        self._flex = 0
         self._clock0 = 0
         self._held: bytes | None = None
         self._last_sensor_seq: int | None = None
@@ -134,7 +136,12 @@ class CoreEmulator(Emulator):
         for _ in range(self._per_tick):
             self.twin.substep()
         self.max_p_true = max(self.max_p_true, self.twin.p) if self.streaming else self.max_p_true
-        fc, pc = self.twin.sample(self.adc_rng)
+        # the pressure channel every millisecond (p_abort, the loop); the flex channel, whose conversion is
+        # costly in Python, only in the tick whose SENSOR carries it (the core sends it every period_ms)
+        pc = adc_counts(mpx_volts(self.twin.p_sensed, self.cfg.pressure_sensor), self.cfg.adc, self.adc_rng)
+        if self.streaming and (self._run_ms + 1) % self._period_ms == 0:
+            self._flex = self.twin.sample(self.adc_rng)[0]
+        fc = self._flex
         if self.faults.pressure_offset_pa:
             pc = offset_counts(pc, self.faults.pressure_offset_pa, self.cfg)
         if self._flex_fault is not None:
@@ -180,6 +187,7 @@ class CoreEmulator(Emulator):
             self.fired.clear()
             self.max_p_true = 0.0
             self._run_ms = 0
+            self._period_ms = max(1, round(1000 / max(1, f.fields()[3])))
             self._clock0 = self.faults.t0_us
             self._pressure_fault = self._flex_fault = None
             self._held = None
