@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
 .PHONY: reproduce test test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-experiment \
-        firmware firmware-test
+        firmware firmware-test firmware-bench
 
 help:
 	@echo "make reproduce         create .venv, install, regenerate the simulation study into results/simulation"
@@ -22,6 +22,7 @@ help:
 	@echo "make clean             remove results/, .pytest_cache and the numba cache"
 	@echo "make screenshots       every recording tab in the real viewer under Xvfb -> results/screenshots, docs' few -> docs/img"
 	@echo "make firmware          the STM32F103 image -> build/firmware/softsmc-f103.{elf,bin,hex} (installs the toolchain as root)"
+	@echo "make firmware-bench    instructions per 1 ms tick of the core on the Cortex-M3, counted by QEMU"
 	@echo "make firmware-test     the C core under UBSan+ASan: its unit tests, the protocol vectors, the twin-driven fault tests"
 	@echo "make help              this list"
 
@@ -97,6 +98,10 @@ FW_OUT := $(CURDIR)/build/firmware
 firmware:
 	firmware/tools/ensure-toolchain.sh
 	$(MAKE) --no-print-directory -C firmware f103 qemu OUT=$(FW_OUT)
+
+firmware-bench:
+	firmware/tools/ensure-toolchain.sh
+	$(MAKE) --no-print-directory -s -C firmware bench OUT=$(FW_OUT)
 
 # the host build of the core under UBSan and ASan: its unit tests (the protocol's vectors), then the Python
 # tests that drive the same core through ctypes (vectors, lockstep, every pty fault test run on the C core) with

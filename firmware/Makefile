@@ -18,7 +18,7 @@ SAN := -fsanitize=undefined,address -fno-sanitize-recover=all -fno-omit-frame-po
 FLASH_LIMIT := 65536
 RAM_LIMIT := 20480
 
-.PHONY: all f103 qemu qemu-tests host-tests
+.PHONY: all f103 qemu qemu-tests host-tests bench
 all: f103
 
 f103: $(OUT)/softsmc-f103.elf
@@ -50,3 +50,17 @@ $(OUT)/core-tests-qemu.elf: $(CORE) $(CORE_H) $(COMMON) hal/qemu/semihost_tests.
 $(OUT)/core-tests-host: $(CORE) $(CORE_H) tests/test_core.c tests/test_core.h tests/host_main.c
 	@mkdir -p $(OUT)
 	$(HOSTCC) $(WARN) $(SAN) -o $@ $(CORE) tests/test_core.c tests/host_main.c
+
+# instructions per fw_tick_1ms on the Cortex-M3, counted by QEMU (see tests/bench_tick.c)
+$(OUT)/bench-%.elf: $(CORE) $(CORE_H) $(COMMON) tests/bench_tick.c hal/qemu/stm32f100rb.ld
+	@mkdir -p $(OUT)
+	$(CC_ARM) $(WARN) $(ARM) $(LDARM) -Thal/qemu/stm32f100rb.ld -DBENCH_N=$*u -o $@ $(CORE) $(COMMON) tests/bench_tick.c
+
+bench: $(OUT)/bench-100.elf $(OUT)/bench-200.elf
+	@for n in 100 200; do \
+	  qemu-system-arm -M stm32vldiscovery -display none -monitor none -serial none -singlestep -d exec,nochain \
+	    -D $(OUT)/bench-$$n.log -semihosting-config enable=on,target=native -kernel $(OUT)/bench-$$n.elf; \
+	  test $$? -eq 1 || { echo "bench: the core left RUN"; exit 1; }; done
+	@a=$$(grep -c Trace $(OUT)/bench-100.log); b=$$(grep -c Trace $(OUT)/bench-200.log); \
+	  echo "fw_tick_1ms: $$(( (b - a) / 100 )) instructions per 1 ms tick on the Cortex-M3 (200 Hz SENSOR, PRESSURE loop, a HEARTBEAT every 5 ms)"; \
+	  rm -f $(OUT)/bench-100.log $(OUT)/bench-200.log
