@@ -18,7 +18,7 @@ import pytest
 
 from study.rig import protocol as proto
 from study.rig.ccore import ROOT
-from study.rig.interface import ValveCommand
+from study.rig.interface import StartTimeout, ValveCommand
 from study.rig.sensors import LinearCalibration
 from study.rig.serial_backend import SerialRig
 
@@ -143,9 +143,17 @@ def test_qemu_firmware_with_the_real_host(qemu_board, twin_cfg, exp_cfg):
     cal = LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope)
     # QEMU's board clock runs slow and irregular: a generous watchdog (the host's pace cannot trip it early)
     rig = SerialRig(protocol_pty, twin_cfg, cal, watchdog_ms=2000, p_max_pa=100e3, p_abort_pa=130e3,
-                    ack_timeout=5.0, vent_timeout=3.0)
+                    ack_timeout=3.0, vent_timeout=3.0)
     try:
-        rig.start(200)
+        # QEMU notices a new reader on its pty only by polling (about once a second): a START written before
+        # that can be lost, so the host tries again, as an operator would (no timing is asserted)
+        for attempt in range(3):
+            try:
+                rig.start(200)
+                break
+            except StartTimeout:
+                if attempt == 2:
+                    raise
         assert rig.ack == (0x21, 0, rig.session, 200, 2000, 100_000, 130_000)
         samples = []
         for _ in range(60):
