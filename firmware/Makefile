@@ -18,10 +18,10 @@ SAN := -fsanitize=undefined,address -fno-sanitize-recover=all -fno-omit-frame-po
 FLASH_LIMIT := 65536
 RAM_LIMIT := 20480
 
-.PHONY: all f103 qemu qemu-tests host-tests bench
+.PHONY: all f103 size-f103 qemu qemu-tests host-tests bench
 all: f103
 
-f103: $(OUT)/softsmc-f103.elf
+f103: size-f103
 qemu: $(OUT)/softsmc-qemu.elf
 qemu-tests: $(OUT)/core-tests-qemu.elf
 host-tests: $(OUT)/core-tests-host
@@ -31,8 +31,11 @@ $(OUT)/softsmc-f103.elf: $(CORE) $(CORE_H) $(COMMON) hal/stm32f103/main.c hal/st
 	$(CC_ARM) $(WARN) $(ARM) $(LDARM) -Thal/stm32f103/stm32f103c8.ld -Wl,-Map=$(OUT)/softsmc-f103.map -o $@ $(CORE) $(COMMON) hal/stm32f103/main.c
 	$(OBJCOPY) -O binary $@ $(OUT)/softsmc-f103.bin
 	$(OBJCOPY) -O ihex $@ $(OUT)/softsmc-f103.hex
-	@$(SIZE) $@
-	@$(SIZE) -A $@ | awk -v fl=$(FLASH_LIMIT) -v rl=$(RAM_LIMIT) \
+
+# the size report, on every make firmware (also when the image is up to date); fails over the C8's limits
+size-f103: $(OUT)/softsmc-f103.elf
+	@$(SIZE) $<
+	@$(SIZE) -A $< | awk -v fl=$(FLASH_LIMIT) -v rl=$(RAM_LIMIT) \
 	  '$$1==".isr_vector"||$$1==".text"||$$1==".ARM.exidx"{f+=$$2} $$1==".data"{f+=$$2;r+=$$2} $$1==".bss"||$$1=="._stack"{r+=$$2} \
 	   END{printf "flash %d of %d bytes (%.1f %%), RAM %d of %d bytes (%.1f %%) incl. stack\n",f,fl,100*f/fl,r,rl,100*r/rl; \
 	       if(f>fl||r>rl){print "error: the image does not fit the STM32F103C8 (64 KB flash, 20 KB RAM)"; exit 1}}'
