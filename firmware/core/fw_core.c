@@ -200,6 +200,12 @@ static void on_start(fw_t *fw, const fw_frame_t *f) {
     fw->phase_us = 0;
     fw->ev_n = 0;
     start_ack(fw, version, FW_ACK_OK, p);
+    /* v2.1: the readings it enforces, so that the host can check its conversion is the board's */
+    int32_t c_max = fw_counts_at_or_above(&fw->conv, (int32_t)p_max);
+    uint8_t ev[FW_LEN_EVENT];
+    event_payload(ev, session, FW_EV_LIMITS,
+                  ((uint32_t)fw->abort_counts & 0xFFFFu) | (((uint32_t)c_max & 0xFFFFu) << 16));
+    emit(fw, FW_T_EVENT, 0, ev, FW_LEN_EVENT);
 }
 
 static void on_frame(void *ctx, const fw_frame_t *f) {

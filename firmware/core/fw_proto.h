@@ -52,7 +52,10 @@ enum {
 #define FW_FLAG_HOST_VENT 0x40u
 
 /* EVENT codes and VENTED causes */
-enum { FW_EV_BOOT = 1, FW_EV_WATCHDOG = 2, FW_EV_BAD_FRAMES = 3, FW_EV_OVERPRESSURE = 4, FW_EV_VENTED = 5 };
+/* FW_EV_LIMITS (v2.1): right after an accepted START_ACK, value = c_abort | c_max << 16, the first readings at
+ * or above p_abort and p_max by the board's conversion */
+enum { FW_EV_BOOT = 1, FW_EV_WATCHDOG = 2, FW_EV_BAD_FRAMES = 3, FW_EV_OVERPRESSURE = 4, FW_EV_VENTED = 5,
+       FW_EV_LIMITS = 6 };
 enum { FW_CAUSE_NONE = 0, FW_CAUSE_HOST_VENT = 1, FW_CAUSE_HOST_STOP = 2, FW_CAUSE_WATCHDOG = 3,
        FW_CAUSE_OVERPRESSURE = 4, FW_CAUSE_INTERNAL = 5 };
 /* START_ACK status */

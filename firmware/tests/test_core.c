@@ -108,7 +108,10 @@ static void test_boot_status_start(void) {
     CHECK(n == (int)sizeof STATUS && memcmp(raw, STATUS, sizeof STATUS) == 0);
     fw_rx(&fw, START, sizeof START);
     n = drain(&fw, raw, sizeof raw, &fr);
-    CHECK(n == (int)sizeof START_ACK && memcmp(raw, START_ACK, sizeof START_ACK) == 0);
+    CHECK(n == (int)sizeof START_ACK + 19 && memcmp(raw, START_ACK, sizeof START_ACK) == 0);
+    /* v2.1: EVENT LIMITS, SEQ 1, T_US 0: 130 kPa trips at reading 1134, 100 kPa is reading 911 */
+    CHECK(fr.n == 2 && fr.f[1].type == FW_T_EVENT && fr.f[1].seq == 1u && fr.f[1].t_us == 0u);
+    CHECK(fr.n == 2 && fr.f[1].payload[2] == FW_EV_LIMITS && fw_get32(fr.f[1].payload + 3) == (1134u | 911u << 16));
     CHECK(fw.state == FW_RUN && fw_valves(&fw) == FW_EXHAUST && fw_flags(&fw) == 0u);
     uint8_t bits = FW_INFLATE;
     host(&fw, FW_T_VALVES, 6, &bits, 1);
@@ -117,7 +120,11 @@ static void test_boot_status_start(void) {
     CHECK(drain(&fw, raw, sizeof raw, &fr) == 0);
     ticks(&fw, 1, 1500, 250);
     n = drain(&fw, raw, sizeof raw, &fr);
-    CHECK(n == (int)sizeof SENSOR && memcmp(raw, SENSOR, sizeof SENSOR) == 0);
+    /* the doc's SENSOR example is SEQ 1; v2.1's EVENT LIMITS took SEQ 1, so this one is SEQ 2, else the same */
+    uint8_t want[sizeof SENSOR];
+    fw_encode(want, FW_T_SENSOR, 2, 5000, SENSOR + 10, 10);
+    CHECK(n == (int)sizeof SENSOR && memcmp(raw, want, sizeof SENSOR) == 0);
+    CHECK(memcmp(raw + 6, SENSOR + 6, 14) == 0);
 }
 
 static void started(uint32_t p_max, uint32_t p_abort) {
@@ -274,7 +281,7 @@ static void test_overflow(void) {
         host(&fw, FW_T_HEARTBEAT, (uint16_t)i, 0, 0);
         fw_tick_1ms(&fw, &in);
     }
-    CHECK(fw.tx_overflow == 100u - FW_TX_SIZE / 22u && fw.seq == 101u);
+    CHECK(fw.tx_overflow == 100u - FW_TX_SIZE / 22u && fw.seq == 102u);  /* ack, LIMITS, 100 SENSOR */
 }
 
 static void test_conversion(void) {

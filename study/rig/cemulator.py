@@ -37,7 +37,7 @@ MAX_CATCH_UP = 200     # ticks run back to back after a stall before the rest ar
 
 #: Faults fields that describe another firmware's defects (value that means "absent")
 FOREIGN = {"ignore_p_abort": False, "ignore_p_max": False, "ignore_vent": False, "version": proto.PROTOCOL_VERSION,
-           "stale_session": None, "rate_factor": 1.0}
+           "stale_session": None, "rate_factor": 1.0, "limits_counts_offset": 0}
 
 
 class CoreBoard:

@@ -36,7 +36,7 @@ import numpy as np
 
 from study.rig import protocol as proto
 from study.rig.config import TwinConfig, load_twin
-from study.rig.sensors import adc_counts
+from study.rig.sensors import adc_counts, pressure_counts_at_or_above
 from study.rig.twin import Board
 
 T = proto.FrameType
@@ -93,6 +93,8 @@ class Faults:
     ignore_vent : the firmware acknowledges VENT frames (ack_seq, watchdog) but does not act on them: only its
         watchdog vents once the host falls silent (the v2.1 host must not call that an acknowledged vent).
     version : the protocol version the board speaks (another one: START is refused).
+    limits_counts_offset : counts added to the thresholds the board reports in EVENT LIMITS, as a board whose
+        pressure conversion differs from the host's would report them (the v2.1 host refuses more than one).
     stiffness : N m/rad, replaces [mechanics].stiffness of the twin (a stiff actuator reaches
         the 150 kPa supply within the angle limits); None keeps the configured one.
     """
@@ -123,6 +125,7 @@ class Faults:
     ignore_p_max: bool = False
     ignore_vent: bool = False
     version: int = proto.PROTOCOL_VERSION
+    limits_counts_offset: int = 0
     stiffness: float | None = None
 
     def __post_init__(self) -> None:
@@ -255,6 +258,11 @@ class Emulator:
         self.starts += 1
         self._begin(session, rate, wd, p_max, p_abort, clock0=self.faults.t0_us)
         self._send(T.START_ACK, version, int(proto.AckStatus.OK), session, *echo)
+        # v2.1: the readings the board trips p_abort (and clamps p_max) at, by its conversion
+        adc, ps = self.board.cfg.adc, self.board.cfg.pressure_sensor
+        c_abort = pressure_counts_at_or_above(p_abort, adc, ps) + self.faults.limits_counts_offset
+        c_max = pressure_counts_at_or_above(p_max, adc, ps) + self.faults.limits_counts_offset
+        self._send(T.EVENT, session, int(proto.Event.LIMITS), (c_abort & 0xFFFF) | (c_max & 0xFFFF) << 16)
 
     def _handle(self, f: proto.Frame) -> None:
         self.last_host_seq = f.seq

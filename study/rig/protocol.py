@@ -112,6 +112,8 @@ class Event(enum.IntEnum):
     BAD_FRAMES = 3    # value: host frames dropped by the board so far (optional)
     OVERPRESSURE = 4  # value: the board's measured pressure (Pa, gauge, clipped at 0) that tripped p_abort
     VENTED = 5        # value: the cause of the latch (:class:`VentCause`); sent once per latch
+    LIMITS = 6        # v2.1, right after an accepted START_ACK: value = c_abort | c_max << 16, the first 12-bit
+                      # readings at or above p_abort and p_max by the board's conversion (what it enforces)
 
 
 class VentCause(enum.IntEnum):

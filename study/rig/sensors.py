@@ -66,6 +66,19 @@ def counts_to_volts(counts: int, adc: ADC) -> float:
     return counts * adc.v_ref / adc.full_scale
 
 
+def pressure_counts_at_or_above(p_pa: float, adc: ADC, ps: PressureSensor) -> int:
+    """The smallest ADC reading whose pressure (:func:`mpx_pressure` of its volts) is at or above ``p_pa``
+    (``full_scale + 1`` if none): where a board with these constants trips a threshold (protocol v2.1)."""
+    lo, hi = 0, adc.full_scale + 1
+    while lo < hi:  # the conversion increases with the counts
+        mid = (lo + hi) // 2
+        if mpx_pressure(counts_to_volts(mid, adc), ps) >= p_pa:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
 # ---------------------------------------------------------------- calibration (volts -> rad)
 AngleMap = Callable[[float], float]
 

@@ -38,7 +38,7 @@ from study.rig.interface import (
     StartTimeout,
     ValveCommand,
 )
-from study.rig.sensors import AngleMap
+from study.rig.sensors import AngleMap, counts_to_volts, mpx_pressure, pressure_counts_at_or_above
 
 BAUDRATE = 921600  # ignored by a pty and by USB CDC boards; set it for a real UART
 T = proto.FrameType
@@ -103,6 +103,8 @@ class SerialRig(Rig):
         #: who vented, as the board's flags say once it has seen the VENT: "host" (acknowledged), "watchdog",
         #: "overpressure", "board" (its own reason; the VENT was ignored), None (no confirmation)
         self.vented_by: str | None = None
+        #: v2.1: (c_abort, c_max) of the board's EVENT LIMITS: the readings it trips p_abort at and p_max is
+        self.board_limits_counts: tuple[int, int] | None = None
         self.skipped = 0
         self.pre_ack_frames = 0
         self.foreign_frames = 0
@@ -142,6 +144,7 @@ class SerialRig(Rig):
         self.skipped = self.pre_ack_frames = self.foreign_frames = 0
         self.started = False
         self.vent_seq, self.vent_acknowledged, self.vented_by = None, False, None
+        self.board_limits_counts = None
         self.last_command_seq = None
         try:
             self.ser.reset_input_buffer()
@@ -173,6 +176,7 @@ class SerialRig(Rig):
                 self._dropped_before_ack = self.decoder.dropped  # garbage of a dead session is not this run's
                 self.tracker.frame(f)  # START_ACK is board SEQ 0 of the session
                 self._pending = frames[i + 1:]
+                self._check_limits(deadline)
                 if self.zero_check:
                     self._check_zero()
                 return
@@ -181,6 +185,33 @@ class SerialRig(Rig):
                                    f"(session {self.session}; {self.pre_ack_frames} other frames seen): the board is "
                                    f"silent or speaks another protocol version (this host speaks "
                                    f"v{proto.version_name(proto.PROTOCOL_VERSION)})")
+
+    def _check_limits(self, deadline: float) -> None:
+        """v2.1: the board's EVENT LIMITS (SEQ 1, right after the ack) names the reading it trips p_abort at; it
+        must be this host's, within one count, or the two enforce different p_abort (docs/protocol.md, item 5)."""
+        pend, self._pending = list(self._pending), []
+        while True:
+            for f, _t in pend:
+                if f.type == T.EVENT and f.session == self.session and f.fields()[1] == proto.Event.LIMITS:
+                    self._pending = pend
+                    value = f.fields()[2]
+                    c_board = value & 0xFFFF
+                    adc, ps = self.conv.adc, self.conv.ps
+                    c_host = pressure_counts_at_or_above(self.p_abort_pa, adc, ps)
+                    if abs(c_board - c_host) > 1:
+                        p_board = mpx_pressure(counts_to_volts(c_board, adc), ps)
+                        raise StartRefused(
+                            f"the board on {self.port} trips p_abort at reading {c_board}, which this host's "
+                            f"[adc]/[pressure_sensor] read as {p_board / 1e3:.2f} kPa; this host puts p_abort "
+                            f"{self.p_abort_pa / 1e3:.2f} kPa at reading {c_host}: their pressure conversions differ")
+                    self.board_limits_counts = (c_board, value >> 16)
+                    return
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                self._pending = pend
+                raise StartRefused(f"the board on {self.port} acknowledged START but sent no EVENT LIMITS "
+                                   f"(protocol v2.1: the readings it enforces p_abort and p_max at)")
+            pend += self._receive(left)
 
     def _check_zero(self) -> None:
         """The zero check of the pressure sensor (see the class docstring); raises :class:`PressureOffset`."""

@@ -10,7 +10,7 @@ import pytest
 from study.rig import protocol as proto
 from study.rig.ccore import CCore, conversion_q32
 from study.rig.config import load_twin
-from study.rig.sensors import counts_to_volts, mpx_pressure
+from study.rig.sensors import counts_to_volts, mpx_pressure, pressure_counts_at_or_above
 from study.rig.twin import Board
 
 T = proto.FrameType
@@ -46,7 +46,10 @@ def test_worked_examples_byte_for_byte():
     core.tick(0, 0)
     assert core.tx() == STATUS  # IDLE: SEQ 1 at 0.5 s since power-up, session 0, v2.1, VENTED
     core.rx(START)
-    assert core.tx() == START_ACK
+    out = core.tx()
+    assert out[:len(START_ACK)] == START_ACK
+    # v2.1: then EVENT LIMITS (SEQ 1, T_US 0): p_abort 130 kPa trips at reading 1134, p_max 100 kPa is 911
+    assert out[len(START_ACK):] == proto.encode(T.EVENT, 1, 0, 0x1234, proto.Event.LIMITS, 1134 | 911 << 16)
     v2 = START[:10] + b"\x02" + START[11:-2]
     core.rx(proto.SOF + v2[2:] + proto.crc16(v2[2:]).to_bytes(2, "little"))
     # a v2.1 board answers a v2 START with VERSION and its own version (the doc's example is the mirror image:
@@ -65,8 +68,10 @@ def test_sensor_example_and_first_period():
     core.rx(proto.encode(T.VALVES, 6, 0, proto.INFLATE))
     for _ in range(5):
         core.tick(1500, 250)
-    # the doc's SENSOR: SEQ 1, T_US 5000, flex 1500, pressure 250, valves inflate, flags 0, ack_seq 6
-    assert core.tx() == _hex("a5 5a | 0a | 01 | 01 00 | 88 13 00 00 | 34 12 dc 05 fa 00 01 00 06 00 | 2b 99")
+    # the doc's SENSOR (T_US 5000, flex 1500, pressure 250, valves inflate, flags 0, ack_seq 6) but SEQ 2: the
+    # doc's example is SEQ 1, which v2.1's EVENT LIMITS now takes
+    doc = _hex("a5 5a | 0a | 01 | 01 00 | 88 13 00 00 | 34 12 dc 05 fa 00 01 00 06 00 | 2b 99")
+    assert core.tx() == proto.encode(T.SENSOR, 2, 5000, *proto.Decoder().feed(doc)[0].fields())
 
 
 def test_conversion_constants_match_the_twin():
@@ -126,6 +131,10 @@ def _lockstep(seed: int, ms: int = 6000):
         send(T.START, proto.PROTOCOL_VERSION, 0, session, 200, 100, p_max, p_abort)
         board.start(100, p_max, p_abort)
         board.events.clear()
+        # v2.1: EVENT LIMITS names the first readings at or above p_abort and p_max by the twin's conversion
+        adc, ps = cfg.adc, cfg.pressure_sensor
+        limits = pressure_counts_at_or_above(p_abort, adc, ps) | pressure_counts_at_or_above(p_max, adc, ps) << 16
+        want_events.append((session, int(proto.Event.LIMITS), limits))
         return p_max, p_abort
 
     p_max, p_abort = start()

@@ -33,7 +33,9 @@ def test_command_line_serves_the_c_core(twin_cfg, exp_cfg):
                 samples.append(rig.read(0.5))
             assert samples[-1].valves == proto.INFLATE and samples[-1].pressure_pa > 10e3
             assert all(s.session == rig.session and not s.anomalies for s in samples)
-            assert all(s.t_raw_us == 5000 * s.seq for s in samples)  # no event yet: SEQ n is the n-th period
+            # the ack is SEQ 0, EVENT LIMITS SEQ 1 (v2.1), no event since: SENSOR SEQ n is period n - 1
+            assert all(s.t_raw_us == 5000 * (s.seq - 1) for s in samples)
+            assert rig.board_limits_counts == (1134, 911)  # p_abort 130 kPa, p_max 100 kPa on the core's grid
             for _ in range(20):
                 rig.command(PressureCommand(250e3, 1000))  # above p_max: the core clamps it
                 s = rig.read(0.5)

@@ -164,7 +164,9 @@ def test_qemu_firmware_with_the_real_host(qemu_board, twin_cfg, exp_cfg):
         assert rig.counters()["dropped"] == 0  # every frame's CRC was right
         seqs = [s.seq for s in samples]
         assert all(b - a == s.frames for a, b, s in zip(seqs, seqs[1:], samples[1:], strict=False))
-        assert all(s.t_raw_us == 5000 * s.seq for s in samples)  # no EVENT yet: SENSOR n at n periods
+        # the ack is SEQ 0, EVENT LIMITS SEQ 1 (v2.1), no EVENT since: SENSOR SEQ n at period n - 1
+        assert all(s.t_raw_us == 5000 * (s.seq - 1) for s in samples)
+        assert rig.board_limits_counts == (1134, 911)
         assert (samples[-1].flex_v, samples[-1].valves) == (pytest.approx(2000 * 3.3 / 4095), proto.INFLATE)
         assert samples[-1].pressure_pa == pytest.approx(166 * 134.3034 - 22222.2, abs=1.0)
         deadline = time.monotonic() + 5

@@ -29,6 +29,8 @@ EXAMPLES = {
                      "a5 5a 10 04 00 00 00 00 00 00 21 00 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 64 34"),
     "START_ACK v2": (encode(T.START_ACK, 0, 0, 2, proto.AckStatus.VERSION, S, *LIMITS),
                      "a5 5a 10 04 00 00 00 00 00 00 02 01 34 12 c8 00 64 00 a0 86 01 00 d0 fb 01 00 c1 34"),
+    "LIMITS": (encode(T.EVENT, 1, 0, S, proto.Event.LIMITS, 1134 | 911 << 16),
+               "a5 5a 07 02 01 00 00 00 00 00 34 12 06 6e 04 8f 03 72 5d"),
     "SENSOR": (encode(T.SENSOR, 1, 5000, S, 1500, 250, proto.INFLATE, 0, 6),
                "a5 5a 0a 01 01 00 88 13 00 00 34 12 dc 05 fa 00 01 00 06 00 2b 99"),
     "BOOT": (encode(T.EVENT, 0, 0, 0, proto.Event.BOOT, 0x21),

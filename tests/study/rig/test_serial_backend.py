@@ -53,7 +53,8 @@ def test_start_waits_for_ack_and_ignores_a_stale_stream(emulator, serial_rig):
     assert rig.session != 0x5EED and emu.emulator.session == rig.session
     assert all(s.session == rig.session for s in samples)
     # START resets SEQ and clock: the ack is SEQ 0 at 0 us, SENSOR n at n periods (a loaded host may skip some)
-    assert samples[0].seq == samples[0].frames and samples[0].t_raw_us == 5000 * samples[0].seq
+    # (v2.1: EVENT LIMITS is SEQ 1, so SENSOR n is SEQ n + 1)
+    assert samples[0].seq == samples[0].frames + 1 and samples[0].t_raw_us == 5000 * (samples[0].seq - 1)
     assert all(s.t_us < 1_000_000 for s in samples)  # never the dead session's 601 s
     assert _anomalies(samples) == []
     assert rig.ack == (0x21, 0, rig.session, 200, 100, 100_000, 130_000)
@@ -184,6 +185,17 @@ def test_zero_check_refuses_a_pressure_offset(twin_cfg, serial_rig, core):
         rig = serial_rig(emu)
         rig.start(200)  # within the sensor's accuracy: runs
         assert rig.started
+
+
+def test_a_board_with_another_pressure_conversion_is_refused(emulator, serial_rig):
+    """v2.1 (issue 22, item 5): a board that enforces p_abort at another reading than this host's conversion
+    puts it (here 10 counts, 1.3 kPa, higher) is refused at START; one count of difference is accepted."""
+    rig = serial_rig(emulator(Faults(limits_counts_offset=10)))
+    with pytest.raises(StartRefused, match="trips p_abort at reading 1144.*their pressure conversions differ"):
+        rig.start(200)
+    rig = serial_rig(emulator(Faults(limits_counts_offset=1)))
+    rig.start(200)
+    assert rig.board_limits_counts == (1135, 912)
 
 
 def test_vent_over_a_dead_link_is_not_acknowledged(emulator, serial_rig):
@@ -373,11 +385,14 @@ def test_board_state_machine_on_the_wire(emulator):
         assert (ack.type, ack.seq, ack.t_us) == (proto.FrameType.START_ACK, 0, 0)
         assert ack.fields() == (0x21, proto.AckStatus.OK, 0x4242, 200, 100, 100_000, 130_000)
         sensors = [f for f in run[1:] if f.type == proto.FrameType.SENSOR]
-        assert [f.seq for f in sensors[:3]] == [1, 2, 3] and [f.t_us for f in sensors[:3]] == [5000, 10_000, 15_000]
+        limits = run[1]  # v2.1: EVENT LIMITS right after the ack, SEQ 1, T_US 0
+        assert (limits.type, limits.seq, limits.t_us) == (proto.FrameType.EVENT, 1, 0)
+        assert limits.fields() == (0x4242, proto.Event.LIMITS, 1134 | 911 << 16)
+        assert [f.seq for f in sensors[:3]] == [2, 3, 4] and [f.t_us for f in sensors[:3]] == [5000, 10_000, 15_000]
         assert all(f.session == 0x4242 for f in run[1:])  # every board frame after the ack is the session's
         assert sensors[0].fields()[3:5] == (proto.EXHAUST, 0)  # vented valves, not latched, before any command
         # silence: the watchdog fires once, with the silence in ms, then VENTED cause 3; streaming goes on
-        events = [f.fields() for f in run + _frames(port, 0.1) if f.type == proto.FrameType.EVENT]
+        events = [f.fields() for f in run[2:] + _frames(port, 0.1) if f.type == proto.FrameType.EVENT]
         assert events[0][:2] == (0x4242, proto.Event.WATCHDOG) and 100 <= events[0][2] <= 106
         assert events[1] == (0x4242, proto.Event.VENTED, proto.VentCause.WATCHDOG)
         # STOP: streaming ends, the latch stays, STATUS resumes with the session's flags
