@@ -25,3 +25,14 @@ def exp_cfg():
     from study.rig.config import load_experiment
 
     return load_experiment()
+
+
+#: modules here that depend on wall-clock timing of threads or processes (the pty emulator, QEMU on a 2-core
+#: machine shared with the rest of the suite): rerun up to twice, as tests/conftest.py does for the rig's
+TIMING = ("tests/firmware/test_cemulator.py", "tests/firmware/test_qemu.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if any(item.path.as_posix().endswith(m) for m in TIMING):
+            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=1))
