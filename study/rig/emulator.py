@@ -15,6 +15,7 @@ serves until Ctrl-C)::
 
     python -m study.rig.emulator [--twin FILE] [--fault NAME=VALUE ...] [--seed 1]
     python -m study.rig.emulator --fault pressure_rail_at=1.0 --fault stiffness=0.08
+    python -m study.rig.emulator --core c            # the firmware's C core (study.rig.cemulator)
     python -m study experiment --rig serial:/dev/pts/5 --out results/experiment-pty
 """
 
@@ -35,7 +36,7 @@ import numpy as np
 
 from study.rig import protocol as proto
 from study.rig.config import TwinConfig, load_twin
-from study.rig.sensors import adc_counts
+from study.rig.sensors import adc_counts, pressure_counts_at_or_above
 from study.rig.twin import Board
 
 T = proto.FrameType
@@ -63,6 +64,8 @@ class Faults:
     pressure_rail_at, pressure_rail_v : the pressure channel reads ``pressure_rail_v`` volts
         (ADC side; 0 V is below the MPX5500DP's 0.2 V floor) from then on.
     pressure_freeze_at : the pressure channel holds its reading from then on.
+    pressure_offset_pa : Pa, the pressure channel reads this much high from power-up (a sensor offset: the
+        v2.1 host's zero check refuses it before anything inflates).
     flex_freeze_at : the flex channel holds its reading from then on.
 
     Board clock (what T_US says; the firmware's own timing stays right)
@@ -87,7 +90,11 @@ class Faults:
         clock from ``stale_t0_us`` (601 s), at ``stale_rate_hz``, until a START.
     ignore_p_abort : the firmware does not enforce p_abort (host-side checks are all there is).
     ignore_p_max : the firmware does not clamp PRESSURE set-points to p_max.
+    ignore_vent : the firmware acknowledges VENT frames (ack_seq, watchdog) but does not act on them: only its
+        watchdog vents once the host falls silent (the v2.1 host must not call that an acknowledged vent).
     version : the protocol version the board speaks (another one: START is refused).
+    limits_counts_offset : counts added to the thresholds the board reports in EVENT LIMITS, as a board whose
+        pressure conversion differs from the host's would report them (the v2.1 host refuses more than one).
     stiffness : N m/rad, replaces [mechanics].stiffness of the twin (a stiff actuator reaches
         the 150 kPa supply within the angle limits); None keeps the configured one.
     """
@@ -99,6 +106,7 @@ class Faults:
     pressure_rail_at: float | None = None
     pressure_rail_v: float = 0.0
     pressure_freeze_at: float | None = None
+    pressure_offset_pa: float = 0.0
     flex_freeze_at: float | None = None
     t0_us: int = 0
     clock_step_at: float | None = None
@@ -115,7 +123,9 @@ class Faults:
     stale_rate_hz: int = 200
     ignore_p_abort: bool = False
     ignore_p_max: bool = False
+    ignore_vent: bool = False
     version: int = proto.PROTOCOL_VERSION
+    limits_counts_offset: int = 0
     stiffness: float | None = None
 
     def __post_init__(self) -> None:
@@ -145,6 +155,7 @@ class Emulator:
         self.fd = fd
         self.faults = faults
         self.board = Board(twin_for(cfg, faults), seed)
+        self.board.pressure_offset_pa = float(faults.pressure_offset_pa)
         self.rng = np.random.default_rng(None if seed is None else seed + 1)
         self.decoder = proto.Decoder()
         self.seq = 0
@@ -234,17 +245,24 @@ class Emulator:
         self.seq = 0
         self._clock0 = self.faults.t0_us
         echo = (rate, wd, p_max, p_abort)
-        if version != self.faults.version:
-            self._send(T.START_ACK, self.faults.version, int(proto.AckStatus.VERSION), session, *echo)
+        self._next_status = time.monotonic() + STATUS_PERIOD  # a refusal: IDLE, STATUS from 0.5 s on
+        if version != self.faults.version:  # v2.1: a refusal is SEQ 0 at T_US 0
+            self._emit(self._frame(T.START_ACK, self.faults.version, int(proto.AckStatus.VERSION), session, *echo,
+                                   t_us=0))
             return
         ok = (RATE_RANGE[0] <= rate <= RATE_RANGE[1] and WATCHDOG_RANGE[0] <= wd <= WATCHDOG_RANGE[1]
-              and 0 < p_max <= p_abort <= P_ABORT_CEILING)
+              and 0 < p_max <= p_abort <= P_ABORT_CEILING and session != 0)
         if not ok:
-            self._send(T.START_ACK, version, int(proto.AckStatus.LIMITS), session, *echo)
+            self._emit(self._frame(T.START_ACK, version, int(proto.AckStatus.LIMITS), session, *echo, t_us=0))
             return
         self.starts += 1
         self._begin(session, rate, wd, p_max, p_abort, clock0=self.faults.t0_us)
         self._send(T.START_ACK, version, int(proto.AckStatus.OK), session, *echo)
+        # v2.1: the readings the board trips p_abort (and clamps p_max) at, by its conversion
+        adc, ps = self.board.cfg.adc, self.board.cfg.pressure_sensor
+        c_abort = pressure_counts_at_or_above(p_abort, adc, ps) + self.faults.limits_counts_offset
+        c_max = pressure_counts_at_or_above(p_max, adc, ps) + self.faults.limits_counts_offset
+        self._send(T.EVENT, session, int(proto.Event.LIMITS), (c_abort & 0xFFFF) | (c_max & 0xFFFF) << 16)
 
     def _handle(self, f: proto.Frame) -> None:
         self.last_host_seq = f.seq
@@ -254,16 +272,23 @@ class Emulator:
         if not self.streaming:
             return  # IDLE: only START is acted on
         if f.type == T.STOP:
+            # v2.1: the queued EVENTs and VENTED(2) (from RUN) with the session's clock, then at once the
+            # STATUS that acknowledges the STOP (IDLE, the stopped session, its flags)
             self.board.stop()
+            for code, value in self.board.events:
+                self._send(T.EVENT, self.session, int(code), int(value))
+            self.board.events.clear()
             self.streaming = False
-            self._next_status = time.monotonic()
+            self._send_status()
+            self._next_status = time.monotonic() + STATUS_PERIOD
         elif f.type == T.VALVES:
             self.board.set_valves(f.fields()[0])
         elif f.type == T.PRESSURE:
             self.board.set_pressure(*f.fields())
         elif f.type == T.VENT:
             self.board.host_alive()
-            self.board.vent(proto.VentCause.HOST_VENT)
+            if not self.faults.ignore_vent:
+                self.board.vent(proto.VentCause.HOST_VENT)
         elif f.type == T.HEARTBEAT:
             self.board.host_alive()
 
@@ -335,6 +360,11 @@ class Emulator:
             return
         self._emit(frame, faults=True)
 
+    def _send_status(self) -> None:
+        since_boot = int((time.monotonic() - self._boot) * 1e6)  # IDLE: the clock since power-up
+        self._emit(self._frame(T.STATUS, self.session, int(self.board.state), self.faults.version,
+                               self.board.flags(), t_us=since_boot & 0xFFFFFFFF))
+
     # ------------------------------------------------------------ main loop
     def serve(self, stop: threading.Event) -> None:
         self._next = max(self._next, time.monotonic()) if self.streaming else time.monotonic()
@@ -353,9 +383,7 @@ class Emulator:
             if not self.streaming:
                 if now >= self._next_status:
                     self._next_status = now + STATUS_PERIOD
-                    since_boot = int((now - self._boot) * 1e6)  # IDLE: the clock since power-up
-                    self._emit(self._frame(T.STATUS, self.session, int(self.board.state), self.faults.version,
-                                           self.board.flags(), t_us=since_boot & 0xFFFFFFFF))
+                    self._send_status()
                 continue
             while self.streaming and now >= self._next:
                 # catching up after a stall: still read the host between frames, as an interrupt-driven UART would
@@ -368,15 +396,33 @@ class Emulator:
                 self._next += dt
 
 
-class PtyEmulator:
-    """An :class:`Emulator` on a fresh pty, served from a daemon thread. ``port`` is the slave device."""
+#: board logic behind the pty: "py" (study.rig.twin.Board) or "c" (the firmware's C core, study.rig.cemulator)
+CORES = ("py", "c")
 
-    def __init__(self, cfg: TwinConfig | None = None, faults: Faults = Faults(), seed: int | None = 0) -> None:
+
+class PtyEmulator:
+    """An :class:`Emulator` on a fresh pty, served from a daemon thread. ``port`` is the slave device.
+
+    ``core="c"``: the reference firmware's C core instead (:class:`study.rig.cemulator.CoreEmulator`)."""
+
+    def __init__(self, cfg: TwinConfig | None = None, faults: Faults = Faults(), seed: int | None = 0,
+                 core: str = "py") -> None:
+        if core not in CORES:
+            raise ValueError(f"core {core!r}: use one of {', '.join(CORES)}")
+        cls = Emulator
+        if core == "c":
+            from study.rig.cemulator import CoreEmulator as cls
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         os.set_blocking(self.master, False)
         self.port = os.ttyname(self._slave)
-        self.emulator = Emulator(self.master, cfg or load_twin(), faults, seed)
+        try:
+            self.emulator = cls(self.master, cfg or load_twin(), faults, seed)
+        except BaseException:
+            os.close(self.master)
+            os.close(self._slave)
+            raise
+        self.core = core
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self.emulator.serve, args=(self._stop,), daemon=True,
                                         name="firmware-emulator")
@@ -429,14 +475,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--truncate", type=float, default=0.0, help="fraction of frames cut short")
     ap.add_argument("--drop-at", type=float, default=None, help="go silent this many seconds after START")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--core", choices=CORES, default="py",
+                    help="board logic: py (the Python board) or c (the firmware's C core, built with gcc on first use)")
     args = ap.parse_args(argv)
     try:
         faults = Faults(corrupt=args.corrupt, truncate=args.truncate, drop_at=args.drop_at, **dict(args.fault))
     except (TypeError, ValueError) as exc:
         ap.error(str(exc))
-    emu = PtyEmulator(load_twin(args.twin), faults, args.seed)
+    from study.errors import StudyError
+
+    try:
+        emu = PtyEmulator(load_twin(args.twin), faults, args.seed, core=args.core)
+    except StudyError as exc:  # the C core cannot be built here
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # a fault the C core has no switch for
+        ap.error(str(exc))
     print(emu.port, flush=True)
-    print(f"firmware emulator (protocol v{faults.version}) serving on {emu.port} (Ctrl-C to stop)",
+    print(f"firmware emulator ({args.core} core, protocol v{faults.version}) serving on {emu.port} (Ctrl-C to stop)",
           file=sys.stderr, flush=True)
     with emu:
         try:
