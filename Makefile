@@ -54,7 +54,7 @@ lint: $(STAMP)
 # the committed summaries of docs/reproduction.md ("What it takes to reproduce the printed numbers"):
 # the staged search (each scheme alone, then the shared configuration, then CMA-ES refinement), all targets
 # and the angle column alone
-EXPLAIN_ARGS ?= --trials 300 --seed 0
+EXPLAIN_ARGS ?= --trials 200 --seed 0
 explain: $(STAMP)
 	$(VPY) -m study explain $(EXPLAIN_ARGS) --out results/explain --quiet
 	$(VPY) -m study explain $(EXPLAIN_ARGS) --targets rmse_angle_deg --out results/explain-angle --quiet

@@ -15,7 +15,7 @@ Measured side by side in one run:
    the scalar loop's for each paper scheme, and the agreement of its metrics;
 6. ``python -m study explain`` end to end, when the command is available: ``--strategy joint --trials N``
    (the speed target's 2000 trials of the shared configuration) and the staged search at ``make explain``'s
-   budget (``--trials 300``: each scheme alone, the shared configuration, CMA-ES refinements).
+   budget (``--trials 200``: each scheme alone, the shared configuration, CMA-ES refinements).
 
 Usage: ``.venv/bin/python benchmarks/run.py [--quick] [--mc-draws N] [--scaling-draws N]
 [--explain-trials N]``.
@@ -174,7 +174,7 @@ EXPLAIN_TIMEOUT_S = 660
 
 
 #: the staged search's budget of ``make explain`` (EXPLAIN_ARGS), timed beside the joint 2000 trials
-STAGED_TRIALS = 300
+STAGED_TRIALS = 200
 
 
 def bench_explain(tmp: Path, trials: int, strategy: str = "joint") -> dict:

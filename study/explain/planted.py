@@ -30,7 +30,7 @@ from study.explain import space as space_mod
 from study.io import StudyError, atomic_dir, check_out, read_toml
 
 DEFAULT_PLANTS = data_dir() / "configs" / "explain_planted.toml"
-DEFAULT_TRIALS = 300
+DEFAULT_TRIALS = 200
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
