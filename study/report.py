@@ -16,12 +16,13 @@ import pandas as pd
 
 import softsmc
 from softsmc import ERRATA
+from softsmc.readings import READINGS
 from softsmc.schemes import concerned
 from study import ablations, tables
 
 
 def assumptions(c: dict) -> list[tuple[str, str, str]]:
-    """(id, what, value used) of the assumptions A1-A8, from the resolved configuration ``c``."""
+    """(id, what, value used) of the assumptions A1-A11, from the resolved configuration ``c``."""
     sim, dist, plant, ref = c["simulation"], c["disturbance"], c["plant"], c["refinement"]
     m = c["metrics"]
     tol = m["reaching_tol"]
@@ -44,6 +45,8 @@ def assumptions(c: dict) -> list[tuple[str, str, str]]:
          f"slope thresholds {ref['continuity_slope']} / {ref['singularity_slope']}; "
          f"a negative power at a base below {ref['singular_base']:g} counts as singular"),
         ("A8", "experiment trajectory", "not used by the simulation study"),
+        *((r.id, r.title, f"{m.get(r.key, r.reference)}: {r.choices.get(m.get(r.key, r.reference), '')}")
+          for r in READINGS.values() if r.id != "A6"),
     ]  # fmt: skip
 
 

@@ -147,6 +147,6 @@ def test_report_checks_claims_and_lists_errata_and_assumptions(reduced):
     assert "## The paper's claims" in text
     for eid in softsmc.ERRATA:
         assert f"| {eid} |" in text
-    for aid in range(1, 9):
+    for aid in range(1, 12):  # A1-A8 and the metric readings A9-A11 (issue 21)
         assert f"| A{aid} |" in text
     assert "ordering of the schemes by angle RMSE" in text
