@@ -146,12 +146,7 @@ def write(out: str | Path, t2: pd.DataFrame, cfg) -> Path:
         "",
         "## The paper's claims",
         "",
-        "| claim of the paper | holds? | evidence |",
-        "|---|---|---|",
-    ]
-    for claim, holds, ev in claims(t2):
-        lines.append(f"| {claim} | {'yes' if holds else '**no**'} | {ev} |")
-    lines += [
+        *claims_table(t2),
         "",
         "## Errata used",
         "",
@@ -159,19 +154,7 @@ def write(out: str | Path, t2: pd.DataFrame, cfg) -> Path:
         "(full horizon; `errata_effects.csv`; `python -m study sensitivity` does the same with refinement "
         "and the assumptions).",
         "",
-        "| id | what | reading used | compared with | effect (angle RMSE deg, reaching time s) |",
-        "|---|---|---|---|---|",
-    ]
-    for eid, e in ERRATA.items():
-        used = sorted({getattr(cfg.variants(s), eid) for s in cfg.schemes if s in concerned(eid)}) or ["reference"]
-        if effects is None:
-            alt, eff = "", "not computed"
-        else:
-            rows = effects[effects["erratum"] == eid]
-            alt = ", ".join(dict.fromkeys(rows["alternative"])) if len(rows) else ""
-            eff = _effect_text(rows)
-        lines.append(f"| {eid} | {e.title} | {', '.join(used)} | {alt} | {eff} |")
-    lines += [
+        *errata_table(cfg, effects),
         "",
         "E8 (s̄ gains not given: λ13 = λ11, λ14 = λ12 unless set in `[gains.proposed]`) and E12 "
         "(typos of Appendix B, fixed in data/paper/gains.toml) are values, not readings.",
@@ -181,12 +164,7 @@ def write(out: str | Path, t2: pd.DataFrame, cfg) -> Path:
     lines += [
         "## Assumptions used",
         "",
-        "| id | what | value |",
-        "|---|---|---|",
-    ]
-    for aid, what, value in assumptions(c):
-        lines.append(f"| {aid} | {what} | {value} |")
-    lines += [
+        *assumptions_table(c),
         "",
         "## Notes",
         "",
@@ -200,6 +178,35 @@ def write(out: str | Path, t2: pd.DataFrame, cfg) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def claims_table(t2: pd.DataFrame) -> list[str]:
+    """The markdown lines of the claims table (:func:`claims`): report.md's and the recording's Verdict tab."""
+    lines = ["| claim of the paper | holds? | evidence |", "|---|---|---|"]
+    for claim, holds, ev in claims(t2):
+        lines.append(f"| {claim} | {'yes' if holds else '**no**'} | {ev} |")
+    return lines
+
+
+def errata_table(cfg, effects: pd.DataFrame | None) -> list[str]:
+    """The markdown lines of the errata table: each erratum, the reading used and its rerun effect."""
+    lines = ["| id | what | reading used | compared with | effect (angle RMSE deg, reaching time s) |",
+             "|---|---|---|---|---|"]
+    for eid, e in ERRATA.items():
+        used = sorted({getattr(cfg.variants(s), eid) for s in cfg.schemes if s in concerned(eid)}) or ["reference"]
+        if effects is None:
+            alt, eff = "", "not computed"
+        else:
+            rows = effects[effects["erratum"] == eid]
+            alt = ", ".join(dict.fromkeys(rows["alternative"])) if len(rows) else ""
+            eff = _effect_text(rows)
+        lines.append(f"| {eid} | {e.title} | {', '.join(used)} | {alt} | {eff} |")
+    return lines
+
+
+def assumptions_table(c: dict) -> list[str]:
+    """The markdown lines of the assumptions table (:func:`assumptions`)."""
+    return ["| id | what | value |", "|---|---|---|"] + [f"| {a} | {w} | {v} |" for a, w, v in assumptions(c)]
 
 
 def _effect_text(rows: pd.DataFrame) -> str:

@@ -174,12 +174,6 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
         written.append("figures/")
         timings["figures"] = time.perf_counter() - t0
 
-        if cfg["output"]["recording"]:
-            t0 = time.perf_counter()
-            recording.write(tmp / "recordings" / "simulation.rrd", frames, tables.to_markdown(t2), cfg)
-            written.append("recordings/simulation.rrd")
-            timings["recording"] = time.perf_counter() - t0
-
         if cfg["output"]["errata_effects"]:
             t0 = time.perf_counter()
             written += tables.write_effects(effects.errata_effects(cfg, t2, progress), tmp, cfg.data, cfg.source)
@@ -188,6 +182,15 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
         report.write(tmp, t2, cfg)
         written.append("report.md")
         timings["report"] = time.perf_counter() - t0
+
+        if cfg["output"]["recording"]:  # after the report: its Verdict tab shows the claims, errata and effects
+            t0 = time.perf_counter()
+            md = tmp / ablations.MD
+            recording.write(tmp / "recordings" / "simulation.rrd", frames, t2, cfg,
+                            ablation_runs={s: all_runs[s][0] for s in extra}, effects=tables.read_effects(tmp),
+                            ablation_md=md.read_text() if md.is_file() else None)
+            written.append("recordings/simulation.rrd")
+            timings["recording"] = time.perf_counter() - t0
 
         timings["total"] = time.perf_counter() - t_all
         summary = {"out": str(out), "written": written + ["timings.json"], "timings_s": timings,

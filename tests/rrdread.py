@@ -49,3 +49,29 @@ def blueprint_values(path, column: str, entity: str | None = None, *, with_entit
             values = _flat(batch, column)
             found += [(chunk.entity_path, x) for x in values] if with_entity else values
     return found
+
+
+def content(path) -> list[tuple]:
+    """The decoded content of a recording, blueprint included, without what rerun mints per write.
+
+    One entry per chunk: (store kind, entity path, static, column names, values), the row-id
+    column and the chunk id (TUIDs: wall-clock time and a counter) left out; every other
+    column, timelines and component values, is kept. Sorted, so two writes of the same
+    inputs compare equal exactly when they hold the same data.
+    """
+    reader = RrdReader(path)
+    out = []
+    for kind, stores in (("recording", reader.recordings()), ("blueprint", reader.blueprints())):
+        for store in stores:
+            for chunk in reader.stream(store=store):
+                batch = chunk.to_record_batch()
+                names = [n for n in batch.schema.names if not n.endswith("RowId")]
+                values = tuple(repr(batch.column(n).to_pylist()) for n in names)
+                out.append((kind, chunk.entity_path, chunk.is_static, tuple(names), values))
+    return sorted(out)
+
+
+def store_ids(path) -> dict[str, list[str]]:
+    """Application and recording ids of the stores of a recording (``recordings``, ``blueprints``)."""
+    reader = RrdReader(path)
+    return {"recordings": [str(s) for s in reader.recordings()], "blueprints": [str(s) for s in reader.blueprints()]}
