@@ -138,7 +138,7 @@ MARKER_COLOR = "#ffffff"  # white on the dark viewer: the PNGs' black dashed lin
 PAPER_MARKER_COLOR = "#ffd400"
 MARKER_SIZE = 6.0  # points (radius)
 PAD = 0.04  # fraction of a view's time range added at each end (the viewer centres a tick label on its tick)
-Y_MARGIN = 0.1  # fraction of a zoom's data range added above and below its fixed y range
+Y_MARGIN = 0.2  # fraction of a tick step added above and below a zoom's fixed y range (:func:`nice_range`)
 
 
 def paper_order(schemes) -> list[str]:
@@ -249,10 +249,12 @@ def tab_names(bp: rrb.Blueprint) -> list[str]:
     return [str(c.name) for c in bp.root_container.contents]
 
 
-#: legend corners of the full-run plots, where the paper's curves leave room (transients at the left, the
-#: 45-50 s crest of the trajectory at the right top); insets and per-scheme plots hide theirs
-LEGEND = {"pressure": rrb.Corner2D.LeftBottom, "angle": rrb.Corner2D.LeftBottom,
-          "error": rrb.Corner2D.RightBottom, "velocity": rrb.Corner2D.LeftBottom, "other": rrb.Corner2D.RightTop}
+#: legend corners of the full-run plots, where the curves leave room (seen in the viewer: pressure rises from
+#: about 1 kPa at the left, the angle's 45-50 s crest is at the right top, errors settle at 0 after the t = 0
+#: transients, the gains grow from the left bottom); insets and per-scheme plots hide theirs
+LEGEND = {"pressure": rrb.Corner2D.LeftTop, "angle": rrb.Corner2D.RightBottom, "error": rrb.Corner2D.RightBottom,
+          "velocity": rrb.Corner2D.RightTop, "velocity_error": rrb.Corner2D.RightTop, "other": rrb.Corner2D.RightTop,
+          "adaptation": rrb.Corner2D.LeftTop}
 
 
 def blueprint(schemes: list[str], t_end: float = 50.0, active_tab: int = 0, ablations: list[str] | tuple = (),
@@ -328,13 +330,13 @@ def blueprint(schemes: list[str], t_end: float = 50.0, active_tab: int = 0, abla
                      note("fig7", "Fig. 7 note"), row_shares=[6, 4, 2], name="Fig. 7 HOSM+FTSM"),
         rrb.Vertical(row(_view("Fig. 8a velocity q' (deg/s)", v_all, run, LEGEND["velocity"]), "Fig. 8a q' (deg/s)",
                          v_all, "start"),
-                     row(_view("Fig. 8b q' - q_d' (deg/s)", each("err_qdot"), run, LEGEND["error"]),
+                     row(_view("Fig. 8b q' - q_d' (deg/s)", each("err_qdot"), run, LEGEND["velocity_error"]),
                          "Fig. 8b (deg/s)", each("err_qdot"), "end"),
                      note("fig8", "Fig. 8 note"), row_shares=[6, 4, 2], name="Fig. 8 velocity"),
         observer_tab(schemes, run, present, each),
-        rrb.Grid(*[_view(title, each(sig), run, LEGEND["other"] if i == 0 else None)
-                   for i, (title, sig) in enumerate((("z (adaptive gain)", "z"), ("xi", "xi"), ("k_s1", "k_s1"),
-                                                     ("k_s2", "k_s2"), ("k_p1", "k_p1"), ("k_p2", "k_p2")))],
+        rrb.Grid(*[_view(title, each(sig), run, LEGEND["adaptation"] if sig == "k_s2" else None)  # all five
+                   for title, sig in (("z (adaptive gain)", "z"), ("xi", "xi"), ("k_s1", "k_s1"),
+                                     ("k_s2", "k_s2"), ("k_p1", "k_p1"), ("k_p2", "k_p2"))],
                  grid_columns=3, name="Adaptation"),
         rrb.Grid(*[_view(title, each(sig), run, LEGEND["other"] if i == 0 else None)
                    for i, (title, sig) in enumerate((("tau (rad/s2)", "tau"), ("u (N m)", "u"),
@@ -409,10 +411,19 @@ def layout(runs: dict[str, pd.DataFrame], t_end: float) -> dict:
         v = np.concatenate(vals) if vals else np.zeros(0)
         v = v[np.isfinite(v)]
         if len(v):
-            lo, hi = float(v.min()), float(v.max())
-            m = Y_MARGIN * max(hi - lo, 1e-9)
-            out[title] = [lo - m, hi + m]
+            out[title] = list(nice_range(float(v.min()), float(v.max())))
     return {"y": out}
+
+
+def nice_range(lo: float, hi: float) -> tuple[float, float]:
+    """[lo, hi] widened to whole steps of 1, 2 or 5 x 10^k (at most a quarter of the span, so at least four
+    ticks fall inside) plus ``Y_MARGIN`` of a step: the viewer then labels the ends of a narrow zoom (it had left
+    the 40-44 s error zoom of Fig. 8 with one label, 0)."""
+    span = max(hi - lo, 1e-12)
+    k = math.floor(math.log10(span / 4))
+    step = max(m * 10.0**k for m in (1, 2, 5) if m * 10.0**k <= span / 4)
+    a, b = math.floor(lo / step) * step, math.ceil(hi / step) * step
+    return a - Y_MARGIN * step, b + Y_MARGIN * step
 
 
 # ---------------------------------------------------------------- notes and verdict

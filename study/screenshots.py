@@ -190,7 +190,14 @@ def simulation_target(rrd_path: str | Path) -> Target:
     path = Path(rrd_path)
     cfg = json.loads(_property(path, "/__properties/config", "json"))
     schemes, t_end = list(cfg["schemes"]["run"]), float(cfg["simulation"]["T"])
-    return Target("simulation", (path,), recording.APPLICATION_ID, lambda: recording.blueprint(schemes, t_end))
+    try:
+        abl = list(_property(path, "/__properties/config", "ablations", single=False))
+        layout = json.loads(_property(path, "/__properties/layout", "json"))
+        t_end = float(_property(path, "/__properties/layout", "t_end"))
+    except StudyError:  # a recording written before the layout property (issue 23)
+        abl, layout = [], None
+    return Target("simulation", (path,), recording.APPLICATION_ID,
+                  lambda: recording.blueprint(schemes, t_end, ablations=abl, layout_=layout))
 
 
 def experiment_target(run: str | Path) -> Target:
@@ -213,15 +220,15 @@ def calibration_target(rrd_path: str | Path) -> Target:
     return Target("calibration", (Path(rrd_path),), cal.APP_ID, cal.blueprint)
 
 
-def _property(path: Path, entity: str, column: str) -> str:
+def _property(path: Path, entity: str, column: str, single: bool = True):
     from rerun.chunk import RrdReader
 
     for chunk in RrdReader(str(path)).stream():
         if chunk.entity_path == entity and chunk.is_static:
             batch = chunk.to_record_batch()
             if column in batch.schema.names:
-                (value,) = batch.column(column).to_pylist()[0]
-                return value
+                values = batch.column(column).to_pylist()[0]
+                return values[0] if single else values
     raise StudyError(f"{path}: no {entity} {column} (not a simulation recording of this package)")
 
 

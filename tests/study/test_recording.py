@@ -283,7 +283,11 @@ def test_blueprint_collapses_panels_pauses_and_moves_legends(reduced):
     assert _blueprint_values(path, "TimePanelBlueprint:play_state") == [PlayState.Following.value]
     corners = _blueprint_values(path, "PlotLegend:corner")
     assert corners and set(corners) <= {c.value for c in recording.LEGEND.values()}
-    assert Corner2D.LeftTop.value not in corners  # the t = 0 transients are at the left top
+    names = dict(_blueprint_values(path, "ViewBlueprint:display_name", with_entity=True))
+    corner = {names[e.rsplit("/", 1)[0]]: c for e, c in _blueprint_values(path, "PlotLegend:corner",
+                                                                           with_entity=True)}
+    assert corner["Fig. 3a pressure (kPa)"] == recording.LEGEND["pressure"].value
+    assert corner["Fig. 6b q - q_d (deg)"] == recording.LEGEND["error"].value == Corner2D.RightBottom.value
 
 
 def test_insets_hide_their_legends_and_zooms_have_fixed_y_ranges(reduced):
@@ -310,9 +314,14 @@ def test_zoom_y_ranges_hold_the_data_with_a_margin(reduced):
     lay = recording.layout(runs, 2.0)["y"]
     v = np.concatenate([df["q"].to_numpy() for df in runs.values()] + [runs["proposed"]["qd"].to_numpy()])
     lo, hi = lay["Fig. 6a q (rad)"]
-    span = v.max() - v.min()
-    assert lo == pytest.approx(v.min() - recording.Y_MARGIN * span) and hi == pytest.approx(
-        v.max() + recording.Y_MARGIN * span)
+    assert [lo, hi] == list(recording.nice_range(v.min(), v.max())) and lo < v.min() and hi > v.max()
+
+
+def test_nice_range_ends_past_whole_ticks():
+    # the 40-44 s error zoom of Fig. 8 (+-0.95 deg/s): steps of 0.2, ends at +-1 plus a fifth of a step
+    assert recording.nice_range(-0.953, 0.957) == pytest.approx((-1.04, 1.04))
+    assert recording.nice_range(0.0, 0.32) == pytest.approx((-0.01, 0.36))  # step 0.05
+    assert recording.nice_range(-1.92, 21.1) == pytest.approx((-6.0, 26.0))  # step 5: -5..25
 
 
 # ---------------------------------------------------------------- figure features (issue 14)
