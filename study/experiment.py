@@ -316,7 +316,7 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
             with shielded():  # the rig is open: set up everything the closing sequence needs, in one piece
                 logger = PartLogger(folder, plan.rows_per_part, {"scheme": scheme, "rig": plan.rig_spec})
                 segment = rrd.recording(folder / "recording.rrd", APPLICATION_ID, recording_id=recording_id,
-                                        blueprint=blueprint(plan.schemes))
+                                        blueprint=blueprint(plan.schemes, duration=plan.duration))
                 recorder = LiveRecorder(segment.__enter__(), scheme, plan.rows_per_part)
                 bar = progress(total=n_ticks, desc=scheme, unit="tick", leave=False)
         except KeyboardInterrupt:

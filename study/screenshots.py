@@ -207,11 +207,12 @@ def experiment_target(run: str | Path) -> Target:
     from study.rig.logs import log_folder, read_run_json
 
     logs = log_folder(run)
-    schemes = list(read_run_json(logs)["schemes"])
+    run = read_run_json(logs)
+    schemes, duration = list(run["schemes"]), run.get("duration")
     files = [p for p in [logs / record.SUMMARY_FILE, *(logs / s / "recording.rrd" for s in schemes)] if p.is_file()]
     if not files:
         raise StudyError(f"{logs}: no recording (summary.rrd, <scheme>/recording.rrd)")
-    return Target("experiment", tuple(files), APPLICATION_ID, lambda: record.blueprint(schemes))
+    return Target("experiment", tuple(files), APPLICATION_ID, lambda: record.blueprint(schemes, duration=duration))
 
 
 def calibration_target(rrd_path: str | Path) -> Target:

@@ -72,13 +72,21 @@ scheme track at about twice the paper's errors. See docs/experiment.md,
 "Result on the twin, and why it differs from the paper".
 
 Tabs: Figure 10 (angle and desired), tracking error, Figure 11/12 (observer errors),
-pressure (reference light, measured dark), z (dark) and s (light), loop compute time.
+pressure (one plot per scheme: reference light, measured dark), z and s (one plot each),
+loop compute time. The Summary says why the observer errors are large.
 """
+
+
+DESIRED = "/experiment/0_desired"
+PAD = 0.04  #: fraction of a view's time range added at each end (as the simulation recording)
 
 
 def entity(scheme: str, signal: str) -> str:
     """``/experiment/<n>_<scheme>/<signal>``, n the scheme's place in Table 1 (the registry's order), so that
-    the viewer, which orders series by entity path, lists legends in the paper's order."""
+    the viewer, which orders series by entity path, lists legends in the paper's order. Each scheme's
+    reference is ``/experiment/0_desired/<scheme>``: "desired" sorts, and is listed, first."""
+    if signal == "reference":
+        return f"{DESIRED}/{scheme}"
     return f"/experiment/{list(softsmc.SCHEMES).index(scheme) + 1}_{scheme}/{signal}"
 
 
@@ -88,15 +96,27 @@ def tint(color: str, amount: float = 0.55) -> str:
     return "#" + "".join(f"{round(c + (255 - c) * amount):02x}" for c in (r, g, b))
 
 
-def blueprint(schemes: list[str], active_tab: int = 0) -> rrb.Blueprint:
-    """The experiment's tabs (the run summary first), panels collapsed, the timeline paused."""
-    def view(name, signals, ref=False):
-        contents = [entity(s, sig) for s in schemes for sig in signals]
+def blueprint(schemes: list[str], active_tab: int = 0, duration: float | None = None) -> rrb.Blueprint:
+    """The experiment's tabs (the run summary first), panels collapsed, the timeline following (the cursor at
+    the end of the run). ``duration`` (s): every plot shows [0, duration] padded by ``PAD`` each side.
+    Pressure is one plot per scheme (reference light, measured dark: eight series on one axis buried the
+    references), z and s one plot each (their scales differ by an order of magnitude)."""
+    kw = {}
+    if duration is not None and duration > 0:
+        pad = PAD * duration
+        kw["axis_x"] = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seconds=-pad),
+                                                             end=rrb.TimeRangeBoundary.absolute(
+                                                                 seconds=duration + pad)))
+
+    def view(name, signals, ref=False, only=None):
+        contents = [entity(s, sig) for s in (only or schemes) for sig in signals]
         if ref and schemes:
             contents.insert(0, entity(schemes[0], "reference"))
         return rrb.TimeSeriesView(name=name, origin="/experiment", contents=contents,
-                                  plot_legend=rrb.Corner2D.RightTop)
+                                  plot_legend=rrb.Corner2D.RightTop, **kw)
 
+    pressure = [view(f"{softsmc.get_scheme(s).label} pressure (kPa)", ["pressure_ref", "pressure_meas"], only=[s])
+                for s in schemes]
     return rrb.Blueprint(
         rrb.Tabs(
             rrb.TextDocumentView(name="Summary", origin=SUMMARY),
@@ -104,14 +124,14 @@ def blueprint(schemes: list[str], active_tab: int = 0) -> rrb.Blueprint:
             view("Tracking error (deg)", ["tracking_error"]),
             view("Fig. 11 observer error (deg)", ["obs_angle_error"]),
             view("Fig. 12 observer error (deg/s)", ["obs_velocity_error"]),
-            view("Pressure (kPa)", ["pressure_ref", "pressure_meas"]),
-            view("z and s", ["z", "s"]),
+            rrb.Grid(*pressure, grid_columns=2, name="Pressure (kPa)") if pressure else view("Pressure (kPa)", []),
+            rrb.Vertical(view("adaptive gain z", ["z"]), view("surface s", ["s"]), name="z and s"),
             view("Compute time (us)", ["compute_time"]),
             rrb.TextDocumentView(name="Read me", origin=NOTES),
             active_tab=active_tab,
         ),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=rrd.TIMELINE, play_state="paused"),
+        rrb.TimePanel(state="collapsed", timeline=rrd.TIMELINE, play_state="following"),
     )
 
 
@@ -232,6 +252,7 @@ def summary_markdown(meta: dict, tab, sums: dict[str, dict], status: str, qd_max
                          f" | {_f(r['p_ref_max_kpa'], '.2f')} | {_f(r['duration_s'], '.1f')} |")
     else:
         lines.append("No scheme logged any data.")
+    lines += observer_section(tab)
     lines += ["", "## Stop reasons", "", "| scheme | stop | meaning | detail |", "|---|---|---|---|"]
     for k, d in sums.items():
         detail = str(d.get("stop_detail") or "").replace("|", "/")
@@ -253,6 +274,28 @@ def summary_markdown(meta: dict, tab, sums: dict[str, dict], status: str, qd_max
     return "\n".join(lines) + "\n"
 
 
+def observer_section(tab) -> list[str]:
+    """Why the observer errors of Figures 11 and 12 are large, with this run's numbers (``tab``: the analysis
+    table, ``obs_*_err_rms_deg*`` and the angle RMSE)."""
+    if tab is None or not len(tab) or "obs_angle_err_rms_deg" not in tab.columns:
+        return []
+    lines = ["", "## Why the observer errors (Figs. 11, 12) are large", "",
+             "| scheme | q1 hat - q RMS (deg) | q2 hat - q' RMS (deg/s) | angle RMSE (deg) |", "|---|---|---|---|"]
+    for _, r in tab.iterrows():
+        lines.append(f"| {r['label']} | {_f(r['obs_angle_err_rms_deg'])} | {_f(r['obs_velocity_err_rms_deg_s'])} "
+                     f"| {_f(r['rmse_angle_deg'])} |")
+    lines += ["", "Every HOSM law of the paper ((15), (29), (33), (35)) contains the opposite of the observer's "
+              "velocity injection of (8) (k21, k22) and -f(q1, q2 hat) - q3 hat: substituted into (8), they cancel, "
+              "so q2 hat follows the model's prediction (about q_d') with no measurement in its rate. The design "
+              "relies on the plant executing tau exactly, so that the plant follows the observer. Here the valves "
+              "realise the pressure only within their hysteresis band, p >= 0 clips and the chamber lags, so "
+              "estimate and actuator drift apart and the observer error is of the size of the tracking error "
+              "(the table above). The paper's small errors need a plant that executes tau; the simulation study, "
+              "where it does, has small observer errors. docs/experiment.md, \"Why the observer errors of "
+              "Figure 11 stay at several degrees\"."]
+    return lines
+
+
 def write_summary(logs: str | Path, application_id: str, recording_id: str, status: str, meta: dict, tab,
                   sums: dict[str, dict], qd_max: float = math.nan) -> tuple[Path, str]:
     """Write ``logs/summary.rrd`` (the Summary tab); returns (path, verdict line).
@@ -263,7 +306,8 @@ def write_summary(logs: str | Path, application_id: str, recording_id: str, stat
     """
     line = verdict(meta, tab, status, sums, qd_max)
     path = Path(logs) / SUMMARY_FILE
-    with rrd.recording(path, application_id, recording_id, blueprint(list(meta.get("schemes", [])))) as rec:
+    bp = blueprint(list(meta.get("schemes", [])), duration=meta.get("duration"))
+    with rrd.recording(path, application_id, recording_id, bp) as rec:
         rec.log(SUMMARY, rr.TextDocument(summary_markdown(meta, tab, sums, status, qd_max),
                                          media_type=rr.MediaType.MARKDOWN), static=True)
     return path, line

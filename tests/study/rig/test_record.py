@@ -196,9 +196,10 @@ def test_verdict_is_computed_from_the_numbers():
         "is nothing to compare with the paper.")
 
 
-def test_blueprint_opens_paused_on_the_summary(tmp_path):
+def test_blueprint_opens_on_the_summary_with_the_cursor_at_the_end(tmp_path):
     path = _write(tmp_path)
-    assert _blueprint(path, "TimePanelBlueprint:play_state") == [("/time_panel", PlayState.Paused.value)]
+    # "following": the cursor at the end of the run, not over the t = 0 transients (issue 23)
+    assert _blueprint(path, "TimePanelBlueprint:play_state") == [("/time_panel", PlayState.Following.value)]
     views = {e: n for e, n in _blueprint(path, "ViewBlueprint:display_name")}
     (tabs,) = [e for e, _ in _blueprint(path, "ContainerBlueprint:active_tab")]
     (active,) = [a for e, a in _blueprint(path, "ContainerBlueprint:active_tab") if e == tabs]
