@@ -4,7 +4,8 @@ The pinned viewer (rerun-sdk 0.41's ``rerun``) opens a recording with a blueprin
 (``.rbl``) whose active tab is the one wanted, under a virtual X server (``xvfb-run``),
 and saves a screenshot (``--screenshot-to``; it renders at twice the window size, which
 is scaled back to ``--size`` and stored as a 256-colour PNG, octree palette: the scheme
-colours survive). One file per tab:
+colours survive). A shot is kept only when the viewer, run again, gives the same image
+(:func:`shoot`: the first shot can be taken before the plot has settled). One file per tab:
 ``OUT/recording_<recording>_<tab>.png`` (default ``results/screenshots``); only files of
 that name are ever written. ``--docs docs/img`` then copies the few the docs show
 (``DOCS``) there; ``make screenshots`` does both.
@@ -105,8 +106,14 @@ def unavailable() -> str | None:
     return None
 
 
-def shoot(files, rbl: Path, out: Path, size: tuple[int, int]) -> Path:
-    """One screenshot of ``files`` opened with blueprint ``rbl``, scaled to ``size`` and written to ``out``."""
+#: screenshots per tab at most: a shot is kept only when the next one is the same image (:func:`shoot`)
+MAX_SHOTS = 4
+#: two shots are the same image when at most this fraction of pixels differs by more than SAME_LEVEL (0-255)
+SAME_FRACTION, SAME_LEVEL = 1e-4, 24
+
+
+def _shot(files, rbl: Path, out: Path, size: tuple[int, int]):
+    """One run of the viewer: its screenshot of ``files`` with blueprint ``rbl``, scaled to ``size`` (RGB)."""
     from PIL import Image
 
     w, h = size
@@ -124,14 +131,58 @@ def shoot(files, rbl: Path, out: Path, size: tuple[int, int]) -> Path:
             tail = (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]
             raise StudyError(f"the viewer made no screenshot of {files[0]}: {tail}")
         with Image.open(raw) as im:
-            small = im.convert("RGB").resize(size, Image.LANCZOS)
-        tmp = out.with_name(f".{out.name}.tmp")
-        small.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(tmp, format="PNG", optimize=True)
-        os.replace(tmp, out)
+            return im.convert("RGB").resize(size, Image.LANCZOS)
     finally:
         raw.unlink(missing_ok=True)
         shutil.rmtree(home, ignore_errors=True)
+
+
+def same_image(a, b) -> bool:
+    """Do two screenshots show the same thing (at most ``SAME_FRACTION`` of pixels off by > ``SAME_LEVEL``)?"""
+    import numpy as np
+
+    x, y = np.asarray(a, dtype=np.int16), np.asarray(b, dtype=np.int16)
+    if x.shape != y.shape:
+        return False
+    return float((np.abs(x - y).max(axis=-1) > SAME_LEVEL).mean()) <= SAME_FRACTION
+
+
+def shoot(files, rbl: Path, out: Path, size: tuple[int, int], max_shots: int = MAX_SHOTS) -> Path:
+    """A settled screenshot of ``files`` opened with blueprint ``rbl``, scaled to ``size`` and written to ``out``.
+
+    ``--screenshot-to`` can fire before the data has loaded and the plot has settled (a Fig. 5
+    surface was once drawn at -0.86 where the data is +0.002; the next shot was right), and
+    rerun 0.41 offers no state to wait on. So the viewer is run again until two consecutive
+    shots agree (:func:`same_image`), at most ``max_shots`` times; the agreed image is kept.
+    Never settling is an error naming the file. ``max_shots=1`` keeps the first shot.
+    """
+    from PIL import Image
+
+    prev = None
+    for _ in range(max(1, max_shots)):
+        img = _shot(files, rbl, out, size)
+        if max_shots <= 1 or (prev is not None and same_image(prev, img)):
+            break
+        prev = img
+    else:
+        raise StudyError(f"the viewer's screenshots of {files[0]} ({rbl.stem}) never settled: "
+                         f"{max_shots} consecutive shots all differed")
+    tmp = out.with_name(f".{out.name}.tmp")
+    img.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(tmp, format="PNG", optimize=True)
+    os.replace(tmp, out)
     return out
+
+
+def line_rows(image, rgb: tuple[int, int, int], tol: int = 40):
+    """(columns, rows): for each image column holding pixels within ``tol`` of colour ``rgb``, the median row
+    of those pixels (where a plotted line of that colour is drawn). Used to check a screenshot against data."""
+    import numpy as np
+
+    im = np.asarray(image.convert("RGB"), dtype=np.int16)
+    hit = (np.abs(im - np.asarray(rgb, dtype=np.int16)).max(axis=-1) <= tol)
+    cols = np.flatnonzero(hit.any(axis=0))
+    rows = np.array([np.median(np.flatnonzero(hit[:, c])) for c in cols])
+    return cols, rows
 
 
 def merge(files, out: Path) -> Path:
@@ -146,7 +197,7 @@ def merge(files, out: Path) -> Path:
 
 
 def render(target: Target, out_dir: Path, size=(1400, 900), tabs: list[int] | None = None,
-           log=print) -> list[Path]:
+           log=print, max_shots: int = MAX_SHOTS) -> list[Path]:
     """Every tab (or those indexed by ``tabs``) of ``target`` into ``out_dir/recording_<name>_<tab>.png``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     names = target.tabs()
@@ -160,7 +211,7 @@ def render(target: Target, out_dir: Path, size=(1400, 900), tabs: list[int] | No
             target.blueprint(i).save(target.application_id, str(rbl))
             png = check_out(out_dir / f"{PREFIX}{target.name}_{slug(tab) if len(names) > 1 else 'layout'}.png",
                             what="screenshot", folder=False)
-            written.append(shoot(files, rbl, png, size))
+            written.append(shoot(files, rbl, png, size, max_shots))
             log(f"  {target.name}: {tab!r} -> {png}")
     return written
 

@@ -15,22 +15,60 @@ needs_viewer = pytest.mark.skipif(SKIP is not None, reason=f"no viewer here: {SK
 SIZE = (640, 400)
 
 
+#: three constant lines (colour -> value) on a fixed [0, 1] y axis: their pixel rows must follow the values
+LEVELS = {"#ff8000": 0.8, "#00c8ff": 0.5, "#ff40ff": 0.2}
+
+
 def _tiny(tmp_path) -> screenshots.Target:
-    """A two-tab recording: a sine in a plot, and a markdown note."""
+    """A two-tab recording: three constant lines on a fixed y range in a plot, and a markdown note."""
     path = tmp_path / "tiny.rrd"
 
     def bp():
-        return rrb.Blueprint(rrb.Tabs(rrb.TimeSeriesView(name="sine", origin="/tiny/sine"),
-                                      rrb.TextDocumentView(name="Note (md)", origin="/tiny/note")),
+        plot = rrb.TimeSeriesView(name="levels", origin="/tiny", contents=["/tiny/**"],
+                                  axis_y=rrb.ScalarAxis(range=(0.0, 1.0)), plot_legend=rrb.PlotLegend(visible=False))
+        return rrb.Blueprint(rrb.Tabs(plot, rrb.TextDocumentView(name="Note (md)", origin="/note")),
                              rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
                              rrb.TimePanel(state="collapsed", play_state="paused"))
 
     with rrd.recording(path, "softsmc-screenshot-test", "tiny", bp()) as rec:
         t = np.linspace(0.0, 4.0, 400)
-        rrd.send_series(rec, "/tiny/sine", t, np.sin(2 * t), name="sine", color="#ff8000")
-        rec.log("/tiny/note", rr.TextDocument("# A note\n\nwith **text**", media_type=rr.MediaType.MARKDOWN),
+        for i, (color, level) in enumerate(LEVELS.items()):
+            rrd.send_series(rec, f"/tiny/level{i}", t, np.full_like(t, level), name=f"level {level}", color=color,
+                            width=3.0)
+        rec.log("/note", rr.TextDocument("# A note\n\nwith **text**", media_type=rr.MediaType.MARKDOWN),
                 static=True)
     return screenshots.Target("tiny", (path,), "softsmc-screenshot-test", bp)
+
+
+def test_same_image_tolerates_nothing_visible():
+    from PIL import Image
+
+    a = Image.fromarray(np.zeros((100, 200, 3), dtype=np.uint8))
+    b = np.zeros((100, 200, 3), dtype=np.uint8)
+    b[0, 0] = 255  # one pixel of 20 000: 5e-5, within SAME_FRACTION
+    assert screenshots.same_image(a, Image.fromarray(b))
+    b[40:50, 40:60] = 200  # a curve drawn elsewhere: 1 % of the pixels
+    assert not screenshots.same_image(a, Image.fromarray(b))
+    assert not screenshots.same_image(a, Image.fromarray(np.zeros((100, 201, 3), dtype=np.uint8)))
+
+
+def test_a_shot_is_kept_only_when_the_next_agrees(tmp_path, monkeypatch):
+    """The settling rule of shoot(), with the viewer's shots replaced by a scripted sequence of images."""
+    from PIL import Image
+
+    def img(v):
+        return Image.fromarray(np.full((20, 30, 3), v, dtype=np.uint8))
+
+    seq = [img(0), img(90), img(90), img(200)]
+    calls = []
+    monkeypatch.setattr(screenshots, "_shot", lambda *a: calls.append(1) or seq[len(calls) - 1])
+    out = screenshots.shoot(["x.rrd"], tmp_path / "t.rbl", tmp_path / "a.png", (30, 20))
+    assert len(calls) == 3 and np.asarray(Image.open(out).convert("RGB"))[0, 0, 0] == 90  # the settled image
+    calls.clear()
+    seq[:] = [img(0), img(60), img(120), img(180)]
+    with pytest.raises(screenshots.StudyError, match="never settled: 4 consecutive shots all differed"):
+        screenshots.shoot(["x.rrd"], tmp_path / "t.rbl", tmp_path / "b.png", (30, 20))
+    assert not (tmp_path / "b.png").exists()
 
 
 def test_tab_file_names():
@@ -39,12 +77,12 @@ def test_tab_file_names():
     assert screenshots.slug("Tracking error (deg)") == "tracking_error"
     assert screenshots.slug("Fig. 12 observer error (deg/s)") == "fig12_observer_error"
     names = [screenshots.slug(t) for t in recording.tab_names(recording.blueprint(list(softsmc.scheme_names())))]
-    assert len(set(names)) == len(names) == 8  # one distinct file per tab
+    assert len(set(names)) == len(names) == 12  # one distinct file per tab
 
 
 def test_target_sets_the_active_tab(tmp_path):
     target = _tiny(tmp_path)
-    assert target.tabs() == ["sine", "Note (md)"]
+    assert target.tabs() == ["levels", "Note (md)"]
     assert [target.blueprint(i).root_container.active_tab for i in (0, 1)] == [0, 1]
 
 
@@ -67,22 +105,33 @@ def test_skips_with_a_reason_without_xvfb(monkeypatch, capsys, tmp_path):
 
 
 @needs_viewer
-def test_viewer_renders_each_tab(tmp_path):
+def test_viewer_renders_each_tab_and_the_plot_matches_the_data(tmp_path):
     from PIL import Image
 
     out = tmp_path / "img"
-    paths = screenshots.render(_tiny(tmp_path), out, SIZE, log=lambda *_: None)
-    assert [p.name for p in paths] == ["recording_tiny_sine.png", "recording_tiny_note.png"]
+    target = _tiny(tmp_path)
+    # the plot settled (two shots agree); the note in one shot (three viewer runs in all, for the default suite)
+    paths = (screenshots.render(target, out, SIZE, tabs=[0], log=lambda *_: None)
+             + screenshots.render(target, out, SIZE, tabs=[1], log=lambda *_: None, max_shots=1))
+    assert [p.name for p in paths] == ["recording_tiny_levels.png", "recording_tiny_note.png"]
     assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in paths)  # no temporary files left
-    images = [np.asarray(Image.open(p).convert("RGB"), dtype=np.int16) for p in paths]
-    for p, im in zip(paths, images, strict=True):
+    images = [Image.open(p).convert("RGB") for p in paths]
+    arrays = [np.asarray(im, dtype=np.int16) for im in images]
+    for p, im in zip(paths, arrays, strict=True):
         assert im.shape == (SIZE[1], SIZE[0], 3), p
         assert len(np.unique(im.reshape(-1, 3), axis=0)) > 20, p  # not one colour: text and lines
-    changed = np.abs(images[0] - images[1]).max(axis=2) > 30
-    assert changed.mean() > 0.01  # the two tabs differ (the plot against the note)
-    # the plot tab shows the orange sine, the note tab does not
-    orange = [((im[..., 0] > 200) & (im[..., 1] > 90) & (im[..., 1] < 170) & (im[..., 2] < 60)).sum() for im in images]
-    assert orange[0] > 100 and orange[1] < 10, orange
+    assert (np.abs(arrays[0] - arrays[1]).max(axis=2) > 30).mean() > 0.01  # the two tabs differ
+    # the image against the data: each level's line is a row across the plot, in the values' order and spacing
+    rows = {}
+    for color, level in LEVELS.items():
+        cols, r = screenshots.line_rows(images[0], rrd.hex_to_rgb(color))
+        assert len(cols) > 0.5 * SIZE[0], (color, len(cols))  # drawn across most of the width
+        assert np.ptp(np.percentile(r, [10, 90])) <= 3, color  # flat: a constant
+        rows[level] = float(np.median(r))
+        assert not len(screenshots.line_rows(images[1], rrd.hex_to_rgb(color))[0]), color  # not on the note
+    (lo, mid, hi) = (rows[v] for v in sorted(LEVELS.values()))
+    assert lo > mid > hi  # larger values higher up
+    assert (lo - mid) / (mid - hi) == pytest.approx((0.5 - 0.2) / (0.8 - 0.5), abs=0.08)  # a linear y axis
 
 
 @needs_viewer
@@ -93,7 +142,7 @@ def test_every_simulation_tab_renders_differently(reduced, tmp_path):
     out_dir, _, _ = reduced
     target = screenshots.simulation_target(out_dir / "recordings" / "simulation.rrd")
     paths = screenshots.render(target, tmp_path, SIZE, log=lambda *_: None)
-    assert len(paths) == len(target.tabs()) == 8
+    assert len(paths) == len(target.tabs()) == 13  # with the Ablations tab
     images = [np.asarray(Image.open(p).convert("L"), dtype=np.int16) for p in paths]
     same_window = {"recording_simulation_fig5_surfaces.png", "recording_simulation_fig5_0-10s.png"}  # 2 s run
     for i in range(len(images)):
