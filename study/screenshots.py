@@ -108,8 +108,11 @@ def unavailable() -> str | None:
 
 #: screenshots per tab at most: a shot is kept only when the next one is the same image (:func:`shoot`)
 MAX_SHOTS = 4
-#: two shots are the same image when at most this fraction of pixels differs by more than SAME_LEVEL (0-255)
-SAME_FRACTION, SAME_LEVEL = 1e-4, 24
+#: two shots are the same image when at most SAME_FRACTION of the pixels of either differ by more than
+#: SAME_LEVEL (0-255) from every pixel of the other within SAME_SHIFT px: the viewer's anti-aliased lines move
+#: by a pixel from one run to the next (seen with rerun 0.41 on llvmpipe), a curve drawn at the wrong value
+#: moves by tens of pixels
+SAME_FRACTION, SAME_LEVEL, SAME_SHIFT = 1e-4, 24, 2
 
 
 def _shot(files, rbl: Path, out: Path, size: tuple[int, int]):
@@ -137,14 +140,25 @@ def _shot(files, rbl: Path, out: Path, size: tuple[int, int]):
         shutil.rmtree(home, ignore_errors=True)
 
 
-def same_image(a, b) -> bool:
-    """Do two screenshots show the same thing (at most ``SAME_FRACTION`` of pixels off by > ``SAME_LEVEL``)?"""
+def same_image(a, b, shift: int = SAME_SHIFT) -> bool:
+    """Do two screenshots show the same thing? Each pixel of one must have a pixel within ``shift`` px in the
+    other that is within ``SAME_LEVEL`` of it, for all but ``SAME_FRACTION`` of the pixels (both ways)."""
     import numpy as np
 
     x, y = np.asarray(a, dtype=np.int16), np.asarray(b, dtype=np.int16)
     if x.shape != y.shape:
         return False
-    return float((np.abs(x - y).max(axis=-1) > SAME_LEVEL).mean()) <= SAME_FRACTION
+
+    def unmatched(p, q):
+        h, w = p.shape[:2]
+        pad = np.pad(q, ((shift, shift), (shift, shift), (0, 0)), mode="edge")
+        best = np.full((h, w), np.iinfo(np.int16).max, dtype=np.int16)
+        for dy in range(2 * shift + 1):
+            for dx in range(2 * shift + 1):
+                np.minimum(best, np.abs(p - pad[dy:dy + h, dx:dx + w]).max(axis=-1), out=best)
+        return float((best > SAME_LEVEL).mean())
+
+    return max(unmatched(x, y), unmatched(y, x)) <= SAME_FRACTION
 
 
 def shoot(files, rbl: Path, out: Path, size: tuple[int, int], max_shots: int = MAX_SHOTS) -> Path:
@@ -196,6 +210,46 @@ def merge(files, out: Path) -> Path:
     return out
 
 
+def tab_entities(item) -> list[str] | None:
+    """The entity paths the views of a tab (container or view) show, or None when one of them shows a whole
+    subtree it cannot name (origin ``/``)."""
+    out: list[str] = []
+    if isinstance(item, rrb.View):
+        contents = item.contents
+        queries = [str(c) for c in contents] if isinstance(contents, list | tuple) else [str(contents)]
+        for q in queries:
+            q = q.strip().removeprefix("+").strip()
+            path = q.replace("$origin", str(item.origin)).removesuffix("/**")
+            if path in ("", "/"):
+                return None
+            out += [path, path + "/**"] if q.endswith("/**") else [path]
+        return out
+    for child in getattr(item, "contents", None) or []:
+        sub = tab_entities(child)
+        if sub is None:
+            return None
+        out += sub
+    return out
+
+
+def subset(path: Path, entities: list[str], out: Path, application_id: str) -> Path:
+    """The part of recording ``path`` a tab shows (its entities, the recording properties), written to ``out``
+    with the same application and recording id, so that the viewer opens it with the tab's blueprint.
+
+    The viewer loads a file progressively and ``--screenshot-to`` may fire before the last chunk
+    is in (a 46 MB simulation recording under load: four shots, four different images); a tab's
+    few megabytes load before it.
+    """
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    (rec,) = reader.recordings()
+    keep = sorted(set(entities)) + ["/__properties/**"]
+    reader.stream(store=rec).filter(content=keep).write_rrd(out, application_id=application_id,
+                                                           recording_id=rec.recording_id)
+    return out
+
+
 def render(target: Target, out_dir: Path, size=(1400, 900), tabs: list[int] | None = None,
            log=print, max_shots: int = MAX_SHOTS) -> list[Path]:
     """Every tab (or those indexed by ``tabs``) of ``target`` into ``out_dir/recording_<name>_<tab>.png``."""
@@ -208,10 +262,14 @@ def render(target: Target, out_dir: Path, size=(1400, 900), tabs: list[int] | No
             if tabs is not None and i not in tabs:
                 continue
             rbl = Path(tmp) / f"tab{i}.rbl"
-            target.blueprint(i).save(target.application_id, str(rbl))
+            bp = target.blueprint(i)
+            bp.save(target.application_id, str(rbl))
+            shown = tab_entities(bp.root_container.contents[i]) if isinstance(bp.root_container, rrb.Tabs) else None
+            tab_files = files if shown is None else (subset(files[0], shown, Path(tmp) / f"tab{i}.rrd",
+                                                            target.application_id),)
             png = check_out(out_dir / f"{PREFIX}{target.name}_{slug(tab) if len(names) > 1 else 'layout'}.png",
                             what="screenshot", folder=False)
-            written.append(shoot(files, rbl, png, size, max_shots))
+            written.append(shoot(tab_files, rbl, png, size, max_shots))
             log(f"  {target.name}: {tab!r} -> {png}")
     return written
 

@@ -151,3 +151,25 @@ def test_every_simulation_tab_renders_differently(reduced, tmp_path):
             # Fig. 5's 0-10 s zoom of a 2 s run is its whole run: only the titles and the active tab differ
             least = 0.002 if {paths[i].name, paths[j].name} == same_window else 0.01
             assert changed > least, (paths[i].name, paths[j].name, changed)
+
+
+def test_a_tab_is_shot_from_the_part_of_the_recording_it_shows(reduced, tmp_path):
+    """The viewer loads a file progressively; each tab is shot from the entities it shows (same ids), values intact."""
+    from tests import rrdread
+
+    out, cfg, _ = reduced
+    target = screenshots.simulation_target(out / "recordings" / "simulation.rrd")
+    bp = target.blueprint(1)
+    assert target.tabs()[1] == "Fig. 3 pressure"
+    shown = screenshots.tab_entities(bp.root_container.contents[1])
+    schemes = list(cfg.schemes)
+    assert set(shown) >= {recording.entity(schemes, s, "p") for s in schemes} | {f"{recording.NOTES}/fig3"}
+    part = screenshots.subset(target.files[0], shown, tmp_path / "tab1.rrd", target.application_id)
+    kept = {c[1] for c in rrdread.content(part)}
+    assert kept == {e for e in shown if not e.endswith("/**")} | {"/__properties/config", "/__properties/layout",
+                                                                 "/__properties/settings"}
+    ent = recording.entity(schemes, "proposed", "p")
+    np.testing.assert_array_equal(rrdread.series(part, ent)[1], rrdread.series(target.files[0], ent)[1])
+    full = rrdread.store_ids(target.files[0])["recordings"]
+    assert rrdread.store_ids(part)["recordings"] == full  # the same application and recording id: the .rbl applies
+    assert screenshots.tab_entities(rrb.TimeSeriesView(origin="/", name="all")) is None  # a whole tree: no subset
