@@ -12,6 +12,16 @@ def _flat(batch, column: str) -> list:
     return [x for row in batch.column(column).to_pylist() for x in (row or [])]
 
 
+def static_by_entity(path, component: str) -> dict[str, list]:
+    """entity -> every value of a static ``component`` logged there, in one pass over the file."""
+    out: dict[str, list] = {}
+    for chunk in RrdReader(path).stream().filter(is_static=True, components=component):
+        batch = chunk.to_record_batch()
+        if component in batch.schema.names:
+            out.setdefault(chunk.entity_path, []).extend(_flat(batch, component))
+    return out
+
+
 def static_values(path, entity: str, component: str) -> list:
     """Every value of a static ``component`` (e.g. ``"SeriesLines:names"``) logged at ``entity``."""
     out = []
@@ -66,9 +76,20 @@ def content(path) -> list[tuple]:
             for chunk in reader.stream(store=store):
                 batch = chunk.to_record_batch()
                 names = [n for n in batch.schema.names if not n.endswith("RowId")]
-                values = tuple(repr(batch.column(n).to_pylist()) for n in names)
+                values = tuple(_digest(batch.column(n)) for n in names)
                 out.append((kind, chunk.entity_path, chunk.is_static, tuple(names), values))
     return sorted(out)
+
+
+def _digest(column) -> str:
+    """A digest of one Arrow column's type and values (its IPC serialisation, field metadata dropped)."""
+    import hashlib
+
+    batch = pa.RecordBatch.from_arrays([column], names=["c"])
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, batch.schema) as writer:
+        writer.write_batch(batch)
+    return hashlib.sha256(sink.getvalue().to_pybytes()).hexdigest()
 
 
 def store_ids(path) -> dict[str, list[str]]:

@@ -193,10 +193,11 @@ def test_every_series_aggregates_min_max(reduced):
     out, _, _ = reduced
     path = out / "recordings" / "simulation.rrd"
     minmax = AggregationPolicy.MinMax.value
+    policy = rrdread.static_by_entity(path, "SeriesLines:aggregation_policy")
     for ent in _series(path):
         if ent.endswith(("/" + recording.MARKER, "/" + recording.PAPER_MARKER)):
             continue  # a single point
-        assert _static_text(path, ent, "SeriesLines:aggregation_policy") == [minmax], ent
+        assert policy.get(ent) == [minmax], ent
 
 
 def test_entities_follow_table1_order(reduced):
