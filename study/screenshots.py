@@ -4,8 +4,10 @@ The pinned viewer (rerun-sdk 0.41's ``rerun``) opens a recording with a blueprin
 (``.rbl``) whose active tab is the one wanted, under a virtual X server (``xvfb-run``),
 and saves a screenshot (``--screenshot-to``; it renders at twice the window size, which
 is scaled back to ``--size`` and stored as a 256-colour PNG, octree palette: the scheme
-colours survive). A shot is kept only when the viewer, run again, gives the same image
-(:func:`shoot`: the first shot can be taken before the plot has settled). One file per tab:
+colours survive). Each tab is shot from the part of the recording it shows
+(:func:`subset`: the viewer loads a file progressively), and a shot is kept only when the
+viewer, run again, gives the same image (:func:`shoot`: the first shot can be taken before
+the plot has settled). One file per tab:
 ``OUT/recording_<recording>_<tab>.png`` (default ``results/screenshots``); only files of
 that name are ever written. ``--docs docs/img`` then copies the few the docs show
 (``DOCS``) there; ``make screenshots`` does both.
