@@ -138,7 +138,7 @@ MARKER_COLOR = "#ffffff"  # white on the dark viewer: the PNGs' black dashed lin
 PAPER_MARKER_COLOR = "#ffd400"
 MARKER_SIZE = 6.0  # points (radius)
 PAD = 0.04  # fraction of a view's time range added at each end (the viewer centres a tick label on its tick)
-Y_MARGIN = 0.2  # fraction of a tick step added above and below a zoom's fixed y range (:func:`nice_range`)
+Y_MARGIN = 0.5  # fraction of a tick step added above and below a zoom's fixed y range (:func:`nice_range`)
 
 
 def paper_order(schemes) -> list[str]:
@@ -416,12 +416,13 @@ def layout(runs: dict[str, pd.DataFrame], t_end: float) -> dict:
 
 
 def nice_range(lo: float, hi: float) -> tuple[float, float]:
-    """[lo, hi] widened to whole steps of 1, 2 or 5 x 10^k (at most a quarter of the span, so at least four
-    ticks fall inside) plus ``Y_MARGIN`` of a step: the viewer then labels the ends of a narrow zoom (it had left
-    the 40-44 s error zoom of Fig. 8 with one label, 0)."""
+    """[lo, hi] widened to whole steps of 1, 2 or 5 x 10^k (at most a third of the span, so at least three
+    labelled ticks fall inside) plus ``Y_MARGIN`` of a step at each end. The viewer labels a tick only when
+    ticks are some 60 px apart and leaves out a label at the very edge: on its automatic range the 40-44 s
+    error zoom of Fig. 8 (+-0.95 deg/s, 200 px high) had one label, 0; with +-1.25 it has -1, 0 and 1."""
     span = max(hi - lo, 1e-12)
-    k = math.floor(math.log10(span / 4))
-    step = max(m * 10.0**k for m in (1, 2, 5) if m * 10.0**k <= span / 4)
+    k = math.floor(math.log10(span / 3))
+    step = max(m * 10.0**k for m in (1, 2, 5) if m * 10.0**k <= span / 3)
     a, b = math.floor(lo / step) * step, math.ceil(hi / step) * step
     return a - Y_MARGIN * step, b + Y_MARGIN * step
 

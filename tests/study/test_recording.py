@@ -319,10 +319,10 @@ def test_zoom_y_ranges_hold_the_data_with_a_margin(reduced):
 
 
 def test_nice_range_ends_past_whole_ticks():
-    # the 40-44 s error zoom of Fig. 8 (+-0.95 deg/s): steps of 0.2, ends at +-1 plus a fifth of a step
-    assert recording.nice_range(-0.953, 0.957) == pytest.approx((-1.04, 1.04))
-    assert recording.nice_range(0.0, 0.32) == pytest.approx((-0.01, 0.36))  # step 0.05
-    assert recording.nice_range(-1.92, 21.1) == pytest.approx((-6.0, 26.0))  # step 5: -5..25
+    # the 40-44 s error zoom of Fig. 8 (+-0.95 deg/s): steps of 0.5, ends at +-1 plus half a step
+    assert recording.nice_range(-0.953, 0.957) == pytest.approx((-1.25, 1.25))
+    assert recording.nice_range(-0.029, 0.324) == pytest.approx((-0.15, 0.45))  # step 0.1
+    assert recording.nice_range(-1.92, 21.1) == pytest.approx((-7.5, 27.5))  # step 5: -5..25
 
 
 # ---------------------------------------------------------------- figure features (issue 14)
