@@ -602,7 +602,7 @@ def write(path: str | Path, runs: dict[str, pd.DataFrame], t2: pd.DataFrame | st
         doc(FIG5_NOTES, fig5)
         for key, md in notes.items():
             doc(f"{NOTES}/{key}", md)
-        doc(f"{NOTES}/ablations", "# Ablations\n\n" + (ablation_md or "No ablation table in this study.\n")
+        doc(f"{NOTES}/ablations", (ablation_md or "# Ablations\n\nNo ablation table in this study.\n")
             + "\nAblation signals are decimated to their envelope "
               f"({DECIMATE_S:g} s buckets); the proposed scheme's figure signals are full rate.\n")
         first = every[schemes[0]] if schemes else (every[ablations[0]] if ablations else None)
