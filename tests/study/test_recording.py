@@ -532,3 +532,19 @@ def test_recording_id_follows_the_inputs(reduced):
     other = cfg.with_(sets=["simulation.T=1.0"])
     assert recording.recording_id(cfg) == recording.recording_id(cfg.with_())
     assert recording.recording_id(other) != recording.recording_id(cfg)
+
+
+def test_tab_notes_follow_the_claims_and_the_plant():
+    import pandas as pd
+
+    t2 = pd.DataFrame({"scheme": ["hosm-ftsm"], "rmse_angle_deg": [30.0], "rmse_angle_deg_paper": [26.4],
+                       "rmse_velocity_deg_s": [300.0], "rmse_velocity_deg_s_paper": [327.4]})
+    claim = "HOSM+FTSM's singularity gives by far the largest RMSE (26.4 deg, 327.4 deg/s)"
+    plain = {"plant": {"stiffness": 0.0, "damping": 0.0}}
+    held = recording.tab_notes(t2, [(claim, True, "")], plain)
+    assert "the oscillation is reproduced" in held["fig3"] and held["fig3"] == held["fig7"]
+    assert "30 deg, 300 deg/s" in held["fig7"] and "26.4 deg, 327 deg/s" in held["fig7"]
+    assert "**not reproduced**" in recording.tab_notes(t2, [(claim, False, "")], plain)["fig7"]
+    assert "the lumped disturbance is d1," in held["observer"]
+    stiff = recording.tab_notes(t2, [(claim, True, "")], {"plant": {"stiffness": 0.02, "damping": 0.0}})
+    assert "d1 plus that mismatch" in stiff["observer"]
