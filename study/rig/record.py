@@ -289,11 +289,25 @@ def observer_section(tab) -> list[str]:
               "so q2 hat follows the model's prediction (about q_d') with no measurement in its rate. The design "
               "relies on the plant executing tau exactly, so that the plant follows the observer. Here the valves "
               "realise the pressure only within their hysteresis band, p >= 0 clips and the chamber lags, so "
-              "estimate and actuator drift apart and the observer error is of the size of the tracking error "
-              "(the table above). The paper's small errors need a plant that executes tau; the simulation study, "
-              "where it does, has small observer errors. docs/experiment.md, \"Why the observer errors of "
-              "Figure 11 stay at several degrees\"."]
+              "estimate and actuator can drift apart. " + _drift(tab) + "The paper's small errors need a plant "
+              "that executes tau; the simulation study, where it does, has small observer errors. "
+              "docs/experiment.md, \"Why the observer errors of Figure 11 stay at several degrees\"."]
     return lines
+
+
+def _drift(tab) -> str:
+    """Which schemes' observer angle error is of the size of their tracking error (at least half), from ``tab``."""
+    ratio = tab["obs_angle_err_rms_deg"] / tab["rmse_angle_deg"]
+    big = [f"{r['label']} ({100 * x:.0f} %)" for (_, r), x in zip(tab.iterrows(), ratio, strict=True) if x >= 0.5]
+    small = [f"{r['label']} ({_f(r['obs_angle_err_rms_deg'])} deg)" for (_, r), x in
+             zip(tab.iterrows(), ratio, strict=True) if not x >= 0.5]
+    out = ""
+    if big:
+        out += "In this run the observer angle error is of the size of the tracking error for " + ", ".join(big) + \
+            " (RMS error over angle RMSE). "
+    if small:
+        out += "It stays small for " + ", ".join(small) + ". "
+    return out
 
 
 def write_summary(logs: str | Path, application_id: str, recording_id: str, status: str, meta: dict, tab,

@@ -67,4 +67,9 @@ def test_summary_explains_the_observer_errors_with_the_runs_numbers():
     part = md.split("## Why the observer errors (Figs. 11, 12) are large", 1)[1]
     assert "| Proposed | 41.20 | 612.00 | 43.90 |" in part
     assert "k21, k22" in part and "hysteresis" in part
+    assert "of the size of the tracking error for Proposed (94 %)" in part and "stays small" not in part
+    tab = pd.concat([tab, tab.assign(scheme="hosm-nftsm", label="HOSM+NFTSM", obs_angle_err_rms_deg=0.44,
+                                     rmse_angle_deg=49.9)], ignore_index=True)
+    md = record.summary_markdown({"run": "r", "schemes": ["proposed", "hosm-nftsm"]}, tab, {}, "completed")
+    assert "It stays small for HOSM+NFTSM (0.44 deg)." in md
     assert "## Why the observer errors" not in record.summary_markdown({"run": "r"}, None, {}, "stopped")
