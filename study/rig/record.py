@@ -108,15 +108,16 @@ def blueprint(schemes: list[str], active_tab: int = 0, duration: float | None = 
                                                              end=rrb.TimeRangeBoundary.absolute(
                                                                  seconds=duration + pad)))
 
-    def view(name, signals, ref=False, only=None):
+    def view(name, signals, ref=False, only=None, legend=rrb.Corner2D.RightTop):
         contents = [entity(s, sig) for s in (only or schemes) for sig in signals]
         if ref and schemes:
             contents.insert(0, entity(schemes[0], "reference"))
-        return rrb.TimeSeriesView(name=name, origin="/experiment", contents=contents,
-                                  plot_legend=rrb.Corner2D.RightTop, **kw)
+        return rrb.TimeSeriesView(name=name, origin="/experiment", contents=contents, plot_legend=legend, **kw)
 
-    pressure = [view(f"{softsmc.get_scheme(s).label} pressure (kPa)", ["pressure_ref", "pressure_meas"], only=[s])
-                for s in schemes]
+    # legends where the curves leave room (seen in the viewer on a twin run): z grows from 1 at the left, s dips
+    # from 0 after the start, the quantised measured pressure is densest around the reference
+    pressure = [view(f"{softsmc.get_scheme(s).label} pressure (kPa)", ["pressure_ref", "pressure_meas"], only=[s],
+                     legend=rrb.Corner2D.RightBottom) for s in schemes]
     return rrb.Blueprint(
         rrb.Tabs(
             rrb.TextDocumentView(name="Summary", origin=SUMMARY),
@@ -125,7 +126,8 @@ def blueprint(schemes: list[str], active_tab: int = 0, duration: float | None = 
             view("Fig. 11 observer error (deg)", ["obs_angle_error"]),
             view("Fig. 12 observer error (deg/s)", ["obs_velocity_error"]),
             rrb.Grid(*pressure, grid_columns=2, name="Pressure (kPa)") if pressure else view("Pressure (kPa)", []),
-            rrb.Vertical(view("adaptive gain z", ["z"]), view("surface s", ["s"]), name="z and s"),
+            rrb.Vertical(view("adaptive gain z", ["z"], legend=rrb.Corner2D.LeftTop),
+                         view("surface s", ["s"], legend=rrb.Corner2D.LeftBottom), name="z and s"),
             view("Compute time (us)", ["compute_time"]),
             rrb.TextDocumentView(name="Read me", origin=NOTES),
             active_tab=active_tab,

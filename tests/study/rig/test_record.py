@@ -96,7 +96,8 @@ def test_notes_say_why_the_twin_does_not_track_and_panels_are_collapsed(tmp_path
     assert "stiffness" in notes and "--controller-model twin" in notes
     states = dict(_blueprint(path, "PanelBlueprint:state"))
     assert states == {"/blueprint_panel": PanelState.Collapsed.value, "/selection_panel": PanelState.Collapsed.value}
-    assert {c for _, c in _blueprint(path, "PlotLegend:corner")} == {Corner2D.RightTop.value}
+    corners = {c for _, c in _blueprint(path, "PlotLegend:corner")}
+    assert Corner2D.RightTop.value in corners and corners <= {c.value for c in Corner2D}  # per plot (issue 23)
 
 
 # ---------------------------------------------------------------- the run summary (issue 14)

@@ -42,6 +42,16 @@ def test_pressure_is_one_plot_per_scheme_and_z_and_s_are_apart():
     assert [str(c) for c in s.contents] == [record.entity(k, "s") for k in SCHEMES]
 
 
+def test_legends_sit_where_the_curves_leave_room():
+    tabs = _tabs()
+    corner = {v.name: v.properties["PlotLegend"].corner.as_arrow_array().to_pylist()[0]
+              for t in tabs.values() for v in _views(t)}
+    assert corner["adaptive gain z"] == rrb.Corner2D.LeftTop.value  # z grows from 1: the left top is empty
+    assert corner["surface s"] == rrb.Corner2D.LeftBottom.value
+    assert {corner[f"{softsmc.get_scheme(s).label} pressure (kPa)"] for s in SCHEMES} == {
+        rrb.Corner2D.RightBottom.value}
+
+
 def _window(view) -> tuple[float, float]:
     (r,) = view.properties["TimeAxis"].view_range.as_arrow_array().to_pylist()
     return r["start"] / 1e9, r["end"] / 1e9
