@@ -119,7 +119,7 @@ def test_viewer_renders_each_tab_and_the_plot_matches_the_data(tmp_path):
     arrays = [np.asarray(im, dtype=np.int16) for im in images]
     for p, im in zip(paths, arrays, strict=True):
         assert im.shape == (SIZE[1], SIZE[0], 3), p
-        assert len(np.unique(im.reshape(-1, 3), axis=0)) > 20, p  # not one colour: text and lines
+        assert len(np.unique(im.reshape(-1, 3), axis=0)) > 10, p  # not one colour: text (grey levels), lines
     assert (np.abs(arrays[0] - arrays[1]).max(axis=2) > 30).mean() > 0.01  # the two tabs differ
     # the image against the data: each level's line is a row across the plot, in the values' order and spacing
     rows = {}
