@@ -4,7 +4,10 @@ The pinned viewer (rerun-sdk 0.41's ``rerun``) opens a recording with a blueprin
 (``.rbl``) whose active tab is the one wanted, under a virtual X server (``xvfb-run``),
 and saves a screenshot (``--screenshot-to``; it renders at twice the window size, which
 is scaled back to ``--size`` and stored as a 256-colour PNG, octree palette: the scheme
-colours survive). One file per tab:
+colours survive). Each tab is shot from the part of the recording it shows
+(:func:`subset`: the viewer loads a file progressively), and a shot is kept only when the
+viewer, run again, gives the same image (:func:`shoot`: the first shot can be taken before
+the plot has settled). One file per tab:
 ``OUT/recording_<recording>_<tab>.png`` (default ``results/screenshots``); only files of
 that name are ever written. ``--docs docs/img`` then copies the few the docs show
 (``DOCS``) there; ``make screenshots`` does both.
@@ -105,8 +108,17 @@ def unavailable() -> str | None:
     return None
 
 
-def shoot(files, rbl: Path, out: Path, size: tuple[int, int]) -> Path:
-    """One screenshot of ``files`` opened with blueprint ``rbl``, scaled to ``size`` and written to ``out``."""
+#: screenshots per tab at most: a shot is kept only when the next one is the same image (:func:`shoot`)
+MAX_SHOTS = 4
+#: two shots are the same image when at most SAME_FRACTION of the pixels of either differ by more than
+#: SAME_LEVEL (0-255) from every pixel of the other within SAME_SHIFT px: the viewer's anti-aliased lines move
+#: by a pixel from one run to the next (seen with rerun 0.41 on llvmpipe), a curve drawn at the wrong value
+#: moves by tens of pixels
+SAME_FRACTION, SAME_LEVEL, SAME_SHIFT = 1e-4, 24, 2
+
+
+def _shot(files, rbl: Path, out: Path, size: tuple[int, int]):
+    """One run of the viewer: its screenshot of ``files`` with blueprint ``rbl``, scaled to ``size`` (RGB)."""
     from PIL import Image
 
     w, h = size
@@ -124,14 +136,69 @@ def shoot(files, rbl: Path, out: Path, size: tuple[int, int]) -> Path:
             tail = (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]
             raise StudyError(f"the viewer made no screenshot of {files[0]}: {tail}")
         with Image.open(raw) as im:
-            small = im.convert("RGB").resize(size, Image.LANCZOS)
-        tmp = out.with_name(f".{out.name}.tmp")
-        small.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(tmp, format="PNG", optimize=True)
-        os.replace(tmp, out)
+            return im.convert("RGB").resize(size, Image.LANCZOS)
     finally:
         raw.unlink(missing_ok=True)
         shutil.rmtree(home, ignore_errors=True)
+
+
+def same_image(a, b, shift: int = SAME_SHIFT) -> bool:
+    """Do two screenshots show the same thing? Each pixel of one must have a pixel within ``shift`` px in the
+    other that is within ``SAME_LEVEL`` of it, for all but ``SAME_FRACTION`` of the pixels (both ways)."""
+    import numpy as np
+
+    x, y = np.asarray(a, dtype=np.int16), np.asarray(b, dtype=np.int16)
+    if x.shape != y.shape:
+        return False
+
+    def unmatched(p, q):
+        h, w = p.shape[:2]
+        pad = np.pad(q, ((shift, shift), (shift, shift), (0, 0)), mode="edge")
+        best = np.full((h, w), np.iinfo(np.int16).max, dtype=np.int16)
+        for dy in range(2 * shift + 1):
+            for dx in range(2 * shift + 1):
+                np.minimum(best, np.abs(p - pad[dy:dy + h, dx:dx + w]).max(axis=-1), out=best)
+        return float((best > SAME_LEVEL).mean())
+
+    return max(unmatched(x, y), unmatched(y, x)) <= SAME_FRACTION
+
+
+def shoot(files, rbl: Path, out: Path, size: tuple[int, int], max_shots: int = MAX_SHOTS) -> Path:
+    """A settled screenshot of ``files`` opened with blueprint ``rbl``, scaled to ``size`` and written to ``out``.
+
+    ``--screenshot-to`` can fire before the data has loaded and the plot has settled (a Fig. 5
+    surface was once drawn at -0.86 where the data is +0.002; the next shot was right), and
+    rerun 0.41 offers no state to wait on. So the viewer is run again until two consecutive
+    shots agree (:func:`same_image`), at most ``max_shots`` times; the agreed image is kept.
+    Never settling is an error naming the file. ``max_shots=1`` keeps the first shot.
+    """
+    from PIL import Image
+
+    prev = None
+    for _ in range(max(1, max_shots)):
+        img = _shot(files, rbl, out, size)
+        if max_shots <= 1 or (prev is not None and same_image(prev, img)):
+            break
+        prev = img
+    else:
+        raise StudyError(f"the viewer's screenshots of {files[0]} ({rbl.stem}) never settled: "
+                         f"{max_shots} consecutive shots all differed")
+    tmp = out.with_name(f".{out.name}.tmp")
+    img.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(tmp, format="PNG", optimize=True)
+    os.replace(tmp, out)
     return out
+
+
+def line_rows(image, rgb: tuple[int, int, int], tol: int = 40):
+    """(columns, rows): for each image column holding pixels within ``tol`` of colour ``rgb``, the median row
+    of those pixels (where a plotted line of that colour is drawn). Used to check a screenshot against data."""
+    import numpy as np
+
+    im = np.asarray(image.convert("RGB"), dtype=np.int16)
+    hit = (np.abs(im - np.asarray(rgb, dtype=np.int16)).max(axis=-1) <= tol)
+    cols = np.flatnonzero(hit.any(axis=0))
+    rows = np.array([np.median(np.flatnonzero(hit[:, c])) for c in cols])
+    return cols, rows
 
 
 def merge(files, out: Path) -> Path:
@@ -145,8 +212,48 @@ def merge(files, out: Path) -> Path:
     return out
 
 
+def tab_entities(item) -> list[str] | None:
+    """The entity paths the views of a tab (container or view) show, or None when one of them shows a whole
+    subtree it cannot name (origin ``/``)."""
+    out: list[str] = []
+    if isinstance(item, rrb.View):
+        contents = item.contents
+        queries = [str(c) for c in contents] if isinstance(contents, list | tuple) else [str(contents)]
+        for q in queries:
+            q = q.strip().removeprefix("+").strip()
+            path = q.replace("$origin", str(item.origin)).removesuffix("/**")
+            if path in ("", "/"):
+                return None
+            out += [path, path + "/**"] if q.endswith("/**") else [path]
+        return out
+    for child in getattr(item, "contents", None) or []:
+        sub = tab_entities(child)
+        if sub is None:
+            return None
+        out += sub
+    return out
+
+
+def subset(path: Path, entities: list[str], out: Path, application_id: str) -> Path:
+    """The part of recording ``path`` a tab shows (its entities, the recording properties), written to ``out``
+    with the same application and recording id, so that the viewer opens it with the tab's blueprint.
+
+    The viewer loads a file progressively and ``--screenshot-to`` may fire before the last chunk
+    is in (a 46 MB simulation recording under load: four shots, four different images); a tab's
+    few megabytes load before it.
+    """
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    (rec,) = reader.recordings()
+    keep = sorted(set(entities)) + ["/__properties/**"]
+    reader.stream(store=rec).filter(content=keep).write_rrd(out, application_id=application_id,
+                                                           recording_id=rec.recording_id)
+    return out
+
+
 def render(target: Target, out_dir: Path, size=(1400, 900), tabs: list[int] | None = None,
-           log=print) -> list[Path]:
+           log=print, max_shots: int = MAX_SHOTS) -> list[Path]:
     """Every tab (or those indexed by ``tabs``) of ``target`` into ``out_dir/recording_<name>_<tab>.png``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     names = target.tabs()
@@ -157,10 +264,14 @@ def render(target: Target, out_dir: Path, size=(1400, 900), tabs: list[int] | No
             if tabs is not None and i not in tabs:
                 continue
             rbl = Path(tmp) / f"tab{i}.rbl"
-            target.blueprint(i).save(target.application_id, str(rbl))
+            bp = target.blueprint(i)
+            bp.save(target.application_id, str(rbl))
+            shown = tab_entities(bp.root_container.contents[i]) if isinstance(bp.root_container, rrb.Tabs) else None
+            tab_files = files if shown is None else (subset(files[0], shown, Path(tmp) / f"tab{i}.rrd",
+                                                            target.application_id),)
             png = check_out(out_dir / f"{PREFIX}{target.name}_{slug(tab) if len(names) > 1 else 'layout'}.png",
                             what="screenshot", folder=False)
-            written.append(shoot(files, rbl, png, size))
+            written.append(shoot(tab_files, rbl, png, size, max_shots))
             log(f"  {target.name}: {tab!r} -> {png}")
     return written
 
@@ -190,7 +301,14 @@ def simulation_target(rrd_path: str | Path) -> Target:
     path = Path(rrd_path)
     cfg = json.loads(_property(path, "/__properties/config", "json"))
     schemes, t_end = list(cfg["schemes"]["run"]), float(cfg["simulation"]["T"])
-    return Target("simulation", (path,), recording.APPLICATION_ID, lambda: recording.blueprint(schemes, t_end))
+    try:
+        abl = list(_property(path, "/__properties/config", "ablations", single=False))
+        layout = json.loads(_property(path, "/__properties/layout", "json"))
+        t_end = float(_property(path, "/__properties/layout", "t_end"))
+    except StudyError:  # a recording written before the layout property (issue 23)
+        abl, layout = [], None
+    return Target("simulation", (path,), recording.APPLICATION_ID,
+                  lambda: recording.blueprint(schemes, t_end, ablations=abl, layout_=layout))
 
 
 def experiment_target(run: str | Path) -> Target:
@@ -200,11 +318,12 @@ def experiment_target(run: str | Path) -> Target:
     from study.rig.logs import log_folder, read_run_json
 
     logs = log_folder(run)
-    schemes = list(read_run_json(logs)["schemes"])
+    run = read_run_json(logs)
+    schemes, duration = list(run["schemes"]), run.get("duration")
     files = [p for p in [logs / record.SUMMARY_FILE, *(logs / s / "recording.rrd" for s in schemes)] if p.is_file()]
     if not files:
         raise StudyError(f"{logs}: no recording (summary.rrd, <scheme>/recording.rrd)")
-    return Target("experiment", tuple(files), APPLICATION_ID, lambda: record.blueprint(schemes))
+    return Target("experiment", tuple(files), APPLICATION_ID, lambda: record.blueprint(schemes, duration=duration))
 
 
 def calibration_target(rrd_path: str | Path) -> Target:
@@ -213,15 +332,15 @@ def calibration_target(rrd_path: str | Path) -> Target:
     return Target("calibration", (Path(rrd_path),), cal.APP_ID, cal.blueprint)
 
 
-def _property(path: Path, entity: str, column: str) -> str:
+def _property(path: Path, entity: str, column: str, single: bool = True):
     from rerun.chunk import RrdReader
 
     for chunk in RrdReader(str(path)).stream():
         if chunk.entity_path == entity and chunk.is_static:
             batch = chunk.to_record_batch()
             if column in batch.schema.names:
-                (value,) = batch.column(column).to_pylist()[0]
-                return value
+                values = batch.column(column).to_pylist()[0]
+                return values[0] if single else values
     raise StudyError(f"{path}: no {entity} {column} (not a simulation recording of this package)")
 
 
