@@ -490,7 +490,7 @@ def test_verdict_tab_is_the_reports_claims_errata_and_assumptions(reduced):
 def test_fig5_note_says_which_markers_lie_beyond_the_zoom():
     import math
 
-    cfg = type("C", (), {"__getitem__": lambda self, k: {"reaching_tol": 0.05, "reaching_relative": True}})()
+    cfg = type("C", (), {"__getitem__": lambda self, k: {"reaching_tol": 0.05, "reaching": "relative"}})()
     note = recording.fig5_notes(["sto-lsm", "proposed"], {"sto-lsm": 24.2, "proposed": 0.38}, cfg,
                                 {"sto-lsm": 2.74, "proposed": math.nan}, 50.0)
     assert "| STO+LSM | 24.2 | 2.74 | rad/s |" in note and "| Proposed | 0.38 | n/a | rad/s |" in note
