@@ -1,9 +1,9 @@
 """The staged search of ``python -m study explain`` (issue 21): narrow optima that act together.
 
-One joint search of 37 dimensions, a few hundred trials, misses optima that are narrow in several
+One joint search of some 40 dimensions, a few hundred trials, misses optima that are narrow in several
 settings at once (the singular HOSM+FTSM reading needs E9 literal, E3 reference, a2 in a window of
 about 0.06 and q̂2(0) exactly 0). The staged search finds them in stages, each for every scheme alone
-first (1, 3, 4), then for the shared configuration (2, 3, 4):
+first (1, 3, 4, 5), then for the shared configuration (2, 3, 4, 5):
 
 1. **Each scheme alone** (``per-scheme:<scheme>``): TPE over the parameters that move that scheme
    (:func:`relevant`: its own gains, the errata that concern its parts, and every setting all schemes
@@ -11,12 +11,16 @@ first (1, 3, 4), then for the shared configuration (2, 3, 4):
 2. **All schemes together** (``shared``): TPE over the whole space, its first trials enqueued: the
    reference, every scheme's best alone, and their combinations (:func:`combinations`: the settings
    each scheme alone owns, from its own best, over the shared settings of each scheme's best in turn).
-3. **Polish** (``polish:<study>:<round>``): from the best point so far, every other choice of every
+3. **Blocks** (``block:<study>:<round>:<block>``): TPE over one block of settings at a time (a
+   scheme's own settings, or one group of the shared ones: horizon, initial state, disturbance, plant,
+   limits, measurement, errata), the rest held at the best point so far (:func:`block_stage`): readings
+   a few settings away from the reference, which a draw of every setting at once never makes.
+4. **Polish** (``polish:<study>:<round>``): from the best point so far, every other choice of every
    categorical and of every exact-value choice, one at a time (a greedy coordinate step over the
    discrete readings; :data:`POLISH_ROUNDS` rounds, each from the best point of the round before).
    A narrow optimum that needs one more discrete setting (a round horizon, an erratum reading) is
    one trial away from a point TPE found near it.
-4. **Refinement** (``refine:<study>:<i>:<tag>``): the categorical readings become an outer loop. For each
+5. **Refinement** (``refine:<study>:<i>:<tag>``): the categorical readings become an outer loop. For each
    of the best :data:`REFINE_GROUPS` distinct categorical readings of stage 1 or 2 (every categorical
    and every exact-value choice of :mod:`study.explain.space` held fixed), CMA-ES over the continuous
    settings, started at that reading's best trial (a restart for each reading).
@@ -254,26 +258,39 @@ def blocks(space: Space, schemes: Sequence[str], names: Sequence[str] | None = N
     return [(g, ns) for g, ns in out if ns]
 
 
-def block_stage(store, outcome: Outcome, evaluate, *, trials: int, seed: int, resume: bool, batch: int, bar=None,
-                rounds: int = 1) -> None:
+def block_stage(store, outcomes: Sequence[Outcome], evaluate, *, trials: int, seed: int, resume: bool, batch: int,
+                schemes: Sequence[str], bar=None, rounds: int = 1) -> None:
     """Block coordinate descent with TPE: for each block of :func:`blocks` in turn, a TPE study of that
     block's parameters alone (``trials`` trials, the current best point first), everything else held at
     the best point so far; ``rounds`` passes. A reading that moves a few settings away from the reference
-    (exact zeros kept) is in reach of it, where a draw of every setting at once moves them all."""
-    problem = outcome.problem
+    (exact zeros kept) is in reach of it, where a draw of every setting at once moves them all. The
+    outcomes' i-th blocks run in lockstep. ``schemes`` (all the study's) decide which settings are a
+    scheme's own (:func:`own`), also for an outcome that fits one scheme alone."""
     for r in range(rounds):
-        for g, names in blocks(problem.space, problem.schemes, problem.searched):
-            best = outcome.best
-            params = [problem.space[n] for n in names]
-            n = trials
-            if all(p.kind == "categorical" for p in params):  # all discrete: no more trials than readings
-                n = min(n, math.prod(len(p.choices) for p in params))
-            sub = replace(problem, name=f"block:{problem.name}:{r}:{g}", searched=names,
-                          fixed={k: v for k, v in best.params.items() if k not in _names_of(problem.space, names)})
-            st = search.open_study(store, sub, "tpe", seed + 200 + r, resume, enqueue=[best.params],
-                                   with_reference=False)
-            search.run_studies([(st, sub)], evaluate, trials=n, budget_s=None, batch=batch, bar=bar)
-            outcome.studies.append(st)
+        plans = [blocks(o.problem.space, schemes, o.problem.searched) for o in outcomes]
+        for i in range(max((len(p) for p in plans), default=0)):
+            pairs, owners, counts = [], [], []
+            for outcome, plan in zip(outcomes, plans, strict=True):
+                if i >= len(plan) or outcome.best is None:
+                    continue
+                g, names = plan[i]
+                problem, best = outcome.problem, outcome.best
+                params = [problem.space[n] for n in names]
+                n = trials
+                if all(p.kind == "categorical" for p in params):  # all discrete: no more trials than readings
+                    n = min(n, math.prod(len(p.choices) for p in params))
+                sub = replace(problem, name=f"block:{problem.name}:{r}:{g}", searched=names,
+                              fixed={k: v for k, v in best.params.items()
+                                     if k not in _names_of(problem.space, names)})
+                st = search.open_study(store, sub, "tpe", seed + 200 + r, resume, enqueue=[best.params],
+                                       with_reference=False)
+                pairs.append((st, sub))
+                owners.append(outcome)
+                counts.append(n)
+            if pairs:
+                search.run_studies(pairs, evaluate, trials=counts, budget_s=None, batch=batch, bar=bar)
+                for (st, _), outcome in zip(pairs, owners, strict=True):
+                    outcome.studies.append(st)
 
 
 def neighbours(space: Space, point: Mapping[str, object], names: Sequence[str] | None = None) -> list[dict]:
@@ -368,13 +385,15 @@ def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, se
             fixed={k: v for k, v in reference.items() if k not in _names_of(shared.space, names)}))
     kw = dict(seed=seed, resume=resume, batch=batch, bar=bar, budget_s=quarter)
     per = tpe_stage(store, per_problems, evaluate, budget, sampler=sampler, **kw)
+    block_stage(store, per, evaluate, trials=max(batch, budget.tpe // BLOCK_SHARE), seed=seed, resume=resume,
+                batch=batch, bar=bar, schemes=shared.schemes)
     polish_stage(store, per, evaluate, seed=seed, resume=resume, batch=batch, bar=bar)
     refine_stage(store, per, evaluate, budget, **kw)
     bests = {o.problem.schemes[0]: dict(o.best.params) for o in per if o.best is not None}
     combos = combinations(shared.space, reference, bests) if len(bests) > 1 else []
     (main,) = tpe_stage(store, [shared], evaluate, budget, sampler=sampler, enqueue=combos, **kw)
-    block_stage(store, main, evaluate, trials=max(batch, budget.tpe // BLOCK_SHARE), seed=seed, resume=resume,
-                batch=batch, bar=bar)
+    block_stage(store, [main], evaluate, trials=max(batch, budget.tpe // BLOCK_SHARE), seed=seed, resume=resume,
+                batch=batch, bar=bar, schemes=shared.schemes)
     polish_stage(store, [main], evaluate, seed=seed, resume=resume, batch=batch, bar=bar)
     refine_stage(store, [main], evaluate, budget, **kw)
     return [main, *per]
@@ -387,4 +406,7 @@ def total_trials(budget: Budget, shared: Problem) -> int:
     ref = space.reference(shared.base)
     polish = POLISH_ROUNDS * (len(neighbours(space, ref)) + sum(
         len(neighbours(space, ref, relevant(space, s))) for s in shared.schemes))
-    return (len(shared.schemes) + 1) * (budget.tpe + budget.refine) + polish
+    per_block = max(16, budget.tpe // BLOCK_SHARE)
+    n_blocks = len(blocks(space, shared.schemes)) + sum(
+        len(blocks(space, shared.schemes, relevant(space, s))) for s in shared.schemes)
+    return (len(shared.schemes) + 1) * (budget.tpe + budget.refine) + polish + per_block * n_blocks
