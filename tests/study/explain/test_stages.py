@@ -292,3 +292,21 @@ def test_explain_planted_reports_how_close_the_search_comes(tmp_path, capsys):
     assert "explain-planted: 1 plantings" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["explain-planted", "--bogus"])
+
+
+def test_the_staged_search_resumes_from_its_journal(tmp_path):
+    """--resume reopens every stage's study by name and adds trials to each; the old folder stays whole."""
+    fixed = [*PLANT_FIXED, 'schemes.run=["hosm-lsm", "proposed"]', "simulation.T=1.0"]
+    sp = tmp_path / "space.toml"
+    sp.write_text(textwrap.dedent(PLANT_SPACE.format(fixed=", ".join(f"'{s}'" for s in fixed))))
+    out = tmp_path / "out"
+    args = ["explain", "--space", str(sp), "--trials", "8", "--batch", "8", "--seed", "0", "--workers", "1",
+            "--targets", "rmse_angle_deg", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    before = pd.read_parquet(out / "trials.parquet")
+    assert main(args + ["--resume"]) == 0
+    after = pd.read_parquet(out / "trials.parquet")
+    for study in ("shared", "per-scheme:proposed"):
+        n0, n1 = (len(t[t["study"] == study]) for t in (before, after))
+        assert n1 == n0 + 8, study  # 8 more TPE trials in the same study
+    assert after["value"].min() <= before["value"].min()
