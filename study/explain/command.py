@@ -258,7 +258,9 @@ def write_outputs(tmp: Path, outcomes, evaluate, space, reference, seed: int, ex
     written (relative)."""
     from study.explain import analysis
 
-    fits = [report.make_fit(o, evaluate) for o in outcomes]
+    # each scheme's own best: found by its own stages, or by the shared configuration's trials (issue 21)
+    fits = [report.make_fit(outcomes[0], evaluate)] + [
+        report.make_fit(o, evaluate, report.own_best(o, outcomes[:1])) for o in outcomes[1:]]
     shared = fits[0]
     plausible = report.best_plausible(outcomes[0], evaluate)
     sets = space.fixed + space.sets(shared.point, shared.problem.base)

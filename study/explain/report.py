@@ -87,6 +87,35 @@ def make_fit(outcome: Outcome, evaluate: Evaluator, trial: TrialView | None = No
                objective.distance(ref, problem.paper, problem.targets), fitted)
 
 
+def scheme_distance(t: TrialView, scheme: str, problem: Problem) -> float:
+    """D of one scheme's cells at a trial that ran it (from the trial's recorded numbers)."""
+    r = []
+    for target in problem.targets:
+        printed = problem.paper.values[scheme][target]
+        if math.isnan(printed) and target != objective.UNDEFINED_OK:
+            continue
+        v = t.user_attrs.get(f"{target}:{scheme}")
+        r.append(objective.log_ratio(math.nan if v is None else float(v), printed,
+                                     bool(t.user_attrs.get(f"diverged:{scheme}", True))))
+    return math.sqrt(float(np.mean(np.square(r)))) if r else math.nan
+
+
+def own_best(per: Outcome, others: Sequence[Outcome]) -> TrialView:
+    """The best reading for ``per``'s one scheme found anywhere in the search: its own stages' best, or a
+    trial of another problem (the shared configuration's) that ran the scheme and fits it better. A trial
+    is a whole point of the space, so it is a reading of the scheme alone as well."""
+    scheme = per.problem.schemes[0]
+    best = per.best
+    for o in others:
+        if scheme not in o.problem.schemes:
+            continue
+        for t in o.trials:
+            d = scheme_distance(t, scheme, per.problem)
+            if math.isfinite(d) and (best is None or d < best.value):
+                best = TrialView(t.study, t.number, d, t.params, t.user_attrs)
+    return best
+
+
 def best_plausible(outcome: Outcome, evaluate: Evaluator) -> Fit | None:
     """The best trial of ``outcome`` whose every run is physically plausible (:mod:`study.explain.physics`,
     judged on the physics each trial recorded), re-evaluated; None if no trial is."""
@@ -486,15 +515,16 @@ def write_report(out: Path, fits: Sequence[Fit], imps: dict[str, pd.Series], *, 
         keys = [k for k in (list(imp.index[:8]) if not imp.empty else list(space.names[:8])) if ":" not in k][:6]
         per_md = ["## Each scheme alone (per-scheme fits)", "",
                   "What each scheme's printed numbers would need if it had been run with its own settings "
-                  "(its best reading, on the most important settings of the shared fit):", "",
-                  "| scheme | D alone | D shared | plausible alone | " + " | ".join(keys) + " |",
-                  "|---|---|---|---|" + "---|" * len(keys)]
+                  "(its best reading anywhere in the search, and the study that found it; on the most important "
+                  "settings of the shared fit):", "",
+                  "| scheme | D alone | found by | D shared | plausible alone | " + " | ".join(keys) + " |",
+                  "|---|---|---|---|---|" + "---|" * len(keys)]
         for f in fits[1:]:
             s = f.problem.schemes[0]
             shared_d = math.sqrt(float(np.mean(shared.table[shared.table["scheme"] == s]["log_ratio"] ** 2)))
             vals = space.values(f.point)
             ok = bool(f.table["plausible"].iloc[0]) if "plausible" in f.table else True
-            per_md.append(f"| {softsmc.get_scheme(s).label} | {f.distance:.3g} | {shared_d:.3g} | "
+            per_md.append(f"| {softsmc.get_scheme(s).label} | {f.distance:.3g} | `{f.trial.study}` | {shared_d:.3g} | "
                           f"{'yes' if ok else '**no**'} | " + " | ".join(_fmt(vals.get(k)) for k in keys) + " |")
         per_md.append("")
     concl = ["## Conclusion", "", conclusion(shared, plausible, mech), ""]

@@ -370,19 +370,46 @@ def refine_stage(store, outcomes: Sequence[Outcome], evaluate, budget: Budget, *
         outcome.studies.append(st)
 
 
+def per_scheme_problems(shared: Problem) -> list[Problem]:
+    """Stage 1's problems: each scheme of ``shared`` alone, on the settings that move it, the rest at the
+    reference."""
+    reference = shared.space.reference(shared.base)
+    out = []
+    for s in shared.schemes:
+        names = relevant(shared.space, s)
+        out.append(replace(shared, name=f"{search.PER_SCHEME}{s}", schemes=(s,), searched=names,
+                           fixed={k: v for k, v in reference.items() if k not in _names_of(shared.space, names)}))
+    return out
+
+
+def reload(store, shared: Problem) -> list[Outcome]:
+    """The outcomes of a finished staged search, from its journal (``--resume --trials 0``): every study
+    of each problem (its TPE study, then its blocks, polish and refinements, in the order they were
+    created)."""
+    optuna = search._optuna()
+    names = [s.study_name for s in optuna.get_all_study_summaries(store)]
+    out = []
+    for p in [shared, *per_scheme_problems(shared)]:
+        mine = [n for n in names if n == p.name or any(n.startswith(f"{k}:{p.name}:") for k in
+                                                        ("block", "polish", "refine"))]
+        if p.name not in mine:
+            raise search.StudyError(f"--resume: the journal holds no study {p.name!r}")
+        mine.remove(p.name)
+        studies = [optuna.load_study(study_name=n, storage=store) for n in [p.name, *mine]]
+        out.append(Outcome(p, studies))
+    return out
+
+
 def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, seed: int, resume: bool, batch: int,
            bar=None, budget_s: float | None = None) -> list[Outcome]:
     """The three stages for ``shared``'s schemes: the shared :class:`Outcome` first, then one per scheme alone.
     With ``budget_s`` (seconds), each of the four phases (per-scheme TPE and refinement, shared TPE and
     refinement) gets a quarter of it instead of trial counts."""
+    if resume and budget.tpe == 0 and budget_s is None:
+        return reload(store, shared)
     quarter = None if budget_s is None else budget_s / 4
     reference = shared.space.reference(shared.base)
-    per_problems = []
-    for s in shared.schemes:
-        names = relevant(shared.space, s)
-        per_problems.append(replace(
-            shared, name=f"{search.PER_SCHEME}{s}", schemes=(s,), searched=names,
-            fixed={k: v for k, v in reference.items() if k not in _names_of(shared.space, names)}))
+    per_problems = per_scheme_problems(shared)
     kw = dict(seed=seed, resume=resume, batch=batch, bar=bar, budget_s=quarter)
     per = tpe_stage(store, per_problems, evaluate, budget, sampler=sampler, **kw)
     block_stage(store, per, evaluate, trials=max(batch, budget.tpe // BLOCK_SHARE), seed=seed, resume=resume,

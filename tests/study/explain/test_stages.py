@@ -310,3 +310,40 @@ def test_the_staged_search_resumes_from_its_journal(tmp_path):
         n0, n1 = (len(t[t["study"] == study]) for t in (before, after))
         assert n1 == n0 + 8, study  # 8 more TPE trials in the same study
     assert after["value"].min() <= before["value"].min()
+    # --resume --trials 0 rewrites the outputs from the journal: the same trials, the same fit
+    fit = pd.read_csv(out / "fit.csv")
+    a = list(args)
+    a[a.index("--trials") + 1] = "0"
+    assert main(a + ["--resume"]) == 0
+    same = pd.read_parquet(out / "trials.parquet")
+    assert len(same) == len(after) and sorted(set(same["study"])) == sorted(set(after["study"]))
+    pd.testing.assert_frame_equal(pd.read_csv(out / "fit.csv"), fit)
+
+
+def test_a_schemes_own_best_may_come_from_the_shared_trials(tmp_path, base):
+    """A shared trial is a reading of each scheme alone too: when it fits one scheme better than that
+    scheme's own stages did, it is that scheme's own best (D from the trial's recorded cells)."""
+    from study.explain import objective, report, search
+
+    s = _space(tmp_path, MIXTURE, base)
+    paper = objective.Paper({"proposed": {"rmse_angle_deg": 1.0}, "hosm-lsm": {"rmse_angle_deg": 2.0}})
+    shared = search.Problem("shared", ("hosm-lsm", "proposed"), ("rmse_angle_deg",), paper, s, base)
+    per = search.Problem("per-scheme:proposed", ("proposed",), ("rmse_angle_deg",), paper, s, base)
+
+    class _Outcome:
+        def __init__(self, problem, trials):
+            self.problem, self.trials = problem, trials
+
+        @property
+        def best(self):
+            return min(self.trials, key=lambda t: t.value)
+
+    own = stages.TrialView("per-scheme:proposed", 0, abs(math.log(1.5)), {"q0": 0.0},
+                           {"rmse_angle_deg:proposed": 1.5, "diverged:proposed": False})
+    good = stages.TrialView("shared", 7, 9.0, {"q0": 0.1}, {"rmse_angle_deg:proposed": 1.1, "diverged:proposed": False,
+                                                          "rmse_angle_deg:hosm-lsm": 50.0, "diverged:hosm-lsm": False})
+    t = report.own_best(_Outcome(per, [own]), [_Outcome(shared, [good])])
+    assert t.study == "shared" and t.number == 7 and t.value == pytest.approx(math.log(1.1))
+    assert report.scheme_distance(good, "hosm-lsm", shared) == pytest.approx(math.log(25.0))
+    worse = stages.TrialView("shared", 8, 9.0, {}, {"rmse_angle_deg:proposed": 3.0, "diverged:proposed": False})
+    assert report.own_best(_Outcome(per, [own]), [_Outcome(shared, [worse])]) is own
