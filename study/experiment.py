@@ -146,7 +146,7 @@ def check_runs_folder(out: str | Path) -> Path:
         raise StudyError(f"--out {out} exists and is not a folder")
     probe = out / "new-run"
     try:  # what a new run folder inside it must pass: not in the source tree, writable
-        check_out(probe)
+        check_out(probe, within=out)
     except StudyError as exc:
         raise StudyError(str(exc).replace(str(probe), str(out))) from None
     top = next((d for d in (Path.cwd().resolve(), *Path.cwd().resolve().parents) if (d / ".git").exists()), None)

@@ -58,7 +58,7 @@ def run(args) -> int:
     if writer is not None and writer != os.getpid():
         raise StudyError(f"{logs.parent} is still being written by process {writer}; analyse it when the run ends")
     out = Path(args.out) if args.out else logs.parent / "analysis"
-    check_out(out, inputs=[logs])  # refuse before anything (the recording repair included) is done
+    check_out(out, inputs=[logs], within=logs.parent)  # refuse before anything (the recording repair included) is done
     for note in repair_recordings(logs):
         print(f"recording: {note}")
     written = analyze(logs, out)
@@ -259,7 +259,7 @@ def analyze(logs: str | Path, out: str | Path) -> list[Path]:
     meta, dfs, sums = load_run(logs)
     tab = experiment_table(meta, dfs, sums)
     timing = timing_table(sums)
-    with atomic_dir(out, command=COMMAND, inputs=[logs]) as tmp:
+    with atomic_dir(out, command=COMMAND, inputs=[logs], within=Path(logs).resolve().parent) as tmp:
         tab.to_csv(tmp / TABLE, index=False, float_format="%.6g")
         timing.to_csv(tmp / "run_summary.csv", index=False)
         (tmp / "summary.md").write_text(summary_markdown(meta, tab, timing))

@@ -41,13 +41,13 @@ def run(args) -> int:
     from study.tables import load_runs, table2
 
     source = Path(args.source)
-    out = check_out(args.out or source / "figures", inputs=[source / "runs"])
+    out = check_out(args.out or source / "figures", inputs=[source / "runs"], within=source)
     if args.out and Path(args.out).expanduser().resolve() == source.expanduser().resolve():
         raise StudyError(f"--out {out} is the --from folder; figures go into a folder of their own "
                          "(default <from>/figures)")
     runs, refinement, cfg, stats = load_runs(args.source)
     t2 = table2(runs, refinement, cfg, stats)
-    with atomic_dir(out, command="python -m study figures", inputs=[source / "runs"]) as tmp:
+    with atomic_dir(out, command="python -m study figures", inputs=[source / "runs"], within=source) as tmp:
         paths = draw_all(runs, tmp, cfg, t2)
     print(f"wrote {out}/: " + ", ".join(p.name for p in paths))
     return 0

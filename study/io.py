@@ -2,14 +2,21 @@
 ownership, atomic output folders, parquet/JSON/TOML readers with one-line errors.
 
 **The ownership rule** (one place for both command lines). A command replaces an
-output folder only if the folder is empty or carries a manifest
-(:data:`MANIFEST`) that this package wrote there, listing the files it wrote, and the
-folder holds nothing else. A manifest marked ``protected`` (an experiment run: raw
-rig logs that cannot be made again) is never replaced by any command. Anything else
-is refused with an error naming the folder and a few of the foreign entries; nothing
-is touched. An output that is, contains or
-lies inside the package's own source tree, or that is or contains the current git
-repository or any input of the command, is refused too (see :func:`check_out`).
+output folder only if the folder is empty or carries a manifest (:data:`MANIFEST`)
+that this package wrote there, listing every file and folder it wrote at any depth,
+and the folder holds nothing else anywhere in its tree (a user's
+``figures/my_notes.txt`` or ``runs/mine/`` is found, see :func:`foreign_entries`). A
+manifest marked ``protected`` (an experiment run: raw rig logs that cannot be made
+again) is never replaced by any command. Anything else is refused with an error naming
+the folder and a few of the foreign entries; nothing is touched.
+
+An output is never put inside another output of this package (``simulate --out
+STUDY/figures``), except the subfolder a command writes into its own input (``figures
+--from STUDY`` -> ``STUDY/figures``; ``within`` of :func:`check_out`). An output that
+is, contains or lies inside the package's own source tree, or that is or contains the
+current git repository or any input of the command, is refused too. An existing output
+that the final swap could not move aside (an immutable folder, a mount point) is found
+before any work.
 
 A folder is written into a hidden temporary sibling (``.NAME.partial-PID-*``) and
 swapped into place only when the command has finished, so an existing ``--out``
@@ -82,35 +89,106 @@ def read_manifest(folder: Path) -> dict | None:
     return m
 
 
-def foreign_entries(folder: Path) -> list[str]:
-    """Entries of an existing folder that this package did not write (by its manifest).
+def foreign_entries(folder: Path, *, within: Path | None = None) -> list[str]:
+    """Entries anywhere under an existing folder that this package did not write (by its manifests).
 
-    An empty folder has none. Without a manifest every entry is foreign; with one, every
-    top-level entry the manifest does not account for is (stale partial folders of this
-    package do not count).
+    An empty folder has none. Without a manifest every top-level entry is foreign. With one,
+    the whole tree is compared with it: a file (or symbolic link, never followed) the manifest
+    does not list is foreign, and so is a folder that holds no listed file and that the
+    manifest does not list as written (a user's ``figures/mine/``). A subfolder with a
+    manifest of its own (a study's ``figures/`` redrawn by ``figures --from``) is compared
+    with that manifest. Scratch folders of this package do not count. A foreign folder is
+    named once (``runs/mine/``), not file by file.
+
+    ``within``: the output folder that may hold ``folder`` (``figures --from S`` writes
+    ``S/figures``): a ``folder`` without a manifest of its own is then compared with the
+    part of ``within``'s manifest under it.
     """
-    entries = sorted(p.name for p in folder.iterdir() if not _is_own_scratch(p) and p.name != _SCRATCH_MARK)
-    if not entries:
-        return []
-    listed = _listed_files(folder)
-    if listed is None:
-        return entries
-    ours = {MANIFEST} | {f.split("/", 1)[0] for f in listed}
-    return [e for e in entries if e not in ours]
-
-
-def _listed_files(folder: Path) -> list[str] | None:
-    """Files under ``folder`` that a manifest of this package lists: its own, or the nearest
-    ancestor's (a study's ``figures/`` is listed by the study's manifest); None if no manifest."""
     m = read_manifest(folder)
-    if m is not None:
-        return m["files"]
-    for anc in folder.parents:
+    if m is None and within is not None:
+        m = _sub_manifest(read_manifest(within), folder.relative_to(within).as_posix())
+    if m is None:
+        return sorted(p.name + ("/" if p.is_dir() and not p.is_symlink() else "") for p in _entries(folder))
+    return sorted(_foreign_in(folder, m, ""))
+
+
+def _entries(folder: Path) -> list[Path]:
+    """The entries of ``folder`` minus this package's scratch folders and marks."""
+    try:
+        found = list(folder.iterdir())
+    except OSError:
+        return []
+    return [p for p in found if not _is_own_scratch(p) and p.name != _SCRATCH_MARK]
+
+
+def _sub_manifest(m: dict | None, prefix: str) -> dict | None:
+    """The part of manifest ``m`` under the subfolder ``prefix`` (None if it lists nothing there)."""
+    if m is None:
+        return None
+    pre = prefix.rstrip("/") + "/"
+    files = [f[len(pre):] for f in m["files"] if f.startswith(pre)]
+    dirs = [d[len(pre):] for d in m.get("dirs", []) if d.startswith(pre)]
+    if not files and not dirs:
+        return None
+    return {**m, "files": files, **({"dirs": dirs} if "dirs" in m else {})}
+
+
+def _foreign_in(folder: Path, m: dict, prefix: str) -> list[str]:
+    """Foreign entries of ``folder`` against manifest ``m`` (paths relative to the manifest's folder)."""
+    files = set(m["files"])
+    dirs = {a for f in files for a in _ancestors(f)[:-1]} | {a for d in m.get("dirs", []) for a in _ancestors(d)}
+    strict = "dirs" in m  # an older manifest lists no folders: an empty folder in it is then harmless
+    out: list[str] = []
+
+    def visit(d: Path, rel: str) -> None:
+        for p in _entries(d):
+            r = f"{rel}{p.name}"
+            if p.is_symlink() or not p.is_dir():
+                if r not in files and not (r == MANIFEST and not rel):
+                    out.append(prefix + r)
+                continue
+            sub = read_manifest(p)
+            if sub is not None:  # written by a later command of this package into this subfolder
+                out.extend(_foreign_in(p, sub, prefix + r + "/"))
+            elif r in dirs:
+                visit(p, r + "/")
+            elif strict or _any_entry(p):
+                out.append(prefix + r + "/")
+
+    visit(folder, "")
+    return out
+
+
+def _ancestors(rel: str) -> list[str]:
+    parts = [x for x in rel.split("/") if x and x != "."]
+    return ["/".join(parts[: i + 1]) for i in range(len(parts))]
+
+
+def _any_entry(folder: Path) -> bool:
+    try:
+        return any(True for _ in os.scandir(folder))
+    except OSError:
+        return True
+
+
+def owning_output(path: Path) -> tuple[Path, str] | None:
+    """The nearest folder strictly above ``path`` that is an output of this package (its manifest, or the
+    mark of an experiment run being written, or a folder of experiment runs), with what wrote it."""
+    for anc in path.parents:
         m = read_manifest(anc)
         if m is not None:
-            prefix = folder.relative_to(anc).as_posix() + "/"
-            return [f[len(prefix):] for f in m["files"] if f.startswith(prefix)] or None
+            return anc, f"`{m.get('command', 'this package')}`"
+        if (anc / _RUN_MARKER).is_file():
+            return anc, "`python -m study experiment` (a run being written)"
+        if (anc / _LATEST).is_symlink() and any((p / _RUN_MARKER).is_file() or read_manifest(p) is not None
+                                                for p in _entries(anc) if p.is_dir() and not p.is_symlink()):
+            return anc, "`python -m study experiment` (a folder of its runs)"
     return None
+
+
+#: mirrors of study.rig.logs.RUN_MARKER and LATEST (that module imports this one)
+_RUN_MARKER = ".softsmc-running"
+_LATEST = "latest"
 
 
 def _is_own_scratch(p: Path) -> bool:
@@ -125,7 +203,7 @@ _SCRATCH_MARK = ".softsmc-partial"
 
 
 def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str = "--out",
-              folder: bool = True) -> Path:
+              folder: bool = True, within: str | Path | None = None) -> Path:
     """Resolve an output path and refuse, before any work starts, what the ownership rule forbids.
 
     Parameters
@@ -136,10 +214,14 @@ def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str =
         caller passes the data folder itself, e.g. ``runs/`` rather than the study folder).
     what : how the output is named in errors (``--out``).
     folder : the output is a folder (the ownership rule applies) or a single file.
+    within : the one output folder of this package that ``out`` may sit directly in
+        (``figures --from S`` writes ``S/figures``, ``analyze-experiment RUN`` writes
+        ``RUN/analysis``); any other output folder inside another output is refused.
 
     Returns the resolved path. Raises :class:`StudyError` with a one-line message.
     """
     out = Path(out).expanduser().resolve()
+    within = Path(within).expanduser().resolve() if within is not None else None
     other = "choose another folder" if folder else "choose another file name"
     for root in _source_roots():
         if _inside(out, root) and root.name in ("softsmc", "study", "calibration"):
@@ -155,6 +237,7 @@ def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str =
         if _inside(out, inp) or _inside(inp, out):
             rel = "is" if out == inp else ("lies inside" if _inside(out, inp) else "contains")
             raise StudyError(f"{what} {out} {rel} the input {inp}; {other}")
+    _check_not_nested(out, what, folder, within)
     if out.exists() and not folder and out.is_dir():
         raise StudyError(f"{what} {out} is an existing folder; expected a file name")
     if out.exists() and folder and not out.is_dir():
@@ -164,21 +247,87 @@ def check_out(out: str | Path, *, inputs: Iterable[str | Path] = (), what: str =
         if m is not None and m.get("protected"):
             raise StudyError(f"{what} {out} holds {m.get('what', 'raw data')} written by `{m.get('command')}`; "
                              "it is never replaced: choose an empty or new folder")
-        foreign = foreign_entries(out)
+        foreign = foreign_entries(out, within=within if within is not None and out.parent == within else None)
         if foreign:
             shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
-            raise StudyError(f"{what} {out} holds files this package did not write ({shown}); it is never "
-                             "replaced: choose an empty or new folder")
+            owner = m or (read_manifest(within) if within is not None and out.parent == within else None)
+            if owner is not None:
+                raise StudyError(f"{what} {out} was written by `{owner.get('command')}` but now also holds "
+                                 f"{len(foreign)} entr{'y' if len(foreign) == 1 else 'ies'} it did not write "
+                                 f"({shown}); it is replaced only when it holds nothing else: move them out or "
+                                 "choose another folder")
+            raise StudyError(f"{what} {out} holds files and no manifest of this package ({MANIFEST}), so it was not "
+                             f"written by this package ({shown}); it is never replaced: choose an empty or new "
+                             "folder")
     probe = out.parent
-    while not probe.exists():
+    while not probe.exists() and not probe.is_symlink():
         probe = probe.parent
     if not probe.is_dir():
         raise StudyError(f"{what} {out} cannot be created: {probe} is not a folder")
     try:
         os.rmdir(tempfile.mkdtemp(prefix=".write-test-", dir=probe))
     except OSError as exc:
-        raise StudyError(f"{what} {out} cannot be written: {probe}: {exc.strerror or exc}") from None
+        raise StudyError(f"{what} {out} cannot be written: {_os_reason(probe, exc)}") from None
+    if folder and out.is_dir():
+        check_renamable(out, what)
     return out
+
+
+def _os_reason(place: Path, exc: OSError) -> str:
+    """Why creating something in ``place`` failed, in words that fit the place (``/proc`` exists, but a
+    virtual file system refuses new entries with "No such file or directory")."""
+    import errno
+
+    if exc.errno in (errno.ENOENT, errno.ENOTDIR) and place.is_dir():
+        return f"{place} does not accept new files (a virtual or special file system such as /proc or /sys)"
+    if exc.errno == errno.EROFS:
+        return f"{place} is on a read-only file system"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return f"{place}: permission denied ({exc.strerror})"
+    return f"{place}: {exc.strerror or exc}"
+
+
+def _check_not_nested(out: Path, what: str, folder: bool, within: Path | None) -> None:
+    """Refuse an output inside another output of this package (``simulate --out STUDY/figures``): the outer one's
+    next rerun would replace it, or the outer one would end up holding a whole study. A file may replace one
+    the outer output's manifest lists (``calibration fit --out RUN/calibration.json``), unless it is protected."""
+    found = owning_output(out)
+    if found is None:
+        return
+    outer, writer = found
+    if within is not None and outer == within and out.parent == within:
+        return
+    m = read_manifest(outer)
+    rel = out.relative_to(outer).as_posix()
+    if not folder and m is not None and not m.get("protected") and rel in m["files"]:
+        return
+    kind = "folder" if folder else "file"
+    raise StudyError(f"{what} {out} lies inside {outer}, an output written by {writer}; an output {kind} is never "
+                     "put inside another output: choose a folder outside it")
+
+
+def check_renamable(out: Path, what: str = "--out") -> None:
+    """Refuse, before any work, an existing output folder that the final swap could not move aside
+    (an immutable folder, a mount point, a sticky folder of another user): it is renamed to the name the
+    swap uses and straight back. A kill in between leaves it where :func:`remove_stale` puts it back."""
+    aside = out.parent / f".{out.name}{_OLD}{os.getpid()}-x"
+    try:
+        os.rename(out, aside)
+    except OSError as exc:
+        raise StudyError(f"{what} {out} exists and cannot be replaced: renaming it failed ({_os_text(exc)}); "
+                         "choose another folder") from None
+    try:
+        os.rename(aside, out)
+    except OSError as exc:  # pragma: no cover - the rename just worked the other way
+        raise StudyError(f"{what} {out} was moved to {aside} by the rename check and could not be moved back "
+                         f"({_os_text(exc)}); move it back by hand") from None
+
+
+def _os_text(exc: OSError) -> str:
+    import errno
+
+    name = errno.errorcode.get(exc.errno or 0, "")
+    return f"{exc.strerror or exc}{f', {name}' if name else ''}"
 
 
 def check_writable(out: str | Path, *, inputs: Iterable[str | Path] = ()) -> Path:
@@ -241,16 +390,40 @@ def _pid_alive(pid: int) -> bool:
 
 
 def list_files(folder: Path) -> list[str]:
-    """Every file under ``folder`` as a sorted list of ``/``-separated relative paths."""
-    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")
-                  if p.is_file() and p.name not in (MANIFEST, _SCRATCH_MARK))
+    """Every file (and symbolic link, never followed) at any depth under ``folder``, as sorted ``/``-separated
+    relative paths; this package's manifests and marks left out."""
+    return _tree(folder)[0]
+
+
+def list_dirs(folder: Path) -> list[str]:
+    """Every folder at any depth under ``folder`` (relative, sorted); symbolic links are never followed."""
+    return _tree(folder)[1]
+
+
+def _tree(folder: Path) -> tuple[list[str], list[str]]:
+    files, dirs = [], []
+    for top, subdirs, names in os.walk(folder):
+        rel = Path(top).relative_to(folder)
+        for d in list(subdirs):
+            if (Path(top) / d).is_symlink():
+                names.append(d)
+                subdirs.remove(d)
+            else:
+                dirs.append((rel / d).as_posix())
+        for n in names:
+            if rel == Path(".") and n in (MANIFEST, _SCRATCH_MARK):
+                continue
+            files.append((rel / n).as_posix())
+    return sorted(files), sorted(dirs)
 
 
 def write_manifest(folder: Path, command: str, extra: dict | None = None) -> Path:
-    """Mark ``folder`` as written by this package: command, version, time and every file in it."""
+    """Mark ``folder`` as written by this package: command, version, time and every file and folder in it
+    (at any depth: anything else found there later is a user's, and the folder is then never replaced)."""
+    files, dirs = _tree(folder)
     m = {"tool": "softsmc", "version": softsmc.__version__, "command": command,
          "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-         "files": list_files(folder), **(extra or {})}
+         "files": files, "dirs": dirs, **(extra or {})}
     path = folder / MANIFEST
     path.write_text(json.dumps(m, indent=1) + "\n")
     return path
@@ -267,16 +440,16 @@ def scratch_dir(out: Path, kind: str = "partial") -> Path:
 
 @contextlib.contextmanager
 def atomic_dir(out: str | Path, *, command: str | None = None,
-               inputs: Iterable[str | Path] = ()) -> Iterator[Path]:
+               inputs: Iterable[str | Path] = (), within: str | Path | None = None) -> Iterator[Path]:
     """Yield a fresh temporary folder next to ``out``; on success it replaces ``out``.
 
-    ``out`` is checked by :func:`check_out` first (nothing foreign is ever replaced).
-    On success a manifest naming ``command`` and every file written is added. On any
-    exception, Ctrl-C or SIGTERM included, the temporary folder is removed and ``out``
-    is left as it was.
+    ``out`` is checked by :func:`check_out` first (nothing foreign is ever replaced; ``within``
+    as there). On success a manifest naming ``command`` and every file and folder written is
+    added. On any exception, Ctrl-C or SIGTERM included, the temporary folder is removed and
+    ``out`` is left as it was. A swap that fails all the same is reported with its real cause.
     """
     inputs = list(inputs)
-    out = check_out(out, inputs=inputs)
+    out = check_out(out, inputs=inputs, within=within)
     command = command or " ".join(["python -m", Path(sys.argv[0]).parent.name or "study", *sys.argv[1:2]])
     try:
         remove_stale(out)
@@ -288,25 +461,41 @@ def atomic_dir(out: str | Path, *, command: str | None = None,
     try:
         yield tmp
         write_manifest(tmp, command)
-        check_out(out, inputs=inputs)  # still ours (nothing was dropped into it meanwhile)
-        old = None
-        # The swap runs to its end whatever signal arrives. Killed in the middle (SIGKILL), the
-        # previous output waits unmarked in .NAME.old-PID-x and the next run puts it back.
-        try:
-            with shielded():
-                if out.exists():
-                    old = out.parent / f".{out.name}{_OLD}{os.getpid()}-x"
-                    os.replace(out, old)
-                os.replace(tmp, out)
-                (out / _SCRATCH_MARK).unlink(missing_ok=True)
-        finally:
-            if old is not None and out.is_dir():
-                (old / _SCRATCH_MARK).touch()
-                shutil.rmtree(old, ignore_errors=True)
+        check_out(out, inputs=inputs, within=within)  # still ours (nothing was dropped into it meanwhile)
+        _swap(tmp, out)
     except BaseException:
         with shielded():  # a second signal must not leave the partial folder half removed
             shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _swap(tmp: Path, out: Path) -> None:
+    """Move ``out`` aside, ``tmp`` into its place, remove the old one. The swap runs to its end whatever signal
+    arrives. Killed in the middle (SIGKILL), the previous output waits unmarked in .NAME.old-PID-x and the next run
+    puts it back. A rename that fails leaves ``out`` as it was and raises a one-line error with the cause."""
+    from study.cli import shielded
+
+    old = out.parent / f".{out.name}{_OLD}{os.getpid()}-x"
+    moved = False
+    with shielded():
+        try:
+            if out.exists():
+                os.replace(out, old)
+                moved = True
+            os.replace(tmp, out)
+        except OSError as exc:
+            if moved and not out.exists():
+                with contextlib.suppress(OSError):
+                    os.replace(old, out)  # put the previous output back
+            step = f"moving the finished output into {out}" if moved or not out.exists() else \
+                f"moving the previous {out} aside"
+            raise StudyError(f"output folder {out} could not be replaced: {step} failed ({_os_text(exc)}); "
+                             "the previous output is as it was and nothing new was kept") from None
+        (out / _SCRATCH_MARK).unlink(missing_ok=True)
+        if moved:
+            with contextlib.suppress(OSError):
+                (old / _SCRATCH_MARK).touch()
+            shutil.rmtree(old, ignore_errors=True)
 
 
 def write_parquet(df: pd.DataFrame, path: str | Path, meta: dict) -> Path:
