@@ -581,11 +581,17 @@ def read_toml(path: str | Path, what: str = "config") -> dict:
     import tomllib
 
     path = Path(path)
-    if not path.is_file():
+    if path.is_dir():
+        raise StudyError(f"{what} {path} is a folder; expected a TOML file")
+    if not path.exists():
         raise StudyError(f"{what} file not found: {path}")
+    if not path.is_file():
+        raise StudyError(f"{what} {path} is not a regular file; expected a TOML file")
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
+    except OSError as exc:
+        raise StudyError(f"{what} {path} cannot be read ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise StudyError(f"{what} {path} is not a text (TOML) file") from None
     except tomllib.TOMLDecodeError as exc:

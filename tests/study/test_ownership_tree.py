@@ -179,3 +179,47 @@ def test_every_command_refuses_an_output_inside_a_study(study_dir, module, argv)
     line = one_error_line(run(module, *argv))
     assert "lies inside" in line and str(study_dir) in line
     assert snapshot(study_dir) == before and not inner.exists()
+
+
+# ------------------------------------------------------------------ an output that cannot be replaced (F14/K57)
+def _immutable(path: Path) -> bool:
+    """Make ``path`` immutable (chattr +i): even root cannot rename it then. False where chattr is unavailable."""
+    proc = subprocess.run(["chattr", "+i", str(path)], capture_output=True)
+    return proc.returncode == 0
+
+
+@pytest.fixture
+def immutable_out(tmp_path):
+    out = fake_output(tmp_path / "out")
+    if not _immutable(out):
+        pytest.skip("chattr +i is not available here")
+    yield out
+    subprocess.run(["chattr", "-i", str(out)], check=True)
+
+
+def test_an_output_that_cannot_be_renamed_is_refused_before_the_work(immutable_out):
+    line = one_error_line(run("study", "simulate", *TINY, "--out", immutable_out))
+    assert "cannot be replaced" in line and "Operation not permitted" in line
+    assert not list(immutable_out.parent.glob(".out.*"))  # no partial folder: nothing was started
+
+
+def test_a_swap_that_fails_anyway_names_the_real_cause_and_keeps_the_old_output(immutable_out, tmp_path):
+    before = snapshot(immutable_out)
+    tmp = io.scratch_dir(immutable_out)
+    (tmp / "table2.csv").write_text("new")
+    with pytest.raises(StudyError, match=r"moving the previous .* aside failed \(Operation not permitted, EPERM\)"):
+        io._swap(tmp, immutable_out)
+    assert snapshot(immutable_out) == before
+
+
+def test_a_virtual_file_system_is_not_called_missing():
+    """F09: /proc exists; creating in it fails with ENOENT, which must not read "No such file or directory"."""
+    with pytest.raises(StudyError, match="does not accept new files") as err:
+        io.check_out("/proc/softsmc-out")
+    assert "No such file" not in str(err.value)
+
+
+def test_a_folder_given_as_a_config_is_called_a_folder(tmp_path):
+    """C41."""
+    line = one_error_line(run("study", "simulate", "--config", tmp_path, "--out", tmp_path / "out"))
+    assert "is a folder; expected a TOML file" in line
