@@ -215,6 +215,18 @@ def bend_sign(angle: np.ndarray) -> float:
     return -1.0 if -d.min() > d.max() else 1.0
 
 
+def check_led_roi(roi: tuple[int, int, int, int], width: int, height: int, video) -> None:
+    """Refuse an ``--led-roi`` that does not lie wholly inside the ``width`` x ``height`` frame: outside it the
+    ``led`` column would be all zeros (or NaN) and the LED sync would have nothing to match (K46)."""
+    x, y, w, h = roi
+    if width <= 0 or height <= 0:
+        return  # the container does not say; the frames themselves are checked as they are read
+    if x + w > width or y + h > height:
+        where = "lies wholly outside" if x >= width or y >= height else "reaches outside"
+        raise CalibrationError(f"--led-roi {x},{y},{w},{h} {where} the {width}x{height} frames of {video}; "
+                               f"give X + W <= {width} and Y + H <= {height}")
+
+
 def open_video(path: str | os.PathLike[str]) -> cv2.VideoCapture:
     """Open a video with OpenCV; :class:`CalibrationError` if missing or unreadable."""
     path = Path(path)
@@ -349,7 +361,10 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     cap = open_video(video)
     fps = float(cap.get(cv2.CAP_PROP_FPS))
     n_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+    width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
     cap.release()
+    if settings.led_roi is not None:
+        check_led_roi(settings.led_roi, width, height, video)
     any_found = False
     bar = progress(iter_frames(video), quiet=quiet, total=n_frames, desc="angles", unit="frame")
     for i, t, frame in bar:
@@ -417,6 +432,8 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
         if det:
             detections[i] = det
         if settings.led_roi is not None:
+            if not led_level:  # the decoded frame's own size (the container may not state one)
+                check_led_roi(settings.led_roi, frame.shape[1], frame.shape[0], video)
             x, y, w, h = settings.led_roi
             roi = frame[y:y + h, x:x + w]
             led_level.append(float(roi.max(axis=2).mean()) if roi.size else float("nan"))
@@ -449,6 +466,10 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
         lv = np.asarray(led_level)
         lo, hi = np.nanmin(lv), np.nanmax(lv)
         table["led"] = (lv > 0.5 * (lo + hi)).astype(int) if hi - lo > 20 else 0
+        if not hi - lo > 20:
+            warnings.warn(f"{video}: the --led-roi region never changed brightness (grey levels {lo:.0f}-{hi:.0f}, "
+                          "a switching LED differs by more than 20): the led column is all 0 and --sync led will "
+                          "find no edge; check the region", PartialDetectionWarning, stacklevel=2)
     if not any_found:
         what = f"ArUco marker (DICT_4X4_50 ids {settings.base_id}/{settings.tip_id})" \
             if settings.method == "aruco" else "colour dot"

@@ -23,7 +23,7 @@ class PartialDetectionWarning(UserWarning):
 class GateError(CalibrationError):
     """A quality gate of ``fit`` failed (issue 13): the data cannot give a trustworthy calibration.
 
-    ``gate`` names it (``time_unit``, ``sync_score``, ``sync_edge``, ``angle_range``,
+    ``gate`` names it (``time_unit``, ``sync_score``, ``sync_edge``, ``sync_overlap``, ``angle_range``,
     ``branch_points``, ``rmse``). ``fit --force`` writes the calibration anyway, marked as
     failing (:mod:`calibration.gates`); without it this is a one-line error like any other.
     """

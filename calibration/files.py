@@ -42,6 +42,9 @@ ANGLES_SCHEMA = "softsmc.calibration.angles/1"
 _MAX_OWNED_BYTES = 50_000_000
 ANGLE_COLUMNS = ("frame", "t_s", "angle_deg", "method", "residual", "status")
 SENSOR_COLUMNS = ("t_s", "volts")
+#: the largest |volts| a sensor log may hold: a flex divider read by a 3.3 V or 5 V ADC stays far below it, and
+#: the extra-low-voltage limit of a bench rig is 60 V; millivolts (1017.9-2374.9) or raw ADC counts are above it
+MAX_ABS_VOLTS = 60.0
 
 
 @contextlib.contextmanager
@@ -242,7 +245,18 @@ def read_sensor_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
     if "led" in df.columns:
         out["led"] = _numeric(path, df, "led", "sensor", allow_nan=False)
     _monotonic(path, out["t_s"].to_numpy(), "sensor")
+    check_volts(out["volts"].to_numpy(), f"{path}: column 'volts'")
     return out
+
+
+def check_volts(v: np.ndarray, where: str) -> None:
+    """Refuse voltages that cannot be a flex divider's (K13): millivolts or ADC counts read as volts."""
+    lo, hi = float(np.min(v)), float(np.max(v))
+    if max(abs(lo), abs(hi)) > MAX_ABS_VOLTS:
+        guess = "millivolts or ADC counts" if max(abs(lo), abs(hi)) <= 60_000 else "not volts at all"
+        raise CalibrationError(f"{where} spans {lo:.6g} to {hi:.6g}; expected volts of the flex divider (within "
+                               f"+-{MAX_ABS_VOLTS:g} V): {guess}? (divide millivolts by 1000, convert ADC counts "
+                               "with the ADC's reference voltage)")
 
 
 def read_angles_csv(path: str | os.PathLike[str]) -> pd.DataFrame:

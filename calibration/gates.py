@@ -7,6 +7,7 @@ trusted (table in ``docs/calibration.md``):
 ``time_unit``             the sensor clock is not in seconds (span 50x off the video's, step > 0.5 s)
 ``sync_score``            no credible cross-correlation peak (score below ``SyncSettings.min_score``)
 ``sync_edge``             the cross-correlation peak lies at the edge of the offset search
+``sync_overlap``          the synchronised video covers less than ``SyncSettings.min_overlap`` of the sensor log
 ``angle_range``           the paired angles cover less than ``FitSettings.min_angle_range_deg``
 ``branch_points``         a ``--branches`` branch has too few points for the single curve's degree
 ``rmse``                  the model's residual RMSE exceeds ``--max-rmse``
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 
 from .errors import FailedGatesWarning, GateError
 
-GATES = ("time_unit", "sync_score", "sync_edge", "angle_range", "branch_points", "rmse")
+GATES = ("time_unit", "sync_score", "sync_edge", "sync_overlap", "angle_range", "branch_points", "rmse")
 
 
 @dataclass

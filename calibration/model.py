@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -188,6 +189,16 @@ class VoltageToAngle:
                     "VoltageToAngle.load(path, allow_failed_gates=True))")
             warnings.warn(f"{path}: using a calibration that FAILED its quality gates ({failed}); it was "
                           "written with --force and may be wrong", FailedGatesWarning, stacklevel=2)
+        from .files import MAX_ABS_VOLTS
+
+        try:
+            lo, hi = (float(x) for x in d["valid_volts"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationError(f"{path}: malformed calibration file (valid_volts: {exc!r})") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi and max(abs(lo), abs(hi)) <= MAX_ABS_VOLTS):
+            raise CalibrationError(f"{path}: valid_volts {lo:g}-{hi:g} is not a range of a flex divider's volts "
+                                   f"(finite, low < high, within +-{MAX_ABS_VOLTS:g} V): built from a log in "
+                                   "millivolts or ADC counts? Fit again from a log in volts")
         try:
             return cls(kind=d["kind"], coefficients=tuple(float(c) for c in d["coefficients"]),
                        v_center=float(d["v_center"]), v_scale=float(d["v_scale"]),

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import CalibrationError
+from .errors import CalibrationError, GateError
 from .files import read_angles_csv, read_sensor_csv
 from .fit import FitResult, FitSettings, fit_voltage_to_angle, pair_samples
 from .gates import GateLog
@@ -76,7 +76,20 @@ def check_time_units(t_cam: np.ndarray, t_sensor: np.ndarray, sensor_name: str,
         ok, "time_unit",
         f"{sensor_name}: column 't_s' spans {span_s:.6g} s with a median step of {step:.3g} s, against "
         f"{span_v:.3g} s of video; expected seconds (a span within {MAX_SPAN_RATIO:g}x the video's and a "
-        f"step of at most {MAX_SENSOR_STEP_S:g} s): timestamps in milliseconds?")
+        f"step of at most {MAX_SENSOR_STEP_S:g} s): {_unit_guess(ratio, step)}")
+
+
+def _unit_guess(ratio: float, step: float) -> str:
+    """What a sensor clock that fails ``time_unit`` most likely is (K15: a log that is merely short is not
+    in milliseconds): too long with large steps is a finer unit, too short with seconds-like steps a cut log."""
+    if ratio > MAX_SPAN_RATIO:
+        unit = "microseconds" if ratio > 1e5 else "milliseconds"
+        return f"timestamps in {unit}?" if step > MAX_SENSOR_STEP_S else \
+            "a sensor log far longer than the video (the wrong video, or a log of several sessions)?"
+    if ratio < 1 / MAX_SPAN_RATIO:
+        return "timestamps in minutes or hours?" if step > MAX_SENSOR_STEP_S else \
+            "a sensor log cut short (it covers only a small part of the video), or the wrong file?"
+    return "a sensor read slower than 2 Hz cannot follow the bend; timestamps in minutes?"
 
 
 def fit_tables(angles: pd.DataFrame, sensor: pd.DataFrame,
@@ -104,6 +117,8 @@ def fit_tables(angles: pd.DataFrame, sensor: pd.DataFrame,
     check_time_units(t_cam, ts, sensor_csv, gates)
     try:
         sync = sync_clocks(t_cam, ang, ts, volts, led_c, led_s, sync_settings, gates=gates)
+    except GateError as exc:  # still a gate (its name kept, so that --force and callers can tell)
+        raise GateError(exc.gate, f"{angles_csv} vs {sensor_csv}: {exc}") from None
     except CalibrationError as exc:
         raise CalibrationError(f"{angles_csv} vs {sensor_csv}: {exc}") from None
     ts_cam = sync.to_camera(ts)

@@ -52,6 +52,12 @@ class SyncSettings:
         Smallest credible xcorr peak (overlap-normalised correlation of the standardised
         derivatives). The right session scored 1.03-1.14 on synthetic sessions, another
         session's angles 0.22-0.72; below this the sync is refused.
+    min_overlap : float
+        Smallest share of the sensor log's span that the synchronised video must cover
+        (xcorr and led). A short stretch of video matches some stretch of a long log by
+        chance: 37 of 360 frames (10 %) synced at -11.69 s against a true -0.84 s, while
+        45 % of a 5.4 s session still synced within 3 ms. The committed session covers
+        0.89 of its log.
     """
 
     method: str = "auto"
@@ -64,6 +70,7 @@ class SyncSettings:
     offset_s: float = 0.0
     drift_value: float = 0.0
     min_score: float = 0.8
+    min_overlap: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,8 @@ class SyncResult:
         Peak normalised correlation (xcorr), or RMS edge residual in s (led).
     n_edges : int
         Matched LED edges (led only).
+    overlap : float
+        Share of the sensor log's span that the video covers after the sync (0-1; NaN for ``fixed``).
     """
 
     offset_s: float
@@ -89,6 +98,7 @@ class SyncResult:
     method: str
     score: float = float("nan")
     n_edges: int = 0
+    overlap: float = float("nan")
 
     def to_camera(self, t_sensor: np.ndarray) -> np.ndarray:
         """Map sensor timestamps (s) to the camera clock (s)."""
@@ -100,7 +110,30 @@ class SyncResult:
 
     def to_dict(self) -> dict:
         return {"method": self.method, "offset_s": self.offset_s, "drift": self.drift,
-                "score": self.score, "n_edges": self.n_edges, "convention": CONVENTION}
+                "score": self.score, "n_edges": self.n_edges, "overlap": self.overlap, "convention": CONVENTION}
+
+
+def overlap_share(res: SyncResult, ta: np.ndarray, ts: np.ndarray) -> float:
+    """Share (0-1) of the sensor log's span [ts0, ts1] that the video [ta0, ta1] covers on the camera clock."""
+    s0, s1 = res.to_camera(np.array([ts[0], ts[-1]]))
+    span = s1 - s0
+    if not span > 0:
+        return float("nan")
+    return float(max(0.0, min(ta[-1], s1) - max(ta[0], s0)) / span)
+
+
+def _check_overlap(res: SyncResult, ta: np.ndarray, ts: np.ndarray, st: SyncSettings, gates: GateLog) -> SyncResult:
+    """The ``sync_overlap`` gate: a sync found on a small part of the log is refused (or, forced, flagged)."""
+    import dataclasses
+
+    share = overlap_share(res, ta, ts)
+    res = dataclasses.replace(res, overlap=share)
+    gates.check(
+        not share < st.min_overlap, "sync_overlap",
+        f"{res.method} sync at offset {res.offset_s:+.3f} s uses only {share:.0%} of the sensor log (the video "
+        f"covers {ta[-1] - ta[0]:.3g} s of its {ts[-1] - ts[0]:.3g} s; at least {st.min_overlap:.0%} is needed): a "
+        "short stretch matches by chance; record the whole session, or give --sync fixed --offset S")
+    return res
 
 
 def _fill_nan(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,12 +266,14 @@ def sync_clocks(t_cam: np.ndarray, angle: np.ndarray, t_sensor: np.ndarray, volt
         return SyncResult(st.offset_s, st.drift_value, "fixed")
     span = min(ta[-1] - ta[0], ts[-1] - ts[0])
     fit_drift = st.drift if st.drift is not None else span >= st.drift_min_s
+    gates = gates if gates is not None else GateLog()
     if method == "led":
         if not have_led:
             raise CalibrationError("--sync led needs an 'led' column in both the angles CSV "
                                    "(angles --led-roi) and the sensor CSV")
-        return _led_sync(np.asarray(t_cam, float), np.asarray(led_cam, float), ts,
-                         np.asarray(led_sensor, float), st, fit_drift)
+        res = _led_sync(np.asarray(t_cam, float), np.asarray(led_cam, float), ts,
+                        np.asarray(led_sensor, float), st, fit_drift)
+        return _check_overlap(res, ta, ts, st, gates)
     if method != "xcorr":
         raise CalibrationError(f"--sync: unknown method {method!r} (auto, led, xcorr, fixed)")
     offset, score = _xcorr_offset(ta, a, ts, v, st)
@@ -247,7 +282,6 @@ def sync_clocks(t_cam: np.ndarray, angle: np.ndarray, t_sensor: np.ndarray, volt
             f"angle time range {ta[0]:.3f}-{ta[-1]:.3f} s and sensor time range "
             f"{ts[0]:.3f}-{ts[-1]:.3f} s do not overlap, even allowing a clock offset of "
             f"±{st.max_offset_s:g} s (use --max-offset or --offset)")
-    gates = gates if gates is not None else GateLog()
     gates.check(
         score >= st.min_score, "sync_score",
         f"xcorr sync found no credible correlation peak (score {score:.2f} < {st.min_score:g} at offset "
@@ -271,4 +305,5 @@ def sync_clocks(t_cam: np.ndarray, angle: np.ndarray, t_sensor: np.ndarray, volt
                 local.append(o)
         if len(local) >= 2:
             drift, offset = (float(x) for x in np.polyfit(centres, local, 1))
-    return SyncResult(offset_s=float(offset), drift=float(drift), method="xcorr", score=score)
+    return _check_overlap(SyncResult(offset_s=float(offset), drift=float(drift), method="xcorr", score=score),
+                          ta, ts, st, gates)

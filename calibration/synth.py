@@ -576,8 +576,10 @@ class SynthSettings:
         finite = np.isfinite
         need(finite(self.duration_s) and self.duration_s > 0, "--duration", self.duration_s, "seconds > 0")
         need(finite(self.fps) and self.fps > 0, "--fps", self.fps, "frames per second > 0")
-        need(self.duration_s * self.fps <= 1e6, "--duration x --fps", self.duration_s * self.fps,
-             "at most 1e6 frames")
+        if not self.duration_s * self.fps <= 1e6:
+            raise CalibrationError(f"--duration {self.duration_s:g} s at --fps {self.fps:g} makes "
+                                   f"{self.duration_s * self.fps:.3g} frames; expected at most 1e6 frames "
+                                   "(shorten --duration or lower --fps)")
         need(16 <= self.camera.width <= 8192 and 16 <= self.camera.height <= 8192, "--size",
              f"{self.camera.width}x{self.camera.height}", "WxH with each side 16-8192 px")
         need(0.0 <= self.hide_fraction <= 1.0, "--hide-fraction", self.hide_fraction, "a fraction in [0, 1]")
@@ -591,6 +593,8 @@ class SynthSettings:
         need(isinstance(self.codec, str) and len(self.codec) == 4, "--codec", self.codec,
              "a four-character code such as MJPG or XVID")
         need(self.calib_images >= 0, "--calib-images", self.calib_images, "a count >= 0")
+        need(isinstance(self.seed, int) and 0 <= self.seed <= 2**32 - 1, "--seed", self.seed,
+             "an integer in [0, 4294967295] (a numpy random seed)")
 
 
 INTRINSICS_BOARD = (9, 6)

@@ -146,6 +146,34 @@ def run_main(run: Callable[[], int], user_errors: tuple[type[BaseException], ...
         print(f"interrupted ({name}): partial outputs were removed; earlier complete outputs are untouched",
               file=sys.stderr)
         return exit_code(exc)
+    finally:
+        if exiting:
+            fast_exit()
+
+
+def fast_exit() -> None:
+    """Let a process that is about to exit skip the garbage collection of everything it made: a long run
+    leaves millions of objects, and collecting them at shutdown took seconds after a Ctrl-C (atexit
+    handlers still run; only the collector is stopped)."""
+    import gc
+
+    gc.disable()
+    gc.freeze()
+
+
+#: the largest seed every consumer accepts (numpy's legacy RandomState, which Optuna's samplers use, takes < 2**32)
+MAX_SEED = 2**32 - 1
+
+
+def check_seed(seed, option: str = "--seed", error: type[Exception] | None = None) -> int | None:
+    """A ``--seed``: None (the default) or an integer in [0, :data:`MAX_SEED`]; else a one-line user error."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        if error is None:
+            from study.errors import StudyError as error
+        raise error(f"{option} {seed!r}: must be an integer in [0, {MAX_SEED}] (a numpy random seed)")
+    return seed
 
 
 class HelpFormatter(argparse.HelpFormatter):

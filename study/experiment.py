@@ -42,7 +42,7 @@ from pathlib import Path
 import softsmc
 from softsmc.runtime import DiscreteController
 from study import rrd
-from study.cli import STOP_SIGNALS, progress, shielded, stop_signals
+from study.cli import STOP_SIGNALS, check_seed, progress, shielded, stop_signals
 from study.io import StudyError, check_out, write_manifest
 from study.rig import logs as runlogs
 from study.rig.config import CONTROLLER_MODELS, VALVE_MODES, ExperimentConfig, TwinConfig, load_experiment, load_twin
@@ -50,6 +50,7 @@ from study.rig.factory import open_rig
 from study.rig.logs import LATEST, RUN_KIND, RUN_MARKER, PartLogger, log_folder, read_run_json, write_json
 from study.rig.loop import STOP_REASONS, run_loop
 from study.rig.record import SUMMARY_FILE, LiveRecorder, blueprint, write_summary
+from study.rig.replay import logged_ticks
 from study.rig.sensors import AngleMap, FileCalibration, LinearCalibration
 from study.rig.valves import make_policy
 
@@ -242,6 +243,11 @@ class Plan:
     trajectory: object  #: q_d(t) (softsmc.get_trajectory)
     limits: softsmc.Limits
     model: softsmc.PlantParams  #: the controller's model of the plant
+    #: s per scheme where they differ (a replay runs each scheme for the length of its log)
+    durations: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def duration_of(self, scheme: str) -> float:
+        return self.durations.get(scheme, self.duration)
 
     @property
     def rows_per_part(self) -> int:
@@ -249,17 +255,28 @@ class Plan:
 
 
 class _Columns:
-    """A row sink keeping the columns the velocity-error series needs (no re-reading of the logs when closing)."""
+    """A row sink keeping, in float64 arrays (8 bytes a value), the columns the velocity-error series and the
+    Summary tab need: closing a run then never re-reads its logs, so a stop takes the same short time however
+    long the run was (reading back an hour of parquet parts took seconds)."""
+
+    NAMES = ("t", "angle", "qd", "qd_dot", "qh1", "qh2", "p_ref", "q_true")
 
     def __init__(self) -> None:
-        self.t: list[float] = []
-        self.angle: list[float] = []
-        self.qh2: list[float] = []
+        from array import array
+
+        self.cols = {k: array("d") for k in self.NAMES}
+        self.t, self.angle, self.qh2 = self.cols["t"], self.cols["angle"], self.cols["qh2"]
 
     def append(self, row) -> None:
-        self.t.append(row["t"])
-        self.angle.append(row["angle"])
-        self.qh2.append(row["qh2"])
+        for k, col in self.cols.items():
+            col.append(row[k])
+
+    def frame(self):
+        """The kept columns as a DataFrame (numpy views of the arrays, no copy)."""
+        import numpy as np
+        import pandas as pd
+
+        return pd.DataFrame({k: np.frombuffer(col, dtype=float) for k, col in self.cols.items()})
 
 
 class _Progress:
@@ -281,9 +298,10 @@ def _guard(errors: list[str], what: str, fn, *a) -> None:
 
 
 def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
-               signals: SignalLog) -> tuple[dict, BaseException | None]:
+               signals: SignalLog, kept: dict | None = None) -> tuple[dict, BaseException | None]:
     """One scheme on ``rig`` (an open rig, or a callable that opens it); the rig is closed on return.
-    Returns (summary, a host error to re-raise).
+    Returns (summary, a host error to re-raise). ``kept`` (scheme -> :class:`_Columns`) receives the
+    columns the Summary tab needs.
 
     Stop signals never escape: a signal stops the loop (vent), and the closing sequence
     (vent again if the loop could not, close the rig (STOP), flush the logs, close the
@@ -293,7 +311,7 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
     """
     exp = plan.exp
     folder = logs / scheme
-    n_ticks = int(round(plan.duration * exp.rate_hz))
+    n_ticks = int(round(plan.duration_of(scheme) * exp.rate_hz))
     summ = None
     error: BaseException | None = None
     stopped_by_signal = bool(signals.seen)  # a stop already under way: set up, then straight to the closing
@@ -326,10 +344,12 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
         if not stopped_by_signal and error is None:
             try:
                 recorder.rec.send_property("run", rrd.rr.AnyValues(rig=plan.rig_spec, scheme=scheme,
-                                                                   duration=plan.duration, rate_hz=exp.rate_hz))
+                                                                   duration=plan.duration_of(scheme),
+                                                                   rate_hz=exp.rate_hz))
                 controller = DiscreteController(scheme, plan.gains[scheme], plan.model, trajectory=plan.trajectory,
                                                 limits=plan.limits, z0=exp.z0)
-                summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme, duration=plan.duration,
+                summ = run_loop(rig, controller, make_policy(exp), exp, scheme=scheme,
+                                duration=plan.duration_of(scheme),
                                 realtime=plan.realtime, sinks=(logger, recorder, columns, _Progress(bar, 200)),
                                 twin=plan.twin)
             except KeyboardInterrupt:
@@ -344,6 +364,8 @@ def run_scheme(plan: Plan, rig, scheme: str, logs: Path, recording_id: str,
                 if rig is not None:
                     d = _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, segment, bar,
                                       stopped_by_signal, error, signals)
+                if kept is not None and len(columns.t):
+                    kept[scheme] = columns
         except KeyboardInterrupt:
             pass  # a signal deferred over the closing: counted by ``signals``; the run stops after this scheme
     return d, error
@@ -375,7 +397,7 @@ def _close_scheme(plan, rig, scheme, folder, summ, logger, recorder, columns, se
         _guard(errors, "log flush", logger.close)
     if recorder is not None:
         _guard(errors, "recording flush", recorder.close)
-        if columns.t:
+        if len(columns.t):
             _guard(errors, "velocity-error series", _send_velocity_error, plan, recorder, columns)
     if segment is not None:
         _guard(errors, "recording close", segment.__exit__, None, None, None)
@@ -418,7 +440,7 @@ def _send_velocity_error(plan, recorder, columns: _Columns) -> None:
 
     from study.experiment_analysis import sg_velocity
 
-    t, angle, qh2 = (np.asarray(c, dtype=float) for c in (columns.t, columns.angle, columns.qh2))
+    t, angle, qh2 = (np.frombuffer(c, dtype=float) for c in (columns.t, columns.angle, columns.qh2))
     v = sg_velocity(t, angle, plan.exp.savgol_window, plan.exp.savgol_polyorder)
     recorder.send_velocity_error(t, np.degrees(qh2 - v))
 
@@ -435,14 +457,23 @@ def plan_run(args) -> tuple[Plan, list[Path]]:
     if kind not in ("sim", "serial", "replay"):
         raise StudyError(f"unknown rig {args.rig!r}; use sim, serial:PORT or replay:RUN")
     duration = check_duration(args.duration)
+    check_seed(args.seed)
     inputs: list[Path] = []
+    logged: dict[str, int] = {}
     if kind == "replay":
         src = log_folder(args.rig.partition(":")[2])
         inputs.append(src.resolve())
         src_meta = read_run_json(src)
         exp = dataclasses.replace(exp, rate_hz=float(src_meta["rate_hz"]), p_max=float(src_meta["p_max"]))
-        duration = duration or float(src_meta["duration"])
-        default_schemes = tuple(src_meta["schemes"])
+        logged = logged_ticks(src, src_meta["schemes"])  # an interrupted run logged less than run.json planned
+        default_schemes = tuple(s for s in src_meta["schemes"] if logged.get(s))
+        if not default_schemes:
+            raise StudyError(f"replay: the log {src} holds no logged tick of any scheme")
+        unlogged = [s for s in src_meta["schemes"] if not logged.get(s)]
+        if unlogged and args.scheme == "all":
+            print(f"replay: {', '.join(unlogged)} never logged a tick in {src} (the run stopped before): replaying "
+                  f"{', '.join(default_schemes)}", file=sys.stderr)
+        duration = duration or max(logged.values()) / exp.rate_hz
     else:
         default_schemes = exp.schemes
     if args.valve_mode:
@@ -451,6 +482,10 @@ def plan_run(args) -> tuple[Plan, list[Path]]:
         exp = dataclasses.replace(exp, controller_model=args.controller_model)
     duration = check_duration(float(duration or exp.duration))
     schemes = resolve_schemes(args.scheme, default_schemes, kind)
+    durations: dict[str, float] = {}
+    if kind == "replay":
+        durations = replay_durations(src, schemes, logged, exp.rate_hz, args.duration)
+        duration = max(durations.values())
     realtime = args.realtime if args.realtime is not None else kind == "serial"
     calibration = (FileCalibration(args.calibration) if args.calibration
                    else LinearCalibration(exp.cal_v0, exp.cal_slope))
@@ -461,13 +496,36 @@ def plan_run(args) -> tuple[Plan, list[Path]]:
     plan = Plan(rig_spec=args.rig, kind=kind, exp=exp, twin=twin, calibration=calibration, schemes=schemes,
                 duration=duration, realtime=realtime, seed=args.seed, gains=gs,
                 trajectory=softsmc.get_trajectory(exp.trajectory), limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max),
-                model=controller_model(exp, twin, gs.plant))
+                model=controller_model(exp, twin, gs.plant), durations=durations)
     return plan, inputs
 
 
+def replay_durations(src: Path, schemes: list[str], logged: dict[str, int], rate_hz: float,
+                     asked: float | None) -> dict[str, float]:
+    """Seconds each replayed scheme runs: the length of its log (E14, X16: an interrupted run logged less than its
+    run.json planned), or ``--duration`` if given and no longer than every log. Refused up front: a scheme
+    without a log, a ``--duration`` longer than a log."""
+    missing = [s for s in schemes if not logged.get(s)]
+    if missing:
+        have = ", ".join(f"{s} ({n / rate_hz:g} s)" for s, n in logged.items() if n) or "none"
+        raise StudyError(f"replay: the log {src} has no logged run of scheme(s) {', '.join(missing)}; it logged: "
+                         f"{have}")
+    out = {}
+    for s in schemes:
+        length = logged[s] / rate_hz
+        if asked is not None and round(asked * rate_hz) > logged[s]:
+            raise StudyError(f"replay: --duration {asked:g} s is longer than the log of {s} in {src} "
+                             f"({logged[s]} ticks = {length:g} s); give --duration <= {length:g} or leave it out")
+        out[s] = float(asked) if asked is not None else length
+    return out
+
+
 def run(args) -> int:
+    from study import budget
+
     plan, inputs = plan_run(args)
     root = check_runs_folder(args.out)
+    budget.check_experiment(plan.duration, plan.exp.rate_hz, len(plan.schemes), root)
     for inp in inputs:  # a new run folder may sit beside the replayed run, never inside its logs
         if inp == root or inp in root.parents:
             raise StudyError(f"--out {root} lies inside the replayed log {inp}; choose another folder")
@@ -500,6 +558,7 @@ def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
     print(f"experiment on {plan.rig_spec} into {run_dir}: {', '.join(plan.schemes)}; {plan.duration:g} s each at "
           f"{exp.rate_hz:g} Hz{' (real time)' if plan.realtime else ''}; HOSM+FTSM {FTSM_NOTE}", file=sys.stderr)
     summaries: dict[str, dict] = {}
+    kept: dict[str, _Columns] = {}
     error: BaseException | None = None
     try:
         for i, scheme in enumerate(plan.schemes):
@@ -507,7 +566,7 @@ def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
                 break  # (a signal before the first scheme still goes through its closing sequence: vent, STOP)
             opener = None if i == 0 else (lambda s=scheme: _open(plan, s))
             d, error = run_scheme(plan, rig if i == 0 else opener, scheme, logs, f"experiment-{run_dir.name}",
-                                  signals)
+                                  signals, kept)
             summaries[scheme] = d
             print(f"  {scheme}: {_scheme_line(d)}", file=sys.stderr)
             if error is not None or d.get("stop_reason") != "completed":
@@ -520,7 +579,7 @@ def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
         with shielded():
             write_json(logs / "run_summary.json", {"status": status, "signals": signals.names(),
                                                    "schemes": summaries})
-            verdict = _write_summary(logs, f"experiment-{run_dir.name}", status, summaries)
+            verdict = _write_summary(logs, f"experiment-{run_dir.name}", status, summaries, kept)
             extra = {"kind": RUN_KIND, "status": status, "rig": plan.rig_spec, "schemes": plan.schemes,
                      "protected": True, "what": "the raw logs of an experiment run"}
             write_manifest(run_dir, COMMAND, extra=extra)  # at every moment the marker or a manifest says "ours"
@@ -535,15 +594,18 @@ def _run(plan: Plan, root: Path, signals: SignalLog) -> int:
     return _report(plan, run_dir, summaries, status, signals, verdict)
 
 
-def _write_summary(logs: Path, recording_id: str, status: str, summaries: dict) -> str | None:
+def _write_summary(logs: Path, recording_id: str, status: str, summaries: dict,
+                   kept: dict | None = None) -> str | None:
     """The recording's Summary tab (``logs/summary.rrd``), also after a stop; returns its verdict line.
+    ``kept``: the columns each scheme kept in memory (the logs are then not read back).
 
     A failure here is reported and never stops the closing sequence (the logs are already written).
     """
     try:
         from study.experiment_analysis import summary_table
 
-        meta, tab, found, qd_max = summary_table(logs)
+        frames = {k: c.frame() for k, c in kept.items()} if kept else None
+        meta, tab, found, qd_max = summary_table(logs, frames, summaries)
         sums = dict(summaries if summaries is not None else found)
         return write_summary(logs, APPLICATION_ID, recording_id, status, meta, tab, sums, qd_max)[1]
     except Exception as exc:  # noqa: BLE001 - the summary is a view of the logs; they are what matters

@@ -270,19 +270,24 @@ def analyze(logs: str | Path, out: str | Path) -> list[Path]:
     return [out / n for n in names]
 
 
-def summary_table(logs: str | Path) -> tuple[dict, pd.DataFrame | None, dict[str, dict], float]:
+def summary_table(logs: str | Path, frames: dict[str, pd.DataFrame] | None = None, sums: dict | None = None
+                  ) -> tuple[dict, pd.DataFrame | None, dict[str, dict], float]:
     """What the run's Summary tab shows, from the logs a run left (also after a safety stop).
 
     Returns ``(meta, table, summaries, qd_max)``: run.json, the :func:`experiment_table` with the
     RMSE of an actuator that never moves (``still_rmse_deg``, the error of holding the first
     measured angle), or None when no scheme left logs; each scheme's summary; the largest q_d (rad).
+    ``frames`` (and their ``sums``): the columns a run kept in memory, used instead of reading the logs.
     """
     logs = Path(logs)
     meta = read_run_json(logs)
-    try:
-        meta, dfs, found = load_run(logs)
-    except StudyError:
-        return meta, None, {}, math.nan
+    if frames:  # the columns the run kept in memory (the experiment's closing sequence): no re-reading
+        dfs, found = frames, {k: (sums or {}).get(k, {}) for k in frames}
+    else:
+        try:
+            meta, dfs, found = load_run(logs)
+        except StudyError:
+            return meta, None, {}, math.nan
     tab = experiment_table(meta, dfs, found)
     still = {k: math.degrees(rmse(df["qd"].to_numpy(), np.full(len(df), df["angle"].iloc[0])))
              for k, df in dfs.items()}

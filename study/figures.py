@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -241,12 +242,38 @@ def fig8(st: _Style) -> Figure:
                      inset_a_where=(0.33, 0.55, 0.28, 0.36))
 
 
+#: the columns the figures plot; a run where one holds no finite value would be drawn as an empty curve
+PLOTTED = ("q", "qd", "qdot", "p")
+
+
+def empty_curves(runs: dict[str, pd.DataFrame], diverged: dict[str, float]) -> list[str]:
+    """One line per plotted column a run holds no finite value of, or holds NaN in before it diverged (G09: a run
+    whose q was all NaN was plotted, with no word, as a missing curve)."""
+    notes = []
+    for scheme, df in runs.items():
+        for col in PLOTTED:
+            if col not in df:
+                continue
+            v = df[col].to_numpy(dtype=float)
+            bad = ~np.isfinite(v)
+            if bad.all():
+                notes.append(f"{scheme}: column {col!r} holds no finite value ({len(v)} samples): its curves are "
+                             "missing from the figures")
+            elif bad.any() and scheme not in diverged:
+                first = float(df["t"].to_numpy()[np.flatnonzero(bad)[0]]) if "t" in df else math.nan
+                notes.append(f"{scheme}: column {col!r} is not finite in {int(bad.sum())} of {len(v)} samples "
+                             f"(first at t = {first:.4g} s) though the run did not diverge: gaps in its curves")
+    return notes
+
+
 def draw_all(runs: dict[str, pd.DataFrame], out: str | Path, study_config: dict,
              t2: pd.DataFrame | None = None) -> list[Path]:
     """Draw Figures 3-8 into ``out`` as PNG files of the configured size; returns the paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     st = _Style(runs, study_config, t2)
+    for note in empty_curves(runs, st.diverged):
+        print(f"warning: {note}", file=sys.stderr)
     paths = []
     for name, fn in zip(FIGURES, (fig3, fig4, fig5, fig6, fig7, fig8), strict=True):
         fig = fn(st)

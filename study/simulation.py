@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     cfg = config_mod.load(args.config, args.sets, args.variants, args.schemes)
     out = check_out(args.out, inputs=[args.config] if args.config else [])
-    check_study_size(cfg, "simulate", quiet=args.quiet)
+    check_study_size(cfg, "simulate", quiet=args.quiet, out=out)
     summary = run_study(cfg, out, progress=not args.quiet, inputs=[args.config] if args.config else [])
     print_summary(summary)
     return 0
@@ -129,14 +129,15 @@ def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True, schemes: tu
 # --------------------------------------------------------------------------------------
 # the study
 # --------------------------------------------------------------------------------------
-def check_study_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, quiet: bool = False):
-    """Refuse, before any work, a study whose runs record too few samples or cannot fit in memory."""
+def check_study_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, quiet: bool = False, out=None):
+    """Refuse, before any work, a study whose runs record too few samples or cannot fit in memory (or, with
+    ``out``, on the disk there)."""
     sim, ref = cfg["simulation"], cfg["refinement"]
     n = len(cfg.schemes)
     ref_steps = n * sum(ref["T"] / dt for dt in ref["dts"])
     est = budget.estimate(sim["T"], sim["dt"], sim["decimation"], runs=n * repeats,
                           refinement_steps=ref_steps * repeats, workers=cfg["execution"]["workers"] or os.cpu_count())
-    return budget.check(est, what, quiet=quiet)
+    return budget.check(est, what, quiet=quiet, out=out)
 
 
 def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = True, inputs=()) -> dict:

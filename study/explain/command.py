@@ -162,6 +162,9 @@ def run(args) -> int:
     backend = "threads" if args.scheduler == "local" else args.scheduler
     executor = parallel.Executor(backend, args.workers)
     experiment = _experiment_module() if args.experiment else None
+    from study.cli import check_seed
+
+    check_seed(args.seed)
     search.make_sampler(args.sampler, args.seed)  # a missing sampler package fails before any work
 
     paper_path = args.paper or str(objective.tables.PAPER_TABLE2)

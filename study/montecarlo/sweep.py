@@ -156,7 +156,8 @@ def check_sweep_args(n_draws, seed, workers) -> None:
     """One-line errors for a bad draw count, seed or worker count."""
     if isinstance(n_draws, bool) or not isinstance(n_draws, int) or n_draws < 1:
         raise StudyError(f"--draws {n_draws!r}: must be an integer >= 1")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise StudyError(f"--seed {seed!r}: must be an integer >= 0 (a numpy SeedSequence entropy)")
+    from study.cli import check_seed
+
+    check_seed(seed)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise StudyError(f"--workers {workers!r}: must be an integer >= 1")

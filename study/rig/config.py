@@ -331,10 +331,26 @@ def _make(cls, section: str | None, kwargs: dict, lay: dict, path: str, sets: tu
     for name, info in _fields(cls).items():  # TOML arrays are tuples here
         if typing.get_origin(info.annotation) is tuple and isinstance(kwargs.get(name), list):
             kwargs[name] = tuple(kwargs[name])
+    _check_magnitudes(cls, section, kwargs, lay, path, sets)
     try:
         return cls(**kwargs)
     except ValidationError as exc:
         raise StudyError(_describe(exc, cls, section, lay, path, sets)) from None
+
+
+def _check_magnitudes(cls, section, kwargs: dict, lay: dict, path: str, sets: tuple[str, ...]) -> None:
+    """Every number gets a range (C37): one no narrower bound is stated for must lie within +-MAGNITUDE."""
+    from study.settings.engine import MAGNITUDE
+
+    for name, info in _fields(cls).items():
+        v = kwargs.get(name)
+        if info.annotation in (float, int) and isinstance(v, int | float) and not isinstance(v, bool) \
+                and abs(v) > MAGNITUDE:
+            table, key = (section, name) if section else _where_of(path, lay)[(name,)]
+            extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+            unit = f" {extra['unit']}" if extra.get("unit") else ""
+            raise StudyError(f"{set_origin((table, key), sets, path)}: [{table}].{key} = {v!r} must be within "
+                             f"+-{MAGNITUDE:g}{unit} ({extra.get('doc', '')})")
 
 
 def load_twin(path: str | Path | None = None, sets=()) -> TwinConfig:

@@ -15,13 +15,38 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from study.io import StudyError
+from study.io import META_KEY, StudyError
 from study.rig.config import TwinConfig
 from study.rig.interface import Conversion, EndOfLog, Rig, SensorSample
-from study.rig.logs import log_folder, read_log
+from study.rig.logs import LOG_COLUMNS, log_folder, read_log
 from study.rig.sensors import AngleMap
 
-__all__ = ["ReplayRig", "log_folder"]
+__all__ = ["ReplayRig", "log_folder", "logged_ticks"]
+
+
+def logged_ticks(logs: Path, schemes) -> dict[str, int]:
+    """Ticks each scheme's log holds (rows of its complete part files, read from the parquet footers only);
+    0 for a scheme without a log. A corrupt part is refused with one line naming it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out = {}
+    for scheme in schemes:
+        n = 0
+        for part in sorted((Path(logs) / scheme).glob("part-*.parquet")):
+            try:
+                f = pq.ParquetFile(part)
+            except (pa.ArrowException, OSError) as exc:
+                raise StudyError(f"log part {part} is not a readable parquet file ({str(exc)[:160]})") from None
+            if META_KEY not in (f.schema_arrow.metadata or {}):
+                raise StudyError(f"log part {part} is not a log part of this package (no softsmc metadata in it)")
+            missing = [c for c in LOG_COLUMNS if c not in f.schema_arrow.names]
+            if missing:
+                raise StudyError(f"log part {part}: not a table of this package (missing column(s) "
+                                 f"{', '.join(missing)})")
+            n += f.metadata.num_rows
+        out[scheme] = n
+    return out
 
 
 class ReplayRig(Rig):

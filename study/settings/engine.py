@@ -30,6 +30,32 @@ from study.io import StudyError, parse_value
 
 #: the model configuration of every settings section
 STRICT = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False)
+#: the range of a number no narrower bound is stated for (a gain, a disturbance amplitude): every setting gets a
+#: range (C37), and one this wide still refuses the 1e300 that would overflow a float in the first step
+MAGNITUDE = 1.0e12
+
+
+def bounded(tp, lo: float = -MAGNITUDE, hi: float = MAGNITUDE, *, exclusive_lo: bool = False):
+    """``tp`` (float, int, their ``| None`` or a list of them) limited to [lo, hi] (or (lo, hi] with
+    ``exclusive_lo``); other types unchanged."""
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType) and type(None) in args:
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) == 1:
+            return bounded(inner[0], lo, hi, exclusive_lo=exclusive_lo) | None
+        return tp
+    if typing.get_origin(tp) is list and args:
+        return list[bounded(args[0], lo, hi, exclusive_lo=exclusive_lo)]
+    if typing.get_origin(tp) is typing.Annotated and args and typing.get_origin(args[0]) is list:
+        return typing.Annotated[bounded(args[0], lo, hi, exclusive_lo=exclusive_lo), *tp.__metadata__]
+    if typing.get_origin(tp) is typing.Annotated and args and args[0] in (float, int):
+        if any(isinstance(m, at.Gt | at.Ge | at.Lt | at.Le | at.Interval) for m in tp.__metadata__):
+            return tp
+        return typing.Annotated[bounded(args[0], lo, hi, exclusive_lo=exclusive_lo), *tp.__metadata__]
+    if tp in (float, int) and tp is not bool:
+        low = Field(gt=lo) if exclusive_lo else Field(ge=lo)
+        return typing.Annotated[tp, low, Field(le=hi)]
+    return tp
 
 
 class Section(BaseModel):
@@ -81,17 +107,22 @@ def _pydantic_type(tp):
 
 
 def section_from(cls: type, name: str | None = None, *, skip: Iterable[str] = (), types: dict | None = None,
-                 defaults: dict | None = None, extra: dict | None = None) -> type[Section]:
+                 defaults: dict | None = None, extra: dict | None = None,
+                 ranges: dict[str, tuple] | None = None, units: dict[str, str] | None = None) -> type[Section]:
     """A settings section built from the library dataclass ``cls``.
 
     Field names, types and defaults are the dataclass's (``types`` / ``defaults`` replace
     some, e.g. a ``Literal`` of the valid choices or ``None`` = "from the gain set");
     ``skip`` leaves fields out; ``extra`` adds study-only fields (name -> (type, Field)).
     ``Section.__library__`` is ``cls``: its construction checks the bounds (:func:`library_error`).
+    ``ranges``: ``name -> (low, high)`` or ``(low, high, "gt")`` (an exclusive low) of a number, low None where
+    the library states (and words) the lower bound; every other
+    number gets [-MAGNITUDE, MAGNITUDE] (:func:`bounded`), so that every setting has a range in its schema;
+    ``units``: ``name -> unit`` named in its errors.
     """
     hints = typing.get_type_hints(cls)
     docs = attribute_docs(cls)
-    types, defaults = types or {}, defaults or {}
+    types, defaults, ranges, units = types or {}, defaults or {}, ranges or {}, units or {}
     spec: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if f.name in skip:
@@ -107,7 +138,13 @@ def section_from(cls: type, name: str | None = None, *, skip: Iterable[str] = ()
         if isinstance(default, tuple):
             default = list(default)
         tp = types.get(f.name, _pydantic_type(hints[f.name]))
-        spec[f.name] = (tp, Field(default, description=docs.get(f.name, "")))
+        lo, hi, *how = ranges.get(f.name, (-MAGNITUDE, MAGNITUDE))
+        if lo is None:  # the library states the lower bound (and words its error): only the upper one here
+            tp = typing.Annotated[tp, Field(le=hi)] if tp in (float, int) else tp
+        else:
+            tp = bounded(tp, lo, hi, exclusive_lo=how == ["gt"])
+        extra_info = {"unit": units[f.name]} if f.name in units else None
+        spec[f.name] = (tp, Field(default, description=docs.get(f.name, ""), json_schema_extra=extra_info))
     spec.update(extra or {})
     model = create_model(name or cls.__name__, __base__=Section, __doc__=cls.__doc__, **spec)
     model.__library__ = cls

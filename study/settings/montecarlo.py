@@ -28,8 +28,8 @@ from pydantic import Field, ValidationInfo, create_model, field_validator
 from softsmc import ERRATA, Limits, SimConfig
 from study.budget import MIN_SAMPLES
 from study.io import StudyError
-from study.settings.engine import Section, check, library_error, section_from, set_origin, setting
-from study.settings.simulation import Errata, Gains, Metrics, Schemes, TrajectorySection
+from study.settings.engine import MAGNITUDE, Section, check, library_error, section_from, set_origin, setting
+from study.settings.simulation import SIM_RANGES, SIM_UNITS, Errata, Gains, Metrics, Schemes, TrajectorySection
 
 
 def _subset(model: type[Section], name: str, keys: Iterable[str], doc: str) -> type[Section]:
@@ -40,11 +40,12 @@ def _subset(model: type[Section], name: str, keys: Iterable[str], doc: str) -> t
 
 # ---------------------------------------------------------------- sections from the library and the simulation schema
 Simulation = section_from(SimConfig, "MonteCarloSimulation", skip=("q0", "qdot0", "qh0", "xi0"),
-                          defaults={"decimation": 100})
+                          defaults={"decimation": 100}, ranges=SIM_RANGES, units=SIM_UNITS)
 Simulation.__doc__ = ("A4: explicit Euler, fixed step (softsmc.SimConfig); q(0) is drawn ([draw.initial]), "
                       "q'(0), the observer and the STC integral start at 0")
 
-Saturation = section_from(Limits, "MonteCarloLimits", skip=("p_min", "p_max"))
+Saturation = section_from(Limits, "MonteCarloLimits", skip=("p_min", "p_max"),
+                          ranges={"qdot_bound": (None, 1.0e9)})
 Saturation.__doc__ = "A4: divergence bounds (softsmc.Limits); no input saturation"
 
 GainSet = _subset(Gains, "GainSet", ["set"],
@@ -55,10 +56,10 @@ Readings = _subset(Errata, "Readings", list(ERRATA),
 
 
 # ---------------------------------------------------------------- the randomized quantities
-#: a uniform range ``[low, high]`` of finite numbers, low <= high
-Span = typing.Annotated[list[float], at.Len(2, 2)]
+#: a uniform range ``[low, high]`` of finite numbers, low <= high (each within +-MAGNITUDE)
+Span = typing.Annotated[list[typing.Annotated[float, Field(ge=-MAGNITUDE, le=MAGNITUDE)]], at.Len(2, 2)]
 #: a range of non-negative numbers
-NonNegativeSpan = typing.Annotated[list[typing.Annotated[float, Field(ge=0)]], at.Len(2, 2)]
+NonNegativeSpan = typing.Annotated[list[typing.Annotated[float, Field(ge=0, le=MAGNITUDE)]], at.Len(2, 2)]
 
 
 class _Draws(Section):
@@ -120,7 +121,7 @@ class Draw(Section):
 class Run(Section):
     """How the draws are sent to the workers (results do not depend on it)."""
 
-    chunk: int = setting(0, ge=0, unit="draws",
+    chunk: int = setting(0, ge=0, le=10**6, unit="draws",
                          doc="draws per task; 0 = automatic (about 4 tasks per worker, at most 64 draws each)")
 
 

@@ -20,7 +20,7 @@ from pydantic import Field, create_model, field_validator
 import softsmc
 from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variants, metrics
 from softsmc.disturbances import CHANNELS
-from study.settings.engine import Section, attribute_docs, section_from, setting
+from study.settings.engine import Section, attribute_docs, bounded, section_from, setting
 
 
 def _choices(*names: str):
@@ -32,20 +32,31 @@ def _field_name(scheme: str) -> str:
 
 
 # ---------------------------------------------------------------- sections from the library
-Simulation = section_from(SimConfig, "Simulation")
+#: the ranges of SimConfig (the library states T > 0, dt > 0 and dt <= T, decimation >= 1, z0 > 0); the upper
+#: ends only refuse what no study means (the size check of study.budget refuses what does not fit)
+SIM_RANGES = {"T": (None, 1.0e7), "dt": (None, 1.0e7), "decimation": (None, 10**9), "q0": (-100.0, 100.0),
+              "qdot0": (-1.0e4, 1.0e4), "qh0": (-1.0e4, 1.0e4), "z0": (None, 1.0e9), "xi0": (-1.0e9, 1.0e9)}
+SIM_UNITS = {"T": "s", "dt": "s", "q0": "rad", "qdot0": "rad/s", "qh0": "rad, rad/s, rad/s^2"}
+Simulation = section_from(SimConfig, "Simulation", ranges=SIM_RANGES, units=SIM_UNITS)
 
-Disturbances = section_from(Disturbance, "Disturbances", types={"channel": _choices(*CHANNELS)})
+Disturbances = section_from(Disturbance, "Disturbances", types={"channel": _choices(*CHANNELS)},
+                            ranges={"step_time": (0.0, 1.0e7)})
 
 _GAIN_SET_PLANT = ("m", "L", "kp", "g")
 Plant = section_from(PlantParams, "Plant", types={n: float | None for n in _GAIN_SET_PLANT},
-                     defaults={n: None for n in _GAIN_SET_PLANT})
+                     defaults={n: None for n in _GAIN_SET_PLANT},
+                     ranges={"m": (None, 1.0e3), "L": (None, 10.0), "kp": (None, 1.0), "g": (None, 100.0),
+                             "stiffness": (None, 1.0e6), "damping": (None, 1.0e6)})
 Plant.__doc__ = "The plant (36); m, L, kp, g omitted (None) are the gain set's [plant] values."
 
 Saturation = section_from(
     Limits, "Saturation", skip=("p_min", "p_max"),
     extra={"saturate": (bool, setting(False, doc="apply p_min, p_max (A4: the simulation study has no saturation)")),
-           "p_min": (float, setting(0.0, unit="Pa", doc="lower pressure limit, used only when saturate = true")),
-           "p_max": (float, setting(3.0e5, unit="Pa", doc="upper pressure limit, used only when saturate = true"))},
+           "p_min": (float, setting(0.0, unit="Pa", doc="lower pressure limit, used only when saturate = true",
+                                    ge=-1.0e7, le=1.0e7)),
+           "p_max": (float, setting(3.0e5, unit="Pa", doc="upper pressure limit, used only when saturate = true",
+                                    ge=-1.0e7, le=1.0e7))},
+    ranges={"qdot_bound": (None, 1.0e9)},
 )  # fmt: skip
 
 _ERRATUM_TYPES = {eid: _choices(*e.choices) for eid, e in ERRATA.items()}
@@ -83,7 +94,8 @@ def _gain_overrides(scheme: str) -> type[Section]:
     for cls in softsmc.get_scheme(scheme).gain_classes:
         docs = attribute_docs(cls)
         for name in typing.get_type_hints(cls):
-            fields.setdefault(name, (float | None, Field(None, description=docs.get(name, f"{cls.__name__}.{name}"))))
+            fields.setdefault(name, (bounded(float | None), Field(None, description=docs.get(name,
+                                                                                        f"{cls.__name__}.{name}"))))
     return create_model(f"Gains_{_field_name(scheme)}", __base__=Section,
                         __doc__=f"overrides of the {scheme} gains of the gain set", **fields)
 
@@ -111,22 +123,24 @@ class TrajectorySection(Section):
 class Metrics(Section):
     """A6: reaching time = first time after which |s| stays within the tolerance."""
 
-    reaching_tol: float = setting(0.05, gt=0, doc="tolerance: a fraction of |s(0)| (relative) or surface units")
+    reaching_tol: float = setting(0.05, gt=0, le=1.0e6, doc="tolerance: a fraction of |s(0)| (relative) or surface "
+                                  "units")
     reaching_relative: bool = setting(True, doc="the tolerance is relative to |s(0)|")
 
 
 class Refinement(Section):
     """A7: continuity / singularity columns from step refinement."""
 
-    dts: list[typing.Annotated[float, Field(gt=0)]] = setting(
-        [1.0e-3, 1.0e-4, 1.0e-5], unit="s", doc="steps of the refinement runs (at least two)", min_length=2)
-    T: float = setting(10.0, gt=0, unit="s", doc="horizon of the refinement runs")
+    dts: list[typing.Annotated[float, Field(gt=0, le=1.0)]] = setting(
+        [1.0e-3, 1.0e-4, 1.0e-5], unit="s", doc="steps of the refinement runs (at least two)", min_length=2,
+        max_length=20)
+    T: float = setting(10.0, gt=0, le=1.0e5, unit="s", doc="horizon of the refinement runs")
     jump_quantile: float = setting(0.999, gt=0, le=1, doc="quantile of |u_k - u_(k-1)| compared across dt")
-    continuity_slope: float = setting(metrics.CONTINUITY_SLOPE,
+    continuity_slope: float = setting(metrics.CONTINUITY_SLOPE, ge=-10, le=10,
                                       doc="continuous if log(jump) grows with log(dt) at slope >= this")
-    singularity_slope: float = setting(metrics.SINGULARITY_SLOPE,
+    singularity_slope: float = setting(metrics.SINGULARITY_SLOPE, ge=-10, le=10,
                                        doc="singular if log(peak) falls with log(dt) at slope < this")
-    singular_base: float = setting(metrics.SINGULAR_BASE, gt=0, unit="rad or rad/s",
+    singular_base: float = setting(metrics.SINGULAR_BASE, gt=0, le=1.0e3, unit="rad or rad/s",
                                    doc="a negative power evaluated at a |base| below this is singular")
 
 
@@ -151,10 +165,11 @@ class Schemes(Section):
 class Output(Section):
     """Figures, recording and the optional reruns of the study."""
 
-    figure_width_px: int = setting(1600, ge=1, unit="px", doc="figure width")
-    figure_height_px: int = setting(1000, ge=1, unit="px", doc="figure height")
-    figure_dpi: int = setting(100, ge=1, unit="dpi", doc="figure resolution")
-    figure_stride: int = setting(5, ge=1, doc="plot every n-th recorded sample")
+    # matplotlib's Agg canvas takes at most 2**16 px a side; 10000 px is a poster at 100 dpi and 400 MB of pixels
+    figure_width_px: int = setting(1600, ge=16, le=10000, unit="px", doc="figure width")
+    figure_height_px: int = setting(1000, ge=16, le=10000, unit="px", doc="figure height")
+    figure_dpi: int = setting(100, ge=10, le=1000, unit="dpi", doc="figure resolution")
+    figure_stride: int = setting(5, ge=1, le=10**9, doc="plot every n-th recorded sample")
     recording: bool = setting(True, doc="write recordings/simulation.rrd")
     errata_effects: bool = setting(True, doc="rerun each erratum's other readings (errata_effects.csv)")
     ablations: bool = setting(True, doc="run the ablations of the proposed scheme (ablations.csv/.md)")
@@ -164,14 +179,14 @@ class Noise(Section):
     """Measurement noise on q: ``default_rng(seed).standard_normal(n_steps) * sigma`` added to the
     measured angle at every step (:func:`softsmc.batch.noise_stream`); sigma = 0 is none (the reference)."""
 
-    sigma: float = setting(0.0, ge=0, unit="rad", doc="standard deviation of the noise on q (0 = none)")
-    seed: int = setting(0, ge=0, doc="seed of the noise stream (numpy.random.default_rng)")
+    sigma: float = setting(0.0, ge=0, le=1.0, unit="rad", doc="standard deviation of the noise on q (0 = none)")
+    seed: int = setting(0, ge=0, le=2**32 - 1, doc="seed of the noise stream (numpy.random.default_rng)")
 
 
 class Execution(Section):
     """How the runs are executed (results do not depend on it)."""
 
-    workers: int = setting(0, ge=0, doc="simulation threads (0 = one per CPU)")
+    workers: int = setting(0, ge=0, le=1024, doc="simulation threads (0 = one per CPU)")
 
 
 class StudySettings(Section):

@@ -33,8 +33,6 @@ from calibration.synth import SynthCamera, SynthSettings, synthesize
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "data" / "samples" / "calibration"
 MANIFEST = ".softsmc-manifest.json"
-#: an error found before the video is read returns within this (reading the long video takes ~2 s)
-QUICK_S = 1.0
 
 
 # ---------------------------------------------------------------- fixtures
@@ -96,10 +94,15 @@ def _one_error_line(capsys) -> str:
     return lines[0]
 
 
-def _timed(argv) -> tuple[int, float]:
-    t0 = time.perf_counter()
-    rc = main(argv)
-    return rc, time.perf_counter() - t0
+@pytest.fixture
+def no_video_read(monkeypatch):
+    """Fail the test if the frames of the video are read (the refusal must come before that work)."""
+    import calibration.angles
+
+    def read(*a, **k):
+        raise AssertionError("the video was read before the refusal")
+
+    monkeypatch.setattr(calibration.angles, "extract_angles", read)
 
 
 # ---------------------------------------------------------------- single-file outputs
@@ -155,22 +158,20 @@ def test_existing_folder_given_for_a_file(tiny, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("command", ["angles", "run"])
-def test_out_parent_is_a_file_refuses_before_the_video_is_read(command, long_video, tmp_path, capsys):
+def test_out_parent_is_a_file_refuses_before_the_video_is_read(command, long_video, tmp_path, capsys, no_video_read):
     blocker = tmp_path / "blocker"
     blocker.write_text("a file, not a folder\n")
     argv = ([command, str(long_video)] + ([str(SAMPLE / "sensor.csv")] if command == "run" else [])
             + ["--out", str(blocker / "out")])
-    rc, took = _timed(argv)
-    assert rc == 2
+    assert main(argv) == 2
     line = _one_error_line(capsys)
     assert "blocker" in line and "not a folder" in line
-    assert took < QUICK_S, f"took {took:.2f} s: the video was read before the --out check"
     assert blocker.read_text() == "a file, not a folder\n"
 
 
 # ---------------------------------------------------------------- folder outputs
 @pytest.mark.parametrize("command", ["run", "synth", "accuracy"])
-def test_folder_with_foreign_files_refuses_and_files_survive(command, tiny, tmp_path, capsys):
+def test_folder_with_foreign_files_refuses_and_files_survive(command, tiny, tmp_path, capsys, no_video_read):
     out = tmp_path / "mine"
     (out / "sub").mkdir(parents=True)
     (out / "thesis.tex").write_text("\\documentclass{article}\n")
@@ -178,13 +179,11 @@ def test_folder_with_foreign_files_refuses_and_files_survive(command, tiny, tmp_
     before = _snapshot(out)
     argv = {"run": _run_args(tiny, out), "synth": ["synth", "--out", str(out), "--duration", "1"],
             "accuracy": ["accuracy", "--out", str(out), "--quick"]}[command]
-    rc, took = _timed(argv)
-    assert rc == 2
+    assert main(argv) == 2
     line = _one_error_line(capsys)
     assert "thesis.tex" in line and str(out) in line
     assert _snapshot(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]   # no partial sibling
-    assert took < QUICK_S
 
 
 def test_run_failing_at_fit_keeps_previous_complete_output(complete_run, tiny, tmp_path, capsys):
@@ -220,12 +219,10 @@ def test_run_replaces_its_own_previous_output(complete_run, tiny, tmp_path, caps
     assert _siblings(out) == []
 
 
-def test_run_missing_sensor_refuses_before_the_video_is_read(long_video, tmp_path, capsys):
+def test_run_missing_sensor_refuses_before_the_video_is_read(long_video, tmp_path, capsys, no_video_read):
     out = tmp_path / "cal"
-    rc, took = _timed(["run", str(long_video), str(tmp_path / "nosuch.csv"), "--out", str(out)])
-    assert rc == 2
+    assert main(["run", str(long_video), str(tmp_path / "nosuch.csv"), "--out", str(out)]) == 2
     assert "nosuch.csv" in _one_error_line(capsys)
-    assert took < QUICK_S
     assert not out.exists() and _siblings(out) == []
 
 

@@ -202,8 +202,8 @@ def test_unknown_key_in_a_file_names_the_file_and_the_valid_ones(tmp_path):
     ("refinement.dts=[1e-3]", "refinement.dts = [0.001] must hold at least 2 values"),
     ("refinement.dts=[1e-3, 0]", "refinement.dts = 0 must be > 0 s"),
     ("refinement.jump_quantile=1.5", "refinement.jump_quantile = 1.5 must be in (0, 1]"),
-    ("metrics.reaching_tol=0", "metrics.reaching_tol = 0.0 must be > 0"),
-    ("output.figure_dpi=0", "output.figure_dpi = 0 must be >= 1 dpi"),
+    ("metrics.reaching_tol=0", "metrics.reaching_tol = 0.0 must be in (0, 1e+06]"),
+    ("output.figure_dpi=0", "output.figure_dpi = 0 must be in [10, 1000] dpi"),
     ("gains.proposed.a=1.5", "gains.proposed.a = 1.5 violates 0.5 < a < 1.0 (exponent, 1/2 < a < 1)"),
     ("limits.q_bound=6", "limits.q_bound = 6.0 violates 0 < q_bound < 5.0200"),
     ("plant.m=-1", "plant.m = -1.0 violates 0.0 < m (mass (kg))"),
@@ -330,8 +330,8 @@ def test_noise_changes_the_measured_angle_only_when_on():
 
 
 @pytest.mark.parametrize(("assignment", "fragment"), [
-    ("noise.sigma=-0.1", "noise.sigma = -0.1 must be >= 0"),
-    ("noise.seed=-1", "noise.seed = -1 must be >= 0"),
+    ("noise.sigma=-0.1", "noise.sigma = -0.1 must be in [0, 1] rad"),
+    ("noise.seed=-1", "noise.seed = -1 must be in [0, 4294967295]"),
     ("noise.amplitude=1", "amplitude"),
 ])  # fmt: skip
 def test_bad_noise_settings_name_the_key(assignment, fragment):

@@ -149,10 +149,9 @@ def test_sigkill_mid_run_then_rerun_leaves_no_partial(tmp_path):
 ])
 def test_size_check_refuses_before_work(tmp_path, sets, words):
     argv = [x for s in sets for x in ("--set", s)]
-    t0 = time.monotonic()
     line = one_error_line(study("simulate", *argv, "--out", tmp_path / "o"))
     assert words in line
-    assert time.monotonic() - t0 < 30 and not (tmp_path / "o").exists()
+    assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o.*"))  # refused before any work
 
 
 def test_estimate_hand_values():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 
@@ -23,7 +22,7 @@ def _no_sweep(monkeypatch):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--seed", "-1"], "--seed -1: must be an integer >= 0"),
+    (["--seed", "-1"], "--seed -1: must be an integer in [0, 4294967295]"),
     (["--draws", "0"], "--draws 0: must be an integer >= 1"),
     (["--draws", "-5"], "--draws -5: must be an integer >= 1"),
     (["--workers", "0"], "--workers 0: must be an integer >= 1"),
@@ -40,7 +39,7 @@ def _no_sweep(monkeypatch):
     (["--set", "draw.noise.sigma=[1e-3,0]"], "draw.noise.sigma = [0.001, 0.0] must be a range [low, high] with "
                                              "low <= high, in rad (range of the noise standard deviation)"),
     (["--set", "draw.mismatch.kp=1"], "--set draw.mismatch.kp=1: draw.mismatch.kp = 1.0 must be in [0, 1)"),
-    (["--set", "run.chunk=-1"], "--set run.chunk=-1: run.chunk = -1 must be >= 0 draws"),
+    (["--set", "run.chunk=-1"], "--set run.chunk=-1: run.chunk = -1 must be in [0, 1000000] draws"),
 ])  # fmt: skip
 def test_bad_values_are_one_line_errors_before_any_work(args, message, tmp_path, monkeypatch, capsys):
     _no_sweep(monkeypatch)
@@ -65,10 +64,16 @@ def test_a_horizon_with_too_few_recorded_samples_is_refused_with_the_numbers(set
 
 def test_a_sweep_that_cannot_fit_in_memory_is_refused_at_once(tmp_path, monkeypatch, capsys):
     _no_sweep(monkeypatch)
-    build_parser()  # imports every command module: not part of what is timed
-    t0 = time.monotonic()
-    assert main(["montecarlo", "--draws", "100000000", "--out", str(tmp_path / "o")]) == 2
-    assert time.monotonic() - t0 < 1.0  # not 25 s of silence (nothing proportional to the draws is built)
+    import tracemalloc
+
+    build_parser()  # imports every command module: not part of what is measured
+    tracemalloc.start()
+    try:
+        assert main(["montecarlo", "--draws", "100000000", "--out", str(tmp_path / "o")]) == 2
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6  # nothing proportional to the draws is built (one float per draw would be 800 MB)
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "100000000 draws x 5 schemes = 500000000 runs" in err and "is available" in err and "GiB" in err

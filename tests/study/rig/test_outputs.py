@@ -202,23 +202,36 @@ def test_corrupt_inputs_are_one_line_errors(copy_of_run, case, capsys):
         assert not (copy_of_run.parent / "replayed").exists()
 
 
-def test_stopped_run_gets_no_analysis_and_says_so(two_runs, tmp_path, capsys):
-    """A replay asked for longer than its log stops at end_of_log: exit 1, no analysis, status 'stopped'."""
-    out, first, _ = two_runs
-    before = snapshot(first)
-    dst = tmp_path / "replays"
-    assert main(["experiment", "--rig", f"replay:{first}", "--scheme", "proposed", "--duration", "3",
-                 "--out", str(dst)]) == 1
+def test_stopped_run_gets_no_analysis_and_says_so(tmp_path, capsys):
+    """A safety stop (an angle below [safety].angle_min at t = 0): exit 1, no analysis, status 'stopped'."""
+    dst = tmp_path / "stopped"
+    assert main(["experiment", "--rig", "sim", "--scheme", "proposed", "--duration", "1", "--set",
+                 "safety.angle_min=0.05", "--out", str(dst)]) == 1
     captured = capsys.readouterr().out
-    assert "run STOPPED: proposed: end_of_log (the replayed log ended)" in captured
-    assert "no analysis was written" in captured and "there is no actuator to vent" in captured
+    assert "run STOPPED: proposed: sensor_out_of_range" in captured
+    assert "no analysis was written" in captured and "the twin's actuator was vented" in captured
     run = latest(dst)
     assert not (run / "analysis").exists()
     assert json.loads((run / "logs" / "run_summary.json").read_text())["status"] == "stopped"
     summ = json.loads((run / "logs" / "proposed" / "summary.json").read_text())
-    assert summ["stop_reason"] == "end_of_log" and summ["ticks"] == 200
+    assert summ["stop_reason"] == "sensor_out_of_range"
     assert json.loads((run / ".softsmc-manifest.json").read_text())["status"] == "stopped"
-    assert snapshot(first) == before  # the replayed run is an input: untouched
+
+
+def test_a_replay_longer_than_its_log_is_refused_up_front(two_runs, tmp_path, capsys):
+    """E14/X16: the length of each scheme's log is known before the replay starts (it used to run and stop at
+    end_of_log, exit 1); the source run is an input and stays untouched."""
+    out, first, _ = two_runs
+    before = snapshot(first)
+    dst = tmp_path / "replays"
+    assert main(["experiment", "--rig", f"replay:{first}", "--scheme", "proposed", "--duration", "3",
+                 "--out", str(dst)]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "--duration 3 s is longer than the log of proposed" in line and "(200 ticks = 1 s)" in line
+    assert main(["experiment", "--rig", f"replay:{first}", "--scheme", "hosm-lsm", "--out", str(dst)]) == 2
+    assert "has no logged run of scheme(s) hosm-lsm; it logged: sto-lsm (1 s), proposed (1 s)" in \
+        capsys.readouterr().err
+    assert not dst.exists() and snapshot(first) == before
 
 
 def test_replay_beside_its_source_run(two_runs):

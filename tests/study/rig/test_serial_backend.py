@@ -79,7 +79,7 @@ def test_silent_board_times_out(emulator, serial_rig):
         t0 = time.perf_counter()
         with pytest.raises(StartTimeout, match="no START_ACK"):
             rig.start(200)
-        assert 0.3 <= time.perf_counter() - t0 < 0.6
+        assert time.perf_counter() - t0 >= 0.3  # it waited the whole ack timeout (no upper wall-time bound)
         with pytest.raises(LinkLost):
             rig.read(0.05)  # no session: nothing is data
     finally:
