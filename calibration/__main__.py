@@ -455,8 +455,12 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from study.cli import run_main
-    from study.io import StudyError
+    try:
+        from study.cli import run_main
+        from study.io import StudyError
+    except KeyboardInterrupt:  # a Ctrl-C during the start-up imports: one line, exit 130, no traceback
+        print("interrupted (SIGINT) while starting: nothing was written", file=sys.stderr)
+        return 130
 
     exiting = argv is None  # the real command line (not a test calling main([...]))
     argv = list(sys.argv[1:] if argv is None else argv)

@@ -49,18 +49,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 2
-    if getattr(args, "_missing", None):
-        print(f"error: command {args.command!r} is not implemented yet ({args._missing})", file=sys.stderr)
-        return 2
-    from study.cli import run_main
-    from study.io import StudyError
-
+    try:
+        parser = build_parser()  # imports every command module: seconds in which a Ctrl-C may arrive
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 2
+        if getattr(args, "_missing", None):
+            print(f"error: command {args.command!r} is not implemented yet ({args._missing})", file=sys.stderr)
+            return 2
+        from study.cli import run_main
+        from study.io import StudyError
+    except KeyboardInterrupt:
+        return interrupted_at_start()
     return run_main(lambda: args._run(args), (StudyError,), exiting=argv is None)
+
+
+def interrupted_at_start() -> int:
+    """A Ctrl-C during the start-up imports (I01): one line and exit 130, no traceback; nothing was written yet."""
+    print("interrupted (SIGINT) while starting: nothing was written", file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":

@@ -141,6 +141,10 @@ def run_main(run: Callable[[], int], user_errors: tuple[type[BaseException], ...
         msg = " ".join(str(exc).split("\n")).strip() or type(exc).__name__
         print(f"error: {msg}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`| head`): stop quietly, as a filter does
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + int(getattr(signal, "SIGPIPE", 13))
     except KeyboardInterrupt as exc:
         name = signal.Signals(exc.signum).name if isinstance(exc, Interrupted) else "SIGINT"
         print(f"interrupted ({name}): partial outputs were removed; earlier complete outputs are untouched",

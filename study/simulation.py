@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -149,7 +150,10 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
     t_all = time.perf_counter()
     written: list[str] = []
     extra = ablations.names(cfg)
+    say = _phase_lines(progress)
     with atomic_dir(out, command="python -m study simulate", inputs=inputs) as tmp:
+        say(f"simulating {len(cfg.schemes) + len(extra)} runs ({len(cfg.schemes)} schemes, {len(extra)} ablations) "
+            f"and their refinement runs")
         t0 = time.perf_counter()
         all_runs, refinement = simulate_all(cfg, progress, cfg.schemes + extra)
         for scheme, (df, meta) in all_runs.items():
@@ -160,6 +164,7 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
         timings["simulation"] = time.perf_counter() - t0
         runs = {s: all_runs[s] for s in cfg.schemes}
 
+        say("Table 2 and the ablation table")
         t0 = time.perf_counter()
         frames = {s: df for s, (df, _) in runs.items()}
         stats = {s: meta["stats"] for s, (_, meta) in runs.items()}
@@ -170,21 +175,25 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
             written += ablations.write(ablations.table(all_runs, refinement, cfg.data, extra), tmp)
         timings["tables"] = time.perf_counter() - t0
 
+        say("Figures 3-8")
         t0 = time.perf_counter()
         figures.draw_all(frames, tmp / "figures", cfg.data, t2)
         written.append("figures/")
         timings["figures"] = time.perf_counter() - t0
 
         if cfg["output"]["recording"]:
+            say("the recording (recordings/simulation.rrd)")
             t0 = time.perf_counter()
             recording.write(tmp / "recordings" / "simulation.rrd", frames, tables.to_markdown(t2), cfg)
             written.append("recordings/simulation.rrd")
             timings["recording"] = time.perf_counter() - t0
 
         if cfg["output"]["errata_effects"]:
+            say("the errata effects (each erratum's other readings, rerun)")
             t0 = time.perf_counter()
             written += tables.write_effects(effects.errata_effects(cfg, t2, progress), tmp, cfg.data, cfg.source)
             timings["errata_effects"] = time.perf_counter() - t0
+        say("the report")
         t0 = time.perf_counter()
         report.write(tmp, t2, cfg)
         written.append("report.md")
@@ -197,6 +206,21 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
                                 if m["stats"]["diverged"]}}  # fmt: skip
         (tmp / "timings.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _phase_lines(progress: bool):
+    """``say(text)``: one line per phase on stderr when it is not a terminal (a log, ``make reproduce | tee``,
+    CI), where no progress bar shows; a terminal gets the bars instead, ``--quiet`` neither."""
+    from study.cli import _isatty
+
+    t0 = time.perf_counter()
+    loud = progress and not _isatty(sys.stderr)
+
+    def say(text: str) -> None:
+        if loud:
+            print(f"simulate [{time.perf_counter() - t0:5.1f} s]: {text}", file=sys.stderr, flush=True)
+
+    return say
 
 
 def print_summary(summary: dict) -> None:

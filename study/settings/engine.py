@@ -106,6 +106,18 @@ def _pydantic_type(tp):
     return tp
 
 
+def _upper(tp, hi: float):
+    """``tp`` (a number or ``number | None``) limited to <= ``hi``."""
+    if tp in (float, int):
+        return typing.Annotated[tp, Field(le=hi)]
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType) and type(None) in args:
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) == 1 and inner[0] in (float, int):
+            return typing.Annotated[inner[0], Field(le=hi)] | None
+    return tp
+
+
 def section_from(cls: type, name: str | None = None, *, skip: Iterable[str] = (), types: dict | None = None,
                  defaults: dict | None = None, extra: dict | None = None,
                  ranges: dict[str, tuple] | None = None, units: dict[str, str] | None = None) -> type[Section]:
@@ -140,7 +152,7 @@ def section_from(cls: type, name: str | None = None, *, skip: Iterable[str] = ()
         tp = types.get(f.name, _pydantic_type(hints[f.name]))
         lo, hi, *how = ranges.get(f.name, (-MAGNITUDE, MAGNITUDE))
         if lo is None:  # the library states the lower bound (and words its error): only the upper one here
-            tp = typing.Annotated[tp, Field(le=hi)] if tp in (float, int) else tp
+            tp = _upper(tp, hi)
         else:
             tp = bounded(tp, lo, hi, exclusive_lo=how == ["gt"])
         extra_info = {"unit": units[f.name]} if f.name in units else None

@@ -207,7 +207,7 @@ def test_the_settings_command_prints_resolved_settings_and_schema(capsys):
 
     from study.__main__ import main
 
-    assert main(["settings", "--set", "simulation.T=3"]) == 0
+    assert main(["settings", "--json", "--set", "simulation.T=3"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["simulation"]["T"] == 3.0 and out["simulation"]["dt"] == SimConfig().dt
     assert main(["settings", "--pipeline", "experiment", "--json-schema"]) == 0
@@ -215,5 +215,21 @@ def test_the_settings_command_prints_resolved_settings_and_schema(capsys):
     assert schema["properties"]["max_dt"]["description"].endswith("(s)")
     assert main(["settings", "--pipeline", "twin", "--set", "integration.dt=1"]) == 2
     assert "[integration].dt = 1.0 must be in (0, 0.002] s" in capsys.readouterr().err
-    assert main(["settings", "--pipeline", "montecarlo", "--set", "simulation.T=2"]) == 0
+    assert main(["settings", "--pipeline", "montecarlo", "--json", "--set", "simulation.T=2"]) == 0
     assert json.loads(capsys.readouterr().out)["T"] == 2.0
+
+
+def test_the_settings_command_shows_units_docs_and_ranges(capsys):
+    """The README says `settings` prints every default with units and docs: one annotated line per key."""
+    from study.__main__ import main
+
+    assert main(["settings", "--set", "simulation.T=3"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "[simulation]" in lines and "[output]" in lines
+    t = next(ln for ln in lines if ln.startswith("T "))
+    assert t.split("#")[0].split("=")[1].strip() == "3.0" and "horizon (s)" in t and "<= 1e+07" in t
+    width = next(ln for ln in lines if ln.startswith("figure_width_px"))
+    assert "figure width (px) [16, 10000]" in width
+    assert main(["settings", "--pipeline", "experiment"]) == 0
+    rate = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("rate_hz"))
+    assert "control loop rate (Hz) [1, 5000]" in rate
