@@ -5,12 +5,13 @@ VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: reproduce test test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-experiment
+.PHONY: reproduce test test-all test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-experiment
 
 help:
 	@echo "make reproduce         create .venv, install, regenerate the simulation study into results/simulation"
-	@echo "make test              create or reuse .venv, run ruff and the test suite (slow tests excluded)"
-	@echo "make test-slow         the full suite including full-length end-to-end runs"
+	@echo "make test              create or reuse .venv, run ruff and the default suite (slow tests excluded; <= 4 min idle)"
+	@echo "make test-all          ruff and the full suite, the full-length end-to-end runs (marker slow) included"
+	@echo "make test-slow         the same as make test-all (its older name)"
 	@echo "make lint              ruff only"
 	@echo "make bench             benchmarks -> docs/performance.md (installs the bench extra)"
 	@echo "make explain           fit the unreported settings to Table 2 (results/explain) -> docs/explain summaries"
@@ -37,8 +38,11 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
 	$(VPY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
-test-slow: $(STAMP)
+test-all: $(STAMP)
+	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
 	$(VPY) -m pytest $(PYTEST_ARGS)
+
+test-slow: test-all
 
 bench: $(STAMP)
 	$(VPY) -m pip install --quiet -e ".[test,bench]"

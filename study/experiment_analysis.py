@@ -270,13 +270,21 @@ def analyze(logs: str | Path, out: str | Path) -> list[Path]:
     return [out / n for n in names]
 
 
+def _rest_angle(df: pd.DataFrame) -> float:
+    """The angle an actuator that never moves would hold: the twin's true starting angle where the log has it (the
+    first *measured* angle carries the sensor's noise: 47.1 deg instead of the 46.98 of never leaving 0), else the
+    first measured one (hardware)."""
+    q0 = float(df["q_true"].iloc[0]) if "q_true" in df else math.nan
+    return q0 if math.isfinite(q0) else float(df["angle"].iloc[0])
+
+
 def summary_table(logs: str | Path, frames: dict[str, pd.DataFrame] | None = None, sums: dict | None = None
                   ) -> tuple[dict, pd.DataFrame | None, dict[str, dict], float]:
     """What the run's Summary tab shows, from the logs a run left (also after a safety stop).
 
     Returns ``(meta, table, summaries, qd_max)``: run.json, the :func:`experiment_table` with the
-    RMSE of an actuator that never moves (``still_rmse_deg``, the error of holding the first
-    measured angle), or None when no scheme left logs; each scheme's summary; the largest q_d (rad).
+    RMSE of an actuator that never moves (``still_rmse_deg``, the error of holding the starting angle:
+    the twin's true one, else the first measured one), or None when no scheme left logs; each scheme's summary; the largest q_d (rad).
     ``frames`` (and their ``sums``): the columns a run kept in memory, used instead of reading the logs.
     """
     logs = Path(logs)
@@ -289,8 +297,7 @@ def summary_table(logs: str | Path, frames: dict[str, pd.DataFrame] | None = Non
         except StudyError:
             return meta, None, {}, math.nan
     tab = experiment_table(meta, dfs, found)
-    still = {k: math.degrees(rmse(df["qd"].to_numpy(), np.full(len(df), df["angle"].iloc[0])))
-             for k, df in dfs.items()}
+    still = {k: math.degrees(rmse(df["qd"].to_numpy(), np.full(len(df), _rest_angle(df)))) for k, df in dfs.items()}
     tab["still_rmse_deg"] = tab["scheme"].map(still)
     qd_max = max(float(np.nanmax(df["qd"].to_numpy())) for df in dfs.values())
     return meta, tab, found, qd_max
