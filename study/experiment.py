@@ -159,6 +159,9 @@ def check_runs_folder(out: str | Path) -> Path:
                                                or (p.name == runlogs.LATEST_FILE and p.is_file()))]
     if foreign:  # a folder another command of this package owns (its manifest) is not a folder of runs either
         shown = ", ".join(sorted(foreign)[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
+        if runlogs.is_run_dir(out):  # X02: a run folder of the current layout is not "old"
+            raise StudyError(f"--out {out} is itself a run folder of this command; --out takes the folder that "
+                             f"holds the run folders (here {out.parent}) or a new folder")
         hint = (" (an experiment folder of the old layout, logs/ directly inside: give a new --out)"
                 if (out / "logs" / "run.json").is_file() else "")
         raise StudyError(f"--out {out} holds entries that are not run folders of this command ({shown}){hint}; "

@@ -284,7 +284,8 @@ def summary_table(logs: str | Path, frames: dict[str, pd.DataFrame] | None = Non
 
     Returns ``(meta, table, summaries, qd_max)``: run.json, the :func:`experiment_table` with the
     RMSE of an actuator that never moves (``still_rmse_deg``, the error of holding the starting angle:
-    the twin's true one, else the first measured one), or None when no scheme left logs; each scheme's summary; the largest q_d (rad).
+    the twin's true one, else the first measured one), or None when no scheme left logs; each scheme's
+    summary; the largest q_d (rad).
     ``frames`` (and their ``sums``): the columns a run kept in memory, used instead of reading the logs.
     """
     logs = Path(logs)

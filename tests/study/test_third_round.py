@@ -196,3 +196,13 @@ def test_a_closed_pipe_ends_quietly():
     proc = subprocess.run(f"{sys.executable} -m study settings | head -1", shell=True, cwd=REPO,
                           capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
     assert proc.stdout.startswith("source = ") and "Traceback" not in proc.stderr
+
+
+# ------------------------------------------------------------------ X02: a current run folder is not "old layout"
+def test_a_run_folder_given_as_the_experiment_out_is_named_as_such(tmp_path):
+    run = tmp_path / "exp" / "20261214T172326Z-sim"
+    (run / "logs").mkdir(parents=True)
+    (run / "logs" / "run.json").write_text("{}")
+    io.write_manifest(run, "python -m study experiment", extra={"kind": "experiment-run", "protected": True})
+    line = one_error_line(study("experiment", "--duration", "1", "--out", run))
+    assert "is itself a run folder of this command" in line and str(run.parent) in line and "old layout" not in line

@@ -97,7 +97,7 @@ def test_old_layout_and_other_outputs_are_not_run_folders(two_runs, tmp_path, ca
     before = snapshot(first)
     assert sim(first) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert "not run folders" in line and "logs" in line
+    assert "is itself a run folder of this command" in line and str(first.parent) in line  # X02: not "old layout"
     assert snapshot(first) == before
     # an experiment folder of the old layout (logs/ and analysis/ directly in --out)
     old = tmp_path / "old"
