@@ -492,6 +492,12 @@ def plan_run(args) -> tuple[Plan, list[Path]]:
     realtime = args.realtime if args.realtime is not None else kind == "serial"
     calibration = (FileCalibration(args.calibration) if args.calibration
                    else LinearCalibration(exp.cal_v0, exp.cal_slope))
+    if args.calibration:  # X06: a map built for other volts stops the run at t = 0; refuse it when loaded
+        lo, hi = calibration.model.valid_volts
+        if hi < exp.volts_min or lo > exp.volts_max:
+            raise StudyError(f"--calibration {args.calibration}: its valid range {lo:g}-{hi:g} V lies outside the "
+                             f"flex voltages the rig accepts ([safety] volts_min..volts_max = {exp.volts_min:g}-"
+                             f"{exp.volts_max:g} V): built for another sensor or unit; fit it again")
     gs = softsmc.load_gain_set(exp.gains)
     import scipy.signal  # noqa: F401 - the velocity-error series needs it; seconds to import, never when closing
 

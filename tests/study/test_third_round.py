@@ -206,3 +206,15 @@ def test_a_run_folder_given_as_the_experiment_out_is_named_as_such(tmp_path):
     io.write_manifest(run, "python -m study experiment", extra={"kind": "experiment-run", "protected": True})
     line = one_error_line(study("experiment", "--duration", "1", "--out", run))
     assert "is itself a run folder of this command" in line and str(run.parent) in line and "old layout" not in line
+
+
+# ------------------------------------------------------------------ X06: a calibration for other volts, when loaded
+@pytest.mark.parametrize("valid, words", [((1017.9, 2374.9), "is not a range of a flex divider's volts"),
+                                          ((5.0, 10.0), "lies outside the flex voltages the rig accepts")])
+def test_a_calibration_for_other_volts_is_refused_before_the_run(tmp_path, valid, words):
+    from calibration.model import VoltageToAngle
+
+    cal = VoltageToAngle(kind="poly", coefficients=(0.0, 90.0), v_center=valid[0], v_scale=1.0, valid_volts=valid)
+    path = cal.save(tmp_path / "calibration.json")
+    line = one_error_line(study("experiment", "--duration", "1", "--calibration", path, "--out", tmp_path / "exp"))
+    assert words in line and not (tmp_path / "exp").exists()
