@@ -114,6 +114,7 @@ def test_a_zipped_install_is_copied_out_to_a_folder(tmp_path, monkeypatch):
         _resources.package_data_dir.cache_clear()
 
 
+@pytest.mark.slow  # a fresh venv and a study from an empty folder (make check-wheel runs it too)
 def test_the_wheel_installs_into_a_fresh_venv_and_runs_from_an_empty_folder(wheel, tmp_path):
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)])

@@ -188,8 +188,13 @@ def test_cli_error_no_traceback(tmp_path):
     assert not (tmp_path / "a.csv").exists()
 
 
-def test_every_command_has_help():
-    for cmd in ("camera", "plane", "angles", "fit", "run", "synth", "accuracy"):
-        r = subprocess.run([sys.executable, "-m", "calibration", cmd, "--help"],
-                           capture_output=True, text=True)
-        assert r.returncode == 0 and "usage:" in r.stdout
+def test_every_command_has_help(capsys):
+    """One subprocess (the user's view), the other commands' --help in this process (no interpreter start-up each)."""
+    r = subprocess.run([sys.executable, "-m", "calibration", "camera", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "usage:" in r.stdout
+    from calibration.__main__ import main
+
+    for cmd in ("plane", "angles", "fit", "run", "synth", "accuracy"):
+        with pytest.raises(SystemExit) as exc:
+            main([cmd, "--help"])
+        assert exc.value.code == 0 and "usage:" in capsys.readouterr().out

@@ -226,7 +226,8 @@ def test_run_missing_sensor_refuses_before_the_video_is_read(long_video, tmp_pat
     assert not out.exists() and _siblings(out) == []
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.parametrize("sig, code", [pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow),  # same path
+                                       (signal.SIGINT, 130)])
 def test_signal_during_run_leaves_no_partial_folder(sig, code, long_video, complete_run, tmp_path):
     out = tmp_path / "cal"
     shutil.copytree(complete_run, out)

@@ -104,7 +104,8 @@ def _assert_clean(out: Path, old: bytes) -> None:
     assert (out / "table2.csv").read_bytes() == old
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130),
+                                       pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])  # same path
 def test_one_signal_stops_a_long_simulate(tmp_path, sig, code):
     out = tmp_path / "runs" / "sim"
     old = _previous_output(out)
@@ -126,8 +127,12 @@ def test_repeated_ctrl_c_never_shows_a_traceback(tmp_path):
     _assert_clean(out, old)
 
 
+#: the default suite stops one sweep (SIGINT, local workers); SIGTERM and the Dask cluster (its start-up alone
+#: takes seconds) run in the full suite (make test-all): the same code path, one more way in
 @pytest.mark.parametrize("sig, code, scheduler", [
-    (signal.SIGINT, 130, "local"), (signal.SIGTERM, 143, "local"), (signal.SIGINT, 130, "dask"),
+    (signal.SIGINT, 130, "local"),
+    pytest.param(signal.SIGTERM, 143, "local", marks=pytest.mark.slow),
+    pytest.param(signal.SIGINT, 130, "dask", marks=pytest.mark.slow),
 ])  # fmt: skip
 def test_one_signal_stops_montecarlo_and_its_workers(tmp_path, sig, code, scheduler):
     out = tmp_path / "runs" / "mc"
@@ -144,7 +149,7 @@ def test_one_signal_stops_montecarlo_and_its_workers(tmp_path, sig, code, schedu
     _assert_clean(out, old)
 
 
-@pytest.mark.parametrize("scheduler", ["local", "dask"])
+@pytest.mark.parametrize("scheduler", ["local", pytest.param("dask", marks=pytest.mark.slow)])
 def test_sigkill_of_montecarlo_takes_its_workers_and_a_rerun_cleans_up(tmp_path, scheduler):
     out = tmp_path / "runs" / "mc"
     proc = _start([*LONG_MONTECARLO, "--scheduler", scheduler], out, workers=2)
@@ -152,7 +157,7 @@ def test_sigkill_of_montecarlo_takes_its_workers_and_a_rerun_cleans_up(tmp_path,
     assert len(kids) >= 2
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert _wait_gone(kids, 5.0) == []  # workers (and the resource tracker) exit with their parent
+    assert _wait_gone(kids, HANG_S) == []  # workers (and the resource tracker) exit with their parent (hang guard)
     assert list(out.parent.glob(".mc.partial-*"))  # what SIGKILL leaves behind...
     assert main(["montecarlo", "--draws", "1", "--workers", "1", "--no-progress", "--out", str(out),
                  "--set", "simulation.T=0.3", "--set", "simulation.decimation=10"]) == 0

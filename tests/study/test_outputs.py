@@ -43,6 +43,32 @@ def snapshot(folder: Path) -> dict[str, bytes]:
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.fixture(scope="module")
+def made_study(tmp_path_factory) -> Path:
+    """One study written by `simulate` (a subprocess, as a user runs it); tests that change it work on a copy."""
+    out = tmp_path_factory.mktemp("made") / "study"
+    proc = study("simulate", *TINY, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def copy_of(made: Path, tmp_path: Path) -> Path:
+    """A copy of the study, manifest included (still a folder this package wrote)."""
+    dst = tmp_path / "study"
+    shutil.copytree(made, dst)
+    return dst
+
+
+def in_process_error(capsys, *argv) -> str:
+    """``python -m study ARGV`` run in this process (no interpreter start-up): the one ``error:`` line of a refusal."""
+    from study.__main__ import main
+
+    assert main([str(a) for a in argv]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
+    return lines[0]
+
+
 # ------------------------------------------------------------------ the rule itself
 def test_foreign_folder_is_refused_and_untouched(tmp_path):
     (tmp_path / "sub").mkdir()
@@ -78,34 +104,32 @@ def test_inputs_are_refused_equal_inside_or_containing(tmp_path):
             io.check_out(out, inputs=[data])
 
 
-def test_owned_folder_is_replaced_but_not_after_a_foreign_file_is_added(tmp_path):
-    out = tmp_path / "study"
-    assert study("simulate", *TINY, "--out", out).returncode == 0
+def test_owned_folder_is_replaced_but_not_after_a_foreign_file_is_added(made_study, tmp_path, capsys):
+    out = copy_of(made_study, tmp_path)
     manifest = json.loads((out / MANIFEST).read_text())
     assert manifest["tool"] == "softsmc" and manifest["command"] == "python -m study simulate"
     assert "table2.csv" in manifest["files"] and "runs/proposed.parquet" in manifest["files"]
     assert study("simulate", *TINY, "--out", out).returncode == 0  # ours: replaced
     (out / "my_notes.txt").write_text("do not delete")
-    line = one_error_line(study("simulate", *TINY, "--out", out))
+    line = in_process_error(capsys, "simulate", *TINY, "--out", out)
     assert "my_notes.txt" in line
     assert (out / "my_notes.txt").read_text() == "do not delete"
 
 
-def test_figures_in_place_keeps_the_runs_and_refuses_the_study_folder(tmp_path):
-    out = tmp_path / "study"
-    assert study("simulate", *TINY, "--out", out).returncode == 0
+def test_figures_in_place_keeps_the_runs_and_refuses_the_study_folder(made_study, tmp_path, capsys):
+    out = copy_of(made_study, tmp_path)
     runs = snapshot(out / "runs")
-    one_error_line(study("figures", "--from", out, "--out", out))
-    one_error_line(study("figures", "--from", out, "--out", out / "runs"))
-    proc = study("figures", "--from", out)  # default <from>/figures: the study's own subfolder
-    assert proc.returncode == 0, proc.stderr
+    in_process_error(capsys, "figures", "--from", out, "--out", out)
+    in_process_error(capsys, "figures", "--from", out, "--out", out / "runs")
+    from study.__main__ import main
+
+    assert main(["figures", "--from", str(out)]) == 0  # default <from>/figures: the study's own subfolder
     assert snapshot(out / "runs") == runs
     assert (out / "figures" / "fig6_position.png").is_file() and (out / "figures" / MANIFEST).is_file()
 
 
-def test_outputs_have_normal_permissions(tmp_path):
-    out = tmp_path / "study"
-    assert study("simulate", *TINY, "--out", out).returncode == 0
+def test_outputs_have_normal_permissions(made_study):
+    out = made_study
     umask = os.umask(0o022)
     os.umask(umask)
     assert out.stat().st_mode & 0o777 == 0o777 & ~umask
@@ -147,9 +171,9 @@ def test_sigkill_mid_run_then_rerun_leaves_no_partial(tmp_path):
     (["simulation.decimation=100000"], "only 5 sample"),
     (["simulation.T=1e6", "simulation.dt=1e-6"], "TiB of memory"),
 ])
-def test_size_check_refuses_before_work(tmp_path, sets, words):
+def test_size_check_refuses_before_work(tmp_path, capsys, sets, words):
     argv = [x for s in sets for x in ("--set", s)]
-    line = one_error_line(study("simulate", *argv, "--out", tmp_path / "o"))
+    line = in_process_error(capsys, "simulate", *argv, "--out", tmp_path / "o")
     assert words in line
     assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o.*"))  # refused before any work
 
@@ -163,26 +187,24 @@ def test_estimate_hand_values():
 
 
 # ------------------------------------------------------------------ one error style
-def test_binary_config_is_one_line(tmp_path):
+def test_binary_config_is_one_line(tmp_path, capsys):
     cfg = tmp_path / "cfg.toml"
     cfg.write_bytes(bytes(range(256)))
-    assert str(cfg) in one_error_line(study("simulate", "--config", cfg, "--out", tmp_path / "o"))
+    assert str(cfg) in in_process_error(capsys, "simulate", "--config", cfg, "--out", tmp_path / "o")
 
 
-def test_corrupt_parquet_in_figures_is_one_line(tmp_path):
-    out = tmp_path / "study"
-    assert study("simulate", *TINY, "--out", out).returncode == 0
+def test_corrupt_parquet_in_figures_is_one_line(made_study, tmp_path, capsys):
+    out = copy_of(made_study, tmp_path)
     (out / "runs" / "proposed.parquet").write_bytes(b"PAR1 not really")
-    assert "proposed.parquet" in one_error_line(study("figures", "--from", out, "--out", tmp_path / "f"))
+    assert "proposed.parquet" in in_process_error(capsys, "figures", "--from", out, "--out", tmp_path / "f")
 
 
-def test_foreign_parquet_in_figures_is_one_line(tmp_path):
+def test_foreign_parquet_in_figures_is_one_line(made_study, tmp_path, capsys):
     import pandas as pd
 
-    out = tmp_path / "study"
-    assert study("simulate", *TINY, "--out", out).returncode == 0
+    out = copy_of(made_study, tmp_path)
     pd.DataFrame({"x": [1.0, 2.0]}).to_parquet(out / "runs" / "proposed.parquet")
-    assert "proposed.parquet" in one_error_line(study("figures", "--from", out, "--out", tmp_path / "f"))
+    assert "proposed.parquet" in in_process_error(capsys, "figures", "--from", out, "--out", tmp_path / "f")
 
 
 def test_cleanup_helpers_leave_no_scratch(tmp_path):

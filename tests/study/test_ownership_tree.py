@@ -172,12 +172,16 @@ def test_an_output_inside_a_run_being_written_is_refused(tmp_path):
     ("study", ["experiment", "--duration", "1", "--out", "{inner}"]),
     ("calibration", ["accuracy", "--quick", "--out", "{inner}"]),
 ])
-def test_every_command_refuses_an_output_inside_a_study(study_dir, module, argv):
+def test_every_command_refuses_an_output_inside_a_study(study_dir, capsys, module, argv):
+    """In this process (the command lines' own main(); one subprocess above shows the user's view)."""
+    import importlib
+
+    main = importlib.import_module(f"{module}.__main__").main
     inner = study_dir / "figures" / "nested"
     before = snapshot(study_dir)
-    argv = [a.format(inner=inner, study=study_dir) for a in argv]
-    line = one_error_line(run(module, *argv))
-    assert "lies inside" in line and str(study_dir) in line
+    assert main([a.format(inner=inner, study=study_dir) for a in argv]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "lies inside" in lines[0] and str(study_dir) in lines[0], lines
     assert snapshot(study_dir) == before and not inner.exists()
 
 

@@ -30,10 +30,13 @@ def study(*argv, cwd=None, timeout=300):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def one_error_line(proc) -> str:
-    assert proc.returncode == 2, proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+def in_process_error(capsys, *argv) -> str:
+    """``python -m study ARGV`` in this process (no interpreter start-up): the one ``error:`` line, exit 2."""
+    from study.__main__ import main
+
+    assert main([str(a) for a in argv]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
     return lines[0]
 
 
@@ -71,7 +74,7 @@ def test_a_run_outside_a_terminal_prints_one_line_per_phase(full_study):
 
 
 # ------------------------------------------------------------------ G09: empty curves are named
-def test_a_run_whose_q_is_all_nan_is_drawn_with_a_warning(full_study, tmp_path):
+def test_a_run_whose_q_is_all_nan_is_drawn_with_a_warning(full_study, tmp_path, capsys):
     import shutil
 
     src, _ = full_study
@@ -81,19 +84,20 @@ def test_a_run_whose_q_is_all_nan_is_drawn_with_a_warning(full_study, tmp_path):
     df["q"] = np.nan
     io.write_parquet(df, copy / "runs" / "proposed.parquet", {k: v for k, v in meta.items()
                                                               if k != "softsmc_version"})
-    proc = study("figures", "--from", copy, "--out", tmp_path / "figs")
-    assert proc.returncode == 0, proc.stderr
-    assert "warning: proposed: column 'q' holds no finite value" in proc.stderr
-    proc = study("figures", "--from", src, "--out", tmp_path / "figs2")
-    assert proc.returncode == 0 and "warning" not in proc.stderr  # the intact study: no word
+    from study.__main__ import main
+
+    assert main(["figures", "--from", str(copy), "--out", str(tmp_path / "figs")]) == 0
+    assert "warning: proposed: column 'q' holds no finite value" in capsys.readouterr().err
+    assert main(["figures", "--from", str(src), "--out", str(tmp_path / "figs2")]) == 0
+    assert "warning" not in capsys.readouterr().err  # the intact study: no word
 
 
 # ------------------------------------------------------------------ E07: the experiment's size, up front
 @pytest.mark.parametrize("duration, words", [
     ("1e12", "ticks per scheme; they need about"), ("1e6", "of memory"), ("0.1", "records only 20 tick(s)"),
 ])
-def test_an_experiment_too_long_or_too_short_is_refused_before_the_rig_opens(tmp_path, duration, words):
-    line = one_error_line(study("experiment", "--duration", duration, "--out", tmp_path / "exp"))
+def test_an_experiment_too_long_or_too_short_is_refused_before_the_rig_opens(tmp_path, capsys, duration, words):
+    line = in_process_error(capsys, "experiment", "--duration", duration, "--out", tmp_path / "exp")
     assert words in line and f"--duration {float(duration):g} s at 200 Hz" in line
     assert not (tmp_path / "exp").exists()
 
@@ -110,8 +114,8 @@ def test_outputs_that_would_not_fit_on_the_disk_are_refused(tmp_path):
 # ------------------------------------------------------------------ E19: seeds
 @pytest.mark.parametrize("argv", [["experiment", "--seed", "-1"], ["experiment", "--seed", str(2**32)],
                                   ["montecarlo", "--seed", "-1"]])
-def test_a_seed_outside_numpys_range_is_one_line(tmp_path, argv):
-    line = one_error_line(study(*argv, "--out", tmp_path / "o"))
+def test_a_seed_outside_numpys_range_is_one_line(tmp_path, capsys, argv):
+    line = in_process_error(capsys, *argv, "--out", tmp_path / "o")
     assert "must be an integer in [0, 4294967295]" in line
 
 
@@ -199,22 +203,22 @@ def test_a_closed_pipe_ends_quietly():
 
 
 # ------------------------------------------------------------------ X02: a current run folder is not "old layout"
-def test_a_run_folder_given_as_the_experiment_out_is_named_as_such(tmp_path):
+def test_a_run_folder_given_as_the_experiment_out_is_named_as_such(tmp_path, capsys):
     run = tmp_path / "exp" / "20261214T172326Z-sim"
     (run / "logs").mkdir(parents=True)
     (run / "logs" / "run.json").write_text("{}")
     io.write_manifest(run, "python -m study experiment", extra={"kind": "experiment-run", "protected": True})
-    line = one_error_line(study("experiment", "--duration", "1", "--out", run))
+    line = in_process_error(capsys, "experiment", "--duration", "1", "--out", run)
     assert "is itself a run folder of this command" in line and str(run.parent) in line and "old layout" not in line
 
 
 # ------------------------------------------------------------------ X06: a calibration for other volts, when loaded
 @pytest.mark.parametrize("valid, words", [((1017.9, 2374.9), "is not a range of a flex divider's volts"),
                                           ((5.0, 10.0), "lies outside the flex voltages the rig accepts")])
-def test_a_calibration_for_other_volts_is_refused_before_the_run(tmp_path, valid, words):
+def test_a_calibration_for_other_volts_is_refused_before_the_run(tmp_path, capsys, valid, words):
     from calibration.model import VoltageToAngle
 
     cal = VoltageToAngle(kind="poly", coefficients=(0.0, 90.0), v_center=valid[0], v_scale=1.0, valid_volts=valid)
     path = cal.save(tmp_path / "calibration.json")
-    line = one_error_line(study("experiment", "--duration", "1", "--calibration", path, "--out", tmp_path / "exp"))
+    line = in_process_error(capsys, "experiment", "--duration", "1", "--calibration", path, "--out", tmp_path / "exp")
     assert words in line and not (tmp_path / "exp").exists()
