@@ -119,20 +119,26 @@ def test_an_older_manifest_without_folders_accepts_only_empty_folders(tmp_path):
     assert io.foreign_entries(out) == ["empty/"]
 
 
-def test_rerunning_simulate_keeps_a_user_file_in_a_subfolder(tmp_path):
-    """F20/F30: the default results/simulation included (cwd is a folder outside any repository)."""
+def test_rerunning_simulate_keeps_a_user_file_in_a_subfolder(tmp_path, monkeypatch, capsys):
+    """F20/F30: the default results/simulation included (cwd is a folder outside any repository). The first run is
+    a subprocess, as a user starts it; the refused reruns run the command lines' main() in this process."""
+    from study.__main__ import main
+
     out = tmp_path / "results" / "simulation"
     assert run("study", "simulate", *TINY, cwd=tmp_path).returncode == 0
     (out / "figures" / "my_notes.txt").write_text("do not delete")
     (out / "runs" / "mine").mkdir()
     (out / "runs" / "mine" / "keep.txt").write_text("do not delete")
     before = snapshot(out)
-    line = one_error_line(run("study", "simulate", *TINY, cwd=tmp_path))
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", *TINY]) == 2
+    line = capsys.readouterr().err.strip()
     assert "figures/my_notes.txt" in line and "runs/mine/" in line
     assert "written by `python -m study simulate`" in line  # F11: not "not written by this package"
     assert snapshot(out) == before
     # figures --from refuses the same file: the two commands agree
-    one_error_line(run("study", "figures", "--from", out, cwd=tmp_path))
+    assert main(["figures", "--from", str(out)]) == 2
+    assert "figures was written by" in (err := capsys.readouterr().err) and "(my_notes.txt)" in err
     assert snapshot(out) == before
 
 
