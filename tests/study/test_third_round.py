@@ -188,12 +188,26 @@ def test_ctrl_c_during_the_start_up_imports_is_one_line_and_130(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen([sys.executable, "-m", "study", "simulate", "--out", str(tmp_path / "o")], cwd=REPO,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.3)  # the interpreter is up (its SIGINT handler installed); the imports take seconds
+    _wait_for_the_start_up_imports(proc.pid)  # inside main(), while build_parser imports the pipelines
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("interrupted (SIGINT)")
     assert not (tmp_path / "o").exists()
+
+
+def _wait_for_the_start_up_imports(pid: int, timeout: float = 60.0) -> None:
+    """Until the command's own imports run (numpy's extension is mapped: build_parser imports the pipelines).
+    Earlier, during the interpreter's own `site` import, a SIGINT is Python's fatal error, not this package's."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            if "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text():
+                return
+        except OSError:
+            pass
+        time.sleep(0.01)
+    raise AssertionError("the command never started importing its pipelines")
 
 
 def test_a_closed_pipe_ends_quietly():
