@@ -9,7 +9,7 @@ PYTEST_ARGS ?=
 
 help:
 	@echo "make reproduce         create .venv, install, regenerate the simulation study into results/simulation"
-	@echo "make test              create or reuse .venv, run ruff and the default suite (slow tests excluded; <= 4 min idle)"
+	@echo "make test              create or reuse .venv, run ruff and the default suite (slow tests excluded)"
 	@echo "make test-all          ruff and the full suite, the full-length end-to-end runs (marker slow) included"
 	@echo "make test-slow         the same as make test-all (its older name)"
 	@echo "make lint              ruff only"
