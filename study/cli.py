@@ -141,11 +141,43 @@ def run_main(run: Callable[[], int], user_errors: tuple[type[BaseException], ...
         msg = " ".join(str(exc).split("\n")).strip() or type(exc).__name__
         print(f"error: {msg}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`| head`): stop quietly, as a filter does
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + int(getattr(signal, "SIGPIPE", 13))
     except KeyboardInterrupt as exc:
         name = signal.Signals(exc.signum).name if isinstance(exc, Interrupted) else "SIGINT"
         print(f"interrupted ({name}): partial outputs were removed; earlier complete outputs are untouched",
               file=sys.stderr)
         return exit_code(exc)
+    finally:
+        if exiting:
+            fast_exit()
+
+
+def fast_exit() -> None:
+    """Let a process that is about to exit skip the garbage collection of everything it made: a long run
+    leaves millions of objects, and collecting them at shutdown took seconds after a Ctrl-C (atexit
+    handlers still run; only the collector is stopped)."""
+    import gc
+
+    gc.disable()
+    gc.freeze()
+
+
+#: the largest seed every consumer accepts (numpy's legacy RandomState, which Optuna's samplers use, takes < 2**32)
+MAX_SEED = 2**32 - 1
+
+
+def check_seed(seed, option: str = "--seed", error: type[Exception] | None = None) -> int | None:
+    """A ``--seed``: None (the default) or an integer in [0, :data:`MAX_SEED`]; else a one-line user error."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        if error is None:
+            from study.errors import StudyError as error
+        raise error(f"{option} {seed!r}: must be an integer in [0, {MAX_SEED}] (a numpy random seed)")
+    return seed
 
 
 class HelpFormatter(argparse.HelpFormatter):
