@@ -70,7 +70,8 @@ def test_a_run_outside_a_terminal_prints_one_line_per_phase(full_study):
     phases = [ln for ln in proc.stderr.splitlines() if ln.startswith("simulate [")]
     assert [p.split("]: ", 1)[1].split(" ")[0] for p in phases] == ["simulating", "Table", "Figures", "the", "the",
                                                                      "the"]
-    assert "recording" in phases[3] and "errata" in phases[4] and "report" in phases[5]
+    # the recording comes after the report: its Verdict tab shows the claims, errata and effects (issue 23)
+    assert "errata" in phases[3] and "report" in phases[4] and "recording" in phases[5]
 
 
 # ------------------------------------------------------------------ G09: empty curves are named
