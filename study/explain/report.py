@@ -274,10 +274,25 @@ def importance_figure(imp: pd.Series, cfg: StudyConfig, name: str) -> Figure:
     return fig
 
 
+_RUN_CACHE: dict[tuple[str, str], pd.DataFrame] = {}
+
+
 def _runs(cfg: StudyConfig, schemes: Sequence[str]) -> dict[str, pd.DataFrame]:
+    """The run tables of ``schemes`` under ``cfg`` (full recordings), each simulated once per process: the
+    report draws the same runs in Figure 6, the mechanisms table and its figure."""
+    import json
+
     from study.simulation import run_table
 
-    return {s: run_table(softsmc.simulate(s, **cfg.simulate_kwargs(s))) for s in schemes}
+    key = json.dumps(cfg.data, sort_keys=True, default=str)
+    if len(_RUN_CACHE) > 64:
+        _RUN_CACHE.clear()
+    out = {}
+    for s in schemes:
+        if (key, s) not in _RUN_CACHE:
+            _RUN_CACHE[key, s] = run_table(softsmc.simulate(s, **cfg.simulate_kwargs(s)))
+        out[s] = _RUN_CACHE[key, s]
+    return out
 
 
 def fig6_figure(best: StudyConfig, reference: StudyConfig, schemes: Sequence[str]) -> Figure:
