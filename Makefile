@@ -5,7 +5,7 @@ VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: reproduce test test-all test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-experiment \
+.PHONY: reproduce test test-all test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-planted explain-experiment \
         firmware firmware-test firmware-bench
 
 help:
@@ -16,6 +16,7 @@ help:
 	@echo "make lint              ruff only"
 	@echo "make bench             benchmarks -> docs/performance.md (installs the bench extra)"
 	@echo "make explain           fit the unreported settings to Table 2 (results/explain) -> docs/explain summaries"
+	@echo "make explain-planted   feed the search planted answers (results/explain-planted) -> docs/explain/planted.*"
 	@echo "make explain-experiment  the twin search of explain --experiment (results/explain-experiment) -> docs/explain"
 	@echo "make calibrate-sample  calibrate the committed sample session into results/calibration-sample"
 	@echo "make wheel             build the wheel (data included) into build/dist"
@@ -70,7 +71,14 @@ explain: $(STAMP)
 	    results/explain/figures/mechanisms.png docs/explain/
 	cp results/explain-angle/fit.csv docs/explain/angle_fit.csv
 	cp results/explain-angle/fit_per_scheme.csv docs/explain/angle_fit_per_scheme.csv
+	cp results/explain-angle/fit_plausible.csv docs/explain/angle_fit_plausible.csv
 	cp results/explain-angle/summary.md docs/explain/angle_summary.md
+
+# the committed planted-answer summary of docs/reproduction.md (what the search can find; issue 21)
+explain-planted: $(STAMP)
+	$(VPY) -m study explain-planted --trials 200 --seed 0 --out results/explain-planted --quiet
+	mkdir -p docs/explain
+	cp results/explain-planted/planted.csv results/explain-planted/planted.md docs/explain/
 
 # the committed summaries of docs/experiment.md ("What it takes to reproduce the printed experiment RMSEs");
 # about 4 CPU-seconds per trial plus a ~110-run stiffness sweep
