@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from pathlib import Path
 
 import pandas as pd
 
@@ -127,8 +128,8 @@ def run(args) -> int:
         df.to_csv(tmp / "planted.csv", index=False)
         md = ["# Planted answers: does the search find a reading that exists?", "",
               f"Staged search, `--trials {args.trials} --seed {args.seed}`, targets {', '.join(targets)}, space "
-              f"`{space.source}`; each planted table computed by the evaluator from the planting's overrides "
-              "of the reference configuration.", "",
+              f"`{Path(space.source).name}`; each planted table computed by the evaluator from the planting's "
+              "overrides of the reference configuration.", "",
               "| planting | D found | D of the reference | trials | worst cell | its factor | overrides |",
               "|---|---|---|---|---|---|---|"]
         md += [f"| {r['plant']} | {r['D']:.3g} | {r['reference_D']:.3g} | {r['trials']} | {r['worst_cell']} | "

@@ -1,0 +1,47 @@
+"""The explain numbers that README.md and docs/reproduction.md quote are those of the committed fits in
+docs/explain/ (written by `make explain` and `python -m study explain-planted`), so they cannot drift."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[3]
+EXPLAIN = ROOT / "docs" / "explain"
+
+
+def _text(name: str) -> str:
+    return " ".join((ROOT / name).read_text().split())
+
+
+def _d(csv: str) -> str:
+    df = pd.read_csv(EXPLAIN / csv)
+    return f"{math.sqrt(float((df['log_ratio'] ** 2).mean())):.3g}"
+
+
+@pytest.mark.parametrize("csv, docs", [
+    ("fit.csv", ("docs/reproduction.md", "README.md")),
+    ("angle_fit.csv", ("docs/reproduction.md", "README.md")),
+    ("fit_plausible.csv", ("docs/reproduction.md", "README.md")),
+    ("angle_fit_plausible.csv", ("docs/reproduction.md",)),
+])
+def test_the_quoted_distances_are_the_committed_fits(csv, docs):
+    d = _d(csv)
+    for doc in docs:
+        assert f"D = {d}" in _text(doc), (csv, doc, d)
+
+
+def test_the_committed_fits_are_those_of_the_summaries():
+    for csv, md in (("fit.csv", "summary.md"), ("angle_fit.csv", "angle_summary.md")):
+        d = float(_d(csv))
+        assert f"D = {d:.3g}" in _text(f"docs/explain/{md}")
+
+
+def test_the_quoted_planted_distances_are_the_committed_ones():
+    planted = pd.read_csv(EXPLAIN / "planted.csv")
+    text = _text("docs/reproduction.md")
+    for _, r in planted.iterrows():
+        assert f"{r['plant']}: D = {r['D']:.3g}" in text, r["plant"]
