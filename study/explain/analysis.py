@@ -55,12 +55,7 @@ def importances(study, space: Space, seed: int = 0) -> pd.Series:
 
 def positions(trials: list, space: Space) -> np.ndarray:
     """Unit positions (0..1 in each range) of ``trials``: one row per trial, one column per parameter."""
-    return np.array([[p.unit_position(_value(p, t.params)) for p in space.params] for t in trials])
-
-
-def _value(p, point):
-    """The value of parameter ``p`` at ``point`` (its exact choice resolved)."""
-    return p.value_of(point)
+    return np.array([[p.unit_position(p.value_of(t.params)) for p in space.params] for t in trials])
 
 
 def spread(trials: list, space: Space) -> pd.DataFrame:
@@ -68,7 +63,7 @@ def spread(trials: list, space: Space) -> pd.DataFrame:
     the range (categorical: the number of distinct choices), and whether it is well determined."""
     rows = []
     for p in space.params:
-        vals = [_value(p, t.params) for t in trials]
+        vals = [p.value_of(t.params) for t in trials]
         best = vals[0]
         if p.kind == "categorical":
             distinct = sorted(set(map(str, vals)))
@@ -112,7 +107,7 @@ def plausibility(best_params: dict, space: Space, imp: pd.Series) -> pd.DataFram
     """Per parameter: the best value, its plausible range (from the space file), inside or not, importance."""
     rows = []
     for p in space.params:
-        v = _value(p, best_params)
+        v = p.value_of(best_params)
         if p.kind == "categorical":
             rng = " / ".join(map(str, p.choices))
             pl = " / ".join(map(str, p.plausible)) if p.plausible else "any"

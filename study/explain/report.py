@@ -372,7 +372,7 @@ def plausibility_paragraph(pl: pd.DataFrame, imp: pd.Series) -> str:
     return " ".join(parts)
 
 
-def conclusion(fit: Fit, plausible: Fit | None = None, mech: pd.DataFrame | None = None) -> str:
+def conclusion(fit: Fit, plausible: Fit | None = None) -> str:
     """The shared fit's conclusion, every number from the fits."""
     n = len(fit.table)
     factor = _factor(fit)
@@ -542,7 +542,7 @@ def write_report(out: Path, fits: Sequence[Fit], imps: dict[str, pd.Series], *, 
             per_md.append(f"| {softsmc.get_scheme(s).label} | {f.distance:.3g} | `{f.trial.study}` | {shared_d:.3g} | "
                           f"{'yes' if ok else '**no**'} | " + " | ".join(_fmt(vals.get(k)) for k in keys) + " |")
         per_md.append("")
-    concl = ["## Conclusion", "", conclusion(shared, plausible, mech), ""]
+    concl = ["## Conclusion", "", conclusion(shared, plausible), ""]
     figs = ["## Figures", "", "![convergence](figures/convergence.png)", "",
             "![importances](figures/importances.png)", "", "![Figure 6](figures/fig6_best_vs_reference.png)", "",
             *(["![mechanisms](figures/mechanisms.png)", ""] if mech is not None and not mech.empty else [])]

@@ -352,14 +352,3 @@ def _best_value(study) -> float | None:
         return study.best_value
     except ValueError:  # no completed trial yet
         return None
-
-
-def trials_table(study, problem: Problem) -> pd.DataFrame:
-    """Every trial of ``study``: number, value, state, one column per parameter, the fitted numbers."""
-    rows = []
-    for t in study.trials:
-        row = {"study": problem.name, "number": t.number, "value": t.value, "state": t.state.name}
-        row.update({f"param:{k}": v for k, v in t.params.items()})
-        row.update({f"attr:{k}": v for k, v in t.user_attrs.items()})
-        rows.append(row)
-    return pd.DataFrame(rows)
