@@ -202,6 +202,8 @@ def make_sampler(name: str, seed: int, x0: Mapping[str, float] | None = None, si
     """A seeded sampler: ``tpe`` (multivariate TPE) or ``cmaes`` (needs the ``cmaes`` package), CMA-ES
     started at ``x0`` with step ``sigma0`` (a fraction of each range) when given."""
     optuna = _optuna()
+    if name == "fixed":  # a study of enqueued points only (polish, least squares): nothing is drawn
+        return optuna.samplers.RandomSampler(seed=seed)
     if name == "tpe":
         return _batch_tpe_class()(seed=seed, multivariate=True, n_startup_trials=10)
     if name == "cmaes" and x0 is not None:

@@ -21,7 +21,7 @@ first (1, 3, 4, 5), then for the shared configuration (2, 3, 4, 5):
    A narrow optimum that needs one more discrete setting (a round horizon, an erratum reading) is
    one trial away from a point TPE found near it.
 5. **Refinement** (``refine:<study>:<i>:<tag>``): the categorical readings become an outer loop. For each
-   of the best :data:`REFINE_GROUPS` distinct categorical readings of stage 1 or 2 (every categorical
+   of the best :data:`LSQ_READINGS` distinct categorical readings of stage 1 or 2 (every categorical
    and every exact-value choice of :mod:`study.explain.space` held fixed), CMA-ES over the continuous
    settings, started at that reading's best trial (a restart for each reading).
 
@@ -32,7 +32,6 @@ every trial of every stage can be read back as a point of the whole space (:clas
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -40,20 +39,16 @@ from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import softsmc
-from study.explain import search
+from study.explain import lsq, search
 from study.explain.search import Problem
 from study.explain.space import Param, Space
 
-#: distinct categorical readings refined with CMA-ES, per study
-REFINE_GROUPS = 2
+#: distinct categorical readings a least-squares chain starts from, per study (besides the reference)
+LSQ_READINGS = 2
 #: rounds of the polish stage (one-at-a-time changes of the discrete readings)
-POLISH_ROUNDS = 2
+POLISH_ROUNDS = 4
 #: trials of each block of the coordinate stage: the TPE budget divided by this
 BLOCK_SHARE = 8
-#: CMA-ES's initial step, as a fraction of each range
-REFINE_SIGMA = 0.08
-#: the trials of refinement, as a fraction of the stage's TPE trials (split over the groups)
-REFINE_SHARE = 0.5
 
 _COMPLETE = SimpleNamespace(name="COMPLETE")
 
@@ -97,7 +92,7 @@ class Outcome:
         out = []
         for st in self.studies:
             fixed = json.loads(st.user_attrs.get("fixed", "{}"))
-            for t in st.trials:
+            for t in st.get_trials(deepcopy=False):
                 if t.state.name == "COMPLETE" and t.value is not None:
                     out.append(TrialView(st.study_name, t.number, float(t.value), {**fixed, **t.params},
                                          dict(t.user_attrs)))
@@ -170,9 +165,9 @@ def combinations(space: Space, reference: Mapping[str, object], bests: Mapping[s
     return out
 
 
-# ---------------------------------------------------------------- refinement
+# ---------------------------------------------------------------- categorical readings
 def categorical_names(space: Space) -> tuple[str, ...]:
-    """The names held fixed in a refinement: every categorical and every exact-value choice."""
+    """The names that make a point's categorical reading: every categorical and every exact-value choice."""
     return tuple(n for p in space.params
                  for n in ((p.name,) if p.kind == "categorical" else ((p.exact_name,) if p.exact else ())))
 
@@ -190,39 +185,18 @@ def groups(space: Space, trials: Sequence[TrialView], n: int) -> list[TrialView]
     return sorted(best.values(), key=lambda t: t.value)[:n]
 
 
-def refine_problem(problem: Problem, leader: TrialView, index: int) -> tuple[Problem, dict[str, float]]:
-    """The refinement study of ``leader``'s categorical reading: CMA-ES over the continuous parameters
-    ``problem`` samples (a mixture's only when it is on its range), everything else fixed at the leader's
-    point. Returns the problem and CMA-ES's start (the leader's continuous values)."""
-    sampled = problem.sampled
-    cont = [p for p in sampled.params if p.kind != "categorical"
-            and not (p.exact and leader.params.get(p.exact_name, Param.RANGE) != Param.RANGE)]
-    x0 = {}
-    for p in cont:
-        v = leader.params.get(p.name)
-        if v is None or not (math.isfinite(float(v)) and p.low <= v <= p.high):
-            v = p.low if p.kind == "int" else (p.low + p.high) / 2
-        x0[p.name] = int(v) if p.kind == "int" else float(v)
-    names = tuple(p.name for p in cont)
-    fixed = {k: v for k, v in leader.params.items() if k not in names}
-    # named after the reading, so that --resume reopens the refinement of the same reading
-    tag = hashlib.sha1(json.dumps(reading_of(problem.space, leader.params), default=str).encode()).hexdigest()[:8]
-    sub = replace(problem, name=f"refine:{problem.name}:{index}:{tag}", searched=names, fixed=fixed)
-    return sub, x0
-
-
 # ---------------------------------------------------------------- the stages
 @dataclass(frozen=True)
 class Budget:
-    """Trials per stage: ``tpe`` for each TPE study (shared and per scheme), ``refine`` in all for the
-    refinements of one study (split over its groups)."""
+    """Trials of each TPE study (shared and per scheme); the other stages are bounded by their own counts
+    (blocks: ``tpe // BLOCK_SHARE`` trials each; polish: the neighbours, :data:`POLISH_ROUNDS` rounds at most;
+    least squares: :data:`study.explain.lsq.ITERATIONS` iterations per chain)."""
 
     tpe: int
-    refine: int
 
     @classmethod
     def of(cls, trials: int) -> Budget:
-        return cls(trials, int(round(REFINE_SHARE * trials)))
+        return cls(trials)
 
 
 def tpe_stage(store, problems: Sequence[Problem], evaluate, budget: Budget, *, sampler: str, seed: int,
@@ -317,13 +291,15 @@ def neighbours(space: Space, point: Mapping[str, object], names: Sequence[str] |
 
 
 def polish_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
-                 rounds: int = POLISH_ROUNDS) -> None:
-    """Stage 3: :data:`POLISH_ROUNDS` greedy rounds, each evaluating every :func:`neighbours` of each
-    outcome's best point (enqueued in a study of their own, all outcomes in lockstep); a round's study is
-    appended to its outcome, whose best point then starts the next round."""
+                 rounds: int = POLISH_ROUNDS, tag: str = "") -> None:
+    """Greedy rounds, each evaluating every :func:`neighbours` of each outcome's best point (enqueued in a
+    study of their own, all outcomes in lockstep); a round's study is appended to its outcome, whose best
+    point then starts the next round. An outcome whose round found nothing better stops; at most
+    ``rounds`` rounds. ``tag`` tells a later polish's studies from an earlier one's."""
+    live = list(outcomes)
     for r in range(rounds):
-        pairs, owners, counts = [], [], []
-        for outcome in outcomes:
+        pairs, owners, counts, before = [], [], [], []
+        for outcome in live:
             best = outcome.best
             if best is None:
                 continue
@@ -331,43 +307,47 @@ def polish_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, res
             cand = neighbours(outcome.problem.space, best.params, names)
             if not cand:
                 continue
-            sub = replace(outcome.problem, name=f"polish:{outcome.problem.name}:{r}")
-            st = search.open_study(store, sub, "tpe", seed + 100 + r, resume, enqueue=cand, with_reference=False)
+            sub = replace(outcome.problem, name=f"polish:{outcome.problem.name}:{tag}{r}")
+            st = search.open_study(store, sub, "fixed", seed + 100 + r, resume, enqueue=cand, with_reference=False)
             pairs.append((st, sub))
             owners.append(outcome)
             counts.append(len(cand))
+            before.append(best.value)
         if not pairs:
             return
         search.run_studies(pairs, evaluate, trials=counts, budget_s=None, batch=batch, bar=bar)
-        for (st, _), outcome in zip(pairs, owners, strict=True):
+        live = []
+        for (st, _), outcome, b in zip(pairs, owners, before, strict=True):
             outcome.studies.append(st)
+            if outcome.best.value < b:
+                live.append(outcome)
 
 
-def refine_stage(store, outcomes: Sequence[Outcome], evaluate, budget: Budget, *, seed: int, resume: bool,
-                 batch: int, bar=None, budget_s: float | None = None) -> None:
-    """Stage 3: for each outcome, CMA-ES over the continuous settings of each of its best
-    :data:`REFINE_GROUPS` categorical readings, started at that reading's best trial; all refinements in
-    lockstep. Their studies are appended to the outcomes."""
-    if budget.refine <= 0 and budget_s is None:
-        return
-    pairs, owners = [], []
+def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
+              iterations: int = lsq.ITERATIONS, final: bool = False) -> None:
+    """Levenberg-Marquardt chains (:mod:`study.explain.lsq`) for each outcome, all in lockstep: from the best
+    trial of each of its :data:`LSQ_READINGS` best categorical readings, and from the reference (its TPE
+    study's first trial: the reference's own basin, which a planted or printed reading a few continuous
+    settings away lies in); ``final``: one chain from the best point alone (after the polish has moved its
+    discrete choices). Their studies are appended to the outcomes."""
+    chains, owners = [], []
     for outcome in outcomes:
-        for i, leader in enumerate(groups(outcome.problem.space, outcome.trials, REFINE_GROUPS)):
-            sub, x0 = refine_problem(outcome.problem, leader, i)
-            if not sub.searched:
-                continue
-            st = search.open_study(store, sub, "cmaes", seed + 1 + i, resume, x0=x0, sigma0=REFINE_SIGMA)
-            pairs.append((st, sub))
-            owners.append(outcome)
-    if not pairs:
-        return
-    # the leaders first and alone: CMA-ES samples only once a trial of its search space is complete
-    search.run_studies(pairs, evaluate, trials=1, budget_s=None, batch=1, bar=bar)
-    n = max(1, budget.refine // REFINE_GROUPS)
-    search.run_studies(pairs, evaluate, trials=None if budget_s is not None else max(0, n - 1), budget_s=budget_s,
-                       batch=batch, bar=bar)
-    for (st, _), outcome in zip(pairs, owners, strict=True):
-        outcome.studies.append(st)
+        n = 1 if final else LSQ_READINGS
+        starts = [(t, False) for t in groups(outcome.problem.space, outcome.trials, n)]
+        first = outcome.main.get_trials(deepcopy=False)[:1]
+        if not final and first and first[0].state.name == "COMPLETE" and first[0].value is not None:
+            fixed = json.loads(outcome.main.user_attrs.get("fixed", "{}"))
+            starts.append((TrialView(outcome.main.study_name, 0, float(first[0].value),
+                                     {**fixed, **first[0].params}, dict(first[0].user_attrs)), True))
+        for i, (start, released) in enumerate(starts):
+            chain = lsq.open_chain(store, outcome.problem, start, f"final{i}" if final else i, seed=seed + 300 + i,
+                                   resume=resume, released=released)
+            if chain.params:
+                chains.append(chain)
+                owners.append(outcome)
+    lsq.lsq_stage(chains, evaluate, iterations=iterations, batch=batch, bar=bar)
+    for chain, outcome in zip(chains, owners, strict=True):
+        outcome.studies.append(chain.study)
 
 
 def per_scheme_problems(shared: Problem) -> list[Problem]:
@@ -391,7 +371,7 @@ def reload(store, shared: Problem) -> list[Outcome]:
     out = []
     for p in [shared, *per_scheme_problems(shared)]:
         mine = [n for n in names if n == p.name or any(n.startswith(f"{k}:{p.name}:") for k in
-                                                        ("block", "polish", "refine"))]
+                                                        ("block", "polish", "refine", "lsq"))]
         if p.name not in mine:
             raise search.StudyError(f"--resume: the journal holds no study {p.name!r}")
         mine.remove(p.name)
@@ -402,38 +382,46 @@ def reload(store, shared: Problem) -> list[Outcome]:
 
 def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, seed: int, resume: bool, batch: int,
            bar=None, budget_s: float | None = None) -> list[Outcome]:
-    """The three stages for ``shared``'s schemes: the shared :class:`Outcome` first, then one per scheme alone.
-    With ``budget_s`` (seconds), each of the four phases (per-scheme TPE and refinement, shared TPE and
-    refinement) gets a quarter of it instead of trial counts."""
+    """The stages for ``shared``'s schemes: the shared :class:`Outcome` first, then one per scheme alone.
+    With ``budget_s`` (seconds), the two TPE stages (per scheme, shared) get half of it each instead of
+    trial counts; the other stages are bounded by their own counts (:class:`Budget`)."""
     if resume and budget.tpe == 0 and budget_s is None:
         return reload(store, shared)
-    quarter = None if budget_s is None else budget_s / 4
+    half = None if budget_s is None else budget_s / 2
     reference = shared.space.reference(shared.base)
     per_problems = per_scheme_problems(shared)
-    kw = dict(seed=seed, resume=resume, batch=batch, bar=bar, budget_s=quarter)
-    per = tpe_stage(store, per_problems, evaluate, budget, sampler=sampler, **kw)
-    block_stage(store, per, evaluate, trials=max(batch, budget.tpe // BLOCK_SHARE), seed=seed, resume=resume,
-                batch=batch, bar=bar, schemes=shared.schemes)
-    polish_stage(store, per, evaluate, seed=seed, resume=resume, batch=batch, bar=bar)
-    refine_stage(store, per, evaluate, budget, **kw)
+    kw = dict(seed=seed, resume=resume, batch=batch, bar=bar)
+    blocks_n = max(batch, budget.tpe // BLOCK_SHARE)
+    per = tpe_stage(store, per_problems, evaluate, budget, sampler=sampler, budget_s=half, **kw)
+    lsq_stage(store, per, evaluate, **kw)
+    block_stage(store, per, evaluate, trials=blocks_n, schemes=shared.schemes, **kw)
+    polish_stage(store, per, evaluate, **kw)
+    lsq_stage(store, per, evaluate, final=True, **kw)
     bests = {o.problem.schemes[0]: dict(o.best.params) for o in per if o.best is not None}
     combos = combinations(shared.space, reference, bests) if len(bests) > 1 else []
-    (main,) = tpe_stage(store, [shared], evaluate, budget, sampler=sampler, enqueue=combos, **kw)
-    block_stage(store, [main], evaluate, trials=max(batch, budget.tpe // BLOCK_SHARE), seed=seed, resume=resume,
-                batch=batch, bar=bar, schemes=shared.schemes)
-    polish_stage(store, [main], evaluate, seed=seed, resume=resume, batch=batch, bar=bar)
-    refine_stage(store, [main], evaluate, budget, **kw)
-    return [main, *per]
+    (main,) = tpe_stage(store, [shared], evaluate, budget, sampler=sampler, enqueue=combos, budget_s=half, **kw)
+    lsq_stage(store, [main], evaluate, **kw)
+    block_stage(store, [main], evaluate, trials=blocks_n, schemes=shared.schemes, **kw)
+    polish_stage(store, [main], evaluate, **kw)
+    lsq_stage(store, [main], evaluate, final=True, **kw)
+    polish_stage(store, [main], evaluate, tag="final", **kw)
+    # resumed, a stage may open fewer studies than the run before did (a polish that stops a round earlier):
+    # every study in the journal is part of the search
+    return reload(store, shared) if resume else [main, *per]
 
 
 def total_trials(budget: Budget, shared: Problem) -> int:
-    """Trials the stages add (for a progress bar): TPE, polish (estimated from the reference point's
-    neighbours) and refinement for the shared study and each scheme."""
+    """Trials the stages add, estimated for a progress bar: TPE, blocks, polish (two rounds of the reference
+    point's neighbours) and least squares (four chains of :data:`study.explain.lsq.ITERATIONS` iterations over
+    half the continuous settings) for the shared study and each scheme."""
     space = shared.space
     ref = space.reference(shared.base)
-    polish = POLISH_ROUNDS * (len(neighbours(space, ref)) + sum(
+    polish = 2 * (len(neighbours(space, ref)) + sum(
         len(neighbours(space, ref, relevant(space, s))) for s in shared.schemes))
     per_block = max(16, budget.tpe // BLOCK_SHARE)
     n_blocks = len(blocks(space, shared.schemes)) + sum(
         len(blocks(space, shared.schemes, relevant(space, s))) for s in shared.schemes)
-    return (len(shared.schemes) + 1) * (budget.tpe + budget.refine) + polish + per_block * n_blocks
+    cont = sum(1 for p in space.params if p.kind in ("float", "log-float"))
+    chains = (LSQ_READINGS + 2) * (len(shared.schemes) + 1)
+    return ((len(shared.schemes) + 1) * budget.tpe + polish + per_block * n_blocks
+            + chains * lsq.ITERATIONS * (cont // 2 + len(lsq.DAMPING)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import textwrap
+from dataclasses import replace
 
 import optuna
 import pandas as pd
@@ -165,7 +166,7 @@ def test_combinations_put_each_schemes_own_settings_over_each_shared_best(tmp_pa
     assert combos[2]["qh2_0:exact"] == "range" and combos[2]["q0:exact"] == 0.0
 
 
-def test_refinement_holds_the_categorical_reading_and_searches_the_rest(tmp_path, base):
+def test_readings_group_the_trials_and_a_chain_holds_its_reading(tmp_path, base):
     s = _space(tmp_path, MIXTURE, base)
     from study.explain import objective, search
 
@@ -175,11 +176,17 @@ def test_refinement_holds_the_categorical_reading_and_searches_the_rest(tmp_path
     b = stages.TrialView("shared", 4, 0.7, {**a.params, "a2": 0.6})  # the same reading, worse
     c = stages.TrialView("shared", 5, 0.9, {**a.params, "E9": "reference"})
     assert stages.groups(s, [b, c, a], 5) == [a, c]
-    sub, x0 = stages.refine_problem(prob, a, 0)
-    # qh2_0 sits on its exact value: not searched; q0 is on its range: searched from the leader's value
-    assert set(sub.searched) == {"q0", "a2", "sigma"} and x0 == {"q0": 0.05, "a2": 0.7, "sigma": 0.01}
-    assert sub.fixed["E9"] == "literal" and sub.fixed["qh2_0:exact"] == 0.0
-    assert sub.point({"q0": 0.0, "a2": 0.66, "sigma": 0.02})["E9"] == "literal"
+    # a least-squares chain from a holds its reading: qh2_0 sits on its exact value and is not moved; q0 is
+    # on its range and moves with the other continuous settings
+    from study.explain import lsq
+
+    assert {p.name for p in lsq.moved(prob, a.params)} == {"q0", "a2", "sigma"}
+    store = optuna.storages.InMemoryStorage()
+    chain = lsq.open_chain(store, replace(prob, paper=objective.Paper({"hosm-ftsm": {"rmse_angle_deg": 1.0}})),
+                           replace(a, user_attrs={"rmse_angle_deg:hosm-ftsm": math.exp(0.5)}), 0, seed=0,
+                           resume=False)
+    assert chain.problem.fixed["E9"] == "literal" and chain.problem.fixed["qh2_0:exact"] == 0.0
+    assert chain.r.tolist() == [pytest.approx(0.5)]
 
 
 # ---------------------------------------------------------------- planted answers, end to end
