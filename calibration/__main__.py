@@ -6,9 +6,9 @@ fit + report + Rerun recording), ``synth`` (synthetic session), ``accuracy``
 (accuracy tables on synthetic sessions).
 
 Every output is checked before any work starts: folders by the shared ownership rule
-(:func:`study.io.atomic_dir`), single files by :func:`calibration.files.check_file_out`.
+(:func:`study.common.io.atomic_dir`), single files by :func:`calibration.files.check_file_out`.
 A user error is one line ``error: ...`` and exit status 2; Ctrl-C / SIGTERM remove
-partial outputs and exit 130 / 143 (:func:`study.cli.run_main`).
+partial outputs and exit 130 / 143 (:func:`study.common.cli.run_main`).
 """
 
 from __future__ import annotations
@@ -372,7 +372,7 @@ def _cmd_fit(args) -> None:
 
 
 def _cmd_run(args) -> None:
-    from study.io import atomic_dir
+    from study.common.io import atomic_dir
 
     from .angles import extract_angles, open_video
     from .files import check_angles_table, read_sensor_csv, write_angles_csv, write_text
@@ -413,7 +413,7 @@ def _cmd_run(args) -> None:
 
 
 def _cmd_synth(args) -> None:
-    from study.io import atomic_dir
+    from study.common.io import atomic_dir
 
     from .synth import SynthCamera, SynthSettings, VoltageLaw, check_profile, synthesize
     try:
@@ -439,7 +439,7 @@ def _cmd_synth(args) -> None:
 
 
 def _cmd_accuracy(args) -> None:
-    from study.io import atomic_dir
+    from study.common.io import atomic_dir
 
     from .accuracy import run_accuracy
     with atomic_dir(args.out, command=_command(args)) as tmp:
@@ -456,8 +456,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        from study.cli import run_main
-        from study.io import StudyError
+        from study.common.cli import run_main
+        from study.common.io import StudyError
     except KeyboardInterrupt:  # a Ctrl-C during the start-up imports: one line, exit 130, no traceback
         print("interrupted (SIGINT) while starting: nothing was written", file=sys.stderr)
         return 130

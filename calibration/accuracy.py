@@ -164,7 +164,7 @@ def run_accuracy(out_dir: str | os.PathLike[str], quick: bool = False, quiet: bo
 
     A progress bar over the experiments is shown on stderr when it is a terminal, unless ``quiet``.
     """
-    from study.cli import progress
+    from study.common.cli import progress
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -356,7 +356,7 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     raw_lower = -180.0
     rows, detections, led_level = [], {}, []
     fps, size = float("nan"), (0, 0)
-    from study.cli import progress
+    from study.common.cli import progress
 
     cap = open_video(video)
     fps = float(cap.get(cv2.CAP_PROP_FPS))

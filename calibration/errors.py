@@ -7,7 +7,7 @@ class CalibrationError(ValueError):
     """A user-facing problem with the input (file, data or option).
 
     The command line prints it as one line ``error: <message>`` and exits with status 2,
-    without a traceback (:func:`study.cli.run_main`, the same as ``python -m study``). The
+    without a traceback (:func:`study.common.cli.run_main`, the same as ``python -m study``). The
     message names the file, key or value and what is expected.
     """
 

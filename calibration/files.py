@@ -15,7 +15,7 @@ Sensor CSV (from the sensor board)
 **Ownership of a single output file** (``camera --out camera.json``, ``plane --out``,
 ``angles --out``, ``fit --out``). Checked by :func:`check_file_out` before any work: the
 output may not be, contain or lie inside an input, the source tree or the repository
-(:func:`study.io.check_out`); an existing file is replaced only if it is empty or this
+(:func:`study.common.io.check_out`); an existing file is replaced only if it is empty or this
 package wrote it *as the same kind of file*: a JSON object whose ``schema`` is the
 expected ``softsmc.calibration...`` schema, or a CSV whose first line is the
 ``# softsmc.calibration.angles/1`` comment. Anything else is refused with one line and
@@ -133,9 +133,9 @@ def check_file_out(out: str | os.PathLike[str], *, schema: str, inputs=(), what:
     what : how the output is named in errors.
 
     Returns the resolved path (its parent folders are created when it is written).
-    Raises :class:`study.io.StudyError` or :class:`CalibrationError` with a one-line message.
+    Raises :class:`study.common.io.StudyError` or :class:`CalibrationError` with a one-line message.
     """
-    from study.io import check_out
+    from study.common.io import check_out
 
     inputs = [Path(p) for p in inputs if p is not None]
     target = Path(out).expanduser()
@@ -286,8 +286,9 @@ def check_angles_table(df: pd.DataFrame, where: str | os.PathLike[str]) -> pd.Da
 
 
 def read_json_object(path: str | os.PathLike[str], what: str = "file") -> dict:
-    """Read a JSON object (:func:`study.io.read_json`); problems raise :class:`CalibrationError` naming the file."""
-    from study.io import read_json
+    """Read a JSON object (:func:`study.common.io.read_json`); problems raise :class:`CalibrationError` naming
+    the file."""
+    from study.common.io import read_json
 
     return read_json(path, what, error=CalibrationError)
 

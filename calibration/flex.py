@@ -3,7 +3,7 @@
     R(theta) = r_flat (1 + k1 x + k2 x^2),  x = theta / 90 deg      (Ohm, at least 1 Ohm)
     V(theta) = v_supply R / (R + r_fixed)                            (V)
 
-The digital twin (:mod:`study.rig.sensors`, numbers in ``data/configs/twin.toml``) uses
+The digital twin (:mod:`study.experiment.rig.sensors`, numbers in ``data/configs/twin.toml``) uses
 it linear between the datasheet's flat and 90-degree resistances (``k2 = 0``, a reverse
 bend extrapolated); the synthetic calibration sessions (:mod:`calibration.synth`) use
 a quadratic one that reads every reverse bend as flat (``bend_min_deg = 0``), seen

@@ -180,7 +180,7 @@ def write_recording(path: str | os.PathLike[str], video: str | os.PathLike[str],
             from .report import fit_image
             rec.log("fit/plot", rr.Image(fit_image(fit), color_model="RGB"), static=True)
             # ---- video frames with overlays
-            from study.cli import progress
+            from study.common.cli import progress
 
             det = angles.detections
             for i, t, frame in progress(iter_frames(video), quiet=quiet, total=len(t_cam),

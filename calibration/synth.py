@@ -746,7 +746,7 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
     law, camera, settings), ``color.json`` (dot thresholds and base direction) and,
     with ``calib_images``, ``calib/board_XX.png`` and ``calib/plane.png``.
     """
-    from study.cli import progress as progress_bar
+    from study.common.cli import progress as progress_bar
 
     check_profile(st.profile)
     out = Path(out_dir)

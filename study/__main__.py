@@ -13,23 +13,24 @@ import sys
 
 #: command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("study.simulation",
+    "simulate": ("study.simulation.command",
                  "run the five schemes of Table 1; regenerate Table 2, Figures 3-8, recording, report"),
-    "figures": ("study.figures", "redraw Figures 3-8 from the parquet runs of a finished study"),
-    "sensitivity": ("study.sensitivity", "rerun the study once per erratum/assumption alternative"),
-    "experiment": ("study.experiment", "run the hardware experiment on a rig (sim twin, serial board, or replay)"),
-    "analyze-experiment": ("study.experiment_analysis", "recompute the experiment table and Figures 10-12 from logs"),
+    "figures": ("study.simulation.figures", "redraw Figures 3-8 from the parquet runs of a finished study"),
+    "sensitivity": ("study.simulation.sensitivity", "rerun the study once per erratum/assumption alternative"),
+    "experiment": ("study.experiment.command",
+                   "run the hardware experiment on a rig (sim twin, serial board, or replay)"),
+    "analyze-experiment": ("study.experiment.analysis", "recompute the experiment table and Figures 10-12 from logs"),
     "montecarlo": ("study.montecarlo", "Monte Carlo robustness study (local processes or Dask)"),
     "explain": ("study.explain.command",
                 "fit the unreported settings (A1-A8, errata) to the paper's printed Table 2 (Optuna)"),
     "explain-planted": ("study.explain.planted",
                         "feed explain tables computed from readings inside its space: can it find them?"),
-    "settings": ("study.settings_command", "print a pipeline's resolved settings (every default) or their JSON schema"),
+    "settings": ("study.settings.command", "print a pipeline's resolved settings (every default) or their JSON schema"),
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from study.cli import HelpFormatter
+    from study.common.cli import HelpFormatter
 
     parser = argparse.ArgumentParser(
         prog="python -m study",
@@ -60,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "_missing", None):
             print(f"error: command {args.command!r} is not implemented yet ({args._missing})", file=sys.stderr)
             return 2
-        from study.cli import run_main
-        from study.io import StudyError
+        from study.common.cli import run_main
+        from study.common.io import StudyError
     except KeyboardInterrupt:
         return interrupted_at_start()
     return run_main(lambda: args._run(args), (StudyError,), exiting=argv is None)

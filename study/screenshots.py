@@ -43,8 +43,8 @@ from pathlib import Path
 
 import rerun.blueprint as rrb
 
-from study.cli import HelpFormatter, run_main
-from study.io import StudyError, check_out
+from study.common.cli import HelpFormatter, run_main
+from study.common.io import StudyError, check_out
 
 PREFIX = "recording_"
 RECORDINGS = ("simulation", "experiment", "calibration")
@@ -90,7 +90,7 @@ def slug(text: str) -> str:
 
 
 def viewer() -> str | None:
-    from study.rig.record import rerun_cli
+    from study.experiment.rig.record import rerun_cli
 
     return rerun_cli()
 
@@ -296,7 +296,7 @@ def simulation_target(rrd_path: str | Path) -> Target:
     """The simulation recording; its schemes and horizon come from the recording's config property."""
     import json
 
-    from study import recording
+    from study.simulation import recording
 
     path = Path(rrd_path)
     cfg = json.loads(_property(path, "/__properties/config", "json"))
@@ -313,9 +313,9 @@ def simulation_target(rrd_path: str | Path) -> Target:
 
 def experiment_target(run: str | Path) -> Target:
     """An experiment run (its folder or ``logs/``): the summary segment and every scheme's segment."""
-    from study.experiment import APPLICATION_ID
-    from study.rig import record
-    from study.rig.logs import log_folder, read_run_json
+    from study.experiment.command import APPLICATION_ID
+    from study.experiment.rig import record
+    from study.experiment.rig.logs import log_folder, read_run_json
 
     logs = log_folder(run)
     run = read_run_json(logs)

@@ -60,8 +60,8 @@ def test_the_recording_size_and_the_ftsm_pressure_peaks(tmp_path):
     """docs/reproduction.md: the size of recordings/simulation.rrd and the HOSM+FTSM pressure peaks (E9)."""
     import numpy as np
 
-    from study import config as config_mod
-    from study.simulation import run_study, simulate_scheme
+    from study.simulation import config as config_mod
+    from study.simulation.command import run_study, simulate_scheme
 
     doc = " ".join((DOCS / "reproduction.md").read_text().split())
     cfg = config_mod.load(None, ["output.errata_effects=false"])  # the recording holds the ablation runs

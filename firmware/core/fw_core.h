@@ -3,7 +3,7 @@
  * Hardware-independent C99: one state struct (fw_t), no heap, no registers. The HAL feeds the bytes received
  * from the host (fw_rx), calls fw_tick_1ms once per millisecond with the ADC readings of that millisecond,
  * drives the valve bits it returns, and sends what fw_tx hands out. The same code runs on the STM32F103, under
- * QEMU and, built as a host shared library, inside the Python emulator and twin (study/rig/ccore.py). */
+ * QEMU and, built as a host shared library, inside the Python emulator and twin (study/experiment/rig/ccore.py). */
 #ifndef FW_CORE_H
 #define FW_CORE_H
 

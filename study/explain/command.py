@@ -9,7 +9,7 @@ configuration shared by the five schemes, its first trials the per-scheme bests 
 combinations, then refines the best categorical readings with CMA-ES. ``--strategy joint`` is one
 Optuna study (:mod:`study.explain.search`) of the shared configuration; ``--per-scheme`` adds one
 study per scheme. Both fit the printed values by :mod:`study.explain.objective`.
-Outputs go atomically into DIR (:func:`study.io.atomic_dir`); ``--resume`` copies DIR's journal
+Outputs go atomically into DIR (:func:`study.common.io.atomic_dir`); ``--resume`` copies DIR's journal
 into the new folder first and continues the same study, so the old DIR stays whole until the new
 one is complete. ``--experiment`` appends the twin search of :mod:`study.explain.experiment`.
 """
@@ -25,12 +25,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from study import config as config_mod
-from study import parallel
-from study.cli import progress
+from study.common import parallel
+from study.common.cli import progress
+from study.common.io import StudyError, atomic_dir, check_out
 from study.explain import objective, report, search, stages
 from study.explain import space as space_mod
-from study.io import StudyError, atomic_dir, check_out
+from study.simulation import config as config_mod
 
 DEFAULT_TRIALS = 200
 STRATEGIES = ("staged", "joint")
@@ -171,7 +171,7 @@ def run(args) -> int:
     backend = "threads" if args.scheduler == "local" else args.scheduler
     executor = parallel.Executor(backend, args.workers)
     experiment = _experiment_module() if args.experiment else None
-    from study.cli import check_seed
+    from study.common.cli import check_seed
 
     check_seed(args.seed)
     search.make_sampler(args.sampler, args.seed)  # a missing sampler package fails before any work

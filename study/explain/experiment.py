@@ -98,7 +98,7 @@ class Outcome:
 
 
 def paper_rmse() -> dict[str, float]:
-    from study.experiment_analysis import paper_rmse as read
+    from study.experiment.analysis import paper_rmse as read
 
     return read()
 
@@ -106,7 +106,7 @@ def paper_rmse() -> dict[str, float]:
 def _schemes(plan: Plan) -> tuple[str, ...]:
     if plan.schemes is not None:
         return plan.schemes
-    from study.rig.config import load_experiment
+    from study.experiment.rig.config import load_experiment
 
     return load_experiment().schemes
 
@@ -178,7 +178,7 @@ def search(trials: int, *, seed: int, workers: int = 1, progress: bool = False, 
                                 study_name=f"experiment-{name}", load_if_exists=False)
     schemes, paper = _schemes(plan), paper_rmse()
     records = []
-    from study.cli import progress as bar_of
+    from study.common.cli import progress as bar_of
 
     with bar_of(total=trials, desc=f"experiment search ({name})", unit="trial", quiet=not progress) as bar:
         done = 0
@@ -209,8 +209,8 @@ def best_params(trials: pd.DataFrame) -> TwinParams:
 # ---------------------------------------------------------------- plausibility of a reading
 def plausibility(p: TwinParams, band: ecoflex.EcoflexStiffness) -> pd.DataFrame:
     """Each setting of ``p`` against what a real rig of the paper's kind could have (argued ranges)."""
-    from study.rig import protocol as proto
-    from study.rig.twin import Twin
+    from study.experiment.rig import protocol as proto
+    from study.experiment.rig.twin import Twin
 
     p = p.resolved()
     _, twin = p.configs()
@@ -420,11 +420,11 @@ def run(out_dir: Path, *, trials: int, seed: int, workers: int, progress: bool, 
 
     The joint search runs ``trials`` trials, the paper-model search ``max(1, trials // 2)``.
     """
-    from study.io import write_parquet
+    from study.common.io import write_parquet
 
     out_dir = Path(out_dir)
     if trials < 1:
-        from study.errors import StudyError
+        from study.common.errors import StudyError
 
         raise StudyError(f"--trials = {trials} must be >= 1")
     band = ecoflex.estimate()
@@ -472,9 +472,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from study.cli import HelpFormatter, run_main
-    from study.errors import StudyError
-    from study.io import atomic_dir
+    from study.common.cli import HelpFormatter, run_main
+    from study.common.errors import StudyError
+    from study.common.io import atomic_dir
 
     ap = argparse.ArgumentParser(prog=COMMAND, description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     add_arguments(ap)

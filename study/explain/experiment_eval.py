@@ -1,12 +1,12 @@
 """One evaluation of the experiment on the digital twin: twin parameters in, each scheme's angle RMSE out.
 
-The run is the ``--rig sim`` path of ``python -m study experiment`` (:mod:`study.experiment`):
-:class:`study.rig.twin.SimRig`, the compiled law in :class:`softsmc.runtime.DiscreteController`
+The run is the ``--rig sim`` path of ``python -m study experiment`` (:mod:`study.experiment.command`):
+:class:`study.experiment.rig.twin.SimRig`, the compiled law in :class:`softsmc.runtime.DiscreteController`
 with the experiment gains (A5) along the experiment trajectory (A8), the valve policy of
-:mod:`study.rig.valves`, the loop and safety checks of :func:`study.rig.loop.run_loop`, and
-the controller's model from :func:`study.experiment.controller_model` (A3). The rows stay in
+:mod:`study.experiment.rig.valves`, the loop and safety checks of :func:`study.experiment.rig.loop.run_loop`, and
+the controller's model from :func:`study.experiment.command.controller_model` (A3). The rows stay in
 memory instead of going to parquet parts, and the RMSE is the analysis' own:
-:func:`study.experiment_analysis.experiment_table` (the RMSE (37) of the measured angle
+:func:`study.experiment.analysis.experiment_table` (the RMSE (37) of the measured angle
 against q_d, in degrees), so the number is the one ``analyze-experiment`` prints.
 
 Horizon: 40 s (A8, the experiment's default). Shorter horizons are not the same quantity:
@@ -42,7 +42,7 @@ class ExactCalibration:
         self.description = "exact inverse of the twin's nominal flex curve"
 
     def __call__(self, v: float) -> float:
-        from study.rig.sensors import flex_angle_exact
+        from study.experiment.rig.sensors import flex_angle_exact
 
         return flex_angle_exact(v, self.flex)
 
@@ -80,7 +80,7 @@ class TwinParams:
 
     def angle_map(self, exp, twin):
         """The volts -> rad map of the run."""
-        from study.rig.sensors import LinearCalibration
+        from study.experiment.rig.sensors import LinearCalibration
 
         if self.calibration == "exact":
             return ExactCalibration(twin.flex)
@@ -88,7 +88,7 @@ class TwinParams:
 
     def configs(self, exp=None, twin=None):
         """(ExperimentConfig, TwinConfig) with these settings applied (validated by the config classes)."""
-        from study.rig.config import load_experiment, load_twin
+        from study.experiment.rig.config import load_experiment, load_twin
 
         exp = exp if exp is not None else load_experiment()
         twin = twin if twin is not None else load_twin()
@@ -120,7 +120,7 @@ class TwinParams:
 
 
 class _Rows:
-    """An in-memory row sink of :func:`study.rig.loop.run_loop` (the columns the analysis reads)."""
+    """An in-memory row sink of :func:`study.experiment.rig.loop.run_loop` (the columns the analysis reads)."""
 
     COLUMNS = ("t", "angle", "qd", "qd_dot", "q_true", "qh1", "qh2", "p_ref")
 
@@ -143,16 +143,16 @@ def run_scheme(params: TwinParams, scheme: str, duration: float = DURATION) -> d
     """
     import softsmc
     from softsmc.runtime import DiscreteController
-    from study.experiment import controller_model
-    from study.experiment_analysis import experiment_table
-    from study.rig.loop import run_loop
-    from study.rig.twin import SimRig
-    from study.rig.valves import make_policy
+    from study.experiment.analysis import experiment_table
+    from study.experiment.command import controller_model
+    from study.experiment.rig.loop import run_loop
+    from study.experiment.rig.twin import SimRig
+    from study.experiment.rig.valves import make_policy
 
     exp, twin = params.configs()
     gs = softsmc.load_gain_set(exp.gains)
     rig = SimRig(twin, params.angle_map(exp, twin), seed=None, p_max_pa=exp.p_max,
-                 p_abort_pa=exp.pressure_abort)  # the sim backend as study.rig.factory.open_rig opens it
+                 p_abort_pa=exp.pressure_abort)  # the sim backend as study.experiment.rig.factory.open_rig opens it
     ctl = DiscreteController(scheme, gs[scheme], controller_model(exp, twin, gs.plant),
                              trajectory=softsmc.get_trajectory(exp.trajectory),
                              limits=softsmc.Limits(p_min=0.0, p_max=exp.p_max), z0=exp.z0)
@@ -173,7 +173,8 @@ def run_scheme(params: TwinParams, scheme: str, duration: float = DURATION) -> d
 
 
 def task(item: tuple) -> dict:
-    """:func:`run_scheme` on ``(params, scheme, duration)``: the picklable task of :func:`study.parallel.pmap`."""
+    """:func:`run_scheme` on ``(params, scheme, duration)``: the picklable task of
+    :func:`study.common.parallel.pmap`."""
     params, scheme, duration = item
     return run_scheme(params, scheme, duration)
 
@@ -185,7 +186,7 @@ def evaluate_many(items: list[tuple[TwinParams, str]], *, duration: float = DURA
     Each run is deterministic (the twin's noise seed is twin.toml's), so the result does not depend on
     ``workers``.
     """
-    from study.parallel import pmap
+    from study.common.parallel import pmap
 
     backend = "threads" if workers <= 1 else "processes"
     return pmap(task, [(p, s, duration) for p, s in items], backend=backend, workers=max(1, workers), desc=desc,
@@ -196,7 +197,7 @@ def evaluate(params: TwinParams, schemes: tuple[str, ...] | None = None, *, dura
              workers: int = 1) -> pd.DataFrame:
     """Every experiment scheme (experiment.toml [run].schemes) on the twin with ``params``: one row each."""
     if schemes is None:
-        from study.rig.config import load_experiment
+        from study.experiment.rig.config import load_experiment
 
         schemes = load_experiment().schemes
     return pd.DataFrame(evaluate_many([(params, s) for s in schemes], duration=duration, workers=workers))
@@ -209,7 +210,7 @@ def standstill_rmse(duration: float = DURATION, rate_hz: float | None = None) ->
 
     import softsmc
     from softsmc.metrics import rmse
-    from study.rig.config import load_experiment
+    from study.experiment.rig.config import load_experiment
 
     exp = load_experiment()
     rate = rate_hz or exp.rate_hz

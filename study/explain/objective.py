@@ -16,7 +16,7 @@ happens. Such a cell is fitted as undefined: |r| = 0 when the simulated reaching
 too (and the run did not diverge), :data:`PENALTY` when it is a number. An undefined RMSE has no
 such meaning (an RMSE always exists for a run that did not diverge): that cell is skipped, and the
 report says so (:meth:`Paper.skipped`). The printed values are read from ``data/paper/table2.csv``
-(:func:`study.tables.read_paper`) and only ever compared against; they never enter a result.
+(:func:`study.simulation.tables.read_paper`) and only ever compared against; they never enter a result.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from study import tables
-from study.io import StudyError
+from study.common.io import StudyError
+from study.simulation import tables
 
 #: the |log ratio| of a diverged / undefined cell, and the cap of every cell
 PENALTY = 10.0

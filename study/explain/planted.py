@@ -23,12 +23,12 @@ from pathlib import Path
 import pandas as pd
 
 from softsmc.params import data_dir
-from study import config as config_mod
-from study import parallel
-from study.cli import progress
+from study.common import parallel
+from study.common.cli import progress
+from study.common.io import StudyError, atomic_dir, check_out, read_toml
 from study.explain import objective, report, search, stages
 from study.explain import space as space_mod
-from study.io import StudyError, atomic_dir, check_out, read_toml
+from study.simulation import config as config_mod
 
 DEFAULT_PLANTS = data_dir() / "configs" / "explain_planted.toml"
 DEFAULT_TRIALS = 200

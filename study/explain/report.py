@@ -21,12 +21,12 @@ import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 import softsmc  # noqa: E402
-from study import tables  # noqa: E402
-from study.config import StudyConfig  # noqa: E402
+from study.common.io import write_parquet  # noqa: E402
 from study.explain import analysis, objective, physics, search, tomlfile  # noqa: E402
 from study.explain.search import Evaluator, Problem  # noqa: E402
 from study.explain.stages import Outcome, TrialView  # noqa: E402
-from study.io import write_parquet  # noqa: E402
+from study.simulation import tables  # noqa: E402
+from study.simulation.config import StudyConfig  # noqa: E402
 
 FIT_COLUMNS = ["scheme", "target", "paper", "fitted", "reference", "log_ratio"]
 _UNITS = {"rmse_angle_deg": "deg", "rmse_velocity_deg_s": "deg/s", "reaching_time_s": "s"}
@@ -282,7 +282,7 @@ def _runs(cfg: StudyConfig, schemes: Sequence[str]) -> dict[str, pd.DataFrame]:
     report draws the same runs in Figure 6, the mechanisms table and its figure."""
     import json
 
-    from study.simulation import run_table
+    from study.simulation.command import run_table
 
     key = json.dumps(cfg.data, sort_keys=True, default=str)
     if len(_RUN_CACHE) > 64:

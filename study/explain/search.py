@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from study.config import StudyConfig
+from study.common.io import StudyError
 from study.explain import objective
 from study.explain.space import Space
-from study.io import StudyError
+from study.simulation.config import StudyConfig
 
 JOURNAL = "optuna.journal"
 SAMPLERS = ("tpe", "cmaes")

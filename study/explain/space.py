@@ -1,7 +1,7 @@
 """The search space of ``python -m study explain``: a TOML file of parameters (``data/configs/explain.toml``).
 
 Each ``[params.NAME]`` table names the simulation-config key it sets, in the ``--set`` syntax of
-:mod:`study.config` (``simulation.z0``, ``gains.hosm-ftsm.a2``, ``variants.E9``; an element of a
+:mod:`study.simulation.config` (``simulation.z0``, ``gains.hosm-ftsm.a2``, ``variants.E9``; an element of a
 list as ``simulation.qh0[2]``), its kind and its range, and a ``source`` string arguing the range
 (paper section, physics, assumption id A1-A8, erratum id E1-E12)::
 
@@ -29,7 +29,7 @@ settings the simulator cannot express, with the reason, so that the report lists
 (:mod:`study.explain.physics`).
 
 :func:`load` checks everything before any run: unknown keys, wrong types, empty ranges, and every
-bound of every parameter is resolved through :class:`study.config.StudyConfig`, so an unknown config
+bound of every parameter is resolved through :class:`study.simulation.config.StudyConfig`, so an unknown config
 key or a value the schema refuses is a one-line error naming the file and the parameter.
 """
 
@@ -43,9 +43,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from softsmc.params import data_dir
-from study.config import StudyConfig
+from study.common.io import StudyError, read_toml
 from study.explain.physics import Bounds
-from study.io import StudyError, read_toml
+from study.simulation.config import StudyConfig
 
 DEFAULT_SPACE = data_dir() / "configs" / "explain.toml"
 KINDS = ("float", "log-float", "int", "categorical")
@@ -336,7 +336,7 @@ def load(path: str | Path | None = None, base: StudyConfig | None = None) -> Spa
 
     Every problem is a :class:`StudyError` ``<file>: ...`` naming the parameter and the field.
     """
-    from study import config as config_mod
+    from study.simulation import config as config_mod
 
     path = Path(path) if path is not None else DEFAULT_SPACE
     doc = read_toml(path, what="search space")

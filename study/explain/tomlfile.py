@@ -1,8 +1,8 @@
 """``best.toml``: a resolved simulation configuration written back as a complete TOML file.
 
-The study's TOML reader is :func:`study.io.read_toml`; the standard library has no writer, and the
+The study's TOML reader is :func:`study.common.io.read_toml`; the standard library has no writer, and the
 configuration holds only tables, scalars and flat lists, so this one is short. What it writes
-loads (:func:`study.config.load`) to the same resolved configuration (tested).
+loads (:func:`study.simulation.config.load`) to the same resolved configuration (tested).
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ One role per module:
 - :mod:`.config`: ``montecarlo.toml`` read and validated (:class:`MonteCarloConfig`),
   including the size check (too few recorded samples per run is refused);
 - :mod:`.draws`: sampling one draw and running every scheme on it (pure, per draw);
-- :mod:`.sweep`: the cost estimate and the sweep over :mod:`study.parallel`;
+- :mod:`.sweep`: the cost estimate and the sweep over :mod:`study.common.parallel`;
 - :mod:`.summary`: distributions, the ranking against Table 2, box plots, the report;
 - :mod:`.command`: the command line.
 

@@ -4,7 +4,7 @@ Order: every argument and the config are validated (one-line errors, exit 2); th
 output folder is checked against the ownership rule; the sweep's cost is printed and
 a sweep that cannot fit in memory is refused, all before anything runs. Outputs are
 written into a partial folder that replaces ``--out`` only on success
-(:func:`study.io.atomic_dir`); one Ctrl-C or SIGTERM stops the sweep, its workers
+(:func:`study.common.io.atomic_dir`); one Ctrl-C or SIGTERM stops the sweep, its workers
 included, and leaves the previous ``--out`` as it was.
 """
 
@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from study import parallel
-from study.budget import human_duration
-from study.io import atomic_dir, check_out, write_parquet
+from study.common import parallel
+from study.common.budget import human_duration
+from study.common.io import atomic_dir, check_out, write_parquet
 from study.montecarlo import summary, sweep
 from study.montecarlo.config import default_config_path, load_config
 from study.montecarlo.draws import calibrate, warm_cache

@@ -16,8 +16,8 @@ from pathlib import Path
 
 from softsmc import SimConfig
 from softsmc.readings import divergence_bounds
-from study.budget import MIN_SAMPLES  # fewer recorded samples per run are refused (the same rule as simulate)
-from study.io import read_toml
+from study.common.budget import MIN_SAMPLES  # fewer recorded samples per run are refused (the same rule as simulate)
+from study.common.io import read_toml
 from study.settings import apply_sets
 from study.settings.montecarlo import MonteCarloSettings, validate
 

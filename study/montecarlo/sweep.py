@@ -1,4 +1,4 @@
-"""A sweep: its cost estimated before any work, then its draws run on :mod:`study.parallel`.
+"""A sweep: its cost estimated before any work, then its draws run on :mod:`study.common.parallel`.
 
 The unit of work is a range of draw ids: a worker generates those draws from the
 seed itself (:func:`study.montecarlo.draws.make_draws` with ``start``), so nothing
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from study import parallel
-from study.budget import MEMORY_SHARE, available_memory, human_bytes, human_duration
-from study.io import StudyError
+from study.common import parallel
+from study.common.budget import MEMORY_SHARE, available_memory, human_bytes, human_duration
+from study.common.io import StudyError
 from study.montecarlo.config import MonteCarloConfig
 from study.montecarlo.draws import make_draws, run_chunk, warm_cache
 
@@ -139,7 +139,7 @@ def run_sweep(
     ``scheduler``: "local" (worker processes), "threads", "dask" (a LocalCluster) or
     "tcp://HOST:PORT" (an existing Dask scheduler; its workers must have softsmc and
     study installed). ``dask_processes=False`` runs the LocalCluster's workers as threads.
-    Cancellable like every :func:`study.parallel.pmap`: one Ctrl-C stops the sweep.
+    Cancellable like every :func:`study.common.parallel.pmap`: one Ctrl-C stops the sweep.
     """
     check_sweep_args(n_draws, seed, workers)
     ex = parallel.Executor(scheduler, workers or 0, dask_processes)
@@ -156,7 +156,7 @@ def check_sweep_args(n_draws, seed, workers) -> None:
     """One-line errors for a bad draw count, seed or worker count."""
     if isinstance(n_draws, bool) or not isinstance(n_draws, int) or n_draws < 1:
         raise StudyError(f"--draws {n_draws!r}: must be an integer >= 1")
-    from study.cli import check_seed
+    from study.common.cli import check_seed
 
     check_seed(seed)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):

@@ -26,7 +26,7 @@ import annotated_types as at
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 from pydantic.fields import FieldInfo
 
-from study.io import StudyError, parse_value
+from study.common.io import StudyError, parse_value
 
 #: the model configuration of every settings section
 STRICT = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False)

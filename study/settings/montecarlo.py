@@ -11,7 +11,7 @@ the study's own and are stated here once.
 
 :func:`validate` checks a document against the schema, then the bounds the library's
 dataclasses check on construction, then that every run records at least
-:data:`study.budget.MIN_SAMPLES` samples. Every error is one line naming where the
+:data:`study.common.budget.MIN_SAMPLES` samples. Every error is one line naming where the
 value came from (the file, or the ``--set`` that gave it), the key, the bound and the unit.
 """
 
@@ -26,8 +26,8 @@ import annotated_types as at
 from pydantic import Field, ValidationInfo, create_model, field_validator
 
 from softsmc import ERRATA, Limits, SimConfig
-from study.budget import MIN_SAMPLES
-from study.io import StudyError
+from study.common.budget import MIN_SAMPLES
+from study.common.io import StudyError
 from study.settings.engine import MAGNITUDE, Section, check, library_error, section_from, set_origin, setting
 from study.settings.simulation import (
     SIM_RANGES,

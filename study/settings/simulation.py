@@ -22,7 +22,7 @@ import softsmc
 from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variants, metrics
 from softsmc.disturbances import CHANNELS
 from softsmc.readings import BY_KEY, READINGS, divergence_bounds
-from study.io import StudyError
+from study.common.io import StudyError
 from study.settings.engine import Section, attribute_docs, bounded, section_from, set_origin, setting
 
 
@@ -36,7 +36,7 @@ def _field_name(scheme: str) -> str:
 
 # ---------------------------------------------------------------- sections from the library
 #: the ranges of SimConfig (the library states T > 0, dt > 0 and dt <= T, decimation >= 1, z0 > 0); the upper
-#: ends only refuse what no study means (the size check of study.budget refuses what does not fit)
+#: ends only refuse what no study means (the size check of study.common.budget refuses what does not fit)
 SIM_RANGES = {"T": (None, 1.0e7), "dt": (None, 1.0e7), "decimation": (None, 10**9), "q0": (-100.0, 100.0),
               "qdot0": (-1.0e4, 1.0e4), "qh0": (-1.0e4, 1.0e4), "z0": (None, 1.0e9), "xi0": (-1.0e9, 1.0e9)}
 SIM_UNITS = {"T": "s", "dt": "s", "q0": "rad", "qdot0": "rad/s", "qh0": "rad, rad/s, rad/s^2"}

@@ -24,8 +24,8 @@ import pytest
 import calibration.accuracy  # noqa: F401
 import calibration.recording  # noqa: F401
 import calibration.report  # noqa: F401
-import study.cli  # noqa: F401
-import study.io  # noqa: F401
+import study.common.cli  # noqa: F401
+import study.common.io  # noqa: F401
 from calibration.__main__ import main
 from calibration.files import read_angles_csv
 from calibration.synth import SynthCamera, SynthSettings, synthesize

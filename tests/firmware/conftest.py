@@ -5,7 +5,7 @@ import pytest
 
 @pytest.fixture(scope="session")
 def ccore_lib():
-    from study.rig.ccore import CCoreUnavailable, load
+    from study.experiment.rig.ccore import CCoreUnavailable, load
 
     try:
         return load()
@@ -15,14 +15,14 @@ def ccore_lib():
 
 @pytest.fixture(scope="session")
 def twin_cfg():
-    from study.rig.config import load_twin
+    from study.experiment.rig.config import load_twin
 
     return load_twin()
 
 
 @pytest.fixture(scope="session")
 def exp_cfg():
-    from study.rig.config import load_experiment
+    from study.experiment.rig.config import load_experiment
 
     return load_experiment()
 

@@ -1,17 +1,17 @@
 """The C core (firmware/core) through its host library: the protocol's test vectors byte for byte, its
-pressure conversion against the twin's, its decoder against study.rig.protocol.Decoder, and the Python board
-logic (study.rig.twin.Board) in lockstep with it on the same inputs, millisecond by millisecond."""
+pressure conversion against the twin's, its decoder against study.experiment.rig.protocol.Decoder, and the Python board
+logic (study.experiment.rig.twin.Board) in lockstep with it on the same inputs, millisecond by millisecond."""
 
 import random
 
 import numpy as np
 import pytest
 
-from study.rig import protocol as proto
-from study.rig.ccore import CCore, conversion_q32
-from study.rig.config import load_twin
-from study.rig.sensors import counts_to_volts, mpx_pressure, pressure_counts_at_or_above
-from study.rig.twin import Board
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.ccore import CCore, conversion_q32
+from study.experiment.rig.config import load_twin
+from study.experiment.rig.sensors import counts_to_volts, mpx_pressure, pressure_counts_at_or_above
+from study.experiment.rig.twin import Board
 
 T = proto.FrameType
 pytestmark = pytest.mark.usefixtures("ccore_lib")
@@ -76,7 +76,7 @@ def test_sensor_example_and_first_period():
 
 def test_conversion_constants_match_the_twin():
     """fw_board_config.h's constants are the twin's sensor chain (twin.toml), and the thresholds the core
-    derives are the exact count boundaries of study.rig.sensors.mpx_pressure."""
+    derives are the exact count boundaries of study.experiment.rig.sensors.mpx_pressure."""
     cfg = load_twin()
     a, b = conversion_q32(cfg)
     core = CCore()

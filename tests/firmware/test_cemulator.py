@@ -1,4 +1,4 @@
-"""``python -m study.rig.emulator --core c``: the C core behind a real pty, driven by the real host
+"""``python -m study.experiment.rig.emulator --core c``: the C core behind a real pty, driven by the real host
 (SerialRig), and the build's error when no compiler is there."""
 
 import subprocess
@@ -7,17 +7,17 @@ import time
 
 import pytest
 
-from study.rig import ccore
-from study.rig import protocol as proto
-from study.rig.interface import PressureCommand, ValveCommand
-from study.rig.sensors import LinearCalibration
-from study.rig.serial_backend import SerialRig
+from study.experiment.rig import ccore
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.interface import PressureCommand, ValveCommand
+from study.experiment.rig.sensors import LinearCalibration
+from study.experiment.rig.serial_backend import SerialRig
 
 pytestmark = pytest.mark.usefixtures("ccore_lib")
 
 
 def test_command_line_serves_the_c_core(twin_cfg, exp_cfg):
-    proc = subprocess.Popen([sys.executable, "-m", "study.rig.emulator", "--core", "c", "--seed", "3"],
+    proc = subprocess.Popen([sys.executable, "-m", "study.experiment.rig.emulator", "--core", "c", "--seed", "3"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         port = proc.stdout.readline().strip()
@@ -52,7 +52,7 @@ def test_command_line_serves_the_c_core(twin_cfg, exp_cfg):
 
 
 def test_c_core_refuses_a_fault_of_another_firmware():
-    from study.rig.emulator import Faults, PtyEmulator
+    from study.experiment.rig.emulator import Faults, PtyEmulator
 
     with pytest.raises(ValueError, match="ignore_p_max=True: a defect of another firmware"):
         PtyEmulator(faults=Faults(ignore_p_max=True), core="c")

@@ -11,7 +11,7 @@ import zipfile
 
 import pytest
 
-from study.rig.ccore import ROOT
+from study.experiment.rig.ccore import ROOT
 
 REGS = ROOT / "firmware" / "hal" / "stm32f103" / "regs.h"
 CACHE = ROOT / "build" / "firmware" / "svd"

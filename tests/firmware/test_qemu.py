@@ -16,11 +16,11 @@ import tty
 
 import pytest
 
-from study.rig import protocol as proto
-from study.rig.ccore import ROOT
-from study.rig.interface import StartTimeout, ValveCommand
-from study.rig.sensors import LinearCalibration
-from study.rig.serial_backend import SerialRig
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.ccore import ROOT
+from study.experiment.rig.interface import StartTimeout, ValveCommand
+from study.experiment.rig.sensors import LinearCalibration
+from study.experiment.rig.serial_backend import SerialRig
 
 FW = ROOT / "firmware"
 OUT = ROOT / "build" / "firmware"

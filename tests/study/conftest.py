@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from study import config, simulation
+from study.simulation import command as simulation
+from study.simulation import config
 
 #: the reduced study: 2 s horizon, 0.5 s refinement runs; every scheme, every output
 REDUCED = ("simulation.T=2.0", "refinement.T=0.5")

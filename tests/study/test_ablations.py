@@ -11,8 +11,8 @@ import pytest
 import softsmc
 from softsmc import metrics
 from softsmc.schemes import scheme_table
-from study import ablations
-from study.io import read_parquet
+from study.common.io import read_parquet
+from study.simulation import ablations
 from tests.tolerances import HAND_REL
 
 #: the table's numbers round-trip through CSV (pandas writes floats at full precision); the recomputation
@@ -78,7 +78,7 @@ def test_the_markdown_and_the_report_sentences_come_from_the_numbers(reduced, ta
         assert f"(`{r['scheme']}`)" in md
         # the sentence quotes the parent's and the ablation's angle RMSE as the table has them
         if not r["diverged"]:
-            from study.tables import fmt
+            from study.simulation.tables import fmt
 
             assert f"RMSE angle {fmt(r['rmse_angle_deg_parent'])} -> {fmt(r['rmse_angle_deg'])} deg" in report
     # the STO-coupled ablation's assumption is named under the table
@@ -118,7 +118,7 @@ def test_disabled_ablations_run_nothing():
 def test_ablations_follow_their_parents_overrides():
     """--set gains.proposed.* and variants.proposed.* reach the proposed scheme's ablations (that have the key), and
     an ablation's own table is applied after its parent's; other schemes are untouched."""
-    from study import config
+    from study.simulation import config
 
     cfg = config.load(sets=["gains.proposed.sigma=0.05", "gains.proposed.kz1=2.5", "gains.proposed-fixed.kz1=3.0",
                             "variants.proposed.E4=literal"])

@@ -11,9 +11,9 @@ import pytest
 
 import softsmc
 from softsmc import ERRATA, Variants
-from study import config
-from study.io import StudyError
+from study.common.io import StudyError
 from study.settings.simulation import StudySettings
+from study.simulation import config
 from tests.configfiles import commented_defaults
 
 #: data/configs/simulation.toml as it was before the settings layer: every value stated

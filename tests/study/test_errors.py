@@ -7,8 +7,9 @@ import pytest
 
 import softsmc
 from study import __main__ as cli
-from study import config, figures, simulation
-from study.io import StudyError
+from study.common.io import StudyError
+from study.simulation import command as simulation
+from study.simulation import config, figures
 
 
 def _no_simulation(monkeypatch):

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from study.__main__ import main
-from study.io import write_manifest
+from study.common.io import write_manifest
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 
@@ -121,7 +121,7 @@ def test_repeated_ctrl_c_never_shows_a_traceback(tmp_path):
     old = _previous_output(out)
     proc = _start(LONG_SIMULATE, out)
     _, err = _stop(proc, signal.SIGINT, times=3)
-    # the first press stops the run; later ones are only recorded (study.cli), even during the exit
+    # the first press stops the run; later ones are only recorded (study.common.cli), even during the exit
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     _assert_clean(out, old)

@@ -1,6 +1,6 @@
 """Output ownership (issue 9): a command replaces only what it wrote, refuses everything else.
 
-Each case is one that destroyed data before the ownership rule of :mod:`study.io`.
+Each case is one that destroyed data before the ownership rule of :mod:`study.common.io`.
 The command-line cases run ``python -m study`` as a subprocess, as a user would.
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from study import budget, io
-from study.io import MANIFEST, StudyError
+from study.common import budget, io
+from study.common.io import MANIFEST, StudyError
 
 TINY = ["--set", "simulation.T=0.2", "--set", "refinement.T=0.05", "--set", 'schemes.run=["proposed"]',
         "--set", "output.recording=false", "--set", "output.errata_effects=false"]
@@ -219,7 +219,7 @@ def test_cleanup_helpers_leave_no_scratch(tmp_path):
 def test_table2_footnote_counts_the_marks_it_promises():
     import pandas as pd
 
-    from study import tables
+    from study.simulation import tables
 
     rows = {f"{f}_agrees": [True, True] for f in tables.FLAGS}
     assert "no continuity/singularity verdict differs" in tables.footnote(pd.DataFrame(rows))
@@ -246,7 +246,7 @@ def test_output_caught_mid_swap_by_a_kill_is_put_back(tmp_path):
 
 def test_swap_survives_a_signal_raised_inside_it(tmp_path, monkeypatch):
     """A stop signal during the swap is deferred to its end: the new output is in place, nothing lost."""
-    from study import cli
+    from study.common import cli
 
     out = tmp_path / "study"
     with io.atomic_dir(out, command="test") as tmp:
@@ -277,7 +277,7 @@ def test_an_experiment_run_folder_is_never_replaced(tmp_path):
 
 
 def test_a_second_signal_never_interrupts_a_shielded_cleanup():
-    from study import cli
+    from study.common import cli
 
     order = []
     with pytest.raises(cli.Interrupted) as info, cli.stop_signals():

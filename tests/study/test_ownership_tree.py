@@ -2,8 +2,8 @@
 the output foreign, and an output is never put inside another output.
 
 The folders are real; the study is the smallest one `simulate` accepts. The rule lives in
-:mod:`study.io`, so every command that writes a folder (simulate, figures, montecarlo, explain,
-experiment, calibration) gets it from :func:`study.io.check_out`; one subprocess per command
+:mod:`study.common.io`, so every command that writes a folder (simulate, figures, montecarlo, explain,
+experiment, calibration) gets it from :func:`study.common.io.check_out`; one subprocess per command
 line shows it reaches the user, the rest is checked on the function.
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from study import io
-from study.io import MANIFEST, StudyError
+from study.common import io
+from study.common.io import MANIFEST, StudyError
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = ["--set", "simulation.T=0.2", "--set", "refinement.T=0.05", "--set", 'schemes.run=["proposed"]',

@@ -1,4 +1,4 @@
-"""study.parallel: order, errors, cancellation and worker lifetime, for every backend.
+"""study.common.parallel: order, errors, cancellation and worker lifetime, for every backend.
 
 Task functions for worker processes must be importable by the spawned interpreter, so
 they live in a small module written to a temporary folder on ``PYTHONPATH``.
@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from study import parallel
-from study.cli import Interrupted
-from study.io import StudyError
+from study.common import parallel
+from study.common.cli import Interrupted
+from study.common.io import StudyError
 
 TASKS = '''
 import os, time
@@ -208,7 +208,7 @@ def test_worker_processes_die_with_a_killed_parent(tasks, tmp_path):
         import sys
         sys.path.insert(0, {str(Path(tasks.__file__).parent)!r})
         import pmap_tasks
-        from study import parallel
+        from study.common import parallel
         parallel.pmap(pmap_tasks.pid_then_sleep, [({str(tmp_path)!r}, x) for x in range(2)],
                       backend="processes", workers=2)
     """)

@@ -13,9 +13,9 @@ from PIL import Image
 import softsmc
 from softsmc import core, metrics
 from study import __main__ as cli
-from study import figures, tables
-from study.io import read_parquet
-from study.simulation import DERIVED
+from study.common.io import read_parquet
+from study.simulation import figures, tables
+from study.simulation.command import DERIVED
 from tests.tolerances import HAND_ABS, HAND_REL
 
 PHASES = {"simulation", "tables", "figures", "recording", "errata_effects", "report", "total"}

@@ -18,9 +18,10 @@ from rerun.chunk import RrdReader
 from rerun.components import AggregationPolicy
 
 import softsmc
-from study import ablations, recording, rrd, tables
-from study.io import read_parquet
-from study.rrd import to_ns
+from study.common import rrd
+from study.common.io import read_parquet
+from study.common.rrd import to_ns
+from study.simulation import ablations, recording, tables
 from tests import rrdread
 
 
@@ -511,7 +512,7 @@ def _rewrite(out, cfg, path):
 def test_same_inputs_give_the_same_recording(reduced, tmp_path):
     """Two writes of the same inputs decode to the same content (every entity, component, value and blueprint
     id; rerun mints chunk and row ids, TUIDs with a wall-clock part, and the blueprint store id itself, so the
-    bytes differ there, study.rrd); the ids that can be derived from the run are."""
+    bytes differ there, study.common.rrd); the ids that can be derived from the run are."""
     out, cfg, _ = reduced
     a = _rewrite(out, cfg, tmp_path / "a.rrd")
     b = _rewrite(out, cfg, tmp_path / "b.rrd")

@@ -12,22 +12,23 @@ from pathlib import Path
 
 import pandas as pd
 
-import study.report
-from study import effects, report, tables
-from study.io import read_parquet, write_parquet
+import study.simulation.report
+from study.common.io import read_parquet, write_parquet
+from study.simulation import effects, report, tables
 
-RUNNERS = ("study.simulation", "study.effects", "study.parallel", "study.sensitivity")
+RUNNERS = ("study.simulation.command", "study.simulation.effects", "study.common.parallel",
+           "study.simulation.sensitivity")
 
 
 def test_report_imports_no_simulator():
-    code = ("import sys, study.report; "
+    code = ("import sys, study.simulation.report; "
             "print([m for m in sys.modules if m.startswith('study.') or m == 'softsmc.simulation'])")
     loaded = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                        check=True).stdout.replace("'", '"'))
     for m in RUNNERS:
-        assert m not in loaded, f"study.report pulls in {m}"
+        assert m not in loaded, f"study.simulation.report pulls in {m}"
     # softsmc itself loads softsmc.simulation (it re-exports simulate); the report must never call it
-    tree = ast.parse(Path(study.report.__file__).read_text())
+    tree = ast.parse(Path(study.simulation.report.__file__).read_text())
     names = {n.attr if isinstance(n, ast.Attribute) else n.id for n in ast.walk(tree)
              if isinstance(n, (ast.Attribute, ast.Name))}
     assert not names & {"simulate", "simulation", "simulate_all", "errata_effects", "parallel_map", "pmap"}

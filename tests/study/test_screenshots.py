@@ -8,7 +8,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 import softsmc
-from study import recording, rrd, screenshots
+from study import screenshots
+from study.common import rrd
+from study.simulation import recording
 
 SKIP = screenshots.unavailable()
 needs_viewer = pytest.mark.skipif(SKIP is not None, reason=f"no viewer here: {SKIP}")

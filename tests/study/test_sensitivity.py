@@ -7,8 +7,8 @@ import pytest
 from PIL import Image
 
 from study import __main__ as cli
-from study import sensitivity, tables
-from study.io import StudyError
+from study.common.io import StudyError
+from study.simulation import sensitivity, tables
 
 
 def test_reduced_sensitivity_end_to_end(tmp_path, capsys):
@@ -38,7 +38,7 @@ def test_reduced_sensitivity_end_to_end(tmp_path, capsys):
 
 
 def test_every_listed_alternative_is_a_valid_override():
-    from study import config
+    from study.simulation import config
 
     cfg = config.load()
     names = [a.name for a in sensitivity.ALTERNATIVES]

@@ -10,12 +10,12 @@ from pydantic import BaseModel
 
 import softsmc
 from softsmc import Disturbance, Limits, PlantParams, SimConfig, Variants, metrics
-from study import config
 from study import montecarlo as mc
-from study.io import StudyError
+from study.common.io import StudyError
 from study.settings import apply_sets, attribute_docs, json_schema, section_from, set_origin, split_set
 from study.settings.montecarlo import MonteCarloSettings
 from study.settings.simulation import StudySettings
+from study.simulation import config
 
 
 def _sections(model, prefix=()):
@@ -192,8 +192,8 @@ def test_set_origin_names_the_last_set_of_a_key():
 
 
 def test_the_commands_share_the_parser(monkeypatch):
-    """simulate and sensitivity hand --set to study.config.load, which uses study.settings.apply_sets."""
-    import study.config as cfg_mod
+    """simulate and sensitivity hand --set to study.simulation.config.load, which uses study.settings.apply_sets."""
+    import study.simulation.config as cfg_mod
 
     seen = []
     real = cfg_mod.apply_sets

@@ -1,4 +1,4 @@
-"""Table 2's run metrics (study.tables.run_metrics) under the metric readings of [metrics] (A6, A9, A10),
+"""Table 2's run metrics (study.simulation.tables.run_metrics) under the metric readings of [metrics] (A6, A9, A10),
 against hand values on a four-sample run table, and against softsmc.batch.metrics_of on a real run."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 import softsmc
-from study import config, tables
+from study.simulation import config, tables
 
 RUN = pd.DataFrame({
     "t": [0.0, 0.1, 0.2, 0.3],
@@ -62,7 +62,7 @@ def test_simulate_variant_a9_changes_table2_and_old_studies_still_read(tmp_path,
     import json
 
     from study import __main__ as cli
-    from study.io import read_parquet, write_parquet
+    from study.common.io import read_parquet, write_parquet
 
     sets = [a for s in [*tiny_sets, "noise.sigma=0.01"] for a in ("--set", s)]
     ref, alt = tmp_path / "ref", tmp_path / "alt"

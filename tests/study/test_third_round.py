@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from study import budget, io
-from study.io import StudyError
+from study.common import budget, io
+from study.common.io import StudyError
 
 REPO = Path(__file__).resolve().parents[2]
 SHORT = ["--set", "simulation.T=0.5", "--set", "refinement.T=0.05"]
@@ -144,7 +144,7 @@ def _numeric_leaves(sch: dict) -> list[tuple[str, dict]]:
 
 @pytest.mark.parametrize("pipeline", ["simulation", "montecarlo"])
 def test_every_number_of_the_study_settings_has_an_upper_bound_in_its_schema(pipeline):
-    from study.settings_command import schema
+    from study.settings.command import schema
 
     leaves = _numeric_leaves(schema(pipeline))
     assert len(leaves) > (150 if pipeline == "simulation" else 15)  # the gains, the draws: every leaf is seen
@@ -155,12 +155,12 @@ def test_every_number_of_the_study_settings_has_an_upper_bound_in_its_schema(pip
 @pytest.mark.parametrize("pipeline", ["simulation", "montecarlo", "experiment", "twin"])
 def test_a_huge_value_of_any_number_is_refused_when_loaded(pipeline):
     """C37: output.figure_width_px=10000000 ran the whole study, then matplotlib raised."""
-    from study.settings_command import resolved, schema
+    from study.settings.command import resolved, schema
 
     if pipeline in ("simulation", "montecarlo"):
         keys = sorted({k for k, _ in _numeric_leaves(schema(pipeline))} - {"schema_version"})
     else:
-        from study.rig import config as rc
+        from study.experiment.rig import config as rc
 
         cls = rc.ExperimentConfig if pipeline == "experiment" else rc.TwinConfig
         keys = sorted(f"{t}.{k}" for t, ks in rc.layout(cls, skip={"mechanics": rc.FROM_GAIN_SET}).items()

@@ -10,9 +10,9 @@ import pandas as pd
 import pytest
 
 from softsmc import batch
-from study import config
 from study.__main__ import main
-from study.io import read_parquet
+from study.common.io import read_parquet
+from study.simulation import config
 
 SCHEMES = ("hosm-lsm", "proposed")
 FIXED = ["simulation.T=1.0", "simulation.dt=1e-3", "simulation.decimation=1",

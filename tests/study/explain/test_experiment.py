@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from study.errors import StudyError
+from study.common.errors import StudyError
 from study.explain import experiment as ex
 from study.explain import experiment_ecoflex as ecoflex
 from study.explain.experiment_eval import (
@@ -134,7 +134,7 @@ def test_search_is_seed_deterministic():
 
 
 def test_run_writes_its_files_and_returns_a_section(tmp_path):
-    from study.io import read_parquet
+    from study.common.io import read_parquet
 
     md = ex.run(tmp_path, trials=2, seed=0, workers=1, progress=False, plan=TINY)
     sw = pd.read_csv(tmp_path / "experiment_sweep.csv")

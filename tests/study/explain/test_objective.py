@@ -7,8 +7,8 @@ import math
 import pandas as pd
 import pytest
 
+from study.common.io import StudyError
 from study.explain import objective
-from study.io import StudyError
 
 
 def test_log_ratio_by_hand_and_the_penalty():

@@ -8,9 +8,9 @@ import textwrap
 import pytest
 
 import softsmc
-from study import config
+from study.common.io import StudyError
 from study.explain import space
-from study.io import StudyError
+from study.simulation import config
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,7 @@ def test_an_unknown_config_key_names_the_valid_ones(base, tmp_path):
 
 
 def test_toml_values_read_back_through_set():
-    from study.io import parse_value
+    from study.common.io import parse_value
 
     for v in (1e-5, 0.1, 3, True, False, "literal", [0.0, 1.5, -2.0], 2.0):
         assert parse_value(space.toml_value(v)) == v

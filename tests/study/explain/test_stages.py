@@ -11,11 +11,11 @@ import pandas as pd
 import pytest
 
 from softsmc import batch
-from study import config
 from study.__main__ import main
+from study.common.io import StudyError
 from study.explain import space, stages
 from study.explain.space import Param
-from study.io import StudyError
+from study.simulation import config
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import pytest
 
 from study import montecarlo as mc
 from study.__main__ import build_parser, main
-from study.io import MANIFEST, StudyError
+from study.common.io import MANIFEST, StudyError
 
 TINY = ["--set", "simulation.T=0.3", "--set", "simulation.decimation=10"]
 

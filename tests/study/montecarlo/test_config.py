@@ -9,7 +9,7 @@ import pytest
 import softsmc
 from softsmc import ERRATA, Limits, SimConfig, Variants
 from study import montecarlo as mc
-from study.io import StudyError
+from study.common.io import StudyError
 from study.montecarlo import draws
 from study.settings.montecarlo import MonteCarloSettings
 from study.settings.simulation import Metrics

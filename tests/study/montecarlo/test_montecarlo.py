@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from study import montecarlo as mc
-from study.io import StudyError, read_parquet
+from study.common.io import StudyError, read_parquet
 
 SCHEMES = ("sto-lsm", "hosm-lsm", "hosm-nftsm", "hosm-ftsm", "proposed")
 

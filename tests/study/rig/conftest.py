@@ -21,8 +21,8 @@ import dataclasses
 
 import pytest
 
-from study.rig.config import load_experiment, load_twin
-from study.rig.sensors import LinearCalibration
+from study.experiment.rig.config import load_experiment, load_twin
+from study.experiment.rig.sensors import LinearCalibration
 
 #: N m/rad, elastomer stiffness of the stiff actuator (twin.toml has 0.013)
 STIFF = 0.06
@@ -50,7 +50,7 @@ def cal(exp_cfg):
 
 @pytest.fixture
 def emulator(twin_cfg, stiff_twin_cfg):
-    from study.rig.emulator import Faults, PtyEmulator
+    from study.experiment.rig.emulator import Faults, PtyEmulator
 
     opened = []
 
@@ -67,7 +67,7 @@ def emulator(twin_cfg, stiff_twin_cfg):
 
 @pytest.fixture
 def serial_rig(twin_cfg, exp_cfg, cal):
-    from study.rig.serial_backend import SerialRig
+    from study.experiment.rig.serial_backend import SerialRig
 
     opened = []
 

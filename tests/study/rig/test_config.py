@@ -9,8 +9,8 @@ import pytest
 from pydantic import ValidationError
 
 import softsmc
-from study.io import StudyError
-from study.rig import config as rc
+from study.common.io import StudyError
+from study.experiment.rig import config as rc
 
 EXP_LAYOUT = rc.layout(rc.ExperimentConfig)
 TWIN_LAYOUT = rc.layout(rc.TwinConfig, skip={"mechanics": rc.FROM_GAIN_SET})
@@ -117,7 +117,7 @@ def test_split_sets_routes_twin_keys_and_errors_name_them_as_given():
 def test_the_experiment_command_takes_set():
     import argparse
 
-    from study import experiment
+    from study.experiment import command as experiment
 
     p = argparse.ArgumentParser()
     experiment.add_arguments(p)

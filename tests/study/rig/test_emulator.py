@@ -6,13 +6,13 @@ import pytest
 
 import softsmc
 from softsmc.runtime import DiscreteController
-from study.rig import protocol as proto
-from study.rig.emulator import Faults, PtyEmulator
-from study.rig.interface import LinkLost, PressureCommand, ValveCommand
-from study.rig.loop import run_loop
-from study.rig.sensors import LinearCalibration
-from study.rig.serial_backend import SerialRig
-from study.rig.valves import make_policy
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.emulator import Faults, PtyEmulator
+from study.experiment.rig.interface import LinkLost, PressureCommand, ValveCommand
+from study.experiment.rig.loop import run_loop
+from study.experiment.rig.sensors import LinearCalibration
+from study.experiment.rig.serial_backend import SerialRig
+from study.experiment.rig.valves import make_policy
 
 LIMITS = {"p_max_pa": 100e3, "p_abort_pa": 130e3}
 
@@ -138,7 +138,7 @@ def test_link_lost_raised_on_silence(twin_cfg, cal):
 
 
 def test_fault_command_line_parsing():
-    from study.rig.emulator import parse_fault
+    from study.experiment.rig.emulator import parse_fault
 
     assert parse_fault("pressure_rail_at=1.5") == ("pressure_rail_at", 1.5)
     assert parse_fault("clock_step_us=-1000000") == ("clock_step_us", -1_000_000)

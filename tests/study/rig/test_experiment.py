@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 
 from study.__main__ import main
-from study.rig.logs import read_log
-from study.rig.record import count_rows, entity, verify
+from study.experiment.rig.logs import read_log
+from study.experiment.rig.record import count_rows, entity, verify
 
 SCHEMES = ["sto-lsm", "hosm-lsm", "hosm-nftsm", "proposed"]
 
@@ -97,7 +97,7 @@ def test_ftsm_only_off_hardware(tmp_path, capsys):
 
 
 def test_experiment_over_the_pty(tmp_path, capsys):
-    from study.rig.emulator import PtyEmulator
+    from study.experiment.rig.emulator import PtyEmulator
 
     out = tmp_path / "pty"
     with PtyEmulator(seed=0) as emu:
@@ -119,7 +119,7 @@ def test_experiment_over_the_pty(tmp_path, capsys):
 def test_calibration_file_is_used(tmp_path, sim_run):
     model = pytest.importorskip("calibration.model")
 
-    from study.rig.config import load_experiment
+    from study.experiment.rig.config import load_experiment
 
     exp = load_experiment()
     # the default linear map, written as a calibration.json (deg = c0 + c1 x, x = v - v0)

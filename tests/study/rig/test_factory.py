@@ -7,16 +7,17 @@ from pathlib import Path
 
 import pytest
 
-import study.rig.interface
-from study.io import StudyError
-from study.rig.factory import open_rig
-from study.rig.twin import SimRig
+import study.experiment.rig.interface
+from study.common.io import StudyError
+from study.experiment.rig.factory import open_rig
+from study.experiment.rig.twin import SimRig
 
-BACKENDS = {"study.rig.twin", "study.rig.serial_backend", "study.rig.replay", "study.rig.factory"}
+BACKENDS = {"study.experiment.rig.twin", "study.experiment.rig.serial_backend", "study.experiment.rig.replay",
+            "study.experiment.rig.factory"}
 
 
 def test_interface_imports_no_backend():
-    tree = ast.parse(Path(study.rig.interface.__file__).read_text())
+    tree = ast.parse(Path(study.experiment.rig.interface.__file__).read_text())
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert not imported & BACKENDS

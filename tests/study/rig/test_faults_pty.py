@@ -19,12 +19,12 @@ import pytest
 import softsmc
 from softsmc.runtime import DiscreteController
 from study.__main__ import main
-from study.rig.emulator import Faults, PtyEmulator
-from study.rig.logs import read_log
-from study.rig.loop import STOP_REASONS, run_loop
-from study.rig.sensors import LinearCalibration
-from study.rig.serial_backend import SerialRig
-from study.rig.valves import make_policy
+from study.experiment.rig.emulator import Faults, PtyEmulator
+from study.experiment.rig.logs import read_log
+from study.experiment.rig.loop import STOP_REASONS, run_loop
+from study.experiment.rig.sensors import LinearCalibration
+from study.experiment.rig.serial_backend import SerialRig
+from study.experiment.rig.valves import make_policy
 from tests.tolerances import PTY_LINK_SLACK_S, TIMING_REL
 
 STIFF = 0.08  # N m/rad: 150 kPa holds kp*150e3/0.08 = 1.16 rad, inside the 2.2 rad angle limit
@@ -106,7 +106,7 @@ def _for_c_core(faults):
     every case here, so the outcome is the host's to find, as with the Python board that ignores it."""
     import dataclasses
 
-    from study.rig.ccore import CCoreUnavailable, load
+    from study.experiment.rig.ccore import CCoreUnavailable, load
 
     try:
         load()
@@ -151,7 +151,7 @@ def test_fault_stops_vents_and_bounds_the_pressure(exp_cfg, twin_cfg, name, core
 def test_without_host_checks_the_rail_overpressurises(exp_cfg, twin_cfg):
     """The control experiment: the same 0 V rail with a monitor that never stops reaches p_abort (the board
     is blind to it too), so the bound asserted above is a real one."""
-    from study.rig.safety import SafetyMonitor
+    from study.experiment.rig.safety import SafetyMonitor
 
     class Blind(SafetyMonitor):
         def check(self, s):
@@ -197,7 +197,7 @@ def _latest(out: Path) -> Path:
     (Faults(self_vent_at=0.4), "board_vented"),
 ], ids=["pressure_rail", "clock_jump", "self_vent"])
 def test_fault_through_the_command_exits_non_zero(tmp_path, exp_cfg, faults, reason):
-    from study.rig.config import configs_dir
+    from study.experiment.rig.config import configs_dir
 
     config = tmp_path / "experiment.toml"  # link timeout and watchdog widened as in run_fault
     text = (configs_dir() / "experiment.toml").read_text()

@@ -11,12 +11,12 @@ import pytest
 
 import softsmc
 from softsmc.runtime import ControlOutput, DiscreteController
-from study.cli import Interrupted, stop_signals
-from study.rig.interface import PressureCommand, ValveCommand
-from study.rig.loop import run_loop
-from study.rig.sensors import LinearCalibration
-from study.rig.twin import SimRig
-from study.rig.valves import PWM, Hysteresis, limit_pressure, make_policy
+from study.common.cli import Interrupted, stop_signals
+from study.experiment.rig.interface import PressureCommand, ValveCommand
+from study.experiment.rig.loop import run_loop
+from study.experiment.rig.sensors import LinearCalibration
+from study.experiment.rig.twin import SimRig
+from study.experiment.rig.valves import PWM, Hysteresis, limit_pressure, make_policy
 from tests.tolerances import TIMING_REL
 
 
@@ -145,8 +145,8 @@ def test_valve_policies():
     seq = [pwm(0.0, 40e3) for _ in range(8)]  # full exhaust
     assert all(c.exhaust for c in seq)
     assert limit_pressure(-5.0, 1e5) == 0.0 and limit_pressure(2e5, 1e5) == 1e5 and limit_pressure(math.nan, 1e5) == 0.0
-    assert isinstance(make_policy(__import__("study.rig.config", fromlist=["x"]).load_experiment(), "board")(1.0, 0.0),
-                      PressureCommand)
+    experiment = __import__("study.experiment.rig.config", fromlist=["x"]).load_experiment()
+    assert isinstance(make_policy(experiment, "board")(1.0, 0.0), PressureCommand)
 
 
 # ---------------------------------------------------------------- summary, dt bound, signals (issue 10)
@@ -233,7 +233,7 @@ def test_controller_dt_is_clamped_when_a_step_passes(twin_cfg, exp_cfg):
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT], ids=lambda s: s.name)
 def test_stop_signal_stops_vents_and_names_the_signal(twin_cfg, exp_cfg, signum):
-    """A real signal under study.cli.stop_signals: stop reason interrupted, the signal named, vented."""
+    """A real signal under study.common.cli.stop_signals: stop reason interrupted, the signal named, vented."""
 
     class Signalling(SimRig):
         n = 0
@@ -255,7 +255,7 @@ def test_stop_signal_stops_vents_and_names_the_signal(twin_cfg, exp_cfg, signum)
 
 def test_second_signal_during_the_vent_never_skips_it(twin_cfg, exp_cfg):
     """SIGINT stops the loop; a SIGTERM arriving while the rig vents is deferred until the vent and the
-    summary are complete (study.cli.shielded), then recorded in the detail."""
+    summary are complete (study.common.cli.shielded), then recorded in the detail."""
 
     class SlowVent(SimRig):
         n = 0
@@ -302,7 +302,7 @@ def test_a_signal_never_splits_a_tick_between_sinks(rig, exp_cfg):
 def test_frozen_flex_stop_keeps_the_adaptive_gain_from_climbing(twin_cfg, exp_cfg):
     """The flex channel freezes at 5 s. Without the monitor the proposed scheme's adaptive gain z ends 20 s
     later well above a healthy run's (the issue: 1.35 -> 5.35); with it the run stops within 0.25 s."""
-    from study.rig.safety import SafetyMonitor
+    from study.experiment.rig.safety import SafetyMonitor
 
     class Frozen(SimRig):
         n, frozen = 0, None

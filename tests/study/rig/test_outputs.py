@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from study.__main__ import main
-from study.rig.logs import read_log
+from study.experiment.rig.logs import read_log
 
 
 def latest(out: Path) -> Path:
@@ -109,7 +109,7 @@ def test_old_layout_and_other_outputs_are_not_run_folders(two_runs, tmp_path, ca
     other = tmp_path / "other"
     other.mkdir()
     (other / "table.csv").write_text("a\n")
-    from study.io import write_manifest
+    from study.common.io import write_manifest
 
     write_manifest(other, "python -m study simulate")
     assert sim(other) == 2
@@ -275,7 +275,7 @@ def test_silent_board_is_one_line_and_a_failed_run(two_runs, capsys):
 
 def test_latest_pointer_text_file_and_crashed_runs_are_resolved(tmp_path):
     """Where symlinks fail the pointer is a LATEST text file; a run with only its running marker is ours."""
-    from study.rig.logs import RUN_MARKER, is_run_dir, latest_run, log_folder
+    from study.experiment.rig.logs import RUN_MARKER, is_run_dir, latest_run, log_folder
 
     root = tmp_path / "runs"
     for name in ("20260101T000000Z-sim", "20260102T000000Z-serial"):

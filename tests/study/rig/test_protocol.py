@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from study.rig import protocol as proto
-from study.rig.protocol import Decoder, FrameType, crc16, encode
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.protocol import Decoder, FrameType, crc16, encode
 
 
 def test_crc16_ccitt_false_check_value():

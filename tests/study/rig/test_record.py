@@ -12,9 +12,9 @@ from rerun.chunk import RrdReader
 from rerun.components import AggregationPolicy
 
 import softsmc
-from study import rrd
-from study.rig import record
-from study.rig.record import verify
+from study.common import rrd
+from study.experiment.rig import record
+from study.experiment.rig.record import verify
 from tests import rrdread
 
 SCHEMES = ["sto-lsm", "proposed"]

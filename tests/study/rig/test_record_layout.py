@@ -8,7 +8,7 @@ import pytest
 import rerun.blueprint as rrb
 
 import softsmc
-from study.rig import record
+from study.experiment.rig import record
 
 SCHEMES = ["sto-lsm", "hosm-lsm", "proposed"]
 

@@ -1,4 +1,4 @@
-"""The host plausibility checks (study.rig.safety) on hand-built SensorSample streams.
+"""The host plausibility checks (study.experiment.rig.safety) on hand-built SensorSample streams.
 
 Each faulty stream trips its check at the tick derived by hand in the test (200 Hz,
 the shipped experiment.toml and twin.toml); the healthy versions never trip. A
@@ -12,13 +12,13 @@ import pytest
 
 import softsmc
 from softsmc.runtime import DiscreteController
-from study.rig import protocol as proto
-from study.rig.interface import PressureCommand, SensorSample, ValveCommand
-from study.rig.loop import STOP_REASONS, run_loop
-from study.rig.safety import SafetyLimits, SafetyMonitor
-from study.rig.sensors import LinearCalibration, mpx_volts
-from study.rig.twin import SimRig, Twin
-from study.rig.valves import make_policy
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.interface import PressureCommand, SensorSample, ValveCommand
+from study.experiment.rig.loop import STOP_REASONS, run_loop
+from study.experiment.rig.safety import SafetyLimits, SafetyMonitor
+from study.experiment.rig.sensors import LinearCalibration, mpx_volts
+from study.experiment.rig.twin import SimRig, Twin
+from study.experiment.rig.valves import make_policy
 from tests.tolerances import HAND_REL
 
 PERIOD_US = 5000
@@ -388,7 +388,7 @@ def test_healthy_twin_pressure_steps_keep_a_wide_margin(exp_cfg, twin_cfg, mode,
 
 # ---------------------------------------------------------------- settings: bounds and unknown keys
 def _edited(tmp_path, name, old, new):
-    from study.rig.config import configs_dir
+    from study.experiment.rig.config import configs_dir
 
     text = (configs_dir() / name).read_text()
     assert old in text, old
@@ -412,8 +412,8 @@ def _edited(tmp_path, name, old, new):
     ("max_dt = 0.025", "", "[safety]: missing key 'max_dt'"),
 ])
 def test_experiment_settings_are_validated(tmp_path, old, new, message):
-    from study.io import StudyError
-    from study.rig.config import load_experiment
+    from study.common.io import StudyError
+    from study.experiment.rig.config import load_experiment
 
     path = _edited(tmp_path, "experiment.toml", old, new)
     with pytest.raises(StudyError) as exc:
@@ -430,8 +430,8 @@ def test_experiment_settings_are_validated(tmp_path, old, new, message):
     ("full_gravity = true", "full_gravity = 1", "[mechanics].full_gravity must be true or false"),
 ])
 def test_twin_settings_refuse_unknown_keys(tmp_path, old, new, message):
-    from study.io import StudyError
-    from study.rig.config import load_twin
+    from study.common.io import StudyError
+    from study.experiment.rig.config import load_twin
 
     path = _edited(tmp_path, "twin.toml", old, new)
     with pytest.raises(StudyError) as exc:
@@ -502,7 +502,7 @@ def test_every_stop_reason_is_listed_and_documented():
     import inspect
     import re
 
-    from study.rig import interface, safety
+    from study.experiment.rig import interface, safety
 
     src = inspect.getsource(safety)
     reasons = set(re.findall(r'Stop\("([a-z_]+)"', src))
@@ -517,7 +517,7 @@ def test_every_stop_reason_is_listed_and_documented():
 
 
 def test_supply_below_p_max_is_refused(exp_cfg, twin_cfg):
-    from study.io import StudyError
+    from study.common.io import StudyError
 
     low = dataclasses.replace(twin_cfg, chamber=dataclasses.replace(twin_cfg.chamber, p_supply=90e3))
     with pytest.raises(StudyError, match=r"\[chamber\].p_supply = 90000 Pa must exceed .*\[pressure\].p_max"):

@@ -10,10 +10,17 @@ import time
 
 import pytest
 
-from study.io import StudyError
-from study.rig import protocol as proto
-from study.rig.emulator import Faults
-from study.rig.interface import LinkLost, PressureCommand, ProtocolMismatch, StartRefused, StartTimeout, ValveCommand
+from study.common.io import StudyError
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.emulator import Faults
+from study.experiment.rig.interface import (
+    LinkLost,
+    PressureCommand,
+    ProtocolMismatch,
+    StartRefused,
+    StartTimeout,
+    ValveCommand,
+)
 
 INFLATE = ValveCommand(True, False)
 HOLD = ValveCommand(False, False)
@@ -72,7 +79,7 @@ def test_board_of_another_version_is_refused_with_both_versions(emulator, serial
 
 
 def test_silent_board_times_out(emulator, serial_rig):
-    from study.rig.emulator import PtyEmulator
+    from study.experiment.rig.emulator import PtyEmulator
 
     emu = PtyEmulator()  # nobody serves the master: like a v1 board dropping the v2 START
     try:
@@ -169,11 +176,11 @@ def test_vent_of_a_latched_board_is_acknowledged(emulator, serial_rig):
 def test_zero_check_refuses_a_pressure_offset(twin_cfg, serial_rig, core):
     """v2.1 (issue 22): a +20 kPa sensor offset is invisible during a run; with the valves still vented after
     START the host's zero check sees it and refuses to run before anything is inflated."""
-    from study.rig.emulator import PtyEmulator
-    from study.rig.interface import PressureOffset
+    from study.experiment.rig.emulator import PtyEmulator
+    from study.experiment.rig.interface import PressureOffset
 
     if core == "c":
-        pytest.importorskip("study.rig.ccore").load()
+        pytest.importorskip("study.experiment.rig.ccore").load()
     with PtyEmulator(twin_cfg, Faults(pressure_offset_pa=20e3), seed=0, core=core) as emu:
         rig = serial_rig(emu, zero_timeout=0.3)
         with pytest.raises(PressureOffset, match=r"reads 2\d\.\d kPa with the valves vented") as err:
@@ -270,7 +277,7 @@ def test_pressure_freeze(emulator, serial_rig):
 
 
 def mpx_of(rig, volts):
-    from study.rig.sensors import mpx_pressure
+    from study.experiment.rig.sensors import mpx_pressure
 
     return mpx_pressure(volts, rig.conv.ps)
 

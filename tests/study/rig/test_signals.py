@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from study.__main__ import main
-from study.rig.logs import read_log
-from study.rig.record import count_rows, entity, verify
+from study.experiment.rig.logs import read_log
+from study.experiment.rig.record import count_rows, entity, verify
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -111,7 +111,7 @@ def test_signal_storm_never_skips_the_summary(tmp_path):
 
 
 def test_double_sigint_over_the_pty_vents_and_stops_the_board(tmp_path):
-    from study.rig.emulator import PtyEmulator
+    from study.experiment.rig.emulator import PtyEmulator
 
     out = tmp_path / "pty"
     with PtyEmulator(seed=0) as emu:

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from study.rig import protocol as proto
-from study.rig.sensors import (
+from study.experiment.rig import protocol as proto
+from study.experiment.rig.sensors import (
     LinearCalibration,
     adc_counts,
     counts_to_volts,
@@ -15,7 +15,7 @@ from study.rig.sensors import (
     mpx_pressure,
     mpx_volts,
 )
-from study.rig.twin import Board, Twin, sonic_flow
+from study.experiment.rig.twin import Board, Twin, sonic_flow
 from tests.tolerances import FORMULA_REL
 
 
@@ -206,8 +206,8 @@ def test_board_stop_and_watchdog_latch_with_their_causes(twin_cfg):
 
 
 def test_simrig_samples_and_board_limits(twin_cfg, exp_cfg):
-    from study.rig.interface import ValveCommand
-    from study.rig.twin import SimRig
+    from study.experiment.rig.interface import ValveCommand
+    from study.experiment.rig.twin import SimRig
 
     rig = SimRig(twin_cfg, LinearCalibration(exp_cfg.cal_v0, exp_cfg.cal_slope), seed=0, p_max_pa=40e3,
                  p_abort_pa=45e3)
@@ -228,7 +228,7 @@ def test_flex_law_is_the_shared_one_with_the_twin_numbers(twin_cfg):
     # R linear between r_flat and r_90 in angle, extended to reverse bends, V = Vs R/(R + R_fixed)
     from calibration.flex import FlexLaw
     from calibration.synth import VoltageLaw
-    from study.rig.sensors import flex_law
+    from study.experiment.rig.sensors import flex_law
 
     flex = twin_cfg.flex
     assert type(flex_law(flex)) is FlexLaw and type(VoltageLaw().flex) is FlexLaw
