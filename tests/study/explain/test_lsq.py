@@ -11,7 +11,7 @@ import optuna
 import pytest
 
 from softsmc import batch
-from study import config
+from study.simulation import config
 from study.explain import lsq, objective, search, space, stages
 from study.explain.space import Param
 
