@@ -13,8 +13,12 @@ coordinates u in [0, 1] (log scale for ``log-float``). Each iteration:
    range, backwards at the upper bound), evaluated together as one batch of lanes;
 2. one damped Gauss-Newton (Marquardt) step per damping of :data:`DAMPING`,
    ``(JᵀJ + λ diag(JᵀJ) + ε I) δ = -Jᵀ r``, clipped to the box, all evaluated as one batch;
-3. the best of them is taken if it lowers D, else the chain stops (a local optimum of its reading, as
-   far as a first-order model sees).
+3. the best of them is taken if it lowers the chain's merit, else the chain stops (a local optimum of
+   its reading, as far as a first-order model sees).
+
+The model and the merit are the RMSE cells only (:func:`smooth`): a reaching time is the time of an
+event and jumps where s grazes its band, so a difference quotient across it is no slope. The reaching
+times still count in every trial's D, which is what the report ranks.
 
 All chains of a stage run in lockstep (one evaluator call per step); every evaluated point is a trial
 of an Optuna study of its own (``lsq:<problem>:<chain>``, enqueued points, a sampler that draws nothing),

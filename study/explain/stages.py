@@ -2,28 +2,30 @@
 
 One joint search of some 40 dimensions, a few hundred trials, misses optima that are narrow in several
 settings at once (the singular HOSM+FTSM reading needs E9 literal, E3 reference, a2 in a window of
-about 0.06 and q̂2(0) exactly 0). The staged search finds them in stages, each for every scheme alone
-first (1, 3, 4, 5), then for the shared configuration (2, 3, 4, 5):
+about 0.06 and q̂2(0) exactly 0), and a sampler needs hundreds of draws for what a Gauss-Newton step
+does in one (a reading that moves five continuous settings inside their ranges). The stages run for
+every scheme alone first, then for the shared configuration:
 
-1. **Each scheme alone** (``per-scheme:<scheme>``): TPE over the parameters that move that scheme
+1. **TPE** (``per-scheme:<scheme>``, then ``shared``): over the parameters that move that scheme
    (:func:`relevant`: its own gains, the errata that concern its parts, and every setting all schemes
-   share), the others held at the reference. One trial is one run, a fifth of a shared trial.
-2. **All schemes together** (``shared``): TPE over the whole space, its first trials enqueued: the
-   reference, every scheme's best alone, and their combinations (:func:`combinations`: the settings
-   each scheme alone owns, from its own best, over the shared settings of each scheme's best in turn).
+   share), the others at the reference; one per-scheme trial is one run, a fifth of a shared trial.
+   The shared study's first trials are the reference, every scheme's best alone and their
+   combinations (:func:`combinations`: the settings each scheme alone owns, from its own best, over
+   the shared settings of each scheme's best in turn).
+2. **Least squares** (``lsq:<study>:<chain>``, :mod:`study.explain.lsq`): Levenberg-Marquardt chains on
+   the log ratios of the RMSE cells, each holding one categorical reading: from the best trials of the
+   :data:`LSQ_READINGS` best readings, and from the reference with its exact values released.
 3. **Blocks** (``block:<study>:<round>:<block>``): TPE over one block of settings at a time (a
    scheme's own settings, or one group of the shared ones: horizon, initial state, disturbance, plant,
    limits, measurement, errata), the rest held at the best point so far (:func:`block_stage`): readings
    a few settings away from the reference, which a draw of every setting at once never makes.
 4. **Polish** (``polish:<study>:<round>``): from the best point so far, every other choice of every
    categorical and of every exact-value choice, one at a time (a greedy coordinate step over the
-   discrete readings; :data:`POLISH_ROUNDS` rounds, each from the best point of the round before).
-   A narrow optimum that needs one more discrete setting (a round horizon, an erratum reading) is
-   one trial away from a point TPE found near it.
-5. **Refinement** (``refine:<study>:<i>:<tag>``): the categorical readings become an outer loop. For each
-   of the best :data:`LSQ_READINGS` distinct categorical readings of stage 1 or 2 (every categorical
-   and every exact-value choice of :mod:`study.explain.space` held fixed), CMA-ES over the continuous
-   settings, started at that reading's best trial (a restart for each reading).
+   discrete readings), round after round until one finds nothing better (at most
+   :data:`POLISH_ROUNDS`). A narrow optimum that needs one more discrete setting (a round horizon, an
+   erratum reading) is one trial away from a point TPE found near it.
+5. **Least squares again** (``lsq:<study>:final0``), one chain from the best point, whose discrete
+   choices the polish may have moved; for the shared study, a last polish (``polish:shared:final<r>``).
 
 Every study lives in the one journal; a trial's whole point is its parameters over its study's
 fixed ones (:meth:`study.explain.search.Problem.point`, kept in the study's ``fixed`` attribute), so
