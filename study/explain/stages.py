@@ -19,13 +19,15 @@ every scheme alone first, then for the shared configuration:
    scheme's own settings, or one group of the shared ones: horizon, initial state, disturbance, plant,
    limits, measurement, errata), the rest held at the best point so far (:func:`block_stage`): readings
    a few settings away from the reference, which a draw of every setting at once never makes.
-4. **Polish** (``polish:<study>:<round>``): from the best point so far, every other choice of every
-   categorical and of every exact-value choice, one at a time (a greedy coordinate step over the
-   discrete readings), round after round until one finds nothing better (at most
+4. **Polish** (``polish:<study>:c<k>-<round>``, in the cycles of 5): from the best point so far, every
+   other choice of every categorical and of every exact-value choice, one at a time (a greedy coordinate
+   step over the discrete readings), round after round until one finds nothing better (at most
    :data:`POLISH_ROUNDS`). A narrow optimum that needs one more discrete setting (a round horizon, an
    erratum reading) is one trial away from a point TPE found near it.
-5. **Least squares again** (``lsq:<study>:final0``), one chain from the best point, whose discrete
-   choices the polish may have moved; for the shared study, a last polish (``polish:shared:final<r>``).
+5. **Cycles** (:func:`cycles`, ``polish:<study>:c<k>-<round>`` and ``lsq:<study>:c<k>-final0``): up to
+   :data:`CYCLES` times, the polish and then one least-squares chain from the best point (a discrete
+   change moves the continuous optimum, and a continuous move can make another discrete change pay),
+   until a cycle lowers D by less than :data:`GAIN`.
 
 Every study lives in the one journal; a trial's whole point is its parameters over its study's
 fixed ones (:meth:`study.explain.search.Problem.point`, kept in the study's ``fixed`` attribute), so
@@ -49,6 +51,11 @@ from study.explain.space import Param, Space
 LSQ_READINGS = 2
 #: rounds of the polish stage (one-at-a-time changes of the discrete readings)
 POLISH_ROUNDS = 4
+#: the relative drop of D below which a polish round, or a cycle of polish and least squares, counts as
+#: having found nothing
+GAIN = 0.005
+#: cycles of polish then least squares from the best point, after the blocks (fewer when a cycle finds nothing)
+CYCLES = 3
 #: trials of each block of the coordinate stage: the TPE budget divided by this
 BLOCK_SHARE = 8
 
@@ -321,12 +328,12 @@ def polish_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, res
         live = []
         for (st, _), outcome, b in zip(pairs, owners, before, strict=True):
             outcome.studies.append(st)
-            if outcome.best.value < b:
+            if outcome.best.value < (1.0 - GAIN) * b:
                 live.append(outcome)
 
 
 def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
-              iterations: int = lsq.ITERATIONS, final: bool = False) -> None:
+              iterations: int = lsq.ITERATIONS, final: bool = False, tag: str = "") -> None:
     """Levenberg-Marquardt chains (:mod:`study.explain.lsq`) for each outcome, all in lockstep: from the best
     trial of each of its :data:`LSQ_READINGS` best categorical readings, and from the reference (its TPE
     study's first trial: the reference's own basin, which a planted or printed reading a few continuous
@@ -342,7 +349,8 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
             starts.append((TrialView(outcome.main.study_name, 0, float(first[0].value),
                                      {**fixed, **first[0].params}, dict(first[0].user_attrs)), True))
         for i, (start, released) in enumerate(starts):
-            chain = lsq.open_chain(store, outcome.problem, start, f"final{i}" if final else i, seed=seed + 300 + i,
+            chain = lsq.open_chain(store, outcome.problem, start, f"{tag}final{i}" if final else f"{tag}{i}",
+                                   seed=seed + 300 + i,
                                    resume=resume, released=released)
             if chain.params:
                 chains.append(chain)
@@ -350,6 +358,23 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
     lsq.lsq_stage(chains, evaluate, iterations=iterations, batch=batch, bar=bar)
     for chain, outcome in zip(chains, owners, strict=True):
         outcome.studies.append(chain.study)
+
+
+def cycles(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
+           n: int = CYCLES) -> None:
+    """Up to ``n`` cycles of :func:`polish_stage` then one least-squares chain from the best point
+    (:func:`lsq_stage` with ``final``): a discrete change moves the continuous optimum, and a continuous
+    move can make another discrete change pay. An outcome whose cycle lowered D by less than :data:`GAIN`
+    (relative) stops."""
+    live = list(outcomes)
+    for c in range(n):
+        if not live:
+            return
+        before = [o.best.value if o.best is not None else math.inf for o in live]
+        polish_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, tag=f"c{c}-")
+        lsq_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, final=True,
+                  tag=f"c{c}-")
+        live = [o for o, b in zip(live, before, strict=True) if o.best is not None and o.best.value < (1.0 - GAIN) * b]
 
 
 def per_scheme_problems(shared: Problem) -> list[Problem]:
@@ -397,33 +422,30 @@ def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, se
     per = tpe_stage(store, per_problems, evaluate, budget, sampler=sampler, budget_s=half, **kw)
     lsq_stage(store, per, evaluate, **kw)
     block_stage(store, per, evaluate, trials=blocks_n, schemes=shared.schemes, **kw)
-    polish_stage(store, per, evaluate, **kw)
-    lsq_stage(store, per, evaluate, final=True, **kw)
+    cycles(store, per, evaluate, **kw)
     bests = {o.problem.schemes[0]: dict(o.best.params) for o in per if o.best is not None}
     combos = combinations(shared.space, reference, bests) if len(bests) > 1 else []
     (main,) = tpe_stage(store, [shared], evaluate, budget, sampler=sampler, enqueue=combos, budget_s=half, **kw)
     lsq_stage(store, [main], evaluate, **kw)
     block_stage(store, [main], evaluate, trials=blocks_n, schemes=shared.schemes, **kw)
-    polish_stage(store, [main], evaluate, **kw)
-    lsq_stage(store, [main], evaluate, final=True, **kw)
-    polish_stage(store, [main], evaluate, tag="final", **kw)
+    cycles(store, [main], evaluate, **kw)
     # resumed, a stage may open fewer studies than the run before did (a polish that stops a round earlier):
     # every study in the journal is part of the search
     return reload(store, shared) if resume else [main, *per]
 
 
 def total_trials(budget: Budget, shared: Problem) -> int:
-    """Trials the stages add, estimated for a progress bar: TPE, blocks, polish (two rounds of the reference
-    point's neighbours) and least squares (four chains of :data:`study.explain.lsq.ITERATIONS` iterations over
-    half the continuous settings) for the shared study and each scheme."""
+    """Trials the stages add, estimated for a progress bar: TPE, blocks, polish (four rounds of the reference
+    point's neighbours) and least squares (the first chains and one per cycle, :data:`study.explain.lsq.ITERATIONS`
+    iterations over half the continuous settings) for the shared study and each scheme."""
     space = shared.space
     ref = space.reference(shared.base)
-    polish = 2 * (len(neighbours(space, ref)) + sum(
+    polish = 4 * (len(neighbours(space, ref)) + sum(
         len(neighbours(space, ref, relevant(space, s))) for s in shared.schemes))
     per_block = max(16, budget.tpe // BLOCK_SHARE)
     n_blocks = len(blocks(space, shared.schemes)) + sum(
         len(blocks(space, shared.schemes, relevant(space, s))) for s in shared.schemes)
     cont = sum(1 for p in space.params if p.kind in ("float", "log-float"))
-    chains = (LSQ_READINGS + 2) * (len(shared.schemes) + 1)
+    chains = (LSQ_READINGS + 1 + CYCLES) * (len(shared.schemes) + 1)
     return ((len(shared.schemes) + 1) * budget.tpe + polish + per_block * n_blocks
             + chains * lsq.ITERATIONS * (cont // 2 + len(lsq.DAMPING)))
