@@ -159,7 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("video")
     _add_angle_options(p)
     p.add_argument("--out", required=True, metavar="angles.csv",
-                   help="output file; " + FILE_OUT.format(kind="an angles CSV (first line '# softsmc...')"))
+                   help="output file (its provenance goes to the sidecar angles.csv.json beside it); "
+                        + FILE_OUT.format(kind="an angles CSV (its sidecar holds the CSV's SHA-256)"))
     _add_quiet(p)
 
     p = add("fit", "synchronise clocks and fit volts -> angle",
@@ -389,7 +390,7 @@ def _cmd_run(args) -> None:
     sensor = read_sensor_csv(args.sensor)
     open_video(args.video).release()
     inputs = _inputs(args.video, args.sensor, args.camera, args.plane, args.color_config)
-    names = ("angles.csv", "calibration.json", "report.txt", "fit.png", "calibration.rrd")
+    names = ("angles.csv", "angles.csv.json", "calibration.json", "report.txt", "fit.png", "calibration.rrd")
     with atomic_dir(args.out, command=_command(args), inputs=inputs) as tmp:
         out = Path(args.out).expanduser().resolve()
         res = extract_angles(args.video, settings, cam, plane, quiet=args.quiet)

@@ -1,12 +1,15 @@
 """File helpers: output ownership of single files, atomic writes, readers with one-line errors.
 
 Angles CSV (written by ``calibration angles``)
-    A first line ``# softsmc.calibration.angles/1, written by softsmc X.Y.Z`` (the mark
-    that this package wrote it; readers skip it, files without it are read too), then
+    A plain CSV that ``pandas.read_csv(path)`` reads with no options: the header line, then
     ``frame`` (int, 0-based), ``t_s`` (s, video clock from ``CAP_PROP_POS_MSEC``),
     ``angle_deg`` (deg, NaN when not measured), ``method`` (str), ``residual``
     (fit residual, units depend on the method), ``status`` (``ok`` or the reason),
-    optional ``led`` (0/1, LED seen in the region of interest).
+    optional ``led`` (0/1, LED seen in the region of interest). Its provenance is the sidecar
+    ``angles.csv.json`` beside it (:func:`write_csv`): schema ``softsmc.calibration.angles/1``,
+    the softsmc version that wrote it and the SHA-256 of the CSV's bytes. Files of earlier
+    versions, whose first line was a ``# softsmc.calibration.angles/1 ...`` comment, are still
+    read and still count as written by this package.
 
 Sensor CSV (from the sensor board)
     ``t_s`` (s, board clock, strictly increasing), ``volts`` (V), optional ``led`` (0/1).
@@ -17,8 +20,10 @@ Sensor CSV (from the sensor board)
 output may not be, contain or lie inside an input, the source tree or the repository
 (:func:`study.common.io.check_out`); an existing file is replaced only if it is empty or this
 package wrote it *as the same kind of file*: a JSON object whose ``schema`` is the
-expected ``softsmc.calibration...`` schema, or a CSV whose first line is the
-``# softsmc.calibration.angles/1`` comment. Anything else is refused with one line and
+expected ``softsmc.calibration...`` schema, or a CSV whose sidecar ``<name>.json`` carries
+the expected schema and the SHA-256 of the CSV as it is now (a CSV edited or replaced since
+is foreign), or an angles CSV of an earlier version (first line the
+``# softsmc.calibration.angles/1`` comment). Anything else is refused with one line and
 left untouched. The new file is written to a hidden temporary name next to it and
 renamed over it only when complete (:func:`atomic_path`).
 """
@@ -26,6 +31,7 @@ renamed over it only when complete (:func:`atomic_path`).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
@@ -38,6 +44,8 @@ import pandas as pd
 from .errors import CalibrationError
 
 ANGLES_SCHEMA = "softsmc.calibration.angles/1"
+#: the schema of a sidecar file ``<name>.csv.json``: the provenance of the CSV beside it
+SIDECAR_SCHEMA = "softsmc.sidecar/1"
 #: how long a file may be for :func:`file_schema` to look inside it (bytes); longer is foreign
 _MAX_OWNED_BYTES = 50_000_000
 ANGLE_COLUMNS = ("frame", "t_s", "angle_deg", "method", "residual", "status")
@@ -78,20 +86,40 @@ def write_text(path: str | os.PathLike[str], text: str) -> Path:
     return Path(path)
 
 
-def write_csv(path: str | os.PathLike[str], frame: pd.DataFrame, schema: str | None = None) -> Path:
-    """Write a DataFrame as CSV atomically (no index); with ``schema``, after a ``# schema`` first line."""
-    import softsmc
+def sidecar_path(path: str | os.PathLike[str]) -> Path:
+    """The sidecar of a CSV: ``angles.csv`` -> ``angles.csv.json``."""
+    path = Path(path)
+    return path.with_name(path.name + ".json")
 
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8", newline="") as fh:
-            if schema is not None:
-                fh.write(f"# {schema}, written by softsmc {softsmc.__version__}\n")
-            frame.to_csv(fh, index=False)  # full precision: values round-trip exactly
-    return Path(path)
+
+def write_csv(path: str | os.PathLike[str], frame: pd.DataFrame, schema: str | None = None) -> Path:
+    """Write a DataFrame as a plain CSV atomically (no index, header first: ``pandas.read_csv(path)`` reads it).
+
+    With ``schema``, the sidecar :func:`sidecar_path` is written too: ``{"schema": "softsmc.sidecar/1",
+    "file": NAME, "describes": schema, "written_by": "softsmc X.Y.Z", "sha256": ...}``, the mark that this
+    package wrote the CSV (:func:`file_schema`). Both files are renamed into place with stop signals
+    deferred, so an interrupted run never leaves a new CSV beside an old sidecar.
+    """
+    import softsmc
+    from study.common.cli import shielded
+
+    path = Path(path)
+    data = frame.to_csv(index=False).encode("utf-8")  # full precision: values round-trip exactly
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(shielded())  # entered first, left last: both renames run under it
+        tmp = stack.enter_context(atomic_path(path))
+        tmp.write_bytes(data)
+        if schema is not None:
+            side = stack.enter_context(atomic_path(sidecar_path(path)))
+            side.write_text(json.dumps({"schema": SIDECAR_SCHEMA, "file": path.name, "describes": schema,
+                                        "written_by": f"softsmc {softsmc.__version__}",
+                                        "sha256": hashlib.sha256(data).hexdigest()}, indent=2) + "\n",
+                            encoding="utf-8")
+    return path
 
 
 def write_angles_csv(path: str | os.PathLike[str], table: pd.DataFrame) -> Path:
-    """Write an angles table (see the module docstring) with its ownership first line."""
+    """Write an angles table (see the module docstring) and its sidecar."""
     return write_csv(path, table, ANGLES_SCHEMA)
 
 
@@ -99,9 +127,13 @@ def write_angles_csv(path: str | os.PathLike[str], table: pd.DataFrame) -> Path:
 def file_schema(path: Path) -> str | None:
     """The schema this package wrote into an existing file, or None for a foreign file.
 
-    A JSON object with a ``schema`` key starting ``softsmc.``; a text file whose first line
-    is ``# softsmc.<...>`` (the angles CSV).
+    A JSON object with a ``schema`` key starting ``softsmc.``; a CSV whose sidecar
+    (:func:`write_csv`) names it and holds the SHA-256 of its bytes; a text file whose first
+    line is ``# softsmc.<...>`` (an angles CSV of an earlier version).
     """
+    owned = _sidecar_schema(path)
+    if owned is not None:
+        return owned
     try:
         with open(path, "rb") as fh:
             head = fh.read(4096)
@@ -119,6 +151,24 @@ def file_schema(path: Path) -> str | None:
         return None
     schema = d.get("schema") if isinstance(d, dict) else None
     return schema if isinstance(schema, str) and schema.startswith("softsmc.") else None
+
+
+def _sidecar_schema(path: Path) -> str | None:
+    """The schema a sidecar gives ``path``, if the sidecar names it and its SHA-256 is the file's own."""
+    side = sidecar_path(path)
+    try:
+        if not side.is_file() or side.stat().st_size > 4096 or path.stat().st_size > _MAX_OWNED_BYTES:
+            return None
+        d = json.loads(side.read_text(encoding="utf-8"))
+        if not (isinstance(d, dict) and d.get("schema") == SIDECAR_SCHEMA and d.get("file") == path.name):
+            return None
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    schema = d.get("describes")
+    if digest != d.get("sha256") or not (isinstance(schema, str) and schema.startswith("softsmc.")):
+        return None
+    return schema
 
 
 def check_file_out(out: str | os.PathLike[str], *, schema: str, inputs=(), what: str = "--out") -> Path:
@@ -159,6 +209,11 @@ def check_file_out(out: str | os.PathLike[str], *, schema: str, inputs=(), what:
         if found != schema:
             raise CalibrationError(f"{what} {path} is a {found} file; this command writes {schema}, "
                                    "so it is not overwritten: choose another file name")
+    side = sidecar_path(path)
+    if path.suffix.lower() == ".csv" and (side.exists() or side.is_symlink()) and (
+            not side.is_file() or (side.stat().st_size and file_schema(side) != SIDECAR_SCHEMA)):
+        raise CalibrationError(f"{what} {path}: its sidecar {side} exists and was not written by this package; "
+                               "it is never overwritten: choose a new file name (or remove the file yourself)")
     return path
 
 
@@ -263,7 +318,7 @@ def read_angles_csv(path: str | os.PathLike[str]) -> pd.DataFrame:
     """Read and validate an angles CSV as written by ``calibration angles``.
 
     ``angle_deg`` may be NaN (frames without a measurement); ``t_s`` may not. The
-    ``# softsmc...`` first line is skipped; files without it are read too.
+    ``# softsmc...`` first line of an earlier version's file is skipped.
     """
     return check_angles_table(_read_csv(path, "angles"), Path(path))
 

@@ -24,7 +24,7 @@ def run_dir(session, tmp_path_factory):
 
 
 def test_run_writes_everything(run_dir, capsys):
-    for name in ("angles.csv", "calibration.json", "report.txt", "fit.png", "calibration.rrd"):
+    for name in ("angles.csv", "angles.csv.json", "calibration.json", "report.txt", "fit.png", "calibration.rrd"):
         assert (run_dir / name).stat().st_size > 0
     # nothing hidden but the ownership manifest, no leftover partial siblings
     assert [p.name for p in run_dir.glob(".*")] == [".softsmc-manifest.json"]
@@ -46,7 +46,7 @@ _series, _static, _blueprint = rrdread.series, rrdread.static_values, rrdread.bl
 
 def test_recording_matches_csv_within_the_video_span(run_dir, session):
     path = run_dir / "calibration.rrd"
-    angles = pd.read_csv(run_dir / "angles.csv", comment="#")
+    angles = pd.read_csv(run_dir / "angles.csv")
     ok = angles["angle_deg"].notna()
     t0, t1 = angles["t_s"].iat[0], angles["t_s"].iat[-1]
     assert np.array_equal(_series(path, "series/before_sync/angle_deg")[1], angles.loc[ok, "angle_deg"].to_numpy())
@@ -59,7 +59,7 @@ def test_recording_opens_on_the_first_frame(run_dir):
     """Nothing on the timeline before the first video frame (the viewer opens at the earliest time)."""
     from rerun.chunk import RrdReader
     path = run_dir / "calibration.rrd"
-    t0 = pd.read_csv(run_dir / "angles.csv", comment="#")["t_s"].iat[0]
+    t0 = pd.read_csv(run_dir / "angles.csv")["t_s"].iat[0]
     first = {}
     for ch in RrdReader(path).stream():
         if ch.is_static:

@@ -7,6 +7,7 @@ the video is read (it returns in a fraction of the time reading it takes).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -122,8 +123,11 @@ def test_single_file_out_overwrites_only_own_file_of_same_kind(tiny, tmp_path, c
     assert main(["angles", str(tiny["video"]), "--out", str(out)]) == 0
     stdout = capsys.readouterr().out.strip().splitlines()
     assert stdout[-1] == f"wrote {out.resolve()}"           # says what it wrote and where
-    assert out.read_text().startswith("# softsmc.calibration.angles/1")
-    assert len(read_angles_csv(out)) == 90                  # the reader skips the mark
+    assert out.read_text().startswith("frame,t_s,angle_deg,")  # a plain CSV: the header first
+    side = json.loads((out.parent / "angles.csv.json").read_text())
+    assert side["describes"] == "softsmc.calibration.angles/1" and side["file"] == "angles.csv"
+    assert side["sha256"] == hashlib.sha256(out.read_bytes()).hexdigest()
+    assert len(read_angles_csv(out)) == 90
     os.utime(out, (0, 0))
     assert main(["angles", str(tiny["video"]), "--out", str(out)]) == 0   # our own angles CSV: replaced
     assert out.stat().st_mtime > 0
@@ -148,6 +152,49 @@ def test_single_file_out_overwrites_only_own_file_of_same_kind(tiny, tmp_path, c
                  "--sync", "fixed", "--offset", "-0.837"]) == 0
     assert json.loads(empty.read_text())["schema"] == "softsmc.calibration/voltage-to-angle"
     assert not [p for p in tmp_path.rglob(".*")]              # no temporary files left
+
+
+def _angles_table() -> pd.DataFrame:
+    return pd.DataFrame({"frame": [0, 1, 2], "t_s": [0.0, 0.1, 0.2], "angle_deg": [1.0, float("nan"), 3.0],
+                         "method": "aruco-plane", "residual": [0.1, float("nan"), 0.2],
+                         "status": ["ok", "no_markers", "ok"]})
+
+
+def test_angles_csv_is_plain_and_its_sidecar_is_the_mark_of_ownership(tmp_path):
+    from calibration.errors import CalibrationError
+    from calibration.files import ANGLES_SCHEMA, check_file_out, file_schema, write_angles_csv
+
+    out = write_angles_csv(tmp_path / "angles.csv", _angles_table())
+    df = pd.read_csv(out)                                      # no options
+    assert list(df.columns) == ["frame", "t_s", "angle_deg", "method", "residual", "status"]
+    assert df["angle_deg"].isna().tolist() == [False, True, False]
+    assert file_schema(out) == ANGLES_SCHEMA
+    assert check_file_out(out, schema=ANGLES_SCHEMA) == out.resolve()
+    assert file_schema(tmp_path / "angles.csv.json") == "softsmc.sidecar/1"   # never taken for an angles CSV
+    with pytest.raises(CalibrationError, match="is a softsmc.sidecar/1 file"):
+        check_file_out(tmp_path / "angles.csv.json", schema=ANGLES_SCHEMA)
+
+    out.write_text(out.read_text() + "3,0.3,4.0,manual,0.0,ok\n")  # edited by hand since: no longer ours
+    assert file_schema(out) is None
+    with pytest.raises(CalibrationError, match="not written by this package"):
+        check_file_out(out, schema=ANGLES_SCHEMA)
+
+    fresh = tmp_path / "fresh.csv"                             # a foreign file at the sidecar's name is kept
+    (tmp_path / "fresh.csv.json").write_text('{"notes": "mine"}')
+    with pytest.raises(CalibrationError, match="sidecar .*fresh.csv.json exists and was not written"):
+        check_file_out(fresh, schema=ANGLES_SCHEMA)
+    assert (tmp_path / "fresh.csv.json").read_text() == '{"notes": "mine"}'
+
+
+def test_angles_csv_of_an_earlier_version_is_still_read_and_owned(tmp_path):
+    from calibration.files import ANGLES_SCHEMA, check_file_out, file_schema, write_angles_csv
+
+    old = tmp_path / "old.csv"
+    old.write_text("# softsmc.calibration.angles/1, written by softsmc 0.9.0\n" + _angles_table().to_csv(index=False))
+    assert file_schema(old) == ANGLES_SCHEMA
+    assert read_angles_csv(old)["t_s"].tolist() == [0.0, 0.1, 0.2]
+    write_angles_csv(check_file_out(old, schema=ANGLES_SCHEMA), _angles_table())   # replaced, now plain
+    assert old.read_text().startswith("frame,") and file_schema(old) == ANGLES_SCHEMA
 
 
 def test_existing_folder_given_for_a_file(tiny, tmp_path, capsys):
