@@ -26,7 +26,7 @@ import numpy as np
 
 from .errors import CalibrationError
 from .files import load_json, write_text
-from .targets import Detection, Target, not_found_hint, parse_size
+from .targets import Detection, Target, not_found_hint
 
 CAMERA_SCHEMA = "softsmc.calibration.camera/1"
 PLANE_SCHEMA = "softsmc.calibration.plane/1"
@@ -35,11 +35,6 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-9
 OUTLIER_FACTOR = 3.0
 #: ... and above this absolute error (px), so that uniformly tiny errors never drop a view
 OUTLIER_FLOOR_PX = 0.5
-
-
-def parse_board(text: str) -> tuple[int, int]:
-    """Parse ``"9x6"`` into ``(columns, rows)`` (inner corners for a chessboard)."""
-    return parse_size(text, "--board")
 
 
 @dataclass(frozen=True)
@@ -240,11 +235,6 @@ def _read_gray(path: str | os.PathLike[str]) -> np.ndarray:
     if img is None:
         raise CalibrationError(f"{path}: cannot read image (missing, unreadable or not an image)")
     return img
-
-
-def board_object_points(board: tuple[int, int], square_mm: float) -> np.ndarray:
-    """Chessboard corner coordinates (mm) in row-major order, z = 0, shape (N, 3)."""
-    return Target("chessboard", tuple(board), float(square_mm)).object_points()
 
 
 def find_board(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:

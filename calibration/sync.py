@@ -104,10 +104,6 @@ class SyncResult:
         """Map sensor timestamps (s) to the camera clock (s)."""
         return self.offset_s + (1.0 + self.drift) * np.asarray(t_sensor, dtype=float)
 
-    def to_sensor(self, t_camera: np.ndarray) -> np.ndarray:
-        """Map camera timestamps (s) to the sensor clock (s)."""
-        return (np.asarray(t_camera, dtype=float) - self.offset_s) / (1.0 + self.drift)
-
     def to_dict(self) -> dict:
         return {"method": self.method, "offset_s": self.offset_s, "drift": self.drift,
                 "score": self.score, "n_edges": self.n_edges, "overlap": self.overlap, "convention": CONVENTION}

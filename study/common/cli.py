@@ -108,11 +108,6 @@ def shielded() -> Iterator[None]:
             raise Interrupted(signum)
 
 
-def pending_signal() -> int | None:
-    """The first signal deferred by :func:`shielded` and not yet raised, if any."""
-    return _pending[0] if _pending else None
-
-
 def progress(iterable=None, *, quiet: bool = False, **kwargs) -> tqdm:
     """A tqdm bar on stderr, shown only when stderr is a terminal and not ``quiet``."""
     kwargs.setdefault("file", sys.stderr)

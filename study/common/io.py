@@ -330,11 +330,6 @@ def _os_text(exc: OSError) -> str:
     return f"{exc.strerror or exc}{f', {name}' if name else ''}"
 
 
-def check_writable(out: str | Path, *, inputs: Iterable[str | Path] = ()) -> Path:
-    """:func:`check_out` for an output folder (kept for callers that only check)."""
-    return check_out(out, inputs=inputs)
-
-
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
@@ -389,18 +384,9 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def list_files(folder: Path) -> list[str]:
-    """Every file (and symbolic link, never followed) at any depth under ``folder``, as sorted ``/``-separated
-    relative paths; this package's manifests and marks left out."""
-    return _tree(folder)[0]
-
-
-def list_dirs(folder: Path) -> list[str]:
-    """Every folder at any depth under ``folder`` (relative, sorted); symbolic links are never followed."""
-    return _tree(folder)[1]
-
-
 def _tree(folder: Path) -> tuple[list[str], list[str]]:
+    """(files, folders) at any depth under ``folder``, as sorted ``/``-separated relative paths; a symbolic link
+    is listed as a file and never followed; this package's manifest and marks are left out."""
     files, dirs = [], []
     for top, subdirs, names in os.walk(folder):
         rel = Path(top).relative_to(folder)

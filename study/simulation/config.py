@@ -150,10 +150,6 @@ class StudyConfig:
             cfg.simulate_kwargs(scheme, with_noise=False)
         return cfg
 
-    @classmethod
-    def from_doc(cls, doc: dict, source: str = "") -> StudyConfig:
-        return _resolve(doc, source)
-
     def with_(self, sets: Iterable[str] = (), variants: Iterable[str] = (),
               schemes: Iterable[str] = ()) -> StudyConfig:
         """A copy with more ``--set`` / ``--variant`` (/ ``--scheme``) overrides, applied to the raw document."""

@@ -368,7 +368,7 @@ def test_metric_readings_by_variant_and_set_reach_the_batch_run():
     assert never.simulate_kwargs("proposed")["limits"] == softsmc.Limits(q_bound=math.inf, qdot_bound=math.inf)
     # the bounds that do not apply are None in the resolved configuration, which loads again as it is
     assert never["limits"]["q_bound"] is None and never["limits"]["qdot_bound"] is None
-    assert config.StudyConfig.from_doc({"metrics": {"divergence": "never"}}).data == never.data
+    assert config.load(sets=["metrics.divergence=never"]).data == never.data
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [

@@ -291,13 +291,6 @@ def _table_error(cls, doc: dict, path: str, lay: dict, sets: tuple[str, ...]) ->
                 raise StudyError(f"{path} [{table}]: missing key {key!r}")
 
 
-class _Located:
-    """What :func:`study.settings.describe` needs to find a field by its (table, key)."""
-
-    def __init__(self, cls, lay):
-        self.cls, self.lay = cls, lay
-
-
 def _describe(exc: ValidationError, cls, section: str | None, lay: dict, path: str, sets: tuple[str, ...]) -> str:
     """One line for a ValidationError of ``cls`` (a section's class when ``section``), located by table and key."""
     err = exc.errors(include_url=False)[0]

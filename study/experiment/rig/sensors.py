@@ -25,11 +25,6 @@ def flex_law(flex: Flex) -> FlexLaw:
     return FlexLaw.linear(flex.r_flat, flex.r_90, flex.r_fixed, flex.v_supply)
 
 
-def flex_resistance(q: float, flex: Flex) -> float:
-    """Flex sensor resistance (Ohm) at bend angle q (rad)."""
-    return float(flex_law(flex).resistance(math.degrees(q)))
-
-
 def flex_volts(q: float, flex: Flex) -> float:
     """Divider output (V) with the flex sensor on the ground side: V = Vs R/(R + R_fixed)."""
     return float(flex_law(flex).volts(math.degrees(q)))
