@@ -61,11 +61,12 @@ def test_the_recording_size_and_the_ftsm_pressure_peaks(tmp_path):
     import numpy as np
 
     from study.simulation import config as config_mod
-    from study.simulation.command import run_study, simulate_scheme
+    from study.simulation.command import SimulateRun, run_study
+    from study.simulation.runs import simulate_scheme
 
     doc = " ".join((DOCS / "reproduction.md").read_text().split())
     cfg = config_mod.load(None, ["output.errata_effects=false"])  # the recording holds the ablation runs
-    run_study(cfg, tmp_path / "study", progress=False)
+    run_study(SimulateRun.of(cfg, tmp_path / "study", progress=False))
     mb = (tmp_path / "study" / "recordings" / "simulation.rrd").stat().st_size / 1e6
     size = re.search(r"simulation\.rrd` is ([\d.]+) MB", doc)
     assert size and abs(float(size[1]) - mb) < 0.5, mb

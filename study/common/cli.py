@@ -108,12 +108,44 @@ def shielded() -> Iterator[None]:
             raise Interrupted(signum)
 
 
+#: whether this command shows progress (bars on a terminal, phase lines otherwise): ``--quiet`` turns it off
+#: for the whole command, once, through :func:`display`; a plain global, so that threads see it too
+_showing = True
+
+
+@contextlib.contextmanager
+def display(progress: bool) -> Iterator[None]:
+    """Show progress inside the block or not (``--quiet``): read once at the top of a command, not handed down
+    through every function that draws a bar; the previous setting comes back afterwards."""
+    global _showing
+    before, _showing = _showing, bool(progress)
+    try:
+        yield
+    finally:
+        _showing = before
+
+
 def progress(iterable=None, *, quiet: bool = False, **kwargs) -> tqdm:
-    """A tqdm bar on stderr, shown only when stderr is a terminal and not ``quiet``."""
+    """A tqdm bar on stderr, shown only when stderr is a terminal, not ``quiet`` and inside ``display(True)``."""
     kwargs.setdefault("file", sys.stderr)
     kwargs.setdefault("dynamic_ncols", True)
-    disable = quiet or not _isatty(kwargs["file"])
+    disable = quiet or not _showing or not _isatty(kwargs["file"])
     return tqdm(iterable, disable=disable, **kwargs)
+
+
+def phase_lines(command: str) -> Callable[[str], None]:
+    """``say(text)``: one line per phase on stderr when it is not a terminal (a log, ``make reproduce | tee``,
+    CI), where no progress bar shows; a terminal gets the bars instead, ``display(False)`` neither."""
+    import time
+
+    t0 = time.perf_counter()
+    loud = _showing and not _isatty(sys.stderr)
+
+    def say(text: str) -> None:
+        if loud:
+            print(f"{command} [{time.perf_counter() - t0:5.1f} s]: {text}", file=sys.stderr, flush=True)
+
+    return say
 
 
 def _isatty(stream) -> bool:

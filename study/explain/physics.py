@@ -105,7 +105,7 @@ PERSISTENT_DEG = 5.0
 def mechanism(run, row: Mapping, bounds: Bounds, noise_sigma: float = 0.0, measured: bool = False) -> str:
     """What makes a run's Table 2 numbers what they are, in a few words.
 
-    ``run`` is the run table (:func:`study.simulation.command.run_table`: ``t``, ``err_q``), ``row`` its metrics
+    ``run`` is the run table (:func:`study.simulation.runs.run_table`: ``t``, ``err_q``), ``row`` its metrics
     (:func:`softsmc.batch.evaluate`), ``noise_sigma`` the measurement noise (rad) and ``measured`` whether
     the angle RMSE is read on the measured angle (A9), where the noise sets a floor.
     """

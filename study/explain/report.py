@@ -282,7 +282,7 @@ def _runs(cfg: StudyConfig, schemes: Sequence[str]) -> dict[str, pd.DataFrame]:
     report draws the same runs in Figure 6, the mechanisms table and its figure."""
     import json
 
-    from study.simulation.command import run_table
+    from study.simulation.runs import run_table
 
     key = json.dumps(cfg.data, sort_keys=True, default=str)
     if len(_RUN_CACHE) > 64:

@@ -28,7 +28,7 @@ from study.settings.simulation import PER_SCHEME, StudySettings, check_divergenc
 DEFAULT_CONFIG = data_dir() / "configs" / "simulation.toml"
 
 __all__ = ["DEFAULT_CONFIG", "PER_SCHEME", "StudyConfig", "StudySettings", "VARIANT_PRESETS", "apply_variant",
-           "load"]
+           "from_resolved", "load"]
 
 
 VARIANT_PRESETS = ("reference", "literal")
@@ -109,6 +109,21 @@ def load(
     variants, schemes = tuple(variants), tuple(schemes or ())
     if sets or variants or schemes:
         cfg = cfg.with_(sets, variants, schemes)
+    return cfg
+
+
+def from_resolved(data: dict, source: str = "") -> StudyConfig:
+    """The :class:`StudyConfig` of a resolved configuration, as a study embeds it in its runs: resolving it again
+    must give it back unchanged (else the runs were written by another version, and that is said). A None
+    (a bound that does not apply, a default left open) is left out, as a TOML file has no null."""
+    def given(d):
+        return {k: given(v) if isinstance(v, dict) else v for k, v in d.items() if v is not None}
+
+    cfg = _resolve(given(copy.deepcopy(data)), source)
+    if cfg.data != data:
+        changed = sorted(k for k in set(cfg.data) | set(data) if cfg.data.get(k) != data.get(k))
+        raise StudyError(f"{source or 'the runs'}: the configuration embedded in the runs does not resolve to "
+                         f"itself (sections {', '.join(changed)}): written by another softsmc version?")
     return cfg
 
 

@@ -29,7 +29,7 @@ from softsmc.readings import READINGS  # noqa: E402
 from study.common.io import StudyError, atomic_dir, check_out  # noqa: E402
 from study.simulation import config as config_mod  # noqa: E402
 from study.simulation import tables  # noqa: E402
-from study.simulation.command import check_study_size, simulate_all  # noqa: E402
+from study.simulation.runs import check_size, simulate_all  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ def run(args) -> int:
     inputs = [args.config] if args.config else []
     out = check_out(args.out, inputs=inputs)
     for c in [cfg] + [cfg.with_(sets=a.sets) for a in alts if not a.metrics_only]:
-        check_study_size(c, "sensitivity", quiet=True)
+        check_size(c, "sensitivity", quiet=True)
     t0 = time.perf_counter()
     with atomic_dir(out, command="python -m study sensitivity", inputs=inputs) as tmp:
         table = run_sensitivity(cfg, alts, tmp, progress=not args.quiet)

@@ -16,7 +16,7 @@ def reduced(tmp_path_factory):
     """(out folder, StudyConfig, summary) of a reduced run of the whole pipeline."""
     cfg = config.load(sets=REDUCED)
     out = tmp_path_factory.mktemp("study") / "simulation"
-    summary = simulation.run_study(cfg, out, progress=False)
+    summary = simulation.run_study(simulation.SimulateRun.of(cfg, out, progress=False))
     return out, cfg, summary
 
 

@@ -33,7 +33,7 @@ def test_out_that_is_a_file_is_refused(tmp_path, monkeypatch):
     f = tmp_path / "out"
     f.write_text("x")
     with pytest.raises(StudyError, match="exists and is not a folder"):
-        simulation.run_study(config.load(), f)
+        simulation.run_study(simulation.SimulateRun.of(config.load(), f, progress=False))
 
 
 def test_unknown_scheme_on_the_command_line(tmp_path, monkeypatch, capsys):
@@ -53,9 +53,10 @@ def test_bad_set_on_the_command_line(tmp_path, monkeypatch, capsys):
 def test_rerun_replaces_the_old_output(tmp_path, tiny_sets):
     """An output folder this package wrote (manifest) is replaced whole: files of the old run go."""
     out = tmp_path / "sim"
-    simulation.run_study(config.load(sets=tiny_sets + ["output.recording=true"]), out, progress=False)
+    recorded = config.load(sets=tiny_sets + ["output.recording=true"])
+    simulation.run_study(simulation.SimulateRun.of(recorded, out, progress=False))
     assert (out / "recordings" / "simulation.rrd").is_file()
-    simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
+    simulation.run_study(simulation.SimulateRun.of(config.load(sets=tiny_sets), out, progress=False))
     assert not (out / "recordings").exists()
     assert (out / "table2.csv").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
@@ -63,7 +64,7 @@ def test_rerun_replaces_the_old_output(tmp_path, tiny_sets):
 
 def test_a_failed_run_leaves_the_old_output_untouched(tmp_path, tiny_sets, monkeypatch):
     out = tmp_path / "sim"
-    simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
+    simulation.run_study(simulation.SimulateRun.of(config.load(sets=tiny_sets), out, progress=False))
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
 
     def broken(*a, **k):
@@ -71,7 +72,7 @@ def test_a_failed_run_leaves_the_old_output_untouched(tmp_path, tiny_sets, monke
 
     monkeypatch.setattr(figures, "draw_all", broken)
     with pytest.raises(RuntimeError, match="figures broke"):
-        simulation.run_study(config.load(sets=tiny_sets), out, progress=False)
+        simulation.run_study(simulation.SimulateRun.of(config.load(sets=tiny_sets), out, progress=False))
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
 
@@ -81,7 +82,7 @@ def test_a_diverged_scheme_gets_its_row_and_truncated_curves(tmp_path):
     sets = ["simulation.T=1.5", "refinement.T=0.2", 'schemes.run=["hosm-lsm", "proposed"]',
             "variants.hosm-lsm.E1=literal", "output.errata_effects=false"]
     out = tmp_path / "sim"
-    summary = simulation.run_study(config.load(sets=sets), out, progress=False)
+    summary = simulation.run_study(simulation.SimulateRun.of(config.load(sets=sets), out, progress=False))
     t2 = pd.read_csv(out / "table2.csv").set_index("scheme")
     assert bool(t2.loc["hosm-lsm", "diverged"])
     assert 0.0 < t2.loc["hosm-lsm", "t_diverged_s"] < 1.5

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -14,8 +15,8 @@ import softsmc
 from softsmc import core, metrics
 from study import __main__ as cli
 from study.common.io import read_parquet
-from study.simulation import figures, tables
-from study.simulation.command import DERIVED
+from study.simulation import config, figures, tables
+from study.simulation.runs import DERIVED
 from tests.tolerances import HAND_ABS, HAND_REL
 
 PHASES = {"simulation", "tables", "figures", "recording", "errata_effects", "report", "total"}
@@ -150,3 +151,30 @@ def test_report_checks_claims_and_lists_errata_and_assumptions(reduced):
     for aid in range(1, 12):  # A1-A8 and the metric readings A9-A11 (issue 21)
         assert f"| A{aid} |" in text
     assert "ordering of the schemes by angle RMSE" in text
+
+
+@pytest.mark.parametrize(("sets", "variants"), [
+    ((), ()), ((), ("literal",)), (("simulation.dt=2e-5",), ("A11=never", "A9=measured")),
+    (("variants.hosm-ftsm.E9=literal", 'schemes.run=["hosm-ftsm", "proposed"]'), ())])
+def test_the_configuration_embedded_in_the_runs_resolves_to_itself(sets, variants):
+    """The outputs are computed from the folder: the configuration the runs embed (JSON) gives back the same
+    StudyConfig, whatever the overrides were."""
+    cfg = config.load(sets=sets, variants=variants)
+    again = config.from_resolved(json.loads(json.dumps(cfg.data)), cfg.source)
+    assert again.data == cfg.data and again.schemes == cfg.schemes and again.source == cfg.source
+    assert again.simulate_kwargs("proposed", with_noise=False) == cfg.simulate_kwargs("proposed", with_noise=False)
+
+
+def test_every_output_is_computed_from_the_runs_alone(tmp_path, tiny_sets):
+    """write_outputs reads runs/ only: on a folder holding just the runs it writes the same tables and report."""
+    from study.simulation import command, outputs
+
+    out = tmp_path / "sim"
+    command.run_study(command.SimulateRun.of(config.load(sets=tiny_sets), out, progress=False))
+    before = {n: (out / n).read_bytes() for n in ("table2.csv", "table2.md", "report.md")}
+    bare = tmp_path / "bare"
+    shutil.copytree(out / "runs", bare / "runs")
+    written, timings = outputs.write_outputs(bare)
+    assert {"table2.csv", "table2.md", "report.md", "figures/"} <= set(written)
+    assert {n: (bare / n).read_bytes() for n in before} == before
+    assert set(timings) == {"tables", "figures", "report"}

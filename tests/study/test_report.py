@@ -16,7 +16,7 @@ import study.simulation.report
 from study.common.io import read_parquet, write_parquet
 from study.simulation import effects, report, tables
 
-RUNNERS = ("study.simulation.command", "study.simulation.effects", "study.common.parallel",
+RUNNERS = ("study.simulation.command", "study.simulation.runs", "study.simulation.effects", "study.common.parallel",
            "study.simulation.sensitivity")
 
 
