@@ -11,9 +11,9 @@ import optuna
 import pytest
 
 from softsmc import batch
-from study.simulation import config
 from study.explain import lsq, objective, search, space, stages
 from study.explain.space import Param
+from study.simulation import config
 
 SPACE = """
 description = "lsq test space"
