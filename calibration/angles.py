@@ -329,6 +329,105 @@ def _find_dot(hsv: np.ndarray, lo, hi, min_area: float) -> np.ndarray | None:
     return cents[k].astype(np.float64)
 
 
+def _aruco_frame(frame: np.ndarray, detector, settings: AngleSettings, pose: str, camera: CameraModel | None,
+                 plane: PlaneModel | None, raw_lower: float) -> tuple[float, float, str, dict]:
+    """(angle, residual, status, detections) of one frame by the two ArUco markers."""
+    angle, residual, det = float("nan"), float("nan"), {}
+    gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    corners, ids, _ = detector.detectMarkers(gray)
+    found = {}
+    if ids is not None:
+        for c, mid in zip(corners, ids.ravel(), strict=True):
+            if int(mid) in (settings.base_id, settings.tip_id) and int(mid) not in found:
+                found[int(mid)] = c.reshape(4, 2).astype(np.float64)
+    if settings.base_id in found:
+        det["base"] = found[settings.base_id]
+    if settings.tip_id in found:
+        det["tip"] = found[settings.tip_id]
+    if not det:
+        return angle, residual, "no_markers", det
+    if "base" not in det:
+        return angle, residual, "no_base_marker", det
+    if "tip" not in det:
+        return angle, residual, "no_tip_marker", det
+    ob, rb = _marker_angle(det["base"], pose, camera, plane, settings.marker_mm)
+    ot, rt = _marker_angle(det["tip"], pose, camera, plane, settings.marker_mm)
+    if ob is None or ot is None:
+        return angle, residual, "pnp_failed", det
+    if pose == "pnp":
+        angle = relative_rotation_deg(0.0, in_plane_rotation_deg(ob, ot), raw_lower)
+    else:
+        angle = relative_rotation_deg(ob, ot, raw_lower)
+    return angle, max(rb, rt), "ok", det
+
+
+def _color_frame(frame: np.ndarray, settings: AngleSettings, camera: CameraModel | None, plane: PlaneModel | None,
+                 raw_lower: float) -> tuple[float, float, str, dict]:
+    """(angle, residual, status, detections) of one frame by the two colour dots (no residual: NaN)."""
+    cs = settings.color
+    hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+    b = _find_dot(hsv, cs.base_lo, cs.base_hi, cs.min_area_px)
+    tdot = _find_dot(hsv, cs.tip_lo, cs.tip_hi, cs.min_area_px)
+    det = {k: v for k, v in (("base", b), ("tip", tdot)) if v is not None}
+    if b is None and tdot is None:
+        return float("nan"), float("nan"), "no_dots", det
+    if b is None:
+        return float("nan"), float("nan"), "no_base_dot", det
+    if tdot is None:
+        return float("nan"), float("nan"), "no_tip_dot", det
+    if plane is not None:
+        if cs.base_direction_plane_deg is None:
+            raise CalibrationError("colour method with --plane needs "
+                                   "'base_direction_plane_deg' in the colour config")
+        pb, pt = plane.to_plane(np.array([b, tdot]), camera)
+        phi = cs.base_direction_plane_deg
+    else:
+        pts = np.array([b, tdot])
+        pb, pt = camera.undistort_px(pts) if camera is not None else pts
+        phi = cs.base_direction_deg
+    return chord_angle_deg(pb, pt, phi, raw_lower), float("nan"), "ok", det
+
+
+def _continuous(table: pd.DataFrame, settings: AngleSettings, raw_lower: float, video) -> tuple[np.ndarray, float]:
+    """The per-frame angles (known modulo 360) unwrapped over the frames, signed (``--direction``, or the
+    bend's own sign) and shifted so that the first measured frame lies in ``[wrap_lower, wrap_lower + 360)``;
+    a step larger than ``max_step_deg`` between measured frames is warned about. Returns (angles, sign)."""
+    cont = unwrap_angles(table["angle_deg"].to_numpy(float), raw_lower)
+    if settings.flip_sign or settings.direction == "ccw":
+        sign = -1.0
+    elif settings.direction == "cw":
+        sign = 1.0
+    else:
+        sign = bend_sign(cont)
+    cont = sign * cont
+    ok = np.flatnonzero(np.isfinite(cont))
+    if ok.size:
+        lower = settings.wrap_lower_deg
+        cont -= cont[ok[0]] - ((cont[ok[0]] - lower) % 360.0 + lower)
+    steps = np.abs(np.diff(cont[ok]))
+    jumps = np.flatnonzero(steps > settings.max_step_deg)
+    if jumps.size:
+        fr = table["frame"].to_numpy()[ok]
+        first = ", ".join(f"frame {fr[j + 1]} ({steps[j]:.0f} deg after frame {fr[j]})" for j in jumps[:3])
+        warnings.warn(f"{video}: {jumps.size} step(s) of the bend larger than {settings.max_step_deg:g} deg "
+                      f"between measured frames (tracking failure?): {first}", PartialDetectionWarning,
+                      stacklevel=3)
+    return cont, sign
+
+
+def _led_column(led_level: list[float], video) -> np.ndarray | int:
+    """The LED state per frame (0/1, the mean brightness above the middle of its range), or 0 throughout (with a
+    warning) when the region never changed by more than 20 grey levels."""
+    lv = np.asarray(led_level)
+    lo, hi = np.nanmin(lv), np.nanmax(lv)
+    if hi - lo > 20:
+        return (lv > 0.5 * (lo + hi)).astype(int)
+    warnings.warn(f"{video}: the --led-roi region never changed brightness (grey levels {lo:.0f}-{hi:.0f}, "
+                  "a switching LED differs by more than 20): the led column is all 0 and --sync led will "
+                  "find no edge; check the region", PartialDetectionWarning, stacklevel=3)
+    return 0
+
+
 def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = AngleSettings(),
                    camera: CameraModel | None = None,
                    plane: PlaneModel | None = None, quiet: bool = False) -> AngleResult:
@@ -355,7 +454,7 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     # the frames afterwards, then apply the sign (before the first frame's wrap)
     raw_lower = -180.0
     rows, detections, led_level = [], {}, []
-    fps, size = float("nan"), (0, 0)
+    size = (0, 0)
     from study.common.cli import progress
 
     cap = open_video(video)
@@ -365,70 +464,13 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     cap.release()
     if settings.led_roi is not None:
         check_led_roi(settings.led_roi, width, height, video)
-    any_found = False
     bar = progress(iter_frames(video), quiet=quiet, total=n_frames, desc="angles", unit="frame")
     for i, t, frame in bar:
         size = (frame.shape[1], frame.shape[0])
-        angle, residual, status, det = float("nan"), float("nan"), "ok", {}
         if settings.method == "aruco":
-            gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-            corners, ids, _ = detector.detectMarkers(gray)
-            found = {}
-            if ids is not None:
-                for c, mid in zip(corners, ids.ravel(), strict=True):
-                    if int(mid) in (settings.base_id, settings.tip_id) and int(mid) not in found:
-                        found[int(mid)] = c.reshape(4, 2).astype(np.float64)
-            if settings.base_id in found:
-                det["base"] = found[settings.base_id]
-            if settings.tip_id in found:
-                det["tip"] = found[settings.tip_id]
-            any_found |= bool(det)
-            if not det:
-                status = "no_markers"
-            elif "base" not in det:
-                status = "no_base_marker"
-            elif "tip" not in det:
-                status = "no_tip_marker"
-            else:
-                ob, rb = _marker_angle(det["base"], pose, camera, plane, settings.marker_mm)
-                ot, rt = _marker_angle(det["tip"], pose, camera, plane, settings.marker_mm)
-                if ob is None or ot is None:
-                    status = "pnp_failed"
-                elif pose == "pnp":
-                    raw = in_plane_rotation_deg(ob, ot)
-                    angle = relative_rotation_deg(0.0, raw, raw_lower)
-                    residual = max(rb, rt)
-                else:
-                    angle = relative_rotation_deg(ob, ot, raw_lower)
-                    residual = max(rb, rt)
+            angle, residual, status, det = _aruco_frame(frame, detector, settings, pose, camera, plane, raw_lower)
         else:
-            cs = settings.color
-            hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
-            b = _find_dot(hsv, cs.base_lo, cs.base_hi, cs.min_area_px)
-            tdot = _find_dot(hsv, cs.tip_lo, cs.tip_hi, cs.min_area_px)
-            if b is not None:
-                det["base"] = b
-            if tdot is not None:
-                det["tip"] = tdot
-            any_found |= bool(det)
-            if b is None and tdot is None:
-                status = "no_dots"
-            elif b is None:
-                status = "no_base_dot"
-            elif tdot is None:
-                status = "no_tip_dot"
-            else:
-                if plane is not None:
-                    if cs.base_direction_plane_deg is None:
-                        raise CalibrationError("colour method with --plane needs "
-                                               "'base_direction_plane_deg' in the colour config")
-                    pb, pt = plane.to_plane(np.array([b, tdot]), camera)
-                    phi = cs.base_direction_plane_deg
-                else:
-                    pts = np.array([b, tdot])
-                    pb, pt = camera.undistort_px(pts) if camera is not None else pts
-                    phi = cs.base_direction_deg
-                angle = chord_angle_deg(pb, pt, phi, raw_lower)
+            angle, residual, status, det = _color_frame(frame, settings, camera, plane, raw_lower)
         if det:
             detections[i] = det
         if settings.led_roi is not None:
@@ -441,36 +483,10 @@ def extract_angles(video: str | os.PathLike[str], settings: AngleSettings = Angl
     bar.close()
     table = pd.DataFrame(rows, columns=["frame", "t_s", "angle_deg", "method", "residual",
                                         "status"])
-    cont = unwrap_angles(table["angle_deg"].to_numpy(float), raw_lower)
-    if settings.flip_sign or settings.direction == "ccw":
-        sign = -1.0
-    elif settings.direction == "cw":
-        sign = 1.0
-    else:
-        sign = bend_sign(cont)
-    cont = sign * cont
-    ok = np.flatnonzero(np.isfinite(cont))
-    if ok.size:
-        lower = settings.wrap_lower_deg
-        cont -= cont[ok[0]] - ((cont[ok[0]] - lower) % 360.0 + lower)
-    table["angle_deg"] = cont
-    steps = np.abs(np.diff(cont[ok]))
-    jumps = np.flatnonzero(steps > settings.max_step_deg)
-    if jumps.size:
-        fr = table["frame"].to_numpy()[ok]
-        first = ", ".join(f"frame {fr[j + 1]} ({steps[j]:.0f} deg after frame {fr[j]})" for j in jumps[:3])
-        warnings.warn(f"{video}: {jumps.size} step(s) of the bend larger than {settings.max_step_deg:g} deg "
-                      f"between measured frames (tracking failure?): {first}", PartialDetectionWarning,
-                      stacklevel=2)
+    table["angle_deg"], sign = _continuous(table, settings, raw_lower, video)
     if settings.led_roi is not None:
-        lv = np.asarray(led_level)
-        lo, hi = np.nanmin(lv), np.nanmax(lv)
-        table["led"] = (lv > 0.5 * (lo + hi)).astype(int) if hi - lo > 20 else 0
-        if not hi - lo > 20:
-            warnings.warn(f"{video}: the --led-roi region never changed brightness (grey levels {lo:.0f}-{hi:.0f}, "
-                          "a switching LED differs by more than 20): the led column is all 0 and --sync led will "
-                          "find no edge; check the region", PartialDetectionWarning, stacklevel=2)
-    if not any_found:
+        table["led"] = _led_column(led_level, video)
+    if not detections:
         what = f"ArUco marker (DICT_4X4_50 ids {settings.base_id}/{settings.tip_id})" \
             if settings.method == "aruco" else "colour dot"
         raise CalibrationError(f"{video}: no {what} found in any of {len(table)} frames")
