@@ -735,34 +735,12 @@ def render_plane_board(cam: SynthCamera, centre_mm: tuple[float, float] = (45.0,
     return cv2.cvtColor(cv2.GaussianBlur(img, (0, 0), 0.6), cv2.COLOR_BGR2GRAY)
 
 
-def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSettings(),
-               progress: bool = True) -> dict[str, Path]:
-    """Render a synthetic session into ``out_dir``; returns the written files by role.
-
-    With ``progress``, a bar over the frames is shown on stderr when it is a terminal.
-
-    Writes ``video.avi``, ``sensor.csv`` (t_s, volts, adc[, led]), ``truth.csv`` (per
-    frame: frame, t_s, angle_deg, tip_hidden), ``truth.json`` (clock offset and drift,
-    law, camera, settings), ``color.json`` (dot thresholds and base direction) and,
-    with ``calib_images``, ``calib/board_XX.png`` and ``calib/plane.png``.
-    """
-    from study.common.cli import progress as progress_bar
-
-    check_profile(st.profile)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(st.seed)
-    cam = st.camera
-    n_frames = int(round(st.duration_s * st.fps))
-    if n_frames < 1:
-        raise CalibrationError("synth: duration and fps give no frames")
-    frame_idx = np.arange(n_frames)
-    t_cam = frame_idx / st.fps
-    theta = angle_profile(st.profile, t_cam, st.duration_s, st.max_angle_deg, frame_idx)
-    hidden = rng.random(n_frames) < st.hide_fraction
+def _sensor_log(st: SynthSettings, rng: np.random.Generator, t_cam: np.ndarray,
+                theta: np.ndarray) -> tuple[pd.DataFrame, np.ndarray | None]:
+    """The sensor board's log on its own clock (``t_s``, ``volts``, ``adc``[, ``led``]): the bend through the
+    play operator (hysteresis) and the voltage law, quantised with ADC noise; with ``st.led``, the LED the
+    board switches at random intervals and its state at each camera frame (else None)."""
     drift = st.drift_ppm * 1e-6
-
-    # ---- sensor log on the board clock
     t_sensor = np.arange(0.0, (st.duration_s + 0.6 - st.offset_s) / (1 + drift),
                          1.0 / st.sensor_hz)
     t_sensor_cam = st.offset_s + (1 + drift) * t_sensor
@@ -777,20 +755,27 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
     code = np.clip(code, 0, full).astype(int)
     sensor = pd.DataFrame({"t_s": np.round(t_sensor, 6), "volts": code * law.vcc / full,
                            "adc": code})
-    led_cam = None
-    if st.led:
-        on = np.zeros(t_sensor.size, bool)
-        tk = 0.7
-        while tk < t_sensor[-1]:
-            on |= (t_sensor >= tk) & (t_sensor < tk + 0.25)
-            tk += rng.uniform(1.2, 2.6)
-        sensor["led"] = on.astype(int)
-        # LED state at each frame time (board drives it on its own clock)
-        ts_of_frame = (t_cam - st.offset_s) / (1 + drift)
-        idx = np.clip(np.searchsorted(t_sensor, ts_of_frame, side="right") - 1, 0, None)
-        led_cam = on[idx] & (ts_of_frame >= 0)
+    if not st.led:
+        return sensor, None
+    on = np.zeros(t_sensor.size, bool)
+    tk = 0.7
+    while tk < t_sensor[-1]:
+        on |= (t_sensor >= tk) & (t_sensor < tk + 0.25)
+        tk += rng.uniform(1.2, 2.6)
+    sensor["led"] = on.astype(int)
+    # LED state at each frame time (board drives it on its own clock)
+    ts_of_frame = (t_cam - st.offset_s) / (1 + drift)
+    idx = np.clip(np.searchsorted(t_sensor, ts_of_frame, side="right") - 1, 0, None)
+    return sensor, on[idx] & (ts_of_frame >= 0)
 
-    # ---- video
+
+def _render_video(video: Path, st: SynthSettings, theta: np.ndarray, hidden: np.ndarray,
+                  led_cam: np.ndarray | None, t_cam: np.ndarray, progress: bool) -> Path:
+    """Render every frame (the scene on the plane, seen through the camera, lit, vignetted, noisy) into
+    ``video``, written atomically."""
+    from study.common.cli import progress as progress_bar
+
+    cam = st.camera
     renderer = SceneRenderer(st.scene, ppm=max(3.0, 2.5 * cam.width / cam.fov_mm), mirror_markers=st.mirror)
     r, t = cam.plane_pose()
     maps = plane_remap(cam.width, cam.height, cam.matrix, cam.dist, r, t, renderer.origin,
@@ -800,7 +785,6 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
     vignette = (1.0 - 0.35 * rr2).astype(np.float32)
     noise_buf = np.zeros((cam.height, cam.width, 3), np.float32)
     cv2.setRNGSeed(st.seed)
-    video = out / "video.avi"
     with atomic_path(video) as tmp:
         tmp_avi = tmp.with_suffix(".avi")
         writer = cv2.VideoWriter(str(tmp_avi), cv2.VideoWriter_fourcc(*st.codec), st.fps,
@@ -808,7 +792,7 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
         if not writer.isOpened():
             raise CalibrationError(f"{video}: cannot open a {st.codec} video writer")
         try:
-            for i in progress_bar(range(n_frames), quiet=not progress, desc="synth", unit="frame"):
+            for i in progress_bar(range(len(theta)), quiet=not progress, desc="synth", unit="frame"):
                 tex = renderer.draw(theta[i], hide_tip=bool(hidden[i]),
                                     led_on=None if led_cam is None else bool(led_cam[i]))
                 img = render_plane(tex, maps)
@@ -818,7 +802,58 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
         finally:
             writer.release()
         os.replace(tmp_avi, tmp)
+    return video
 
+
+def _calibration_images(cdir: Path, st: SynthSettings, pb: np.ndarray) -> tuple[Path, float]:
+    """Write ``calib/board_XX.png`` (intrinsics views) and ``calib/plane.png``; return the plane image and the
+    base direction (deg) of the image points ``pb`` in the board frame that ``calibrate_plane`` will produce."""
+    from .camera import CameraModel, calibrate_plane
+
+    cam = st.camera
+    cdir.mkdir(exist_ok=True)
+    for j, g in enumerate(render_intrinsics_views(cam, st.calib_images, st.seed)):
+        with atomic_path(cdir / f"board_{j:02d}.png") as tmp:
+            cv2.imwrite(str(tmp.with_suffix(".png")), g)
+            os.replace(tmp.with_suffix(".png"), tmp)
+    plane_img = render_plane_board(cam)
+    with atomic_path(cdir / "plane.png") as tmp:
+        cv2.imwrite(str(tmp.with_suffix(".png")), plane_img)
+        os.replace(tmp.with_suffix(".png"), tmp)
+    true_cam = CameraModel(cam.matrix, cam.dist, (cam.width, cam.height))
+    pm = calibrate_plane(cdir / "plane.png", PLANE_BOARD, PLANE_SQUARE_MM, true_cam)
+    q = pm.to_plane(pb, true_cam)
+    return cdir / "plane.png", float(np.degrees(np.arctan2(*(q[1] - q[0])[::-1])))
+
+
+def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSettings(),
+               progress: bool = True) -> dict[str, Path]:
+    """Render a synthetic session into ``out_dir``; returns the written files by role.
+
+    With ``progress``, a bar over the frames is shown on stderr when it is a terminal.
+
+    Writes ``video.avi``, ``sensor.csv`` (t_s, volts, adc[, led]), ``truth.csv`` (per
+    frame: frame, t_s, angle_deg, tip_hidden), ``truth.json`` (clock offset and drift,
+    law, camera, settings), ``color.json`` (dot thresholds and base direction) and,
+    with ``calib_images``, ``calib/board_XX.png`` and ``calib/plane.png``.
+    """
+    check_profile(st.profile)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(st.seed)
+    cam = st.camera
+    n_frames = int(round(st.duration_s * st.fps))
+    if n_frames < 1:
+        raise CalibrationError("synth: duration and fps give no frames")
+    frame_idx = np.arange(n_frames)
+    t_cam = frame_idx / st.fps
+    theta = angle_profile(st.profile, t_cam, st.duration_s, st.max_angle_deg, frame_idx)
+    hidden = rng.random(n_frames) < st.hide_fraction
+    drift = st.drift_ppm * 1e-6
+
+    sensor, led_cam = _sensor_log(st, rng, t_cam, theta)
+    video = _render_video(out / "video.avi", st, theta, hidden, led_cam, t_cam, progress)
+    law = st.law
     files = {"video": video}
     files["sensor"] = write_csv(out / "sensor.csv", sensor)
     truth = pd.DataFrame({"frame": frame_idx, "t_s": t_cam, "angle_deg": theta,
@@ -831,23 +866,7 @@ def synthesize(out_dir: str | os.PathLike[str], st: SynthSettings = SynthSetting
     base_dir_img = float(np.degrees(np.arctan2(*(pb[1] - pb[0])[::-1])))
     base_dir_plane = None
     if st.calib_images > 0:
-        cdir = out / "calib"
-        cdir.mkdir(exist_ok=True)
-        for j, g in enumerate(render_intrinsics_views(cam, st.calib_images, st.seed)):
-            with atomic_path(cdir / f"board_{j:02d}.png") as tmp:
-                cv2.imwrite(str(tmp.with_suffix(".png")), g)
-                os.replace(tmp.with_suffix(".png"), tmp)
-        plane_img = render_plane_board(cam)
-        with atomic_path(cdir / "plane.png") as tmp:
-            cv2.imwrite(str(tmp.with_suffix(".png")), plane_img)
-            os.replace(tmp.with_suffix(".png"), tmp)
-        files["plane_image"] = cdir / "plane.png"
-        # base direction in the board frame that calibrate_plane will produce
-        from .camera import CameraModel, calibrate_plane
-        true_cam = CameraModel(cam.matrix, cam.dist, (cam.width, cam.height))
-        pm = calibrate_plane(cdir / "plane.png", PLANE_BOARD, PLANE_SQUARE_MM, true_cam)
-        q = pm.to_plane(pb, true_cam)
-        base_dir_plane = float(np.degrees(np.arctan2(*(q[1] - q[0])[::-1])))
+        files["plane_image"], base_dir_plane = _calibration_images(out / "calib", st, pb)
     if st.mirror:   # x -> W - 1 - x turns a direction phi into 180 - phi
         base_dir_img, base_dir_plane = 180.0 - base_dir_img, None
     color = ColorSettings(base_direction_deg=base_dir_img,

@@ -243,15 +243,9 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             t = (s.t_us - t_us0) * 1e-6
             stop = monitor.check(s)
             if stop is not None:
-                summ.stop_reason, summ.stop_detail = stop.reason, stop.detail
                 gap = wall - t_cmd if t_cmd is not None else 0.0
                 gap_max = max(gap_max, gap)
-                if stop.reason == "board_watchdog" and gap * 1000 > exp.watchdog_ms:
-                    # the board rightly vented: the host itself went silent for longer than the watchdog
-                    summ.stop_reason = "host_stall"
-                    summ.stop_detail = (f"t = {t:.3f} s: the host loop stalled {gap * 1e3:.0f} ms between two "
-                                        f"commands (> watchdog {exp.watchdog_ms} ms), so the board's watchdog "
-                                        f"vented ({stop.detail})")
+                summ.stop_reason, summ.stop_detail = _stop_cause(stop, gap, t, exp.watchdog_ms)
                 break
             dropped = rig.dropped_frames
             if dropped > exp.crc_error_limit:
@@ -280,21 +274,7 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             t_board.append(s.t_us)
             hosts.append(getattr(s, "t_host", math.nan))
             summ.p_ref_max_pa = max(summ.p_ref_max_pa, p_ref)
-            d = out.diag
-            row = {
-                "tick": k, "t": t, "t_us": s.t_us, "wall_s": wall - w0, "compute_s": done - wall,
-                "angle": s.angle_rad, "flex_v": s.flex_v, "pressure_v": s.pressure_v, "p_meas": s.pressure_pa,
-                "flags": s.flags, "valves_applied": s.valves, "seq": s.seq,
-                "qd": d["qd"], "qd_dot": d["qd_dot"], "qd_ddot": d["qd_ddot"],
-                "qh1": state[0], "qh2": state[1], "qh3": state[2], "z": state[3], "xi": state[4],
-                "e1": d["e1"], "e2hat": d["e2hat"], "s": d["s"], "u": out.u, "tau": out.tau,
-                "p_ctrl": out.p, "p_ref": p_ref,
-                "inflate": int(cmd.inflate) if isinstance(cmd, ValveCommand) else -1,
-                "exhaust": int(cmd.exhaust) if isinstance(cmd, ValveCommand) else -1,
-                "setpoint": cmd.setpoint_pa if isinstance(cmd, PressureCommand) else math.nan,
-                "q_true": s.truth.get("q_true", math.nan), "qdot_true": s.truth.get("qdot_true", math.nan),
-                "p_true": s.truth.get("p_true", math.nan),
-            }  # fmt: skip
+            row = _log_row(k, t, s, wall - w0, done - wall, state, out, p_ref, cmd)
             with shielded():  # a tick is logged whole: a signal never leaves one sink with a row another lacks
                 for sink in sinks:
                     sink.append(row)
@@ -317,6 +297,36 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
                 summ.stop_reason = "interrupted"
             summ.stop_detail += f"{'; ' if summ.stop_detail else ''}signal {_signal_name(exc)} during the vent"
     return summ
+
+
+def _stop_cause(stop, gap_s: float, t: float, watchdog_ms: float) -> tuple[str, str]:
+    """(reason, detail) of a safety stop at time ``t``; a board watchdog stop after the host itself was silent
+    for ``gap_s`` > the watchdog is the host's stall (the board rightly vented)."""
+    if stop.reason == "board_watchdog" and gap_s * 1000 > watchdog_ms:
+        return "host_stall", (f"t = {t:.3f} s: the host loop stalled {gap_s * 1e3:.0f} ms between two commands "
+                              f"(> watchdog {watchdog_ms} ms), so the board's watchdog vented ({stop.detail})")
+    return stop.reason, stop.detail
+
+
+def _log_row(k: int, t: float, s, wall_s: float, compute_s: float, state: np.ndarray, out, p_ref: float,
+             cmd) -> dict:
+    """The logged row of tick ``k``: the sample ``s``, the controller's state before the step and its output
+    ``out``, the limited reference ``p_ref`` and the command ``cmd`` sent (the columns of docs/experiment.md)."""
+    d = out.diag
+    return {
+        "tick": k, "t": t, "t_us": s.t_us, "wall_s": wall_s, "compute_s": compute_s,
+        "angle": s.angle_rad, "flex_v": s.flex_v, "pressure_v": s.pressure_v, "p_meas": s.pressure_pa,
+        "flags": s.flags, "valves_applied": s.valves, "seq": s.seq,
+        "qd": d["qd"], "qd_dot": d["qd_dot"], "qd_ddot": d["qd_ddot"],
+        "qh1": state[0], "qh2": state[1], "qh3": state[2], "z": state[3], "xi": state[4],
+        "e1": d["e1"], "e2hat": d["e2hat"], "s": d["s"], "u": out.u, "tau": out.tau,
+        "p_ctrl": out.p, "p_ref": p_ref,
+        "inflate": int(cmd.inflate) if isinstance(cmd, ValveCommand) else -1,
+        "exhaust": int(cmd.exhaust) if isinstance(cmd, ValveCommand) else -1,
+        "setpoint": cmd.setpoint_pa if isinstance(cmd, PressureCommand) else math.nan,
+        "q_true": s.truth.get("q_true", math.nan), "qdot_true": s.truth.get("qdot_true", math.nan),
+        "p_true": s.truth.get("p_true", math.nan),
+    }  # fmt: skip
 
 
 def _vent(rig: Rig, monitor: SafetyMonitor, summ: RunSummary) -> None:
