@@ -45,14 +45,6 @@ from study.common import rrd
 from study.common.cli import STOP_SIGNALS, check_seed, progress, shielded, stop_signals
 from study.common.io import StudyError, check_out, write_manifest
 from study.experiment.rig import logs as runlogs
-from study.experiment.rig.config import (
-    CONTROLLER_MODELS,
-    VALVE_MODES,
-    ExperimentConfig,
-    TwinConfig,
-    load_experiment,
-    load_twin,
-)
 from study.experiment.rig.factory import open_rig
 from study.experiment.rig.logs import LATEST, RUN_KIND, RUN_MARKER, PartLogger, log_folder, read_run_json, write_json
 from study.experiment.rig.loop import STOP_REASONS, run_loop
@@ -60,6 +52,14 @@ from study.experiment.rig.record import SUMMARY_FILE, LiveRecorder, blueprint, w
 from study.experiment.rig.replay import logged_ticks
 from study.experiment.rig.sensors import AngleMap, FileCalibration, LinearCalibration
 from study.experiment.rig.valves import make_policy
+from study.settings.experiment import (
+    CONTROLLER_MODELS,
+    VALVE_MODES,
+    ExperimentConfig,
+    TwinConfig,
+    load_experiment,
+    load_twin,
+)
 
 FTSM = "hosm-ftsm"
 FTSM_NOTE = ("excluded by default for safety, as in the paper (A8); `--scheme hosm-ftsm` runs it on "
@@ -458,7 +458,7 @@ def _send_velocity_error(plan, recorder, columns: _Columns) -> None:
 # ---------------------------------------------------------------- the command
 def plan_run(args) -> tuple[Plan, list[Path]]:
     """Resolve settings, schemes and the replay source; raises StudyError before anything is opened."""
-    from study.experiment.rig.config import split_sets
+    from study.settings.experiment import split_sets
 
     exp_sets, twin_sets = split_sets(getattr(args, "sets", None) or [])
     exp = load_experiment(args.config, exp_sets)

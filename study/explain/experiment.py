@@ -106,7 +106,7 @@ def paper_rmse() -> dict[str, float]:
 def _schemes(plan: Plan) -> tuple[str, ...]:
     if plan.schemes is not None:
         return plan.schemes
-    from study.experiment.rig.config import load_experiment
+    from study.settings.experiment import load_experiment
 
     return load_experiment().schemes
 

@@ -88,7 +88,7 @@ class TwinParams:
 
     def configs(self, exp=None, twin=None):
         """(ExperimentConfig, TwinConfig) with these settings applied (validated by the config classes)."""
-        from study.experiment.rig.config import load_experiment, load_twin
+        from study.settings.experiment import load_experiment, load_twin
 
         exp = exp if exp is not None else load_experiment()
         twin = twin if twin is not None else load_twin()
@@ -197,7 +197,7 @@ def evaluate(params: TwinParams, schemes: tuple[str, ...] | None = None, *, dura
              workers: int = 1) -> pd.DataFrame:
     """Every experiment scheme (experiment.toml [run].schemes) on the twin with ``params``: one row each."""
     if schemes is None:
-        from study.experiment.rig.config import load_experiment
+        from study.settings.experiment import load_experiment
 
         schemes = load_experiment().schemes
     return pd.DataFrame(evaluate_many([(params, s) for s in schemes], duration=duration, workers=workers))
@@ -210,7 +210,7 @@ def standstill_rmse(duration: float = DURATION, rate_hz: float | None = None) ->
 
     import softsmc
     from softsmc.metrics import rmse
-    from study.experiment.rig.config import load_experiment
+    from study.settings.experiment import load_experiment
 
     exp = load_experiment()
     rate = rate_hz or exp.rate_hz

@@ -4,7 +4,8 @@ one ``--set`` parser, unknown keys rejected everywhere, one-line errors naming k
 - :mod:`study.settings.engine`: the engine (sections from dataclasses, ``--set``, errors, JSON schema);
 - :mod:`study.settings.simulation`: ``simulation.toml`` (simulate, sensitivity);
 - :mod:`study.settings.montecarlo`: ``montecarlo.toml`` (:class:`MonteCarloSettings`, ``python -m study montecarlo``);
-- the experiment and twin schemas are the dataclasses of :mod:`study.experiment.rig.config`, checked by this engine.
+- :mod:`study.settings.experiment`: ``experiment.toml`` and ``twin.toml`` (the rig: frozen pydantic dataclasses with
+  their TOML table layout, checked by this engine and worded by its one error formatter).
 """
 
 from study.settings.engine import (

@@ -37,7 +37,7 @@ def schema(pipeline: str) -> dict:
         from study.settings.montecarlo import MonteCarloSettings
 
         return json_schema(MonteCarloSettings)
-    from study.experiment.rig import config as rc
+    from study.settings import experiment as rc
 
     return TypeAdapter(rc.ExperimentConfig if pipeline == "experiment" else rc.TwinConfig).json_schema()
 
@@ -52,7 +52,7 @@ def resolved(pipeline: str, path: str | None, sets: list[str]) -> dict:
         from study.montecarlo.config import load_config
 
         return dataclasses.asdict(load_config(path, sets))
-    from study.experiment.rig import config as rc
+    from study.settings import experiment as rc
 
     cfg = rc.load_experiment(path, sets) if pipeline == "experiment" else rc.load_twin(path, sets)
     return dataclasses.asdict(cfg)

@@ -15,14 +15,14 @@ def ccore_lib():
 
 @pytest.fixture(scope="session")
 def twin_cfg():
-    from study.experiment.rig.config import load_twin
+    from study.settings.experiment import load_twin
 
     return load_twin()
 
 
 @pytest.fixture(scope="session")
 def exp_cfg():
-    from study.experiment.rig.config import load_experiment
+    from study.settings.experiment import load_experiment
 
     return load_experiment()
 

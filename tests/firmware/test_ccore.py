@@ -9,9 +9,9 @@ import pytest
 
 from study.experiment.rig import protocol as proto
 from study.experiment.rig.ccore import CCore, conversion_q32
-from study.experiment.rig.config import load_twin
 from study.experiment.rig.sensors import counts_to_volts, mpx_pressure, pressure_counts_at_or_above
 from study.experiment.rig.twin import Board
+from study.settings.experiment import load_twin
 
 T = proto.FrameType
 pytestmark = pytest.mark.usefixtures("ccore_lib")

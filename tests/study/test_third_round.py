@@ -160,7 +160,7 @@ def test_a_huge_value_of_any_number_is_refused_when_loaded(pipeline):
     if pipeline in ("simulation", "montecarlo"):
         keys = sorted({k for k, _ in _numeric_leaves(schema(pipeline))} - {"schema_version"})
     else:
-        from study.experiment.rig import config as rc
+        from study.settings import experiment as rc
 
         cls = rc.ExperimentConfig if pipeline == "experiment" else rc.TwinConfig
         keys = sorted(f"{t}.{k}" for t, ks in rc.layout(cls, skip={"mechanics": rc.FROM_GAIN_SET}).items()

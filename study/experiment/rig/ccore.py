@@ -127,7 +127,7 @@ def load(sanitize: bool | None = None) -> ctypes.CDLL:
 
 
 def conversion_q32(cfg) -> tuple[int, int]:
-    """(A, B) of the board's pressure conversion for a :class:`study.experiment.rig.config.TwinConfig`, exact
+    """(A, B) of the board's pressure conversion for a :class:`study.settings.experiment.TwinConfig`, exact
     decimals."""
     ps, adc = cfg.pressure_sensor, cfg.adc
     d = Fraction(str(ps.divider_ratio))

@@ -27,10 +27,10 @@ import numpy as np
 
 from study.experiment.rig import protocol as proto
 from study.experiment.rig.ccore import CCore, conversion_q32
-from study.experiment.rig.config import TwinConfig
 from study.experiment.rig.emulator import Emulator, Faults, twin_for
 from study.experiment.rig.sensors import adc_counts, mpx_volts
 from study.experiment.rig.twin import Twin, offset_counts
+from study.settings.experiment import TwinConfig
 
 T = proto.FrameType
 TICK = 0.001           # s, the core's tick

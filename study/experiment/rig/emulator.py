@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from study.experiment.rig import protocol as proto
-from study.experiment.rig.config import TwinConfig, load_twin
 from study.experiment.rig.sensors import adc_counts, pressure_counts_at_or_above
 from study.experiment.rig.twin import Board
+from study.settings.experiment import TwinConfig, load_twin
 
 T = proto.FrameType
 

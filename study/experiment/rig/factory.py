@@ -7,12 +7,12 @@ and every backend imports the interface: the arrows run one way.
 from __future__ import annotations
 
 from study.common.io import StudyError
-from study.experiment.rig.config import ExperimentConfig, TwinConfig
 from study.experiment.rig.interface import Rig
 from study.experiment.rig.replay import ReplayRig
 from study.experiment.rig.sensors import AngleMap
 from study.experiment.rig.serial_backend import SerialRig
 from study.experiment.rig.twin import SimRig
+from study.settings.experiment import ExperimentConfig, TwinConfig
 
 
 def open_rig(spec: str, exp: ExperimentConfig, twin: TwinConfig, calibration: AngleMap, *,

@@ -57,8 +57,8 @@ from dataclasses import dataclass, field
 
 from study.common.io import StudyError
 from study.experiment.rig import protocol as proto
-from study.experiment.rig.config import TwinConfig
 from study.experiment.rig.sensors import AngleMap, counts_to_volts, mpx_pressure
+from study.settings.experiment import TwinConfig
 
 
 class RigError(RuntimeError):

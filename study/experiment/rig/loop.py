@@ -29,10 +29,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from study.common.cli import Interrupted, shielded
-from study.experiment.rig.config import ExperimentConfig, TwinConfig
 from study.experiment.rig.interface import PressureCommand, Rig, RigError, ValveCommand
 from study.experiment.rig.safety import SafetyMonitor
 from study.experiment.rig.valves import limit_pressure
+from study.settings.experiment import ExperimentConfig, TwinConfig
 
 STOP_REASONS = {
     "completed": "ran for the full duration",
@@ -182,7 +182,7 @@ def _twin_of(rig: Rig) -> TwinConfig:
     cfg = getattr(board, "cfg", None)
     if isinstance(cfg, TwinConfig):
         return cfg
-    from study.experiment.rig.config import load_twin
+    from study.settings.experiment import load_twin
 
     return load_twin()
 

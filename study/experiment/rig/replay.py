@@ -16,10 +16,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from study.common.io import META_KEY, StudyError
-from study.experiment.rig.config import TwinConfig
 from study.experiment.rig.interface import Conversion, EndOfLog, Rig, SensorSample
 from study.experiment.rig.logs import LOG_COLUMNS, log_folder, read_log
 from study.experiment.rig.sensors import AngleMap
+from study.settings.experiment import TwinConfig
 
 __all__ = ["ReplayRig", "log_folder", "logged_ticks"]
 

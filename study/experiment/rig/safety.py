@@ -168,10 +168,10 @@ import math
 from dataclasses import dataclass, field
 
 from study.experiment.rig import protocol as proto
-from study.experiment.rig.config import Chamber, ExperimentConfig, TwinConfig
 from study.experiment.rig.interface import PressureCommand, SensorSample, ValveCommand
 from study.experiment.rig.sensors import counts_to_volts, mpx_pressure
 from study.experiment.rig.twin import P_ANR, T_ANR, sonic_flow
+from study.settings.experiment import Chamber, ExperimentConfig, TwinConfig
 
 #: stops whose faulty sample carries a meaningless board time
 CLOCK_STOPS = ("clock_backwards", "clock_jump", "seq_reorder", "seq_conflict")

@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from calibration.flex import FlexLaw
-from study.experiment.rig.config import ADC, Flex, PressureSensor
+from study.settings.experiment import ADC, Flex, PressureSensor
 
 
 # ---------------------------------------------------------------- flex sensor

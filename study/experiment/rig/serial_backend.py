@@ -25,7 +25,6 @@ import serial
 
 from study.common.io import StudyError
 from study.experiment.rig import protocol as proto
-from study.experiment.rig.config import TwinConfig
 from study.experiment.rig.interface import (
     Conversion,
     LinkLost,
@@ -39,6 +38,7 @@ from study.experiment.rig.interface import (
     ValveCommand,
 )
 from study.experiment.rig.sensors import AngleMap, counts_to_volts, mpx_pressure, pressure_counts_at_or_above
+from study.settings.experiment import TwinConfig
 
 BAUDRATE = 921600  # ignored by a pty and by USB CDC boards; set it for a real UART
 T = proto.FrameType

@@ -27,9 +27,9 @@ from scipy.optimize import brentq
 
 from softsmc import plant as pk
 from study.experiment.rig import protocol as proto
-from study.experiment.rig.config import TwinConfig
 from study.experiment.rig.interface import Conversion, PressureCommand, Rig, SensorSample, ValveCommand
 from study.experiment.rig.sensors import AngleMap, adc_counts, counts_to_volts, flex_volts, mpx_pressure, mpx_volts
+from study.settings.experiment import TwinConfig
 
 P_ANR = 100000.0  # Pa, ISO 8778 standard reference atmosphere of the conductance C
 T_ANR = 293.15    # K

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 
-from study.experiment.rig.config import ExperimentConfig
 from study.experiment.rig.interface import PressureCommand, ValveCommand
+from study.settings.experiment import ExperimentConfig
 
 HOLD = ValveCommand(False, False)
 INFLATE = ValveCommand(True, False)

@@ -21,8 +21,8 @@ import dataclasses
 
 import pytest
 
-from study.experiment.rig.config import load_experiment, load_twin
 from study.experiment.rig.sensors import LinearCalibration
+from study.settings.experiment import load_experiment, load_twin
 
 #: N m/rad, elastomer stiffness of the stiff actuator (twin.toml has 0.013)
 STIFF = 0.06

@@ -10,7 +10,7 @@ from pydantic import ValidationError
 
 import softsmc
 from study.common.io import StudyError
-from study.experiment.rig import config as rc
+from study.settings import experiment as rc
 
 EXP_LAYOUT = rc.layout(rc.ExperimentConfig)
 TWIN_LAYOUT = rc.layout(rc.TwinConfig, skip={"mechanics": rc.FROM_GAIN_SET})

@@ -119,7 +119,7 @@ def test_experiment_over_the_pty(tmp_path, capsys):
 def test_calibration_file_is_used(tmp_path, sim_run):
     model = pytest.importorskip("calibration.model")
 
-    from study.experiment.rig.config import load_experiment
+    from study.settings.experiment import load_experiment
 
     exp = load_experiment()
     # the default linear map, written as a calibration.json (deg = c0 + c1 x, x = v - v0)

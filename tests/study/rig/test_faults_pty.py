@@ -197,7 +197,7 @@ def _latest(out: Path) -> Path:
     (Faults(self_vent_at=0.4), "board_vented"),
 ], ids=["pressure_rail", "clock_jump", "self_vent"])
 def test_fault_through_the_command_exits_non_zero(tmp_path, exp_cfg, faults, reason):
-    from study.experiment.rig.config import configs_dir
+    from study.settings.experiment import configs_dir
 
     config = tmp_path / "experiment.toml"  # link timeout and watchdog widened as in run_fault
     text = (configs_dir() / "experiment.toml").read_text()

@@ -145,7 +145,7 @@ def test_valve_policies():
     seq = [pwm(0.0, 40e3) for _ in range(8)]  # full exhaust
     assert all(c.exhaust for c in seq)
     assert limit_pressure(-5.0, 1e5) == 0.0 and limit_pressure(2e5, 1e5) == 1e5 and limit_pressure(math.nan, 1e5) == 0.0
-    experiment = __import__("study.experiment.rig.config", fromlist=["x"]).load_experiment()
+    experiment = __import__("study.settings.experiment", fromlist=["x"]).load_experiment()
     assert isinstance(make_policy(experiment, "board")(1.0, 0.0), PressureCommand)
 
 

@@ -388,7 +388,7 @@ def test_healthy_twin_pressure_steps_keep_a_wide_margin(exp_cfg, twin_cfg, mode,
 
 # ---------------------------------------------------------------- settings: bounds and unknown keys
 def _edited(tmp_path, name, old, new):
-    from study.experiment.rig.config import configs_dir
+    from study.settings.experiment import configs_dir
 
     text = (configs_dir() / name).read_text()
     assert old in text, old
@@ -413,7 +413,7 @@ def _edited(tmp_path, name, old, new):
 ])
 def test_experiment_settings_are_validated(tmp_path, old, new, message):
     from study.common.io import StudyError
-    from study.experiment.rig.config import load_experiment
+    from study.settings.experiment import load_experiment
 
     path = _edited(tmp_path, "experiment.toml", old, new)
     with pytest.raises(StudyError) as exc:
@@ -431,7 +431,7 @@ def test_experiment_settings_are_validated(tmp_path, old, new, message):
 ])
 def test_twin_settings_refuse_unknown_keys(tmp_path, old, new, message):
     from study.common.io import StudyError
-    from study.experiment.rig.config import load_twin
+    from study.settings.experiment import load_twin
 
     path = _edited(tmp_path, "twin.toml", old, new)
     with pytest.raises(StudyError) as exc:
