@@ -12,8 +12,9 @@ without its ``log_time`` timeline (:func:`blueprint_storage`). What rerun 0.41 s
 makes differ from one write to the next, and cannot be set from the Python SDK: every
 chunk id and row id (TUIDs: a wall-clock nanosecond time plus a counter, minted by the
 SDK), the blueprint store's id (``new_blueprint`` takes none) and, through them, the
-compressed bytes and the file length. ``tests/study/test_determinism.py`` checks the
-decoded content (every entity, component and value, blueprint included) instead.
+compressed bytes and the file length. ``test_same_inputs_give_the_same_recording``
+(``tests/study/test_recording.py``) checks the decoded content (every entity, component and
+value, blueprint included) instead.
 """
 
 from __future__ import annotations
