@@ -172,8 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output file; " + FILE_OUT.format(kind="a calibration file"))
 
     p = add("run", "angles + fit + report + Rerun recording",
-            "Both steps; writes angles.csv, calibration.json, report.txt, fit.png and "
-            "calibration.rrd into DIR. The inputs and DIR are checked before the video is read.")
+            "Both steps; writes angles.csv (and its sidecar angles.csv.json), calibration.json, report.txt, "
+            "fit.png and calibration.rrd into DIR. The inputs and DIR are checked before the video is read.")
     p.add_argument("video")
     p.add_argument("sensor", help="sensor CSV (t_s, volts[, led])")
     _add_angle_options(p)
@@ -186,6 +186,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("synth", "render a synthetic calibration session",
             "Synthetic video + sensor log + ground truth.")
     p.add_argument("--out", required=True, metavar="DIR", help=DIR_OUT)
+    _add_synth_options(p)
+    _add_quiet(p)
+
+    p = add("accuracy", "accuracy tables on synthetic sessions",
+            "Angle error vs angle and camera yaw, with and without undistortion/homography; "
+            "clock offset and law recovery. Writes accuracy.md and accuracy.json into DIR.")
+    p.add_argument("--out", required=True, metavar="DIR", help=DIR_OUT)
+    p.add_argument("--quick", action="store_true", help="fewer cases (for a smoke run)")
+    _add_quiet(p)
+    return parser
+
+
+def _add_synth_options(p: argparse.ArgumentParser) -> None:
+    """The session ``synth`` renders: profile, clip, camera, image quality, clocks, sensor law, LED, seed."""
     p.add_argument("--angles", default="staircase",
                    help="profile: staircase, triangle, sine, list:A,B,... (deg, one per frame) or "
                         "a CSV with columns t_s, angle_deg")
@@ -210,15 +224,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calib-images", type=int, default=0,
                    help="also render N checkerboard views + a plane board image")
     p.add_argument("--seed", type=int, default=1, help="random seed")
-    _add_quiet(p)
-
-    p = add("accuracy", "accuracy tables on synthetic sessions",
-            "Angle error vs angle and camera yaw, with and without undistortion/homography; "
-            "clock offset and law recovery. Writes accuracy.md and accuracy.json into DIR.")
-    p.add_argument("--out", required=True, metavar="DIR", help=DIR_OUT)
-    p.add_argument("--quick", action="store_true", help="fewer cases (for a smoke run)")
-    _add_quiet(p)
-    return parser
 
 
 # ---------------------------------------------------------------- option checks (before any work)
