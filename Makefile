@@ -57,9 +57,9 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
 
 # the committed summaries of docs/reproduction.md ("What it takes to reproduce the printed numbers"):
-# the staged search (each scheme alone, then the shared configuration, then CMA-ES refinement), all targets
+# the staged search (each scheme alone, then the shared configuration: TPE, least squares, blocks, polish), all targets
 # and the angle column alone
-EXPLAIN_ARGS ?= --trials 200 --seed 0
+EXPLAIN_ARGS ?= --trials 100 --seed 0
 explain: $(STAMP)
 	$(VPY) -m study explain $(EXPLAIN_ARGS) --out results/explain --quiet
 	$(VPY) -m study explain $(EXPLAIN_ARGS) --targets rmse_angle_deg --out results/explain-angle --quiet
@@ -76,7 +76,7 @@ explain: $(STAMP)
 
 # the committed planted-answer summary of docs/reproduction.md (what the search can find; issue 21)
 explain-planted: $(STAMP)
-	$(VPY) -m study explain-planted --trials 200 --seed 0 --out results/explain-planted --quiet
+	$(VPY) -m study explain-planted --trials 100 --seed 0 --out results/explain-planted --quiet
 	mkdir -p docs/explain
 	cp results/explain-planted/planted.csv results/explain-planted/planted.md docs/explain/
 

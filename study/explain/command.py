@@ -32,7 +32,7 @@ from study.explain import objective, report, search, stages
 from study.explain import space as space_mod
 from study.simulation import config as config_mod
 
-DEFAULT_TRIALS = 200
+DEFAULT_TRIALS = 100
 STRATEGIES = ("staged", "joint")
 DEFAULT_BATCH = 16
 #: trials of the --experiment twin search: each costs about 4 CPU-seconds (a 40 s run of four schemes)

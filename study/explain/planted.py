@@ -31,7 +31,7 @@ from study.explain import space as space_mod
 from study.simulation import config as config_mod
 
 DEFAULT_PLANTS = data_dir() / "configs" / "explain_planted.toml"
-DEFAULT_TRIALS = 200
+DEFAULT_TRIALS = 100
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
