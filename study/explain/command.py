@@ -6,7 +6,8 @@
 
 The default ``--strategy staged`` (:mod:`study.explain.stages`) fits each scheme alone first, then one
 configuration shared by the five schemes, its first trials the per-scheme bests and their
-combinations, then refines the best categorical readings with CMA-ES. ``--strategy joint`` is one
+combinations; each study is followed by Levenberg-Marquardt chains on the RMSE cells
+(:mod:`study.explain.lsq`), blocks, and cycles of polish and least squares. ``--strategy joint`` is one
 Optuna study (:mod:`study.explain.search`) of the shared configuration; ``--per-scheme`` adds one
 study per scheme. Both fit the printed values by :mod:`study.explain.objective`.
 Outputs go atomically into DIR (:func:`study.common.io.atomic_dir`); ``--resume`` copies DIR's journal
@@ -60,7 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(default data/paper/table2.csv)")
     p.add_argument("--strategy", choices=STRATEGIES, default="staged",
                    help="staged (default): each scheme alone, then the shared configuration seeded with their bests "
-                        "and combinations, then CMA-ES refinement of the best categorical readings; joint: one "
+                        "and combinations, each study followed by least squares, blocks and polish; joint: one "
                         "search of the shared configuration (with --per-scheme, one per scheme too)")
     p.add_argument("--per-scheme", action="store_true",
                    help="with --strategy joint: also fit each scheme alone (the staged strategy always does)")
