@@ -24,7 +24,7 @@ help:
 	@echo "make clean             remove results/, .pytest_cache and the numba cache"
 	@echo "make screenshots       every recording tab in the real viewer under Xvfb -> results/screenshots, docs' few -> docs/img"
 	@echo "make firmware          the STM32F103 image -> build/firmware/softsmc-f103.{elf,bin,hex} (installs the toolchain as root)"
-	@echo "make firmware-bench    instructions per 1 ms tick of the core on the Cortex-M3, counted by QEMU"
+	@echo "make firmware-bench    instructions and Cortex-M3 cycles per 1 ms tick of the core (QEMU trace, firmware/tools/m3cycles.py)"
 	@echo "make firmware-test     the C core under UBSan+ASan: its unit tests, the protocol vectors, the twin-driven fault tests"
 	@echo "make help              this list"
 

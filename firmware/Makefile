@@ -54,16 +54,21 @@ $(OUT)/core-tests-host: $(CORE) $(CORE_H) tests/test_core.c tests/test_core.h te
 	@mkdir -p $(OUT)
 	$(HOSTCC) $(WARN) $(SAN) -o $@ $(CORE) tests/test_core.c tests/host_main.c
 
-# instructions per fw_tick_1ms on the Cortex-M3, counted by QEMU (see tests/bench_tick.c)
+# the core's instructions and Cortex-M3 cycles per 1 ms tick, counted from QEMU's instruction trace by
+# tools/m3cycles.py (see tests/bench_tick.c): scenario 0 "paper" (200 Hz), 1 "worst" (1000 Hz, a command a tick)
+BENCH_SCENARIOS := paper worst
+BENCH_N ?= 100
+$(OUT)/bench-paper.elf: BENCH_DEF = -DBENCH_SCENARIO=0 -DBENCH_N=$(BENCH_N)u
+$(OUT)/bench-worst.elf: BENCH_DEF = -DBENCH_SCENARIO=1 -DBENCH_N=$(BENCH_N)u
 $(OUT)/bench-%.elf: $(CORE) $(CORE_H) $(COMMON) tests/bench_tick.c hal/qemu/stm32f100rb.ld
 	@mkdir -p $(OUT)
-	$(CC_ARM) $(WARN) $(ARM) $(LDARM) -Thal/qemu/stm32f100rb.ld -DBENCH_N=$*u -o $@ $(CORE) $(COMMON) tests/bench_tick.c
+	$(CC_ARM) $(WARN) $(ARM) $(LDARM) -Thal/qemu/stm32f100rb.ld $(BENCH_DEF) -o $@ $(CORE) $(COMMON) tests/bench_tick.c
 
-bench: $(OUT)/bench-100.elf $(OUT)/bench-200.elf
-	@for n in 100 200; do \
+bench: $(foreach s,$(BENCH_SCENARIOS),$(OUT)/bench-$(s).elf)
+	@for s in $(BENCH_SCENARIOS); do \
 	  qemu-system-arm -M stm32vldiscovery -display none -monitor none -serial none -singlestep -d exec,nochain \
-	    -D $(OUT)/bench-$$n.log -semihosting-config enable=on,target=native -kernel $(OUT)/bench-$$n.elf; \
-	  test $$? -eq 1 || { echo "bench: the core left RUN"; exit 1; }; done
-	@a=$$(grep -c Trace $(OUT)/bench-100.log); b=$$(grep -c Trace $(OUT)/bench-200.log); \
-	  echo "fw_tick_1ms: $$(( (b - a) / 100 )) instructions per 1 ms tick on the Cortex-M3 (200 Hz SENSOR, PRESSURE loop, a HEARTBEAT every 5 ms)"; \
-	  rm -f $(OUT)/bench-100.log $(OUT)/bench-200.log
+	    -D $(OUT)/bench-$$s.log -semihosting-config enable=on,target=native -kernel $(OUT)/bench-$$s.elf \
+	    || { echo "bench $$s: the core did not run the scenario (exit status $$?)"; exit 1; }; \
+	  python3 tools/m3cycles.py $(OUT)/bench-$$s.elf $(OUT)/bench-$$s.log --label $$s --json $(OUT)/bench-$$s.json \
+	    || exit 1; \
+	  rm -f $(OUT)/bench-$$s.log; done

@@ -3,12 +3,15 @@
 
 #include <string.h>
 
+/* CRC-16/CCITT-FALSE a byte at a time without a table: with x = (crc >> 8) ^ byte and x ^= x >> 4 (the
+ * polynomial 0x1021 = x^12 + x^5 + 1 folds the high nibble back in), the eight shift-and-xor steps of the bitwise
+ * form collapse to crc = (crc << 8) ^ (x << 12) ^ (x << 5) ^ x. About ten ALU instructions per byte on the
+ * Cortex-M3 instead of ~90 for the bit loop, and no table in flash (whose wait states a lookup would pay). */
 uint16_t fw_crc16(const uint8_t *p, size_t n, uint16_t crc) {
     while (n--) {
-        crc ^= (uint16_t)((uint16_t)*p++ << 8);
-        for (int i = 0; i < 8; i++) {
-            crc = (crc & 0x8000u) ? (uint16_t)((uint16_t)(crc << 1) ^ 0x1021u) : (uint16_t)(crc << 1);
-        }
+        uint16_t x = (uint16_t)(((crc >> 8) ^ *p++) & 0xFFu);
+        x = (uint16_t)(x ^ (x >> 4));
+        crc = (uint16_t)((crc << 8) ^ (x << 12) ^ (x << 5) ^ x);
     }
     return crc;
 }
