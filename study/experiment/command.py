@@ -281,6 +281,10 @@ class _Columns:
         for k, col in self.cols.items():
             col.append(row[k])
 
+    def append_columns(self, block) -> None:
+        for k, col in self.cols.items():
+            col.extend(block[k])
+
     def frame(self):
         """The kept columns as a DataFrame (numpy views of the arrays, no copy)."""
         import numpy as np
@@ -294,9 +298,13 @@ class _Progress:
         self.bar, self.every, self.n = bar, every, 0
 
     def append(self, row) -> None:
-        self.n += 1
-        if self.n % self.every == 0:
-            self.bar.update(self.every)
+        self.append_columns({"tick": (row["tick"],)})
+
+    def append_columns(self, block) -> None:
+        n0, self.n = self.n, self.n + len(block["tick"])
+        done = self.n // self.every - n0 // self.every  # whole steps of ``every`` ticks passed
+        if done:
+            self.bar.update(done * self.every)
 
 
 def _guard(errors: list[str], what: str, fn, *a) -> None:

@@ -3,6 +3,9 @@
 The very code that goes on the STM32F103 (docs/firmware.md) runs here behind the same interface:
 :meth:`CCore.rx` takes the bytes from the host, :meth:`CCore.tick` is one millisecond with that
 millisecond's ADC readings and returns the valve bits, :meth:`CCore.tx` hands out the bytes to send.
+:meth:`CCore.tick_tx` and :meth:`CCore.rx_tx` do the same in one foreign call each (``firmware/host/fw_host.c``,
+compiled into the host library only): ctypes' cost per call is most of a tick's, so the emulator pays it once
+a millisecond.
 ``python -m study.experiment.rig.emulator --core c`` serves it on a pty with the twin as the plant
 (:class:`study.experiment.rig.emulator.CoreEmulator`).
 
@@ -32,6 +35,8 @@ ROOT = Path(__file__).resolve().parents[3]
 CORE_DIR = ROOT / "firmware" / "core"
 SOURCES = ("fw_core.c", "fw_proto.c")
 HEADERS = ("fw_core.h", "fw_proto.h", "fw_board_config.h")
+#: host-only glue (not in the board's image): one foreign call per tick (fw_host_tick_tx, fw_host_rx_tx)
+HOST_GLUE = ROOT / "firmware" / "host" / "fw_host.c"
 BUILD_DIR = ROOT / "build" / "ccore"
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-shared", "-fPIC")
 SANITIZE = ("-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
@@ -40,6 +45,8 @@ INFO_FIELDS = ("state", "cause", "valves", "flags", "session", "seq", "ack_seq",
                "rx_frames", "rx_crc_errors", "rx_bad_header", "tx_frames", "tx_overflow",
                "abort_counts", "lo_counts", "hi_counts", "loop_on", "clamped")
 _SIGNED = {"abort_counts", "lo_counts", "hi_counts"}
+#: bytes one call hands out at most (the core's output ring is FW_TX_SIZE = 512)
+OUT_CAP = 4096
 
 
 class CCoreUnavailable(StudyError):
@@ -71,7 +78,7 @@ def build(sanitize: bool | None = None, force: bool = False) -> Path:
     """Compile the core into ``build/ccore/`` unless an up-to-date library is there; its path."""
     sanitize = sanitized() if sanitize is None else sanitize
     lib = library_path(sanitize)
-    srcs = [CORE_DIR / s for s in SOURCES]
+    srcs = [CORE_DIR / s for s in SOURCES] + [HOST_GLUE]
     deps = srcs + [CORE_DIR / h for h in HEADERS]
     missing = [str(p) for p in deps if not p.exists()]
     if missing:
@@ -115,6 +122,10 @@ def load(sanitize: bool | None = None) -> ctypes.CDLL:
     lib.fw_tx.argtypes = [vp, u8p, ctypes.c_size_t]
     lib.fw_tx.restype = ctypes.c_size_t
     lib.fw_info.argtypes = [vp, ctypes.POINTER(_Info)]
+    for name in ("fw_host_tick_tx", "fw_host_rx_tx"):
+        getattr(lib, name).restype = ctypes.c_uint32
+    lib.fw_host_tick_tx.argtypes = [vp, ctypes.c_uint32, ctypes.c_uint32, vp, ctypes.c_uint32]
+    lib.fw_host_rx_tx.argtypes = [vp, ctypes.c_char_p, ctypes.c_uint32, vp, ctypes.c_uint32]
     lib.fw_crc16.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint16]
     lib.fw_crc16.restype = ctypes.c_uint16
     for name in ("fw_counts_at_or_above", "fw_counts_at_or_below"):
@@ -151,7 +162,10 @@ class CCore:
         self._conv = _Conv(*conv) if conv is not None else None
         self._in = _Inputs()
         self._info = _Info()
-        self._out = (ctypes.c_uint8 * 4096)()
+        self._out = (ctypes.c_uint8 * OUT_CAP)()
+        self._out_p = ctypes.c_void_p(ctypes.addressof(self._out))
+        self._tick_tx = self.lib.fw_host_tick_tx
+        self._rx_tx = self.lib.fw_host_rx_tx
         self.lib.fw_init(self._fw, ctypes.byref(self._conv) if self._conv is not None else None)
 
     def rx(self, data: bytes) -> None:
@@ -163,13 +177,28 @@ class CCore:
         i.flex_adc, i.pressure_adc, i.adc_fault, i.estop = flex_adc, pressure_adc, adc_fault, estop
         return self.lib.fw_tick_1ms(self._fw, ctypes.byref(i))
 
+    def tick_tx(self, flex_adc: int, pressure_adc: int, adc_fault: bool = False,
+                estop: bool = False) -> tuple[int, bytes]:
+        """:meth:`tick` then :meth:`tx` in one foreign call: (the valve bits to drive, the bytes to send).
+
+        The emulator's path (about half the cost of the two calls; docs/firmware.md, "Cost of a tick")."""
+        r = self._tick_tx(self._fw, flex_adc | pressure_adc << 16, adc_fault | estop << 1, self._out_p, OUT_CAP)
+        n = r >> 8
+        return r & 0xFF, ctypes.string_at(self._out_p, n) if n else b""
+
+    def rx_tx(self, data: bytes) -> tuple[int, bytes]:
+        """:meth:`rx` then :meth:`tx` in one foreign call: (the valve bits driven now, the bytes to send)."""
+        r = self._rx_tx(self._fw, data, len(data), self._out_p, OUT_CAP)
+        n = r >> 8
+        return r & 0xFF, ctypes.string_at(self._out_p, n) if n else b""
+
     @property
     def valves(self) -> int:
         return self.lib.fw_valves(self._fw)
 
     def tx(self) -> bytes:
-        n = self.lib.fw_tx(self._fw, self._out, len(self._out))
-        return bytes(self._out[:n])
+        n = self.lib.fw_tx(self._fw, self._out, OUT_CAP)
+        return ctypes.string_at(self._out_p, n) if n else b""
 
     def info(self) -> dict[str, int]:
         self.lib.fw_info(self._fw, ctypes.byref(self._info))

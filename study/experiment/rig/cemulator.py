@@ -8,8 +8,8 @@ bytes go to the pty, through the same link-fault layer as :class:`study.experime
 
 Faults (:class:`study.experiment.rig.emulator.Faults`) that a link, a sensor or a misbehaving clock/stream can cause are
 applied around the core: ``corrupt``, ``truncate``, ``drop_at``, ``latency`` (link); ``pressure_rail_*``,
-``pressure_freeze_at``, ``pressure_offset_pa``, ``flex_freeze_at`` (the core's ADC inputs, so its own p_abort
-check sees them);
+``pressure_freeze_at``, ``pressure_offset_pa``, ``flex_freeze_at``, ``flex_noise_counts`` (the core's ADC
+inputs, so its own p_abort check sees them);
 ``t0_us``, ``clock_step_*``, ``clock_glitch_*``, ``reorder_at``, ``repeat_seq_at`` (the frames it sent are
 rewritten, CRC recomputed); ``self_vent_at`` (the core's emergency-stop input); ``stiffness`` (the twin).
 The faults of another firmware (``ignore_p_abort``, ``ignore_p_max``, ``version``, ``stale_session``,
@@ -30,7 +30,7 @@ from study.experiment.rig.ccore import CCore, conversion_q32
 from study.experiment.rig.config import TwinConfig
 from study.experiment.rig.emulator import Emulator, Faults, twin_for
 from study.experiment.rig.sensors import adc_counts, mpx_volts
-from study.experiment.rig.twin import Twin, offset_counts
+from study.experiment.rig.twin import Twin, noisy_counts, offset_counts
 
 T = proto.FrameType
 TICK = 0.001           # s, the core's tick
@@ -114,8 +114,7 @@ class CoreEmulator(Emulator):
         self._drain()
 
     # ------------------------------------------------------------ core <-> twin
-    def _drive(self) -> None:
-        bits = self.core.valves
+    def _drive(self, bits: int) -> None:
         if bits != self._bits:
             self._bits = bits
             self.twin.command_valves(bits)
@@ -127,9 +126,9 @@ class CoreEmulator(Emulator):
             return
         if self.link_dropped or not data:
             return
-        self.core.rx(data)
-        self._drive()
-        self._drain()
+        bits, out = self.core.rx_tx(data)
+        self._drive(bits)
+        self._drain(out)
 
     def _tick_ms(self) -> None:
         if self.streaming:
@@ -142,6 +141,8 @@ class CoreEmulator(Emulator):
         pc = adc_counts(mpx_volts(self.twin.p_sensed, self.cfg.pressure_sensor), self.cfg.adc, self.adc_rng)
         if self.streaming and (self._run_ms + 1) % self._period_ms == 0:
             self._flex = self.twin.sample(self.adc_rng)[0]
+            if self.faults.flex_noise_counts:
+                self._flex = noisy_counts(self._flex, self.faults.flex_noise_counts, self.adc_rng, self.cfg)
         fc = self._flex
         if self.faults.pressure_offset_pa:
             pc = offset_counts(pc, self.faults.pressure_offset_pa, self.cfg)
@@ -149,13 +150,13 @@ class CoreEmulator(Emulator):
             fc = self._flex_fault
         if self._pressure_fault is not None:
             pc = self._pressure_fault
-        self.core.tick(fc, pc, estop=self._estop)
+        bits, out = self.core.tick_tx(fc, pc, estop=self._estop)
         self._estop = False
         self.ticks += 1
         if self.streaming:
             self._run_ms += 1
-        self._drive()
-        self._drain()
+        self._drive(bits)
+        self._drain(out)
 
     def _apply_faults(self, t: float) -> None:
         fa = self.faults
@@ -173,8 +174,9 @@ class CoreEmulator(Emulator):
             self._estop = True
 
     # ------------------------------------------------------------ the core's frames, through the fault layer
-    def _drain(self) -> None:
-        data = self.core.tx()
+    def _drain(self, data: bytes | None = None) -> None:
+        if data is None:
+            data = self.core.tx()
         if not data:
             return
         for f in self.out_decoder.feed(data):
@@ -231,16 +233,33 @@ class CoreEmulator(Emulator):
 
     # ------------------------------------------------------------ main loop
     def serve(self, stop) -> None:
+        """One ``fw_tick_1ms`` per millisecond of wall-clock time (docs/firmware.md, "The emulator's clock").
+
+        The board's clock is the wall clock: in a session (streaming) every millisecond is ticked, so T_US keeps
+        real time and a frame the emulator sends late (its thread was not scheduled) is a frame the link
+        delivered late, which the host's clock checks allow (a late frame lowers t_board - t_host). Up to
+        :data:`MAX_CATCH_UP` late ticks run back to back; past that the process itself was frozen, and so is
+        the board (``stalled_ticks``). An idle board has nothing time-stamped to catch up on: its missed
+        milliseconds are skipped, so that a START read late starts the session's clock when the emulator reads
+        it, as a board's starts when the frame arrives. Catching up idle ticks first would have stamped the new
+        session's first frames with times the host's clock had long passed, and the on-time frames after them
+        would have "gained" on the host clock (a false ``clock_jump``, or a burst the rate check counts).
+        """
         t0 = time.monotonic()
         while not stop.is_set():
             now = time.monotonic()
             due = int((now - t0) / TICK) - self.ticks - self.stalled_ticks
-            if due > MAX_CATCH_UP:  # the process was frozen: so was the board; its clock does not replay it
-                self.stalled_ticks += due - MAX_CATCH_UP
-                due = MAX_CATCH_UP
-            for _ in range(due):
+            cap = MAX_CATCH_UP if self.streaming else 1
+            if due > cap:
+                self.stalled_ticks += due - cap
+                due = cap
+            for i in range(due):
                 if select.select([self.fd], [], [], 0)[0]:  # an interrupt-driven UART between ticks
+                    starts = self.starts
                     self._read()
+                    if self.starts != starts and i < due - 1:  # a START: its session's clock starts now
+                        self.stalled_ticks += due - 1 - i
+                        break
                 self._tick_ms()
             self._flush()
             waits = [t0 + (self.ticks + self.stalled_ticks + 1) * TICK - time.monotonic()]
@@ -249,4 +268,3 @@ class CoreEmulator(Emulator):
             r, _, _ = select.select([self.fd], [], [], max(0.0, min(waits)))
             if r:
                 self._read()
-

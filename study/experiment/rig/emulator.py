@@ -67,6 +67,8 @@ class Faults:
     pressure_offset_pa : Pa, the pressure channel reads this much high from power-up (a sensor offset: the
         v2.1 host's zero check refuses it before anything inflates).
     flex_freeze_at : the flex channel holds its reading from then on.
+    flex_noise_counts : counts rms of extra Gaussian noise on the flex channel from power-up (a noisy sensor
+        or its wiring; the twin's own ADC noise is 1 LSB).
 
     Board clock (what T_US says; the firmware's own timing stays right)
     -----------
@@ -108,6 +110,7 @@ class Faults:
     pressure_freeze_at: float | None = None
     pressure_offset_pa: float = 0.0
     flex_freeze_at: float | None = None
+    flex_noise_counts: float = 0.0
     t0_us: int = 0
     clock_step_at: float | None = None
     clock_step_us: int = 2_210_000_000
@@ -156,6 +159,7 @@ class Emulator:
         self.faults = faults
         self.board = Board(twin_for(cfg, faults), seed)
         self.board.pressure_offset_pa = float(faults.pressure_offset_pa)
+        self.board.flex_noise_counts = float(faults.flex_noise_counts)
         self.rng = np.random.default_rng(None if seed is None else seed + 1)
         self.decoder = proto.Decoder()
         self.seq = 0

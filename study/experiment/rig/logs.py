@@ -63,6 +63,23 @@ class PartLogger:
         if self._n >= self.rows_per_part:
             self.flush()
 
+    def append_columns(self, block: dict) -> None:
+        """Rows given as columns (name -> list of n values, every column the same n): the same parts as n
+        calls of :meth:`append` (a part is written each time ``rows_per_part`` rows are reached)."""
+        n = len(next(iter(block.values()), ()))
+        if self._cols is None:
+            self._cols = {k: [] for k in block}
+        done = 0
+        while done < n:
+            take = min(n - done, self.rows_per_part - self._n)
+            for k, v in block.items():
+                self._cols[k].extend(v[done:done + take])
+            self._n += take
+            self.rows += take
+            done += take
+            if self._n >= self.rows_per_part:
+                self.flush()
+
     def flush(self) -> None:
         if not self._n:
             return

@@ -24,6 +24,7 @@ import math
 import os
 import signal
 import time
+from array import array
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -32,6 +33,7 @@ from study.common.cli import Interrupted, shielded
 from study.experiment.rig.config import ExperimentConfig, TwinConfig
 from study.experiment.rig.interface import PressureCommand, Rig, RigError, ValveCommand
 from study.experiment.rig.safety import SafetyMonitor
+from study.experiment.rig.ticklog import TickLog
 from study.experiment.rig.valves import limit_pressure
 
 STOP_REASONS = {
@@ -202,10 +204,11 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
                       paced_by_board=rig.paced)
     if monitor is None:
         monitor = SafetyMonitor.from_configs(exp, twin if twin is not None else _twin_of(rig))
-    walls: list[float] = []
-    computes: list[float] = []
-    t_board: list[int] = []
-    hosts: list[float] = []
+    # the per-tick path allocates no containers: C arrays for the timing statistics, preallocated columns for
+    # the log (study.experiment.rig.ticklog), handed to the sinks a block at a time
+    walls, computes, hosts = array("d"), array("d"), array("d")
+    t_board = array("q")
+    log = TickLog(sinks)
     p_max = exp.p_max
     k = 0
     t_us0 = None
@@ -259,7 +262,8 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
                 summ.stop_detail = f"t = {t:.3f} s: {dropped} corrupted/malformed frames > limit {exp.crc_error_limit}"
                 break
             dt = monitor.controller_dt(period if t_prev is None else t - t_prev)
-            state = np.array(controller.state, dtype=float)  # controller state at t (before the step)
+            st = controller.state  # the controller state at t, read before the step advances it in place
+            qh1, qh2, qh3, z, xi = st[0], st[1], st[2], st[3], st[4]
             out = controller.step(t, s.angle_rad, dt)
             if not (math.isfinite(out.p) and math.isfinite(out.u)):
                 summ.stop_reason, summ.stop_detail = "nonfinite_control", f"t = {t:.3f} s: p = {out.p}, u = {out.u}"
@@ -281,23 +285,22 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
             hosts.append(getattr(s, "t_host", math.nan))
             summ.p_ref_max_pa = max(summ.p_ref_max_pa, p_ref)
             d = out.diag
-            row = {
-                "tick": k, "t": t, "t_us": s.t_us, "wall_s": wall - w0, "compute_s": done - wall,
-                "angle": s.angle_rad, "flex_v": s.flex_v, "pressure_v": s.pressure_v, "p_meas": s.pressure_pa,
-                "flags": s.flags, "valves_applied": s.valves, "seq": s.seq,
-                "qd": d["qd"], "qd_dot": d["qd_dot"], "qd_ddot": d["qd_ddot"],
-                "qh1": state[0], "qh2": state[1], "qh3": state[2], "z": state[3], "xi": state[4],
-                "e1": d["e1"], "e2hat": d["e2hat"], "s": d["s"], "u": out.u, "tau": out.tau,
-                "p_ctrl": out.p, "p_ref": p_ref,
-                "inflate": int(cmd.inflate) if isinstance(cmd, ValveCommand) else -1,
-                "exhaust": int(cmd.exhaust) if isinstance(cmd, ValveCommand) else -1,
-                "setpoint": cmd.setpoint_pa if isinstance(cmd, PressureCommand) else math.nan,
-                "q_true": s.truth.get("q_true", math.nan), "qdot_true": s.truth.get("qdot_true", math.nan),
-                "p_true": s.truth.get("p_true", math.nan),
-            }  # fmt: skip
+            values = (
+                k, t, s.t_us, wall - w0, done - wall,
+                s.angle_rad, s.flex_v, s.pressure_v, s.pressure_pa,
+                s.flags, s.valves, s.seq,
+                d["qd"], d["qd_dot"], d["qd_ddot"],
+                qh1, qh2, qh3, z, xi,
+                d["e1"], d["e2hat"], d["s"], out.u, out.tau,
+                out.p, p_ref,
+                int(cmd.inflate) if isinstance(cmd, ValveCommand) else -1,
+                int(cmd.exhaust) if isinstance(cmd, ValveCommand) else -1,
+                cmd.setpoint_pa if isinstance(cmd, PressureCommand) else math.nan,
+                s.truth.get("q_true", math.nan), s.truth.get("qdot_true", math.nan),
+                s.truth.get("p_true", math.nan),
+            )  # fmt: skip  (study.experiment.rig.ticklog.COLUMNS order)
             with shielded():  # a tick is logged whole: a signal never leaves one sink with a row another lacks
-                for sink in sinks:
-                    sink.append(row)
+                log.put(values)
                 t_prev = t
                 k += 1
     except KeyboardInterrupt as exc:  # study.common.cli.Interrupted for SIGINT, SIGTERM, SIGHUP
@@ -312,6 +315,7 @@ def run_loop(rig: Rig, controller, policy, exp: ExperimentConfig, *, scheme: str
                 _vent(rig, monitor, summ)
                 _finish(summ, rig, monitor, k, period, walls, computes, t_board, hosts, exp.late_factor,
                         realtime or rig.paced)
+                log.flush()  # the last ticks of the run, after the vent (the block sinks close after the loop)
         except KeyboardInterrupt as exc:  # deferred during the vent: it is done; the run must still stop
             if summ.stop_reason == "completed":
                 summ.stop_reason = "interrupted"

@@ -41,16 +41,19 @@ from study.common import rrd
 
 #: entity signal -> (value of a row, unit, legend name after the scheme's label); the order is the legend order
 LIVE_SIGNALS = {
-    "reference": (lambda r: math.degrees(r["qd"]), "deg", "desired"),
-    "angle": (lambda r: math.degrees(r["angle"]), "deg", "angle"),
-    "tracking_error": (lambda r: math.degrees(r["angle"] - r["qd"]), "deg", "tracking error"),
-    "obs_angle_error": (lambda r: math.degrees(r["qh1"] - r["angle"]), "deg", "observer angle error"),
+    "reference": (lambda r: np.degrees(r["qd"]), "deg", "desired"),
+    "angle": (lambda r: np.degrees(r["angle"]), "deg", "angle"),
+    "tracking_error": (lambda r: np.degrees(r["angle"] - r["qd"]), "deg", "tracking error"),
+    "obs_angle_error": (lambda r: np.degrees(r["qh1"] - r["angle"]), "deg", "observer angle error"),
     "pressure_ref": (lambda r: r["p_ref"] / 1e3, "kPa", "pressure (reference)"),
     "pressure_meas": (lambda r: r["p_meas"] / 1e3, "kPa", "pressure (measured)"),
     "z": (lambda r: r["z"], "", "adaptive gain z"),
     "s": (lambda r: r["s"], "", "surface s"),
     "compute_time": (lambda r: r["compute_s"] * 1e6, "us", "loop compute time"),
 }
+#: the row columns the live signals read (a signal works on one row's floats or on a block's float64 arrays;
+#: np.degrees is math.degrees' x * (180 / pi), bit for bit)
+LIVE_COLUMNS = ("qd", "angle", "qh1", "p_ref", "p_meas", "z", "s", "compute_s")
 #: the second signal of a pair shown in one view is drawn in a light tint of the scheme colour
 TINTED = ("pressure_ref", "s")
 REFERENCE_COLOR = "#b0b0b0"  # light grey: visible on the dark viewer
@@ -163,6 +166,15 @@ class LiveRecorder:
         self._t.append(row["t"])
         for k, (f, _, _) in LIVE_SIGNALS.items():
             self._v[k].append(f(row))
+        if len(self._t) >= self.chunk_rows:
+            self.flush()
+
+    def append_columns(self, block: dict) -> None:
+        """Rows given as columns (study.experiment.rig.ticklog): the values of as many :meth:`append` calls."""
+        cols = {k: np.asarray(v, dtype=float) for k, v in block.items() if k in LIVE_COLUMNS}
+        self._t.extend(block["t"])
+        for k, (f, _, _) in LIVE_SIGNALS.items():
+            self._v[k].extend(f(cols).tolist())
         if len(self._t) >= self.chunk_rows:
             self.flush()
 

@@ -186,6 +186,8 @@ class Board:
         #: Pa, a pressure-sensor offset (fault injection): the channel, and so the board's own measurement, reads
         #: this much high
         self.pressure_offset_pa = 0.0
+        #: counts rms of extra Gaussian noise on the flex channel (fault injection: a noisy sensor or its wiring)
+        self.flex_noise_counts = 0.0
         self.reset()
 
     def reset(self, watchdog_ms: int = 0) -> None:
@@ -340,6 +342,8 @@ class Board:
         fc, pc = self.twin.sample(self.rng)
         if self.pressure_offset_pa:
             pc = offset_counts(pc, self.pressure_offset_pa, self.cfg)
+        if self.flex_noise_counts:
+            fc = noisy_counts(fc, self.flex_noise_counts, self.rng, self.cfg)
         if self.flex_counts_fault is not None:
             fc = self.flex_counts_fault
         if self.pressure_counts_fault is not None:
@@ -348,6 +352,12 @@ class Board:
 
     def truth(self) -> dict[str, float]:
         return {"q_true": self.twin.q, "qdot_true": self.twin.qdot, "p_true": self.twin.p}
+
+
+def noisy_counts(counts: int, rms: float, rng: np.random.Generator, cfg: TwinConfig) -> int:
+    """An ADC reading with ``rms`` counts of extra Gaussian noise, rounded and clipped to the ADC's range."""
+    full = cfg.adc.full_scale
+    return int(min(max(round(counts + rng.normal(0.0, rms)), 0), full))
 
 
 def offset_counts(counts: int, offset_pa: float, cfg: TwinConfig) -> int:

@@ -115,12 +115,15 @@ def _for_c_core(faults):
     return dataclasses.replace(faults, ignore_p_abort=False)
 
 
-#: the faults against the firmware's C core run in the slow suite (`make test-all`, `make firmware-test`): in the
-#: full default suite its 1 ms emulator thread stalled and then caught up in a burst (SENSOR at 270-290 Hz, a
-#: 30-50 ms board clock jump), which the host rightly stopped as stream_rate / clock_jump; alone they pass. The C
-#: core stays in the default suite through tests/firmware (protocol vectors, lockstep with the Python board,
-#: QEMU, `--core c` from the command line)
-C_DEFAULT: tuple[str, ...] = ()
+#: the faults against the firmware's C core in the default suite: a sensor rail, a frozen flex channel, the
+#: clock faults (a 30 ms jump, a 1 s backstep), reordered frames and a self-vent. Before the emulator skipped the
+#: missed milliseconds of an idle board (study/experiment/rig/cemulator.py, CoreEmulator.serve), a START read
+#: late by a stalled 1 ms thread started the session's clock in the past, and the catch-up burst after it read
+#: as a 25-50 ms board clock jump or a 270-290 Hz stream (1 run in 16 under two CPU hogs here, and in the full
+#: default suite); with it, 0 in 32 under the same hogs (docs/firmware.md, "The emulator's clock"). The rest of
+#: the matrix runs against the C core in the slow suite and `make firmware-test`.
+C_DEFAULT: tuple[str, ...] = ("pressure_rail_0V", "flex_freeze", "clock_jump_30ms", "clock_backstep_1s", "reorder",
+                              "self_vent")
 #: faults of another firmware's stream (rate_factor): the C core has no such defect to switch on
 C_NONE = ("rate_x10", "rate_div5")
 
@@ -176,11 +179,13 @@ def test_pressure_rail_is_caught_by_the_response_check_too(exp_cfg, twin_cfg):
     assert vented and p_true_max < 0.5 * exp.p_max  # stopped within ~75 ms of inflation
 
 
-@pytest.mark.parametrize("core", ["py", pytest.param("c", marks=pytest.mark.slow)], ids=["py", "ccore"])
-@pytest.mark.parametrize("faults", [Faults(latency=0.003, stiffness=STIFF), Faults(t0_us=(1 << 32) - 500_000)],
-                         ids=["latency_3ms", "clock_wraps_at_0.5s"])
+@pytest.mark.parametrize("core", ["py", "c"], ids=["py", "ccore"])
+@pytest.mark.parametrize("faults", [Faults(latency=0.003, stiffness=STIFF), Faults(t0_us=(1 << 32) - 500_000),
+                                    Faults(flex_noise_counts=50)],
+                         ids=["latency_3ms", "clock_wraps_at_0.5s", "flex_noise_50_counts"])
 def test_healthy_board_completes(exp_cfg, twin_cfg, faults, core):
-    """No false stop: 3 ms of delivery latency, or a true 2**32 wrap of the board clock mid-run."""
+    """No false stop: 3 ms of delivery latency, a true 2**32 wrap of the board clock mid-run, or a noisy flex
+    channel (50 counts rms, 2.6 deg of angle noise: not a pressure fault, so never pressure_unresponsive)."""
     summ, vented, p_true_max, rows = run_fault(exp_cfg, twin_cfg, faults, duration=1.5, core=core)
     assert summ.stop_reason == "completed", summ.stop_detail
     assert vented and summ.vent_acknowledged is True
