@@ -15,7 +15,12 @@ Measured side by side in one run:
    the scalar loop's for each paper scheme, and the agreement of its metrics;
 6. ``python -m study explain`` end to end, when the command is available: ``--strategy joint --trials N``
    (the speed target's 2000 trials of the shared configuration) and the staged search at ``make explain``'s
-   budget (``--trials 200``: each scheme alone, the shared configuration, CMA-ES refinements).
+   budget (``--trials 200``: each scheme alone, the shared configuration, CMA-ES refinements);
+7. the firmware core's 1 ms tick (:mod:`benchmarks.firmware_tick`): Cortex-M3 cycles per millisecond from
+   QEMU's trace, and microseconds per tick through the host binding.
+
+``--only study,firmware`` runs those sections alone and splices them into the existing report (the other
+sections and their machine line stay as the last full run wrote them; the spliced ones say when they ran).
 
 Usage: ``.venv/bin/python benchmarks/run.py [--quick] [--mc-draws N] [--scaling-draws N]
 [--explain-trials N]``.
@@ -44,7 +49,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 import softsmc  # noqa: E402
-from benchmarks import batched, reference_loop  # noqa: E402
+from benchmarks import batched, firmware_tick, reference_loop  # noqa: E402
 from benchmarks import peer_opensmc as peer  # noqa: E402
 from softsmc import SimConfig, simulate  # noqa: E402
 from softsmc.core import SIGNALS  # noqa: E402
@@ -136,12 +141,16 @@ def bench_peer(T: float, repeat: int) -> dict:
 
 
 def bench_study(tmp: Path) -> dict:
+    """``python -m study simulate`` twice in fresh processes (the first fills the caches: numba's, the OS's);
+    the second is timed (cold process, warm caches), with its ``timings.json``."""
     out = tmp / "simulation"
+    cmd = [sys.executable, "-m", "study", "simulate", "--out", str(out), "--quiet"]
+    first = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "study", "simulate", "--out", str(out)], cwd=ROOT,
-                          capture_output=True, text=True)  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)  # fmt: skip
     wall = time.perf_counter() - t0
-    res = {"wall_s": wall, "rc": proc.returncode, "stderr": proc.stderr.strip().splitlines()[-3:]}
+    res = {"wall_s": wall, "rc": proc.returncode or first.returncode,
+           "stderr": (proc.stderr or first.stderr).strip().splitlines()[-3:]}
     tj = out / "timings.json"
     if proc.returncode == 0 and tj.is_file():
         res["timings"] = json.loads(tj.read_text())
@@ -221,9 +230,37 @@ def _study_split(t: dict) -> tuple[list[str], float | None]:
     return lines, share
 
 
+def _section3(st: dict | None) -> list[str]:
+    L: list[str] = []
+    L += ["## 3. `python -m study simulate`", ""]
+    if st is None:
+        L += ["Skipped.", ""]
+    elif st["rc"] != 0:
+        L += [f"The command failed or is not available yet (exit {st['rc']}): "
+              f"`{' '.join(st['stderr'])}`. Split unavailable.", ""]
+    else:
+        L += [f"End to end (subprocess, ten runs with the ablations and their refinement runs, tables, figures, "
+              f"errata effects, report, recording), cold process with warm caches (the second of two runs): "
+              f"**{st['wall_s']:.1f} s** wall (target: under 4 s, issue 24).", ""]
+        if "timings" in st:
+            lines, share = _study_split(st["timings"])
+            ph = st["timings"].get("timings_s", {})
+            outside = st["wall_s"] - ph.get("total", math.nan)
+            L += ["Phase split from the command's `timings.json` (Figures 3-8 are drawn in a forked child beside the",
+                  "errata effects, the report and the recording: their time overlaps those phases, so the shares",
+                  "add up to more than 100 %):", ""] + lines + [""]
+            L += [f"Outside the phases (interpreter start, imports, argument parsing, the output folder's commit): "
+                  f"{outside:.2f} s.", ""]
+            if share is not None:
+                L += [f"Recording + tables: {share:.0%} of the reported total (target: at most 30 %).", ""]
+        else:
+            L += ["The command wrote no `timings.json`: phase split unavailable.", ""]
+    return L
+
+
 def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict | None, st: dict | None,
                  mc: dict | None, scaling: list[dict], quick: bool, bt: dict | None = None,
-                 ex: list | None = None) -> None:
+                 ex: list | None = None, fw: tuple | None = None) -> None:
     L: list[str] = []
     L += ["# Performance", "",
           "Written by `make bench` (`.venv/bin/python benchmarks/run.py`); do not edit by hand.",
@@ -272,22 +309,7 @@ def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict
               f"Ratio: **{ratio:.0f}x** the peer's steps per second (target: at least 100x). Largest trajectory",
               "difference over the run: " + ", ".join(f"{k} {v:.1e}" for k, v in pr["diff"].items() if k != "t") + ".",
               ""]  # fmt: skip
-    L += ["## 3. `python -m study simulate`", ""]
-    if st is None:
-        L += ["Skipped.", ""]
-    elif st["rc"] != 0:
-        L += [f"The command failed or is not available yet (exit {st['rc']}): "
-              f"`{' '.join(st['stderr'])}`. Split unavailable.", ""]
-    else:
-        L += [f"End to end (subprocess, five schemes, 2.5 M steps, tables, figures, recording): "
-              f"**{st['wall_s']:.1f} s** wall (target: under 15 s).", ""]
-        if "timings" in st:
-            lines, share = _study_split(st["timings"])
-            L += ["Phase split from the command's `timings.json`:", ""] + lines + [""]
-            if share is not None:
-                L += [f"Recording + tables: {share:.0%} of the reported total (target: at most 30 %).", ""]
-        else:
-            L += ["The command wrote no `timings.json`: phase split unavailable.", ""]
+    L += _section3(st)
     L += ["## 4. Monte Carlo robustness study", ""]
     if mc is None:
         L += ["Skipped.", ""]
@@ -322,9 +344,28 @@ def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict
             L += [f"![Monte Carlo distributions per scheme]({mc['figure']})", "",
                   f"The same figure comes out of `python -m study montecarlo --draws {mc['timings']['draws']} "
                   "--out results/montecarlo` (`boxplots.png`).", ""]
-    L += _batched_section(bt) + _explain_section(ex)
+    L += _batched_section(bt) + _explain_section(ex) + firmware_tick.section(*(fw or (None, None)))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L))
+
+
+def splice(path: Path, sections: list[list[str]], info: dict) -> None:
+    """Replace (or append) each section, by its ``## N.`` heading, in the report at ``path``."""
+    text = path.read_text() if path.is_file() else "# Performance\n"
+    for sec in sections:
+        head = sec[0]
+        num = head.split(" ", 2)[1]  # "3."
+        stamp = [f"_This section: `benchmarks/run.py --only`, {info['date']}, load {info['load']} (the rest: the "
+                 "last full run)._", ""]
+        body = "\n".join([head, ""] + stamp + sec[2:]).rstrip() + "\n"
+        lines = text.split("\n")
+        start = next((i for i, ln in enumerate(lines) if ln.startswith(f"## {num} ")), None)
+        if start is None:
+            text = text.rstrip() + "\n\n" + body
+            continue
+        end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines))
+        text = "\n".join(lines[:start]) + "\n" + body + ("\n" + "\n".join(lines[end:]) if end < len(lines) else "")
+    path.write_text(text)
 
 
 def _batched_section(bt: dict | None) -> list[str]:
@@ -385,7 +426,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scaling-draws", type=int, default=100, help="draws of each scaling run (0 skips)")
     ap.add_argument("--skip-study", action="store_true", help="do not time python -m study simulate")
     ap.add_argument("--explain-trials", type=int, default=2000, help="trials of the explain timing run (0 skips)")
+    ap.add_argument("--only", default="", help="comma-separated sections to run alone and splice into --out: "
+                                               "study, firmware")
     args = ap.parse_args(argv)
+    if args.only:
+        return only(args)
     q = args.quick
     info = machine_info()
     print(f"bench: {info['cpu']}, {info['cores']} cores, load {info['load']}", file=sys.stderr)
@@ -428,9 +473,33 @@ def main(argv: list[str] | None = None) -> int:
             for strategy, n in (("joint", n_ex), ("staged", min(STAGED_TRIALS, n_ex))):
                 print(f"bench: python -m study explain --strategy {strategy} --trials {n}", file=sys.stderr)
                 ex.append(bench_explain(tmp, n, strategy))
+    print("bench: firmware tick (QEMU trace, host binding)", file=sys.stderr)
+    fw = (firmware_tick.cortex_m3(20 if q else 100), firmware_tick.host_binding(20_000 if q else 100_000))
     out = Path(args.out)
-    write_report(out, info, cvp, cold, pr, st, mc, scaling, q, bt, ex)
+    write_report(out, info, cvp, cold, pr, st, mc, scaling, q, bt, ex, fw)
     print(f"wrote {out}")
+    return 0
+
+
+def only(args) -> int:
+    """``--only``: the named sections alone, spliced into the existing report."""
+    want = {w.strip() for w in args.only.split(",") if w.strip()}
+    bad = want - {"study", "firmware"}
+    if bad:
+        print(f"bench: --only {', '.join(sorted(bad))}: use study, firmware", file=sys.stderr)
+        return 2
+    info = machine_info()
+    sections = []
+    if "study" in want:
+        print("bench: python -m study simulate (twice, the second timed)", file=sys.stderr)
+        with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
+            sections.append(_section3(bench_study(Path(tmpdir))))
+    if "firmware" in want:
+        print("bench: firmware tick (QEMU trace, host binding)", file=sys.stderr)
+        sections.append(firmware_tick.section(firmware_tick.cortex_m3(), firmware_tick.host_binding()))
+    out = Path(args.out)
+    splice(out, sections, info)
+    print(f"updated {out}")
     return 0
 
 

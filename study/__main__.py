@@ -29,7 +29,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line; ``only``: import and set up that command's module alone (the others get their
+    one-line help, which is all ``python -m study --help`` shows: a run pays for its own pipeline's imports,
+    not for matplotlib, scipy.optimize, optuna or the rig's). None: every command's (``""``: none)."""
     from study.common.cli import HelpFormatter
 
     parser = argparse.ArgumentParser(
@@ -39,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
+        if only is not None and name != only:
+            continue
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
@@ -53,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        parser = build_parser()  # imports every command module: seconds in which a Ctrl-C may arrive
+        # imports the command's module (seconds in which a Ctrl-C may arrive), not the other commands'
+        parser = build_parser(only=command_of(sys.argv[1:] if argv is None else argv))
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
@@ -66,6 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return interrupted_at_start()
     return run_main(lambda: args._run(args), (StudyError,), exiting=argv is None)
+
+
+def command_of(argv: list[str]) -> str:
+    """The command an argument list names (its first word that is not an option), "" for none or an unknown one."""
+    word = next((a for a in argv if not a.startswith("-")), "")
+    return word if word in COMMANDS else ""
 
 
 def interrupted_at_start() -> int:

@@ -23,6 +23,7 @@ import pandas as pd
 import softsmc
 from softsmc import metrics
 from study.common import budget
+from study.common.forked import Forked
 from study.common.io import atomic_dir, check_out, write_parquet
 from study.simulation import config as config_mod
 
@@ -144,7 +145,7 @@ def check_study_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, q
 
 def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = True, inputs=()) -> dict:
     """Run the whole study into ``out`` (atomically). Returns a summary with the phase timings."""
-    from study.simulation import ablations, effects, figures, recording, report, tables
+    from study.simulation import ablations, effects, recording, report, tables
 
     out = check_out(out, inputs=inputs)
     timings: dict[str, float] = {}
@@ -176,32 +177,36 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
             written += ablations.write(ablations.table(all_runs, refinement, cfg.data, extra), tmp)
         timings["tables"] = time.perf_counter() - t0
 
-        say("Figures 3-8")
-        t0 = time.perf_counter()
-        figures.draw_all(frames, tmp / "figures", cfg.data, t2)
-        written.append("figures/")
-        timings["figures"] = time.perf_counter() - t0
+        # Figures 3-8 hold the GIL while they render: a forked child draws them beside the errata effects, the
+        # report and the recording (which need neither the figures nor the GIL much); joined before the folder is
+        # committed, killed with it on any error or stop signal
+        say("Figures 3-8 (drawn beside the next steps)")
+        with Forked("Figures 3-8", _draw_figures, frames, tmp / "figures", cfg.data, t2) as drawing:
+            written.append("figures/")
 
-        if cfg["output"]["errata_effects"]:
-            say("the errata effects (each erratum's other readings, rerun)")
+            if cfg["output"]["errata_effects"]:
+                say("the errata effects (each erratum's other readings, rerun)")
+                t0 = time.perf_counter()
+                written += tables.write_effects(effects.errata_effects(cfg, t2, progress), tmp, cfg.data,
+                                                cfg.source)
+                timings["errata_effects"] = time.perf_counter() - t0
+            say("the report")
             t0 = time.perf_counter()
-            written += tables.write_effects(effects.errata_effects(cfg, t2, progress), tmp, cfg.data, cfg.source)
-            timings["errata_effects"] = time.perf_counter() - t0
-        say("the report")
-        t0 = time.perf_counter()
-        report.write(tmp, t2, cfg)
-        written.append("report.md")
-        timings["report"] = time.perf_counter() - t0
+            report.write(tmp, t2, cfg)
+            written.append("report.md")
+            timings["report"] = time.perf_counter() - t0
 
-        if cfg["output"]["recording"]:  # after the report: its Verdict tab shows the claims, errata and effects
-            say("the recording (recordings/simulation.rrd)")
-            t0 = time.perf_counter()
-            md = tmp / ablations.MD
-            recording.write(tmp / "recordings" / "simulation.rrd", frames, t2, cfg,
-                            ablation_runs={s: all_runs[s][0] for s in extra}, effects=tables.read_effects(tmp),
-                            ablation_md=md.read_text() if md.is_file() else None)
-            written.append("recordings/simulation.rrd")
-            timings["recording"] = time.perf_counter() - t0
+            if cfg["output"]["recording"]:  # after the report: its Verdict tab shows the claims, errata and effects
+                say("the recording (recordings/simulation.rrd)")
+                t0 = time.perf_counter()
+                md = tmp / ablations.MD
+                recording.write(tmp / "recordings" / "simulation.rrd", frames, t2, cfg,
+                                ablation_runs={s: all_runs[s][0] for s in extra}, effects=tables.read_effects(tmp),
+                                ablation_md=md.read_text() if md.is_file() else None)
+                written.append("recordings/simulation.rrd")
+                timings["recording"] = time.perf_counter() - t0
+            drawing.join()
+        timings["figures"] = drawing.elapsed  # the child's drawing time, beside the phases above
 
         timings["total"] = time.perf_counter() - t_all
         summary = {"out": str(out), "written": written + ["timings.json"], "timings_s": timings,
@@ -210,6 +215,14 @@ def run_study(cfg: config_mod.StudyConfig, out: str | Path, progress: bool = Tru
                                 if m["stats"]["diverged"]}}  # fmt: skip
         (tmp / "timings.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _draw_figures(frames, folder: Path, study_config: dict, t2) -> None:
+    """Figures 3-8 (in the child of :class:`study.common.forked.Forked`: matplotlib is imported there, never in
+    the parent, which does not draw)."""
+    from study.simulation import figures
+
+    figures.draw_all(frames, folder, study_config, t2)
 
 
 def _phase_lines(progress: bool):

@@ -1,0 +1,139 @@
+"""One function run in a forked child process while the caller goes on: :class:`Forked`.
+
+For work that holds the GIL (matplotlib's Agg rendering) beside work that runs on the other core: ``python -m
+study simulate`` draws Figures 3-8 in a child while the parent computes the errata effects, the report and the
+recording (issue 24). The child is a fork of the caller, so it has the caller's imports and data at no cost
+(nothing is pickled or re-imported); it returns nothing but its exit status, so the function must write its
+results itself (files).
+
+Stopping: :meth:`Forked.join` waits for the child and re-raises the child's exception (pickled back, the
+child's traceback attached as a note; :class:`study.common.errors.StudyError` when the child died without
+one); :meth:`Forked.kill` (also on leaving the ``with`` block with an exception: an error or a stop signal in
+the caller) terminates it at once and reaps it, so a child never outlives its caller's run. The child asks the
+kernel for SIGKILL when the caller dies (Linux), ignores SIGINT (a Ctrl-C reaches the whole process group;
+only the caller decides) and exits with ``os._exit`` (no atexit handlers, no flushing of the caller's buffers a
+second time).
+
+Where ``os.fork`` does not exist the function runs in the caller (:attr:`Forked.inline`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import pickle
+import signal
+import sys
+import tempfile
+import time
+import traceback
+
+from study.common.errors import StudyError
+
+PR_SET_PDEATHSIG = 1
+
+
+def _report(path: str, outcome: tuple) -> None:
+    """The child's outcome for the parent; an exception that does not pickle goes as a RuntimeError naming it."""
+    try:
+        data = pickle.dumps(outcome)
+    except Exception:  # noqa: BLE001 - whatever the exception holds
+        exc = outcome[1]
+        data = pickle.dumps(("error", RuntimeError(f"{type(exc).__name__}: {exc}"), outcome[2]))
+    try:
+        with open(path, "wb") as fh:
+            fh.write(data)
+    except OSError:
+        pass
+
+
+class Forked:
+    """``fn(*args)`` in a child process from construction on; ``join()`` for its outcome."""
+
+    def __init__(self, what: str, fn, *args) -> None:
+        self.what = what
+        self.pid: int | None = None
+        #: seconds the function took in the child (set by a successful :meth:`join`)
+        self.elapsed: float | None = None
+        self.inline = not hasattr(os, "fork")
+        if self.inline:
+            t0 = time.perf_counter()
+            fn(*args)
+            self.elapsed = time.perf_counter() - t0
+            return
+        fd, self._err = tempfile.mkstemp(prefix="softsmc-forked-", suffix=".txt")
+        os.close(fd)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the child
+            code = 1
+            try:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                try:
+                    ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+                except (OSError, AttributeError):
+                    pass
+                t0 = time.perf_counter()
+                fn(*args)
+                _report(self._err, ("ok", time.perf_counter() - t0))  # the child's own wall time, for timings
+                code = 0
+            except BaseException as exc:  # noqa: BLE001 - reported to the parent through the file
+                _report(self._err, ("error", exc, traceback.format_exc()))
+            finally:
+                try:
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                finally:
+                    os._exit(code)
+        self.pid = pid
+
+    def join(self) -> None:
+        """Wait for the child; re-raise its exception (its traceback text attached as a note) if it failed."""
+        if self.pid is None:
+            return
+        _, status = os.waitpid(self.pid, 0)
+        self.pid = None
+        try:
+            with open(self._err, "rb") as fh:
+                outcome = pickle.load(fh)
+        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError):
+            outcome = None
+        finally:
+            self._unlink()
+        code = os.waitstatus_to_exitcode(status)
+        if code == 0 and outcome is not None and outcome[0] == "ok":
+            self.elapsed = outcome[1]
+            return
+        if outcome is not None and outcome[0] == "error":
+            exc = outcome[1]
+            exc.add_note(f"in the child process of {self.what}:\n{outcome[2]}")
+            raise exc
+        raise StudyError(f"{self.what} failed in its child process (exit status {code})")
+
+    def kill(self) -> None:
+        if self.pid is None:
+            return
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+        self.pid = None
+        self._unlink()
+
+    def _unlink(self) -> None:
+        try:
+            os.unlink(self._err)
+        except (OSError, AttributeError):
+            pass
+
+    def __enter__(self) -> Forked:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.kill()
+        else:
+            self.join()
