@@ -29,11 +29,20 @@ def read_runs(folder: Path) -> tuple[config_mod.StudyConfig, dict[str, tuple[pd.
     return cfg, runs, refinement, extra
 
 
+def _draw_figures(frames, folder: Path, study_config: dict, t2) -> None:
+    """Figures 3-8 (in the child of :class:`study.common.forked.Forked`: matplotlib is imported there, never in
+    the parent, which does not draw)."""
+    from study.simulation import figures
+
+    figures.draw_all(frames, folder, study_config, t2)
+
+
 def write_outputs(folder: Path, say=print) -> tuple[list[str], dict[str, float]]:
     """Write every output into the study folder ``folder``; return (the names written, seconds per phase).
 
     ``say(text)`` announces each phase (:func:`study.common.cli.phase_lines`)."""
-    from study.simulation import ablations, effects, figures, recording, report, tables
+    from study.common.forked import Forked
+    from study.simulation import ablations, effects, recording, report, tables
 
     timings: dict[str, float] = {}
     written: list[str] = []
@@ -49,30 +58,32 @@ def write_outputs(folder: Path, say=print) -> tuple[list[str], dict[str, float]]
         written += ablations.write(ablations.table(all_runs, refinement, cfg.data, extra), folder)
     timings["tables"] = time.perf_counter() - t0
 
-    say("Figures 3-8")
-    t0 = time.perf_counter()
-    figures.draw_all(frames, folder / "figures", cfg.data, t2)
-    written.append("figures/")
-    timings["figures"] = time.perf_counter() - t0
-
-    if cfg["output"]["errata_effects"]:
-        say("the errata effects (each erratum's other readings, rerun)")
+    # Figures 3-8 are drawn in a forked child (study.common.forked) beside the errata effects, the report and the
+    # recording, which need neither the figures nor the GIL much; joined before the folder is committed, killed
+    # with it on any error or stop signal
+    say("Figures 3-8 (drawn beside the next steps)")
+    with Forked("Figures 3-8", _draw_figures, frames, folder / "figures", cfg.data, t2) as drawing:
+        written.append("figures/")
+        if cfg["output"]["errata_effects"]:
+            say("the errata effects (each erratum's other readings, rerun)")
+            t0 = time.perf_counter()
+            written += tables.write_effects(effects.errata_effects(cfg, t2), folder, cfg.data, cfg.source)
+            timings["errata_effects"] = time.perf_counter() - t0
+        say("the report")
         t0 = time.perf_counter()
-        written += tables.write_effects(effects.errata_effects(cfg, t2), folder, cfg.data, cfg.source)
-        timings["errata_effects"] = time.perf_counter() - t0
-    say("the report")
-    t0 = time.perf_counter()
-    report.write(folder, t2, cfg)
-    written.append("report.md")
-    timings["report"] = time.perf_counter() - t0
+        report.write(folder, t2, cfg)
+        written.append("report.md")
+        timings["report"] = time.perf_counter() - t0
 
-    if cfg["output"]["recording"]:  # after the report: its Verdict tab shows the claims, errata and effects
-        say("the recording (recordings/simulation.rrd)")
-        t0 = time.perf_counter()
-        md = folder / ablations.MD
-        recording.write(folder / "recordings" / "simulation.rrd", frames, t2, cfg,
-                        ablation_runs={s: all_runs[s][0] for s in extra}, effects=tables.read_effects(folder),
-                        ablation_md=md.read_text() if md.is_file() else None)
-        written.append("recordings/simulation.rrd")
-        timings["recording"] = time.perf_counter() - t0
+        if cfg["output"]["recording"]:  # after the report: its Verdict tab shows the claims, errata and effects
+            say("the recording (recordings/simulation.rrd)")
+            t0 = time.perf_counter()
+            md = folder / ablations.MD
+            recording.write(folder / "recordings" / "simulation.rrd", frames, t2, cfg,
+                            ablation_runs={s: all_runs[s][0] for s in extra}, effects=tables.read_effects(folder),
+                            ablation_md=md.read_text() if md.is_file() else None)
+            written.append("recordings/simulation.rrd")
+            timings["recording"] = time.perf_counter() - t0
+        drawing.join()
+    timings["figures"] = drawing.elapsed  # the child's drawing time, beside the phases above
     return written, timings
