@@ -5,7 +5,10 @@ speed benchmark. It is written again from the paper's equations, in plain Python
 floats and the :mod:`math` module: it does NOT call softsmc's kernels (not even with
 ``NUMBA_DISABLE_JIT``), so a mistake in a kernel shows up as a disagreement. Only
 the numbers come from softsmc, through the :class:`~softsmc.core.CoreParams` that
-:func:`softsmc.schemes.build` assembles from the validated gain dataclasses.
+:func:`softsmc.schemes.build` assembles from the validated gain dataclasses, and each
+part's arithmetic is its spec's plain-Python reference (:attr:`softsmc.parts.Observer.reference`,
+:mod:`softsmc.references` for the paper's parts, a plugin's own for its parts), found
+by the part codes in the record: any registered part runs here too.
 
 Conventions (as in softsmc): explicit Euler with the controller evaluated every step
 (A4); e1 = q_meas - q_d, e2hat = qh2 - q_d' (E3 reference); observer error
@@ -19,7 +22,10 @@ import math
 
 import numpy as np
 
-from softsmc.core import SIGNALS, CoreParams
+from softsmc import parts
+from softsmc.signals import SIGNALS
+
+CoreParams = tuple  # a softsmc.core.CoreParams (generated from the registry)
 
 #: |q| at which M(q) of (36) vanishes, squared: 504/20
 _Q2_SINGULAR = 504.0 / 20.0
@@ -73,45 +79,9 @@ def _f(q1: float, q2: float) -> float:
     return q1 * q2 * q2 / (_Q2_SINGULAR - q1 * q1)
 
 
-# part codes of softsmc.core (numbers, not imports: this loop must not lean on the compiled module)
-_OBS_HOSM, _OBS_STO = 0, 1
-_SURF_LSM, _SURF_FTSM, _SURF_NFTSM, _SURF_PROPOSED = 0, 1, 2, 3
-_LAW_STC, _LAW_STC_FIXED, _LAW_NFTSM = 0, 1, 2
-
-
-def _surface(e1: float, e2h: float, qh2: float, P: CoreParams):
-    """(s, sbar, equivalent-control terms subtracted by the law, ds/de1, singular size, zero base)."""
-    nan = math.nan
-    if P.surface == _SURF_LSM:  # (23)
-        return e2h + P.lam1 * e1, nan, (P.lam1 * e2h, 0.0), P.lam1, 0.0, False
-    if P.surface == _SURF_FTSM:  # (27), (29) with E9
-        s = e2h + P.lam21 * e1 + P.lam22 * _spow(e1, P.a2)
-        if P.ftsm_literal:
-            val, zb = _abs_pow(e2h, P.a2 - 1.0)
-            term = P.a2 * P.lam22 * val * _sgn(e2h)
-        else:
-            val, zb = _abs_pow(e1, P.a2 - 1.0)
-            term = P.a2 * P.lam22 * val * e2h
-        ds = P.lam21 + P.a2 * P.lam22 * _abs_pow(e1, P.a2 - 1.0)[0]
-        return s, nan, (P.lam21 * e2h, term), ds, abs(term), zb
-    if P.surface == _SURF_NFTSM:  # (31), (33)
-        s = e1 + P.lam31 * _spow(e1, P.a3) + P.lam32 * _spow(e2h, P.b3)
-        shaping = _spow(e2h, 2.0 - P.b3) * (1.0 + P.lam31 * P.a3 * abs(e1) ** (P.a3 - 1.0)) / (P.lam32 * P.b3)
-        return s, nan, (shaping, 0.0), 1.0 + P.lam31 * P.a3 * abs(e1) ** (P.a3 - 1.0), 0.0, False
-    if P.surface == _SURF_PROPOSED:  # (10)-(16)
-        sb = e2h + P.lam13 * e1 + P.lam14 * _spow(e1, P.b2)
-        zb = False
-        if sb == 0.0 or abs(e1) >= P.sigma:
-            ph = _spow(e1, P.a)
-            val, zb = _abs_pow(e1, P.a - 1.0)
-            slope = P.a * val
-        else:
-            ph = P.mu1 * e1 + P.mu2 * _spow(e1, P.b)
-            slope = P.mu1 + P.mu2 * P.b * abs(e1) ** (P.b - 1.0)
-        s = e2h + P.lam11 * e1 + P.lam12 * ph
-        phi1 = slope * (qh2 if P.phi1_literal else e2h)
-        return s, sb, (P.lam11 * e2h, P.lam12 * phi1), P.lam11 + P.lam12 * slope, abs(P.lam12 * phi1), zb
-    return nan, nan, (nan, nan), nan, nan, False
+def _parts_of(P: CoreParams):
+    """The registered (observer, surface, law) specs of the record's codes (None for an unknown code)."""
+    return tuple(parts.part_by_code(kind, getattr(P, kind)) for kind in parts.KINDS)
 
 
 def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, float]:
@@ -126,38 +96,24 @@ def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, flo
     e2h = qh2 - (qd if P.e2h_literal else qd1)
     qt1 = qh1 - qm
     nan = math.nan
-    # what the law takes from its observer: the HOSM's injection is cancelled; the STO's (22)
-    # injection is subtracted and integrated into eta as in (25) (E10)
-    cancel, inj, g_eta = nan, nan, nan
-    if P.observer == _OBS_HOSM:
-        cancel, inj, g_eta = P.k21 * _spow(qt1, P.p2) + P.k22 * qt1, 0.0, 0.0
-    elif P.observer == _OBS_STO:
-        cancel, inj, g_eta = 0.0, -P.k1c * _sgn(qt1) - P.k1d * qt1, P.sto_sign
-    s, sb, (L1, L2), ds_de1, sing, zb = _surface(e1, e2h, qh2, P)
+    obs, surf, law = _parts_of(P)
+    # what the law takes from its observer (the HOSM's injection is cancelled; the STO's (22) injection is
+    # subtracted and integrated into eta as in (25), E10), the surface and its equivalent terms
+    cancel, inj, g_eta = obs.reference[0](qt1, parts.gains_view(obs, P), P) if obs else (nan, nan, nan)
+    if surf:
+        s, sb, L1, L2, ds_de1, sing, zb, _ = surf.reference(e1, e2h, qh2, bool(obs and obs.integrates),
+                                                            parts.gains_view(surf, P), P)  # fmt: skip
+    else:
+        s = sb = L1 = L2 = ds_de1 = sing = nan
+        zb = False
     ff = -_f(qm, qh2) + qd2
     if P.use_q3:
         ff -= qh3
     tau = cancel + ff - L1 - P.sto_sign * inj - L2
-    dz = dxi = 0.0
-    ks1 = ks2 = kp1 = kp2 = nan
-    if P.law == _LAW_NFTSM:  # (33)
-        ks1, ks2 = P.k3g, P.k3h
-        tau = tau - P.k3g * _spow(s, 0.5) - P.k3h * s
-    elif P.law in (_LAW_STC, _LAW_STC_FIXED):
-        # adaptive gains (17) (k_p2 = kz4 z^2, or z under N1)
-        if z >= 0.0:
-            ks1, ks2, kp1, kp2 = P.kz1 * math.sqrt(z), P.kz2 * z, P.kz3 * z, P.kz4 * z**P.kp2_power
-        tau = tau + (-ks1 * _spow(s, 0.5) - ks2 * s + xi)
-        # adaptation (17)/(21) with E5 (none for the fixed-gain law), integral state (20) with E6
-        if P.law == _LAW_STC_FIXED or abs(s) <= P.sigma_s:
-            dz = 0.0
-        elif P.z_signed:
-            dz = P.kzu * _spow(s, 0.5)
-        else:
-            dz = P.kzu * math.sqrt(abs(s))
-        dxi = -kp1 * _sgn(s) + P.kp2_sign * kp2 * s
+    if law:
+        tau, ks1, ks2, kp1, kp2, dz, dxi = law.reference(tau, s, z, xi, parts.gains_view(law, P), P)
     else:
-        tau = nan
+        tau = ks1 = ks2 = kp1 = kp2 = dz = dxi = nan
     tau = tau + g_eta * eta
     deta = ds_de1 * inj
 
@@ -170,16 +126,8 @@ def control(t: float, qm: float, x: list[float], P: CoreParams) -> dict[str, flo
         u = P.kp_model * p
         tau_applied = (u - _G(qm, P.m_model, P.L_model, P.g, P.full_gravity_model)) / _M(qm, P.m_model, P.L_model)
 
-    e = qh1 - qm
-    if P.observer == _OBS_STO:  # STO (22)
-        d1 = -P.k1a * _spow(e, 0.5) - P.k1b * e + qh2
-        d2 = -P.k1c * _sgn(e) - P.k1d * e + _f(qm, qh2) + tau_applied
-        d3 = 0.0
-    elif P.observer == _OBS_HOSM:  # HOSM (8)/(9), E1
-        e = P.obs_sign * e
-        d1 = -P.k11 * _spow(e, P.p1) - P.k12 * e + qh2
-        d2 = -P.k21 * _spow(e, P.p2) - P.k22 * e + _f(qm, qh2) + tau_applied + qh3
-        d3 = -P.k31 * _sgn(e)
+    if obs:
+        d1, d2, d3 = obs.reference[1](qm, qh1, qh2, qh3, tau_applied, parts.gains_view(obs, P), P)
     else:
         d1 = d2 = d3 = nan
     return {

@@ -13,6 +13,19 @@ from softsmc.disturbances import Disturbance
 from softsmc.errata import ERRATA, Variants
 from softsmc.gainsets import GAIN_SETS, load_gain_set
 from softsmc.params import GainSet, PlantParams, SchemeGains
+from softsmc.registration import (
+    Law,
+    Observer,
+    SchemeSpec,
+    Surface,
+    load_plugin,
+    register,
+    register_gains,
+    register_law,
+    register_observer,
+    register_scheme,
+    register_surface,
+)
 from softsmc.schemes import SCHEME_NAMES, SCHEMES, Limits, ablation_names, get_scheme, scheme_names
 from softsmc.simulation import Result, SimConfig, simulate
 from softsmc.trajectories import TRAJECTORIES, Trajectory, get_trajectory
@@ -24,4 +37,6 @@ __all__ = [
     "load_gain_set", "SCHEME_NAMES", "SCHEMES", "Limits", "get_scheme", "ablation_names", "scheme_names",
     "Result", "SimConfig",
     "simulate", "TRAJECTORIES", "Trajectory", "get_trajectory", "__version__",
+    "Observer", "Surface", "Law", "SchemeSpec", "register", "register_observer", "register_surface", "register_law",
+    "register_scheme", "register_gains", "load_plugin",
 ]  # fmt: skip

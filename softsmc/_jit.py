@@ -29,7 +29,7 @@ import numba
 JIT_DISABLED: bool = bool(numba.config.DISABLE_JIT)
 
 _pending: list = []  # dispatchers whose caching is not enabled yet
-_lock = threading.Lock()
+_lock = threading.RLock()
 _cache_dir_chosen: str | None = None
 
 
@@ -41,9 +41,23 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+def _registry_suffix() -> str:
+    """``-<fingerprint>`` of the part registry when it is not the one softsmc ships (a plugin's parts compile
+    into the loop kernels, so their cache must not be shared), else empty."""
+    from softsmc import parts
+
+    fp = parts.frozen().fingerprint
+    return "" if fp == parts.builtin_fingerprint() else f"-{fp}"
+
+
 def _cache_dir() -> str:
-    """``softsmc/__pycache__/numba-<hash>`` if writable, else ``~/.cache/softsmc/numba-<hash>``."""
-    name = f"numba-{_source_hash()}"
+    """``softsmc/__pycache__/numba-<hash>`` if writable, else ``~/.cache/softsmc/numba-<hash>`` (with the
+    registry's fingerprint when a plugin registered parts)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        suffix = _registry_suffix()
+        return os.path.join(os.environ["NUMBA_CACHE_DIR"], f"registry{suffix}") if suffix else \
+            os.environ["NUMBA_CACHE_DIR"]
+    name = f"numba-{_source_hash()}{_registry_suffix()}"
     here = Path(__file__).resolve().parent / "__pycache__"
     for base in (here, Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "softsmc"):
         try:
@@ -68,12 +82,22 @@ def enable_cache() -> str | None:
         return None
     with _lock:
         if _cache_dir_chosen is None:
-            if not os.environ.get("NUMBA_CACHE_DIR"):
-                numba.config.CACHE_DIR = _cache_dir()
+            numba.config.CACHE_DIR = _cache_dir()
             _cache_dir_chosen = numba.config.CACHE_DIR
         while _pending:
             _pending.pop().enable_caching()
         return _cache_dir_chosen
+
+
+def registry_changed() -> None:
+    """The part registry was frozen again (:func:`softsmc.parts.freeze`): kernels created from now on (the
+    loop kernels, compiled again against the new dispatch) cache in the new registry's folder."""
+    global _cache_dir_chosen
+    if JIT_DISABLED:
+        return
+    with _lock:
+        if _cache_dir_chosen is not None:
+            numba.config.CACHE_DIR = _cache_dir_chosen = _cache_dir()
 
 
 def _register(disp):
@@ -101,6 +125,11 @@ def kernel(fn):
 def inline_kernel(fn):
     """Like :func:`kernel`, but inlined into its numba callers (for the per-step functions of the loop)."""
     return _register(numba.njit(inline="always", **_OPTIONS)(fn))
+
+
+def generated_inline_kernel(fn):
+    """:func:`inline_kernel` for generated source (no file to cache from): only ever inlined into cached callers."""
+    return fn if JIT_DISABLED else numba.njit(inline="always", **_OPTIONS)(fn)
 
 
 if JIT_DISABLED:

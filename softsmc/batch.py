@@ -46,6 +46,10 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("max_control_rate_Nm_s", "N m/s", "largest |u_k - u_(k-1)| / dt over every step"),
 )
 METRIC_NAMES: tuple[str, ...] = tuple(m[0] for m in METRICS)
+#: the column after the metrics: how the run ended, "completed", "non_finite" or "out_of_bounds"
+#: (:data:`softsmc.signals.STATUS_NAMES`, explained by :data:`softsmc.signals.STATUS_TEXT`)
+STATUS = "status"
+COLUMNS: tuple[str, ...] = (*METRIC_NAMES, STATUS)
 
 
 @dataclass(frozen=True)
@@ -103,7 +107,7 @@ def metrics_of(res, run: Run) -> dict[str, float]:
     st = res.stats
     dt = float(res.config["sim"]["dt"])
     out = dict.fromkeys(METRIC_NAMES, math.nan)
-    out.update(diverged=float(res.diverged), t_diverged=res.t_diverged, steps=float(st["steps"]))
+    out.update(diverged=float(res.diverged), t_diverged=res.t_diverged, steps=float(st["steps"]), status=res.status)
     out.update(_physics(dt, st["max_du"], st["max_abs_p"], st["min_inertia"], st["max_abs_q"],
                         st["negative_inertia_steps"]))
     if res.diverged:
@@ -223,9 +227,12 @@ def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int
 
     run, P = prepared.run, prepared.params
     max_q = float(acc[ln.A_MAXQ, j])
+    from softsmc.signals import status_name
+
     out = dict.fromkeys(METRIC_NAMES, math.nan)
     diverged = bool(acc[ln.A_DIV, j])
-    out.update(diverged=float(diverged), t_diverged=float(acc[ln.A_TDIV, j]), steps=float(steps))
+    out.update(diverged=float(diverged), t_diverged=float(acc[ln.A_TDIV, j]), steps=float(steps),
+               status=status_name(acc[ln.A_DIV, j]))
     out.update(_physics(dt, float(acc[ln.A_MDU, j]), float(acc[ln.A_MP, j]), float(inertia(max_q, P.m, P.L)),
                         max_q, float(acc[ln.A_NEGM, j])))
     if diverged:
@@ -412,7 +419,7 @@ def evaluate(
     specialise: bool = True,
     workers: int = 1,
 ) -> pd.DataFrame:
-    """The :data:`METRICS` of every run, one row per run in the order given.
+    """The :data:`METRICS` of every run, one row per run in the order given, and its :data:`STATUS`.
 
     Runs are grouped by structure key (:func:`softsmc.lanes.structure_key`; a key shared by fewer
     than :data:`SPECIALISE_MIN` runs, and key 0, go to the generic kernel, grouped by scheme); each
@@ -454,7 +461,7 @@ def evaluate(
         pools.append(_Group(items, gkey[0], lanes, block, rows))
     pools.sort(key=lambda g: -g.cost)  # the most work first: it then never waits for a free thread
     _advance_all([p for p in pools if p.active], workers, progress)
-    return pd.DataFrame(rows, columns=list(METRIC_NAMES))
+    return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
 def _advance_all(pools: list[_Group], workers: int, progress: Callable[[int], None] | None) -> None:

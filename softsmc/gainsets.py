@@ -52,7 +52,12 @@ def parse_gain_set(doc: dict, name: str, source: str = "gains.toml") -> GainSet:
     sec = doc[name]
     where = f"{source} [{name}]"
     readers: dict[str, list[tuple[type, str]]] = {}  # table -> (class, scheme) read from it
+    missing: dict[str, str] = {}  # an extension without its tables in this set: scheme -> what is missing
     for scheme, spec in SCHEMES.items():
+        absent = [t for t in spec.gain_tables if t not in sec]
+        if absent and spec.kind == "extension":  # optional per gain set (a plugin's scheme, a composition)
+            missing[scheme] = ", ".join(f"[{name}.{t}]" for t in absent)
+            continue
         for cls, table in zip(spec.gain_classes, spec.gain_tables, strict=True):
             readers.setdefault(table, []).append((cls, scheme))
     for table, users in readers.items():
@@ -72,9 +77,9 @@ def parse_gain_set(doc: dict, name: str, source: str = "gains.toml") -> GainSet:
 
     schemes = {
         scheme: SchemeGains(*(part(cls, t) for cls, t in zip(spec.gain_classes, spec.gain_tables, strict=True)))
-        for scheme, spec in SCHEMES.items()
+        for scheme, spec in SCHEMES.items() if scheme not in missing
     }
-    return GainSet(name, plant, schemes)
+    return GainSet(name, plant, schemes, missing)
 
 
 @lru_cache(maxsize=8)
@@ -83,8 +88,50 @@ def _read_toml(path: str) -> dict:
         return tomllib.load(fh)
 
 
+#: gain tables registered by plugins (:func:`register_gains`): set name -> table -> keys
+_EXTRA: dict[str, dict[str, dict]] = {}
+
+
+def register_gains(tables: dict | str | Path) -> None:
+    """Add gain tables for registered parts and schemes, as a gains.toml document (a dict or a TOML path):
+    ``{"simulation": {"leso": {...}, "leso-lsm-exp": {...}}, "experiment": {...}}``. A table gains.toml
+    (or an earlier call) already has is refused: a plugin adds gains, it does not change the paper's."""
+    if not isinstance(tables, dict):
+        path = Path(tables)
+        try:
+            with open(path, "rb") as fh:
+                tables = tomllib.load(fh)
+        except OSError as exc:
+            raise ValueError(f"register_gains: cannot read {path}: {exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"register_gains: {path}: {exc}") from None
+    tables = {k: v for k, v in tables.items() if k != "schema_version"}
+    base = _read_toml(str(data_dir() / "paper" / "gains.toml")) if (data_dir() / "paper" / "gains.toml").is_file() \
+        else {}
+    for set_name, sec in tables.items():
+        if set_name not in GAIN_SETS or not isinstance(sec, dict):
+            raise ValueError(f"register_gains: [{set_name}] is not a gain set; valid: {list(GAIN_SETS)}")
+        for table, keys in sec.items():
+            if not isinstance(keys, dict):
+                raise ValueError(f"register_gains: [{set_name}.{table}] must be a table of gains")
+            if table in base.get(set_name, {}) or table in _EXTRA.get(set_name, {}):
+                raise ValueError(f"register_gains: [{set_name}.{table}] is already defined")
+    for set_name, sec in tables.items():
+        _EXTRA.setdefault(set_name, {}).update(sec)
+
+
+def _with_extra(doc: dict) -> dict:
+    if not _EXTRA:
+        return doc
+    out = dict(doc)
+    for set_name, sec in _EXTRA.items():
+        out[set_name] = {**doc.get(set_name, {}), **sec}
+    return out
+
+
 def load_gain_set(name: str = "simulation", path: str | Path | None = None) -> GainSet:
-    """Load an Appendix B gain set (``"simulation"`` or ``"experiment"``) from ``gains.toml``."""
+    """Load an Appendix B gain set (``"simulation"`` or ``"experiment"``) from ``gains.toml``, with the tables
+    plugins registered (:func:`register_gains`)."""
     if path is None:
         path = data_dir() / "paper" / "gains.toml"
     path = Path(path)
@@ -92,7 +139,7 @@ def load_gain_set(name: str = "simulation", path: str | Path | None = None) -> G
         raise FileNotFoundError(f"gain file not found: {path} (set SOFTSMC_DATA to the project's data/ folder)")
     if name not in GAIN_SETS:
         raise ValueError(f"unknown gain set {name!r}; valid: {list(GAIN_SETS)}")
-    return parse_gain_set(_read_toml(str(path)), name, str(path))
+    return parse_gain_set(_with_extra(_read_toml(str(path))), name, str(path))
 
 
 # The names below lived in softsmc.params before the registry moved the parsing up here. They stay readable

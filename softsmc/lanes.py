@@ -46,6 +46,8 @@ each lane's noise block by block from its seed's generator, so memory stays boun
 and Ctrl-C are handled between blocks, and a finished lane's slot takes the next run.
 """
 
+# ruff: noqa: F821 - the names generated from the registry (declared below) are bound by _install
+
 from __future__ import annotations
 
 import math
@@ -55,20 +57,19 @@ import numpy as np
 from numba import literally
 from numba.extending import overload
 
-from softsmc import controllers as ctl
-from softsmc import core
+from softsmc import core, parts
 from softsmc._exponent import general
 from softsmc._jit import JIT_DISABLED, fixed_shape, inline_kernel, kernel
 from softsmc.disturbances import disturbance
 from softsmc.kernels import SHORTCUTS
-from softsmc.plant import acceleration, inertia
-from softsmc.signals import N_STATE, State
+from softsmc.plant import inertia
+from softsmc.signals import N_STATE, State, Status
 from softsmc.trajectories import reference
 
 #: per-lane accumulators, one row of ``acc`` each
 ACC_NAMES: tuple[str, ...] = (
     "done",  # 1 once the lane has taken its n_steps or diverged
-    "diverged",  # 1 if the lane diverged (closed_loop's two tests)
+    "diverged",  # the status of a diverged lane (softsmc.signals.Status: closed_loop's two tests), 0 if none
     "t_diverged",  # time of divergence (s), NaN if none
     "sum_e_q",  # sum over recorded samples of (q_d - q)^2 (rad^2)
     "sum_e_qdot",  # sum over recorded samples of (q_d' - q')^2 (rad^2/s^2)
@@ -90,6 +91,9 @@ ACC_NAMES: tuple[str, ...] = (
     "neg_inertia_steps",  # steps taken from a state with M(q) < 0
 )
 N_ACC = len(ACC_NAMES)
+#: the status codes the 'diverged' accumulator holds (0: not diverged)
+STATUS_NON_FINITE = float(Status.non_finite)
+STATUS_OUT_OF_BOUNDS = float(Status.out_of_bounds)
 (A_DONE, A_DIV, A_TDIV, A_SQ, A_SQD, A_ROWS, A_BOUND, A_LOUT, A_LREC, A_TV, A_MDU, A_MP, A_UPREV, A_NEXT,
  A_SQM, A_SQO, A_S0, A_CROSS, A_MAXQ, A_NEGM) = range(N_ACC)
 
@@ -98,21 +102,35 @@ EXPONENTS: tuple[float, ...] = (math.nan, 0.5, 2.0 / 3.0, 1.0 / 3.0, 0.75, 1.0, 
 #: the index of a general exponent: read from F as a :func:`softsmc._exponent.general` value, known to be
 #: none of apow's shortcuts (so its powers are math.pow, with no branch)
 GENERAL = 15
-#: the exponents a key may carry as general, with the shifts at which the parts use them as exponents
-#: (each must miss apow's shortcuts too): a2 of the FTSM (27), and a2 - 1 of its singular term (29), E9
-_GENERAL_OK: dict[str, tuple[float, ...]] = {"a2": (0.0, -1.0)}
-#: the fields a structure key fixes: the part codes (bits, width), then the exponents each part uses
-_CODE_FIELDS = (("observer", 1, 1), ("surface", 2, 2), ("law", 4, 2))
-_EXP_FIELDS = ("p1", "p2", "a2", "a3", "b3", "a", "b", "b2", "kp2_power")
+#: the key layout, generated from the registry (:func:`softsmc.parts.freeze`, installed by :func:`_install`):
+#: _CODE_FIELDS = (field, shift, bits) of each part code (bits enough for every registered code);
+#: _EXP_FIELDS = the record fields the parts use as exponents; _EXP_SHIFT their shifts; _USES = (kind, code) ->
+#: the exponents that code reads (the others are not encoded and need not be in EXPONENTS); _GENERAL_OK = the
+#: exponents a key may carry as general, with the shifts at which the parts use them as exponents (each must
+#: miss apow's shortcuts too): the FTSM's a2 (27) and a2 - 1 of its singular term (29), E9
 _EXP_BITS = 4
-_EXP_SHIFT = {name: 6 + _EXP_BITS * i for i, name in enumerate(_EXP_FIELDS)}
-#: the exponents each part code reads (the others are not encoded and need not be in EXPONENTS)
-_USES = {("observer", core.OBS_HOSM): ("p1", "p2"), ("surface", core.SURF_FTSM): ("a2",),
-         ("surface", core.SURF_NFTSM): ("a3", "b3"), ("surface", core.SURF_PROPOSED): ("a", "b", "b2"),
-         ("law", core.LAW_STC): ("kp2_power",), ("law", core.LAW_STC_FIXED): ("kp2_power",)}  # fmt: skip
-#: row of each CoreParams field in the lane matrix F
-ROW = {name: i for i, (name, _) in enumerate(core.RECORD_LAYOUT)}
-N_ROWS = len(core.RECORD_LAYOUT)
+_KEY_BITS = 62
+# generated from the registry and installed by _install (softsmc.parts.freeze): declared here, bound there
+ROW: dict
+N_ROWS: int
+_CODE_FIELDS: tuple
+_EXP_FIELDS: tuple
+_EXP_SHIFT: dict
+_USES: dict
+_GENERAL_OK: dict
+_TRAJ_ROWS: tuple
+_DIST_ROWS: tuple
+lane_params: object
+_LAZY = ("ROW", "N_ROWS", "_CODE_FIELDS", "_EXP_FIELDS", "_EXP_SHIFT", "_USES", "_GENERAL_OK")
+
+
+def __getattr__(name: str):
+    if name in _LAZY:  # generated from the registry on first use
+        from softsmc import parts
+
+        parts.freeze()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def structure_key(P) -> int:
@@ -129,6 +147,8 @@ def structure_key(P) -> int:
             return 0
         key |= code << shift
         for ename in _USES.get((name, code), ()):
+            if ename not in _EXP_SHIFT:
+                return 0
             value = float(getattr(P, ename))
             if value in EXPONENTS[1:]:
                 index = EXPONENTS.index(value)
@@ -172,8 +192,8 @@ _generated: dict[tuple[int, bool], object] = {}
 
 
 def _lane_params_for(key: int, python: bool = False):
-    """The function of :func:`_lane_params_source` for ``key`` (built once per key), for numba or, with
-    ``python``, to run in Python (where a general exponent is the float itself)."""
+    """The function of :func:`_lane_params_source` for ``key`` (built once per key and registry state), for
+    numba or, with ``python``, to run in Python (where a general exponent is the float itself)."""
     fn = _generated.get((key, python))
     if fn is None:
         ns: dict = {"CoreParams": core.CoreParams, "EXPONENTS": EXPONENTS,
@@ -183,20 +203,25 @@ def _lane_params_for(key: int, python: bool = False):
     return fn
 
 
-def lane_params(key, F, j):
-    """Lane j's CoreParams from the lane matrix, with the constants of structure key ``key``
-    (:func:`_lane_params_source`). In a kernel, ``key`` must be a compile-time constant (a literal):
-    the function is generated for it and inlined; called from Python it runs the same source."""
-    return _lane_params_for(int(key), python=True)(key, F, j)
+def _make_lane_params():
+    """A fresh ``lane_params(key, F, j)`` (and its numba overload) for the current registry state: lane j's
+    CoreParams from the lane matrix, with the constants of structure key ``key`` (:func:`_lane_params_source`).
+    In a kernel, ``key`` must be a compile-time constant (a literal): the function is generated for it and
+    inlined; called from Python it runs the same source. Fresh per registry state, since numba keeps an
+    overload's implementation per argument types."""
 
+    def lane_params(key, F, j):
+        return _lane_params_for(int(key), python=True)(key, F, j)
 
-if not JIT_DISABLED:
+    if not JIT_DISABLED:
 
-    @overload(lane_params, inline="always", prefer_literal=True)
-    def _lane_params_overload(key, F, j):
-        if isinstance(key, numba.types.IntegerLiteral):
-            return _lane_params_for(key.literal_value)
-        return None
+        @overload(lane_params, inline="always", prefer_literal=True)
+        def _lane_params_overload(key, F, j):
+            if isinstance(key, numba.types.IntegerLiteral):
+                return _lane_params_for(key.literal_value)
+            return None
+
+    return lane_params
 
 
 #: rows of the lane state ``S[N_S, L]``: q (rad), q' (rad/s), the controller state, the accumulators,
@@ -236,19 +261,6 @@ def reset_acc(acc: np.ndarray, j: int, reaching_tol: float, relative: bool, q0: 
 
 #: steps per sub-block whose time-only terms (reference, disturbance signal) are computed ahead
 SUB = 64
-
-
-@inline_kernel
-def plant_given(q: float, qdot: float, p: float, d: float, P) -> float:
-    """q'' of :func:`softsmc.core.plant_rhs` with the disturbance signal d(t) given (A1 channel as in
-    ``core.disturbance_accel``)."""
-    M = inertia(q, P.m, P.L)
-    d0 = M * d if P.dist_channel == 0 else d
-    return acceleration(q, qdot, P.kp * p, d0, P.m, P.L, P.g, P.full_gravity, P.stiffness, P.damping)
-
-
-_TRAJ_ROWS = tuple(ROW[f"traj_{c}"] for c in ("kind", "c0", "c1", "c2", "c3"))
-_DIST_ROWS = tuple(ROW[f"dist_{c}"] for c in ("amplitude", "frequency", "phase", "bias", "step", "step_time"))
 
 
 @kernel
@@ -293,10 +305,6 @@ def time_terms(F, S, noise, b0, n_sub, tt):
                 tt[4, j, b] = noise[j, b0 + b]
 
 
-#: rows of the generic kernel's per-step scratch array ``w[_DX, L]``: what one phase of the step hands the next
-_QM, _E1, _E2H, _CAN, _INJ, _GETA, _S, _L1, _L2, _DS, _TAU, _TAUAPP, _P, _U = range(14)
-_DX = 14
-assert N_STATE == 6, "advance writes the Euler update of the six controller states out"
 
 #: lanes of the specialised kernel: its lane matrix and state are exactly this wide (a compile-time
 #: constant, so that the compiler sees constant row strides; unused columns are finished lanes)
@@ -307,6 +315,84 @@ WIDTH = 64
 NARROW = 16
 #: the widths a specialised kernel is compiled for
 WIDTHS = (NARROW, WIDTH)
+assert N_STATE == 6, "the lane update writes the Euler update of the six controller states out"
+
+
+@inline_kernel
+def lane_update(S, j, live, qm, qd, qd1, st, P) -> None:
+    """The rest of one lane's step after :func:`softsmc.core.step` (``st``), written once for both kernels
+    as selects (a lane that is not ``live`` keeps its state and accumulators): the finiteness test
+    (divergence at t = k dt, status non-finite), the metric accumulation policy (full-rate statistics as
+    :func:`softsmc.core.closed_loop`'s; at recorded samples the RMSE (37) sums, A6, A9, A10; no signal is
+    saved), the explicit-Euler update, the bound test (divergence at (k + 1) dt, status out of bounds)."""
+    kk = S[S_K, j]
+    h = S[S_DT, j]
+    q = S[S_Q, j]
+    qdot = S[S_QDOT, j]
+    qh2 = S[S_X + State.qh2, j]
+    u, p, s = st.u, st.p, st.s
+    finite = core.finite_step(st)
+    go = live and finite
+    stop1 = live and not finite
+    # full-rate statistics, as closed_loop
+    du = abs(u - S[S_ACC + A_UPREV, j])
+    later = go and kk > 0.0
+    S[S_ACC + A_TV, j] = S[S_ACC + A_TV, j] + du if later else S[S_ACC + A_TV, j]
+    S[S_ACC + A_MDU, j] = du if later and du > S[S_ACC + A_MDU, j] else S[S_ACC + A_MDU, j]
+    S[S_ACC + A_UPREV, j] = u if go else S[S_ACC + A_UPREV, j]
+    S[S_ACC + A_MP, j] = max(S[S_ACC + A_MP, j], abs(p)) if go else S[S_ACC + A_MP, j]
+    # a step taken from a state with M(q) < 0 (the plant's own M(q), shared with the plant's)
+    negm = go and inertia(q, P.m, P.L) < 0.0
+    S[S_ACC + A_NEGM, j] = S[S_ACC + A_NEGM, j] + 1.0 if negm else S[S_ACC + A_NEGM, j]
+    # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6, A9, A10
+    rec = go and kk == S[S_ACC + A_NEXT, j]
+    eq = qd - q
+    ev = qd1 - qdot
+    em = qd - qm
+    eo = qd1 - qh2
+    S[S_ACC + A_SQ, j] = S[S_ACC + A_SQ, j] + eq * eq if rec else S[S_ACC + A_SQ, j]
+    S[S_ACC + A_SQD, j] = S[S_ACC + A_SQD, j] + ev * ev if rec else S[S_ACC + A_SQD, j]
+    S[S_ACC + A_SQM, j] = S[S_ACC + A_SQM, j] + em * em if rec else S[S_ACC + A_SQM, j]
+    S[S_ACC + A_SQO, j] = S[S_ACC + A_SQO, j] + eo * eo if rec else S[S_ACC + A_SQO, j]
+    acs = abs(s)
+    tol = S[S_ACC + A_BOUND, j]
+    rec0 = rec and S[S_ACC + A_ROWS, j] == 0.0  # the first recorded sample
+    first = rec0 and tol < 0.0  # relative: a fraction of |s(t0)|
+    S[S_ACC + A_BOUND, j] = (-tol * acs if acs != 0.0 else -tol) if first else tol
+    s0 = s if rec0 else S[S_ACC + A_S0, j]
+    S[S_ACC + A_S0, j] = s0
+    cross = rec and S[S_ACC + A_CROSS, j] < 0.0 and (s == 0.0 or (s0 > 0.0 and s < 0.0)
+                                                     or (s0 < 0.0 and s > 0.0))  # fmt: skip
+    S[S_ACC + A_CROSS, j] = kk if cross else S[S_ACC + A_CROSS, j]
+    out = rec and not (acs <= S[S_ACC + A_BOUND, j])  # NaN counts as outside
+    S[S_ACC + A_LOUT, j] = kk if out else S[S_ACC + A_LOUT, j]
+    S[S_ACC + A_LREC, j] = kk if rec else S[S_ACC + A_LREC, j]
+    S[S_ACC + A_ROWS, j] = S[S_ACC + A_ROWS, j] + 1.0 if rec else S[S_ACC + A_ROWS, j]
+    S[S_ACC + A_NEXT, j] = S[S_ACC + A_NEXT, j] + S[S_DEC, j] if rec else S[S_ACC + A_NEXT, j]
+    # explicit Euler (q' = q'' integrated; q' of the plant is the state's qdot itself)
+    q1 = q + h * qdot
+    qdot1 = qdot + h * st.ddq
+    S[S_Q, j] = q1 if go else q
+    S[S_QDOT, j] = qdot1 if go else qdot
+    qh1, qh3 = S[S_X + State.qh1, j], S[S_X + State.qh3, j]
+    z, xi, eta = S[S_X + State.z, j], S[S_X + State.xi, j], S[S_X + State.eta, j]
+    S[S_X + State.qh1, j] = qh1 + h * st.dqh1 if go else qh1
+    S[S_X + State.qh2, j] = qh2 + h * st.dqh2 if go else qh2
+    S[S_X + State.qh3, j] = qh3 + h * st.dqh3 if go else qh3
+    S[S_X + State.z, j] = z + h * st.dz if go else z
+    S[S_X + State.xi, j] = xi + h * st.dxi if go else xi
+    S[S_X + State.eta, j] = eta + h * st.deta if go else eta
+    # the largest |q| of the states reached (also one the bound test refuses; NaN is not larger)
+    maxq = S[S_ACC + A_MAXQ, j]
+    S[S_ACC + A_MAXQ, j] = abs(q1) if go and abs(q1) > maxq else maxq
+    # the bound test after the update (divergence at (k + 1) dt), steps taken, done
+    S[S_K, j] = kk + 1.0 if go else kk
+    stop2 = go and not core.in_bounds(q1, qdot1, P)
+    stop = stop1 or stop2
+    S[S_ACC + A_DIV, j] = (STATUS_NON_FINITE if stop1 else STATUS_OUT_OF_BOUNDS) if stop else S[S_ACC + A_DIV, j]
+    S[S_ACC + A_TDIV, j] = (kk * h if stop1 else (kk + 1.0) * h) if stop else S[S_ACC + A_TDIV, j]
+    done = stop or (go and kk + 1.0 >= S[S_N, j])
+    S[S_ACC + A_DONE, j] = 1.0 if done else S[S_ACC + A_DONE, j]
 
 
 @kernel
@@ -320,17 +406,12 @@ def advance(key, width, F, S, noise, n_block):
     both exactly ``width`` lanes wide (checked by :func:`run`), ``noise[j, b]`` the measurement
     noise of lane j at this block's step b (no columns: none).
 
-    One step of every lane is one loop over the lanes whose body is :func:`softsmc.core.control`
-    and :func:`softsmc.core.plant_rhs` written as their parts (observer coupling, surface, law,
-    input and saturation, observer, plant), calling the same part kernels as the scalar loop in
-    the same order, then the statistics, the explicit-Euler update and the divergence tests. The
-    body holds no branch around a lane: every lane is computed, and a finished lane's state and
-    accumulators are kept by selects, so with constant parts it is straight-line code, which the
-    compiler vectorises across lanes (and within which it shares what two parts compute alike,
-    such as the drift f(q1, qh2) of the feedforward and of the observer). The tests are
-    :func:`softsmc.core.closed_loop`'s: the finiteness test (divergence at t), then the bound
-    test after the Euler update (divergence at (k + 1) dt). Returns the number of lanes still
-    running.
+    One step of every lane is one loop over the lanes whose body is the one step
+    :func:`softsmc.core.step` of every loop on the lane's state and time terms, then
+    :func:`lane_update`. The body holds no branch around a lane: every lane is computed, and a finished
+    lane's state and accumulators are kept by selects, so with constant parts it is straight-line code,
+    which the compiler vectorises across lanes (and within which it shares what two parts compute alike,
+    such as the drift f(q1, qh2) of the feedforward and of the observer). Returns the number of lanes still running.
     """
     literally(key)
     literally(width)
@@ -349,92 +430,14 @@ def advance(key, width, F, S, noise, n_block):
         for bb in range(n_sub):
             for j in range(n):
                 P = lane_params(key, F, j)
-                kk = S[S_K, j]
-                h = S[S_DT, j]
-                live = S[S_ACC + A_DONE, j] == 0.0 and kk < S[S_N, j]
+                live = S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] < S[S_N, j]
                 q = S[S_Q, j]
-                qdot = S[S_QDOT, j]
-                qh1, qh2, qh3 = S[S_X + State.qh1, j], S[S_X + State.qh2, j], S[S_X + State.qh3, j]
-                z, xi, eta = S[S_X + State.z, j], S[S_X + State.xi, j], S[S_X + State.eta, j]
-                qd, qd1, qd2, dist = tt[0, j, bb], tt[1, j, bb], tt[2, j, bb], tt[3, j, bb]
-                # control (core.control): errors (E3, (9)), coupling, surface, law, input, observer
                 qm = q + tt[4, j, bb] if has_noise else q
-                e1 = qm - qd
-                e2h = qh2 - (qd if P.e2h_literal else qd1)
-                cancel, inj, g_eta = core.observer_coupling(qh1 - qm, P)
-                s, _sb, l1, l2, ds, _sing, _zb, _nb = core.surface(e1, e2h, qh2, P)
-                tau = cancel + ctl.model_feedforward(qm, qh2, qd2, qh3, P.use_q3)
-                tau -= l1
-                tau -= P.sto_sign * inj  # E10
-                tau -= l2
-                tau, _ks1, _ks2, _kp1, _kp2, dz, dxi = core.law(tau, s, z, xi, P)
-                tau += g_eta * eta
-                deta = ds * inj  # (25)
-                p, u, tau_applied = core.applied_input(tau, qm, qh2, P)
-                d1, d2, d3 = core.observer_rhs(qm, qh1, qh2, qh3, tau_applied, P)
-                # plant (36), the finiteness test (divergence at t = k dt, before the update)
-                ddq = plant_given(q, qdot, p, dist, P)
-                finite = math.isfinite(u) and math.isfinite(ddq) and math.isfinite(d2) and math.isfinite(dz)
-                go = live and finite
-                stop1 = live and not finite
-                # full-rate statistics, as closed_loop
-                du = abs(u - S[S_ACC + A_UPREV, j])
-                later = go and kk > 0.0
-                S[S_ACC + A_TV, j] = S[S_ACC + A_TV, j] + du if later else S[S_ACC + A_TV, j]
-                S[S_ACC + A_MDU, j] = du if later and du > S[S_ACC + A_MDU, j] else S[S_ACC + A_MDU, j]
-                S[S_ACC + A_UPREV, j] = u if go else S[S_ACC + A_UPREV, j]
-                S[S_ACC + A_MP, j] = max(S[S_ACC + A_MP, j], abs(p)) if go else S[S_ACC + A_MP, j]
-                # a step taken from a state with M(q) < 0 (the plant's own M(q), shared with plant_given)
-                negm = go and inertia(q, P.m, P.L) < 0.0
-                S[S_ACC + A_NEGM, j] = S[S_ACC + A_NEGM, j] + 1.0 if negm else S[S_ACC + A_NEGM, j]
-                # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6, A9, A10
-                rec = go and kk == S[S_ACC + A_NEXT, j]
-                eq = qd - q
-                ev = qd1 - qdot
-                em = qd - qm
-                eo = qd1 - qh2
-                S[S_ACC + A_SQ, j] = S[S_ACC + A_SQ, j] + eq * eq if rec else S[S_ACC + A_SQ, j]
-                S[S_ACC + A_SQD, j] = S[S_ACC + A_SQD, j] + ev * ev if rec else S[S_ACC + A_SQD, j]
-                S[S_ACC + A_SQM, j] = S[S_ACC + A_SQM, j] + em * em if rec else S[S_ACC + A_SQM, j]
-                S[S_ACC + A_SQO, j] = S[S_ACC + A_SQO, j] + eo * eo if rec else S[S_ACC + A_SQO, j]
-                acs = abs(s)
-                tol = S[S_ACC + A_BOUND, j]
-                rec0 = rec and S[S_ACC + A_ROWS, j] == 0.0  # the first recorded sample
-                first = rec0 and tol < 0.0  # relative: a fraction of |s(t0)|
-                S[S_ACC + A_BOUND, j] = (-tol * acs if acs != 0.0 else -tol) if first else tol
-                s0 = s if rec0 else S[S_ACC + A_S0, j]
-                S[S_ACC + A_S0, j] = s0
-                cross = rec and S[S_ACC + A_CROSS, j] < 0.0 and (s == 0.0 or (s0 > 0.0 and s < 0.0)
-                                                                 or (s0 < 0.0 and s > 0.0))  # fmt: skip
-                S[S_ACC + A_CROSS, j] = kk if cross else S[S_ACC + A_CROSS, j]
-                out = rec and not (acs <= S[S_ACC + A_BOUND, j])  # NaN counts as outside
-                S[S_ACC + A_LOUT, j] = kk if out else S[S_ACC + A_LOUT, j]
-                S[S_ACC + A_LREC, j] = kk if rec else S[S_ACC + A_LREC, j]
-                S[S_ACC + A_ROWS, j] = S[S_ACC + A_ROWS, j] + 1.0 if rec else S[S_ACC + A_ROWS, j]
-                S[S_ACC + A_NEXT, j] = S[S_ACC + A_NEXT, j] + S[S_DEC, j] if rec else S[S_ACC + A_NEXT, j]
-                # explicit Euler (q' = q'' integrated; q' of plant_rhs is the state's qdot itself)
-                q1 = q + h * qdot
-                qdot1 = qdot + h * ddq
-                S[S_Q, j] = q1 if go else q
-                S[S_QDOT, j] = qdot1 if go else qdot
-                S[S_X + State.qh1, j] = qh1 + h * d1 if go else qh1
-                S[S_X + State.qh2, j] = qh2 + h * d2 if go else qh2
-                S[S_X + State.qh3, j] = qh3 + h * d3 if go else qh3
-                S[S_X + State.z, j] = z + h * dz if go else z
-                S[S_X + State.xi, j] = xi + h * dxi if go else xi
-                S[S_X + State.eta, j] = eta + h * deta if go else eta
-                # the largest |q| of the states reached (also one the bound test refuses; NaN is not larger)
-                maxq = S[S_ACC + A_MAXQ, j]
-                S[S_ACC + A_MAXQ, j] = abs(q1) if go and abs(q1) > maxq else maxq
-                # the bound test after the update (divergence at (k + 1) dt), steps taken, done
-                S[S_K, j] = kk + 1.0 if go else kk
-                stop2 = go and (not (math.isfinite(q1) and math.isfinite(qdot1)) or abs(q1) > P.q_bound
-                                or abs(qdot1) > P.qdot_bound)  # fmt: skip
-                stop = stop1 or stop2
-                S[S_ACC + A_DIV, j] = 1.0 if stop else S[S_ACC + A_DIV, j]
-                S[S_ACC + A_TDIV, j] = (kk * h if stop1 else (kk + 1.0) * h) if stop else S[S_ACC + A_TDIV, j]
-                done = stop or (go and kk + 1.0 >= S[S_N, j])
-                S[S_ACC + A_DONE, j] = 1.0 if done else S[S_ACC + A_DONE, j]
+                qd, qd1 = tt[0, j, bb], tt[1, j, bb]
+                st = core.step(qm, q, S[S_QDOT, j], S[S_X + State.qh1, j], S[S_X + State.qh2, j],
+                               S[S_X + State.qh3, j], S[S_X + State.z, j], S[S_X + State.xi, j],
+                               S[S_X + State.eta, j], qd, qd1, tt[2, j, bb], tt[3, j, bb], P)  # fmt: skip
+                lane_update(S, j, live, qm, qd, qd1, st, P)
         b0 += n_sub
     running = 0
     for j in range(n):
@@ -445,170 +448,40 @@ def advance(key, width, F, S, noise, n_block):
 
 @kernel
 def advance_generic(F, S, noise, n_block):
-    """:func:`advance` for the generic key 0: the same steps, every field read from ``F``, with a
-    branch around each finished lane instead of selects. Nothing in it is constant, so nothing
-    vectorises; what it gains is overlap: one step of every lane is six short loops over the lanes, one per part of
-    :func:`softsmc.core.control` and :func:`softsmc.core.plant_rhs` (observer coupling, surface,
-    law, input and saturation, observer, then plant + statistics + explicit Euler), each calling
-    the same part kernel as the scalar loop in the same order: short loop bodies let the CPU
-    overlap the lanes' independent chains. The tests are :func:`softsmc.core.closed_loop`'s:
-    the finiteness test (divergence at t), then the bound test after the Euler update
-    (divergence at (k + 1) dt). Returns the number of lanes still running.
+    """:func:`advance` for the generic key 0: the same :func:`softsmc.core.step` and :func:`lane_update`,
+    every field read from ``F``, with a branch around each finished lane. Nothing in it is constant, so nothing
+    vectorises; what it gains is that it skips finished lanes. Returns the number of lanes still running.
+
+    Both kernels call the step and the update directly: through one more inline function between them
+    (a ``lane_step`` that called both) numba 0.68 lost the update's store of the done flag in this kernel.
     """
     n = F.shape[1]
     has_noise = noise.shape[1] > 0
     tt = np.zeros((5, n, SUB))
-    w = np.zeros((_DX, n))
-    dx = np.zeros((N_STATE, n))
-    y = S[S_Q:S_QDOT + 1]
-    xc = S[S_X:S_X + N_STATE]
-    acc = S[S_ACC:S_ACC + N_ACC]
-    k = S[S_K]
-    dt = S[S_DT]
-    n_steps = S[S_N]
-    decimation = S[S_DEC]
+    for j in range(n):
+        if S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] >= S[S_N, j]:
+            S[S_ACC + A_DONE, j] = 1.0
     b0 = 0
     while b0 < n_block:
         n_sub = min(SUB, n_block - b0)
         time_terms(F, S, noise, b0, n_sub, tt)
         for bb in range(n_sub):
-            # observer coupling: errors (E3, (9)) and what the law cancels of the injection
             for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                if k[j] >= n_steps[j]:
-                    acc[A_DONE, j] = 1.0
+                if S[S_ACC + A_DONE, j] != 0.0:
                     continue
                 P = lane_params(0, F, j)
-                qm = y[0, j] + tt[4, j, bb] if has_noise else y[0, j]
-                qd = tt[0, j, bb]
-                w[_QM, j] = qm
-                w[_E1, j] = qm - qd
-                w[_E2H, j] = xc[State.qh2, j] - (qd if P.e2h_literal else tt[1, j, bb])
-                cancel, inj, g_eta = core.observer_coupling(xc[State.qh1, j] - qm, P)
-                w[_CAN, j] = cancel
-                w[_INJ, j] = inj
-                w[_GETA, j] = g_eta
-            # surface
-            for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                P = lane_params(0, F, j)
-                s, _sb, l1, l2, ds, _sing, _zb, _nb = core.surface(w[_E1, j], w[_E2H, j], xc[State.qh2, j], P)
-                w[_S, j] = s
-                w[_L1, j] = l1
-                w[_L2, j] = l2
-                w[_DS, j] = ds
-            # model feedforward, equivalent terms, reaching law
-            for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                P = lane_params(0, F, j)
-                tau = w[_CAN, j] + ctl.model_feedforward(w[_QM, j], xc[State.qh2, j], tt[2, j, bb], xc[State.qh3, j],
-                                                         P.use_q3)  # fmt: skip
-                tau -= w[_L1, j]
-                tau -= P.sto_sign * w[_INJ, j]  # E10
-                tau -= w[_L2, j]
-                tau, _ks1, _ks2, _kp1, _kp2, dz, dxi = core.law(tau, w[_S, j], xc[State.z, j], xc[State.xi, j], P)
-                w[_TAU, j] = tau + w[_GETA, j] * xc[State.eta, j]
-                dx[State.z, j] = dz
-                dx[State.xi, j] = dxi
-                dx[State.eta, j] = w[_DS, j] * w[_INJ, j]  # (25)
-            # physical input and pressure through the controller's model, saturation
-            for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                P = lane_params(0, F, j)
-                p, u, tau_applied = core.applied_input(w[_TAU, j], w[_QM, j], xc[State.qh2, j], P)
-                w[_P, j] = p
-                w[_U, j] = u
-                w[_TAUAPP, j] = tau_applied
-            # observer, driven by the applied control
-            for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                P = lane_params(0, F, j)
-                d1, d2, d3 = core.observer_rhs(w[_QM, j], xc[State.qh1, j], xc[State.qh2, j], xc[State.qh3, j],
-                                               w[_TAUAPP, j], P)  # fmt: skip
-                dx[State.qh1, j] = d1
-                dx[State.qh2, j] = d2
-                dx[State.qh3, j] = d3
-            # plant (36), divergence, statistics, metrics, explicit Euler
-            for j in range(n):
-                if acc[A_DONE, j] != 0.0:
-                    continue
-                P = lane_params(0, F, j)
-                kk = k[j]
-                h = dt[j]
-                q = y[0, j]
-                qdot = y[1, j]
-                p = w[_P, j]
-                u = w[_U, j]
-                ddq = plant_given(q, qdot, p, tt[3, j, bb], P)
-                if not (math.isfinite(u) and math.isfinite(ddq) and math.isfinite(dx[State.qh2, j])
-                        and math.isfinite(dx[State.z, j])):  # fmt: skip
-                    acc[A_DIV, j] = 1.0
-                    acc[A_TDIV, j] = kk * h
-                    acc[A_DONE, j] = 1.0
-                    continue
-                # full-rate statistics, as closed_loop
-                if kk > 0:
-                    du = abs(u - acc[A_UPREV, j])
-                    acc[A_TV, j] += du
-                    if du > acc[A_MDU, j]:
-                        acc[A_MDU, j] = du
-                acc[A_UPREV, j] = u
-                acc[A_MP, j] = max(acc[A_MP, j], abs(p))
-                if inertia(q, P.m, P.L) < 0.0:  # a step taken from a state with M(q) < 0
-                    acc[A_NEGM, j] += 1.0
-                # recorded samples: the RMSE (37) sums (A9, A10) and the reaching time (A6)
-                if kk == acc[A_NEXT, j]:  # the next multiple of the decimation
-                    eq = tt[0, j, bb] - q
-                    ev = tt[1, j, bb] - qdot
-                    em = tt[0, j, bb] - w[_QM, j]
-                    eo = tt[1, j, bb] - xc[State.qh2, j]
-                    acc[A_SQ, j] += eq * eq
-                    acc[A_SQD, j] += ev * ev
-                    acc[A_SQM, j] += em * em
-                    acc[A_SQO, j] += eo * eo
-                    sv = w[_S, j]
-                    acs = abs(sv)
-                    if acc[A_ROWS, j] == 0.0:
-                        acc[A_S0, j] = sv
-                        tol = acc[A_BOUND, j]
-                        if tol < 0.0:  # relative: a fraction of |s(t0)|; the tolerance itself if s(t0) = 0
-                            acc[A_BOUND, j] = -tol * acs if acs != 0.0 else -tol
-                    if not (acs <= acc[A_BOUND, j]):  # NaN counts as outside
-                        acc[A_LOUT, j] = kk
-                    s0 = acc[A_S0, j]
-                    if acc[A_CROSS, j] < 0.0 and (sv == 0.0 or (s0 > 0.0 and sv < 0.0) or (s0 < 0.0 and sv > 0.0)):
-                        acc[A_CROSS, j] = kk
-                    acc[A_LREC, j] = kk
-                    acc[A_ROWS, j] += 1.0
-                    acc[A_NEXT, j] += decimation[j]
-                # explicit Euler (q' = q'' integrated; q' of plant_rhs is the state's qdot itself)
-                q += h * qdot
-                qdot += h * ddq
-                y[0, j] = q
-                y[1, j] = qdot
-                for i in range(N_STATE):
-                    xc[i, j] += h * dx[i, j]
-                kk += 1.0
-                k[j] = kk
-                if abs(q) > acc[A_MAXQ, j]:  # the largest |q| of the states reached (also one the bound test refuses)
-                    acc[A_MAXQ, j] = abs(q)
-                if not (math.isfinite(q) and math.isfinite(qdot)) or abs(q) > P.q_bound or abs(qdot) > P.qdot_bound:
-                    acc[A_DIV, j] = 1.0
-                    acc[A_TDIV, j] = kk * h
-                    acc[A_DONE, j] = 1.0
+                q = S[S_Q, j]
+                qm = q + tt[4, j, bb] if has_noise else q
+                qd, qd1 = tt[0, j, bb], tt[1, j, bb]
+                st = core.step(qm, q, S[S_QDOT, j], S[S_X + State.qh1, j], S[S_X + State.qh2, j],
+                               S[S_X + State.qh3, j], S[S_X + State.z, j], S[S_X + State.xi, j],
+                               S[S_X + State.eta, j], qd, qd1, tt[2, j, bb], tt[3, j, bb], P)  # fmt: skip
+                lane_update(S, j, True, qm, qd, qd1, st, P)
         b0 += n_sub
     running = 0
     for j in range(n):
-        if acc[A_DONE, j] == 0.0:
-            if k[j] >= n_steps[j]:
-                acc[A_DONE, j] = 1.0
-            else:
-                running += 1
+        if S[S_ACC + A_DONE, j] == 0.0:
+            running += 1
     return running
 
 
@@ -641,3 +514,32 @@ def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int)
     if entry is None:
         entry = _compiled[sig] = advance.compile(sig)
     return entry(int(key), int(width), F, S, noise, int(n_block))
+
+
+_KERNELS = ("time_terms", "lane_update", "advance", "advance_generic")
+
+
+def _install(fz) -> None:
+    """Install the key layout and the lane-matrix rows generated by :func:`softsmc.parts.freeze`; after the
+    first registry state, fresh dispatchers of the kernels (they compile against the new record and dispatch)."""
+    g = globals()
+    layout = core.RECORD_LAYOUT
+    row = {name: i for i, (name, _) in enumerate(layout)}
+    g.update(ROW=row, N_ROWS=len(layout), _CODE_FIELDS=fz.code_fields, _EXP_FIELDS=fz.exp_fields,
+             _USES=fz.uses, _GENERAL_OK=fz.general, lane_params=_make_lane_params(),
+             _TRAJ_ROWS=tuple(row[f"traj_{c}"] for c in ("kind", "c0", "c1", "c2", "c3")),
+             _DIST_ROWS=tuple(row[f"dist_{c}"] for c in ("amplitude", "frequency", "phase", "bias", "step",
+                                                          "step_time")))  # fmt: skip
+    code_bits = sum(w for _, _, w in fz.code_fields)
+    g["_EXP_SHIFT"] = {name: 1 + code_bits + _EXP_BITS * i for i, name in enumerate(fz.exp_fields)}
+    if 1 + code_bits + _EXP_BITS * len(fz.exp_fields) > _KEY_BITS:
+        g["_EXP_SHIFT"] = {}  # too many exponents for one key: every lane runs the generic kernel
+    _generated.clear()
+    _compiled.clear()
+    if fz.generation > 0 and not JIT_DISABLED:
+        for name in _KERNELS:
+            wrap = inline_kernel if name == "lane_update" else kernel
+            g[name] = wrap(g[name].py_func)
+
+
+parts.on_freeze(_install)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from softsmc import controllers as _ctl
@@ -262,11 +262,13 @@ class NFTSMController:
 
 @dataclass(frozen=True)
 class SchemeGains:
-    """Observer, surface and controller parameters of one scheme of Table 1."""
+    """Observer, surface and controller parameters of one scheme: instances of the gains dataclasses of its
+    parts (:attr:`softsmc.schemes.SchemeSpec.gain_classes`, checked by :func:`softsmc.schemes.build`), so a
+    registered part's gains need no change here."""
 
-    observer: HOSMGains | STOGains
-    surface: LSMSurface | FTSMSurface | NFTSMSurface | ProposedSurface
-    controller: AdaptiveSTC | NFTSMController
+    observer: object
+    surface: object
+    controller: object
 
     def as_dict(self) -> dict[str, float]:
         out: dict[str, float] = {}
@@ -283,11 +285,17 @@ class GainSet:
     name: str
     plant: PlantParams
     schemes: dict[str, SchemeGains]
+    #: registered schemes whose tables this set lacks (optional for extensions): scheme -> the missing tables
+    missing: dict[str, str] = field(default_factory=dict)
 
     def __getitem__(self, scheme: str) -> SchemeGains:
         try:
             return self.schemes[scheme]
         except KeyError:
+            if scheme in self.missing:
+                raise ValueError(f"gain set {self.name!r} has no gains for scheme {scheme!r}: missing "
+                                 f"{self.missing[scheme]} (add the table to gains.toml or register it: "
+                                 "softsmc.register_gains)") from None
             valid = sorted(self.schemes)
             raise ValueError(f"gain set {self.name!r} has no scheme {scheme!r}; valid: {valid}") from None
 

@@ -36,18 +36,12 @@ import math
 from dataclasses import dataclass
 
 from softsmc import core
+from softsmc import parts as _parts
 from softsmc._jit import enable_cache
 from softsmc.disturbances import Disturbance
 from softsmc.errata import ERRATA, Variants
-from softsmc.params import (
-    GAIN_CLASSES,
-    AdaptiveSTC,
-    Limits,
-    PlantParams,
-    ProposedSurface,
-    SchemeGains,
-)
-from softsmc.parts import LAWS, OBSERVERS, PARTS, SURFACES, Law, Observer, Surface, get_part
+from softsmc.params import Limits, PlantParams, SchemeGains
+from softsmc.parts import KINDS, LAWS, OBSERVERS, SURFACES, Law, Observer, Surface, get_part
 from softsmc.signals import SIGNALS
 from softsmc.trajectories import Trajectory
 
@@ -66,6 +60,8 @@ class SchemeSpec:
     observer, surface, law : part names of :mod:`softsmc.parts`.
     controller : display name of the law with its equation number (default: the law's).
     ablation : an ablation of ``parent`` (excluded from :data:`SCHEME_NAMES` and Table 2).
+    paper : the paper reports this scheme (Table 1/2: its printed numbers are compared); a row that is
+        neither in the paper nor an ablation is an extension (a composition or a plugin's scheme).
     parent : the scheme an ablation differs from by one ingredient.
     gains_from : gains.toml tables of the observer, surface and law gains; None means the
         observer's shared table (``[set.hosm]``, ``[set.sto]``) or the scheme's own table.
@@ -83,12 +79,15 @@ class SchemeSpec:
     parent: str | None = None
     gains_from: tuple[str | None, str | None, str | None] = (None, None, None)
     doc: str = ""
+    paper: bool = False
 
     def __post_init__(self) -> None:
-        for kind in PARTS:
+        for kind in KINDS:
             get_part(kind, getattr(self, kind))
         if self.ablation and not self.parent:
             raise ValueError(f"scheme {self.name!r}: an ablation needs its parent scheme")
+        if self.ablation and self.paper:
+            raise ValueError(f"scheme {self.name!r}: a row is a paper row or an ablation, not both")
         if len(self.gains_from) != 3:
             raise ValueError(f"scheme {self.name!r}: gains_from must name three tables (observer, surface, law)")
 
@@ -114,6 +113,11 @@ class SchemeSpec:
         return tuple(p.code for p in self.parts)
 
     @property
+    def kind(self) -> str:
+        """"paper" (a row of Table 1), "ablation" or "extension" (neither: a composition or a plugin's)."""
+        return "paper" if self.paper else ("ablation" if self.ablation else "extension")
+
+    @property
     def adaptive(self) -> bool:
         return self.law_part.adaptive
 
@@ -130,7 +134,7 @@ class SchemeSpec:
     def gain_tables(self) -> tuple[str, str, str]:
         """The gains.toml tables (within a gain set) of the observer, surface and law gains."""
         o, s, c = self.gains_from
-        return (o or self.observer_part.gain_table, s or self.name, c or self.name)
+        return (o or self.observer_part.table, s or self.name, c or self.name)
 
     @property
     def surface_unit(self) -> str:
@@ -150,12 +154,14 @@ class SchemeSpec:
 
 
 _PAPER = (
-    SchemeSpec("sto-lsm", "STO+LSM", "#d62728", "sto", "lsm", "stc", "STC (25)", doc="Table 1, (22)-(26)"),
-    SchemeSpec("hosm-lsm", "HOSM+LSM", "#1f77b4", "hosm", "lsm", "stc", "STC (35)", doc="Table 1, (35)"),
-    SchemeSpec("hosm-nftsm", "HOSM+NFTSM", "#2ca02c", "hosm", "nftsm", "nftsm33", doc="Table 1, (31)-(34)"),
-    SchemeSpec("hosm-ftsm", "HOSM+FTSM", "#ff7f0e", "hosm", "ftsm", "stc", "STC (29)", doc="Table 1, (27)-(30)"),
-    SchemeSpec("proposed", "Proposed", "#c531c5", "hosm", "proposed", "stc15", doc="Table 1, (8)-(21)"),
-)
+    SchemeSpec("sto-lsm", "STO+LSM", "#d62728", "sto", "lsm", "stc", "STC (25)", doc="Table 1, (22)-(26)", paper=True),
+    SchemeSpec("hosm-lsm", "HOSM+LSM", "#1f77b4", "hosm", "lsm", "stc", "STC (35)", doc="Table 1, (35)", paper=True),
+    SchemeSpec("hosm-nftsm", "HOSM+NFTSM", "#2ca02c", "hosm", "nftsm", "nftsm33", doc="Table 1, (31)-(34)",
+               paper=True),
+    SchemeSpec("hosm-ftsm", "HOSM+FTSM", "#ff7f0e", "hosm", "ftsm", "stc", "STC (29)", doc="Table 1, (27)-(30)",
+               paper=True),
+    SchemeSpec("proposed", "Proposed", "#c531c5", "hosm", "proposed", "stc15", doc="Table 1, (8)-(21)", paper=True),
+)  # fmt: skip
 
 _ABLATIONS = (
     SchemeSpec("proposed-fixed", "Proposed, fixed gains", "#8c564b", "hosm", "proposed", "stc15-fixed",
@@ -211,7 +217,8 @@ def scheme_table(names: tuple[str, ...] | None = None):
         spec = get_scheme(name)
         obs, surf, law = spec.equations
         rows.append({"scheme": name, "label": spec.label, "observer": obs, "surface": surf, "law": law,
-                     "adaptive": spec.adaptive, "ablation": spec.ablation, "parent": spec.parent or "",
+                     "adaptive": spec.adaptive, "ablation": spec.ablation, "paper": spec.paper,
+                     "parent": spec.parent or "",
                      "surface_unit": spec.surface_unit, "errata": " ".join(spec.errata), "doc": spec.doc})  # fmt: skip
     return pd.DataFrame(rows).set_index("scheme")
 
@@ -248,13 +255,10 @@ def _expect(scheme: str, part: str, obj, cls) -> None:
 
 
 def _check_codes(spec: SchemeSpec) -> None:
-    for kind, part in zip(PARTS, spec.parts, strict=True):
-        implemented = PARTS[kind][1]
-        if part.code not in implemented:
-            raise ValueError(
-                f"scheme {spec.name!r}: {kind} {part.name!r} has code {part.code}, which the compiled core "
-                f"does not implement (codes: {list(implemented)})"
-            )
+    for kind, part in zip(KINDS, spec.parts, strict=True):
+        if _parts.REGISTRIES[kind].get(part.name) is not part or part.kernels not in _parts._KERNEL_CODES[kind]:
+            raise ValueError(f"scheme {spec.name!r}: {kind} {part.name!r} is not a registered part, which the "
+                             f"compiled core does not implement (register it: softsmc.register)")
 
 
 def build(
@@ -268,7 +272,7 @@ def build(
     disturbance: Disturbance,
     limits: Limits | None = None,
     strict_condition: bool = False,
-) -> core.CoreParams:
+):
     """Assemble the compiled-loop parameters of one scheme.
 
     Parameters
@@ -297,27 +301,29 @@ def build(
     for part, obj, cls in zip(("observer", "surface", "controller"), (obs, surf, ctrl), spec.gain_classes,
                               strict=True):  # fmt: skip
         _expect(scheme, part, obj, cls)
-    if isinstance(ctrl, AdaptiveSTC):
-        ctrl.check_condition(strict=strict_condition)
+    check = getattr(ctrl, "check_condition", None)
+    if check is not None:  # a law with a gain condition, such as (18)
+        check(strict=strict_condition)
 
     def reading(eid: str) -> str:
         e = ERRATA[eid]
         return getattr(v, eid) if e.concerns(spec) else e.reference
 
+    _parts.freeze()
     values: dict[str, object] = {}
-    for cls in GAIN_CLASSES:  # gains of parts the scheme does not have: NaN, never read
+    for cls in _parts.gain_classes():  # gains of parts the scheme does not have: NaN, never read
         values.update(dict.fromkeys(core.record_fields(cls), math.nan))
-    for obj in (obs, surf, ctrl):
+    for part, obj in zip(spec.parts, (obs, surf, ctrl), strict=True):
         values.update(core.record_values(obj))
-    if isinstance(surf, ProposedSurface):
-        mu1, mu2 = surf.mu(literal=reading("E7") == "literal")  # (14), E7
-        lam13, lam14 = surf.sbar_gains  # E8
-        values.update(mu1=mu1, mu2=mu2, lam13=lam13, lam14=lam14)
-    values.update(core.record_values(plant))
-    values.update(core.record_values(model, suffix="_model"))
+        hook = getattr(part, "record", None)
+        if hook is not None:  # derived gains (the proposed surface's mu1, mu2 of (14), E7, and lam13, lam14, E8)
+            ns = _parts.namespace(part.gains)
+            values.update({f"{ns}_{k}": x for k, x in hook(obj, reading).items()})
+    values.update(core.record_values(plant, ""))
+    values.update(core.record_values(model, "", suffix="_model"))
     values.update(core.record_values(trajectory, prefix="traj_"))
     values.update(core.record_values(disturbance, prefix="dist_"))
-    values.update(core.record_values(lim))
+    values.update(core.record_values(lim, ""))
     o, s, c = spec.parts
     q3 = c.q3 == "always" or (c.q3 == "E11" and reading("E11") == "with-q3")
     values.update(

@@ -52,8 +52,19 @@ SIGNALS: tuple[str, ...] = (
 STAT_NAMES: tuple[str, ...] = (
     "steps", "diverged", "t_diverged", "max_du", "tv_u", "max_abs_u", "max_abs_p",
     "max_singular_term", "zero_base_events", "rows", "max_abs_tau", "saturated_steps",
-    "min_neg_power_base", "min_inertia", "max_abs_q", "negative_inertia_steps",
+    "min_neg_power_base", "min_inertia", "max_abs_q", "negative_inertia_steps", "status",
 )  # fmt: skip
+
+#: how a run ended (``stats["status"]``, a code of :class:`Status`): it took every step; a step's input,
+#: plant acceleration or rate of qh2 or z was not finite (the finiteness test, diverged at t = k dt); or the
+#: state an Euler update reached was not finite or beyond the bounds of ``Limits`` (diverged at (k + 1) dt)
+STATUS_NAMES: tuple[str, ...] = ("completed", "non_finite", "out_of_bounds")
+#: what each status says, for reports and error messages
+STATUS_TEXT: dict[str, str] = {
+    "completed": "completed every step",
+    "non_finite": "diverged: a non-finite input, plant acceleration or observer/adaptation rate",
+    "out_of_bounds": "diverged: the state left the bounds (|q| > q_bound, |q'| > qdot_bound or not finite)",
+}
 
 
 def _enum(name: str, names: tuple[str, ...]) -> type[IntEnum]:
@@ -66,6 +77,12 @@ State = _enum("State", STATE_NAMES)
 Diag = _enum("Diag", DIAG_NAMES)
 Loop = _enum("Loop", LOOP_NAMES)
 Stat = _enum("Stat", STAT_NAMES)
+Status = _enum("Status", STATUS_NAMES)
+
+
+def status_name(code: float) -> str:
+    """The :data:`STATUS_NAMES` entry of a status code (as stored in the float statistics)."""
+    return STATUS_NAMES[int(code)]
 
 N_STATE = len(STATE_NAMES)
 N_DIAG = len(DIAG_NAMES)

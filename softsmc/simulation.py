@@ -22,7 +22,7 @@ from softsmc.errata import Variants
 from softsmc.gainsets import load_gain_set
 from softsmc.params import GainSet, PlantParams, SchemeGains
 from softsmc.schemes import Limits, build, get_scheme
-from softsmc.signals import initial_state
+from softsmc.signals import initial_state, status_name
 from softsmc.trajectories import Trajectory, get_trajectory
 
 
@@ -99,6 +99,12 @@ class Result:
     @property
     def t_diverged(self) -> float:
         return float(self.stats["t_diverged"])
+
+    @property
+    def status(self) -> str:
+        """How the run ended: "completed", "non_finite" or "out_of_bounds" (:data:`softsmc.signals.STATUS_NAMES`;
+        :data:`softsmc.signals.STATUS_TEXT` says what each means)."""
+        return status_name(self.stats["status"])
 
     def __getitem__(self, signal: str) -> np.ndarray:
         try:

@@ -16,7 +16,7 @@ import pytest
 
 import softsmc
 from softsmc import Disturbance, Limits, SimConfig
-from softsmc.batch import METRIC_NAMES, Run, evaluate, evaluate_scalar, noise_stream
+from softsmc.batch import COLUMNS, METRIC_NAMES, Run, evaluate, evaluate_scalar, noise_stream
 from softsmc.plant import Q_SINGULAR
 from softsmc.readings import divergence_limits
 from tests.tolerances import ALGEBRA_REL
@@ -26,12 +26,15 @@ PHYSICS = ("peak_pressure_kPa", "min_inertia_kgm2", "max_abs_q_rad", "negative_i
 
 
 def _scalar(runs):
-    return pd.DataFrame([evaluate_scalar(r) for r in runs], columns=list(METRIC_NAMES))
+    return pd.DataFrame([evaluate_scalar(r) for r in runs], columns=list(COLUMNS))
 
 
 def _assert_same(batched: pd.DataFrame, scalar: pd.DataFrame, runs) -> None:
-    assert list(batched.columns) == list(METRIC_NAMES)
+    assert list(batched.columns) == list(COLUMNS)
     assert len(batched) == len(scalar) == len(runs)
+    # how each run ended, a readable status: the same in both loops, and "completed" exactly when not diverged
+    assert list(batched["status"]) == list(scalar["status"])
+    assert ((batched["status"] == "completed") == (batched["diverged"] == 0.0)).all()
     for name in METRIC_NAMES:
         a, b = batched[name].to_numpy(), scalar[name].to_numpy()
         nan = np.isnan(b)
@@ -87,6 +90,8 @@ def test_every_scheme_batched_equals_scalar(mixed):
     assert {r.scheme for r in runs} == set(softsmc.SCHEMES)
     batched = evaluate(runs, lanes=3, block=1000)
     _assert_same(batched, scalar, runs)
+    # both ways of diverging occur, each named: the finiteness test and the bound test
+    assert {"completed", "non_finite", "out_of_bounds"} <= set(batched["status"])
     # the batch really mixes diverged and running lanes within one scheme
     div = batched["diverged"].to_numpy().reshape(len(softsmc.SCHEMES), PER_SCHEME)
     assert (div[:, 0] == 0).all() and (div[:, 2] == 1).all() and div[:, 3].sum() >= 5
@@ -177,7 +182,7 @@ def test_general_exponent_kernel_equals_scalar():
     runs[-1] = Run("hosm-ftsm", {**runs[-1].kwargs, "disturbance": Disturbance(amplitude=1e7)})
     keys = {lanes.structure_key(batch.prepare(r).params) for r in runs}
     assert len(keys) == 1 and 0 not in keys  # one for every a2 (the E9 reading is a flag the kernel reads)
-    assert all((k >> lanes._EXP_SHIFT["a2"]) & 15 == lanes.GENERAL for k in keys)
+    assert all((k >> lanes._EXP_SHIFT["ftsm_a2"]) & 15 == lanes.GENERAL for k in keys)
     lanes._compiled.clear()
     a = evaluate(runs, block=1000)
     assert lanes.JIT_DISABLED or _compiled_widths(lanes) == {(k, lanes.NARROW) for k in keys}
@@ -371,7 +376,7 @@ def test_chattering_and_peaks_by_hand():
 
 def test_empty_input_and_progress():
     empty = evaluate([])
-    assert list(empty.columns) == list(METRIC_NAMES) and len(empty) == 0
+    assert list(empty.columns) == list(COLUMNS) and len(empty) == 0
     seen = []
     runs = [Run(s, {"config": SimConfig(T=0.05)}) for s in softsmc.SCHEME_NAMES] * 3
     evaluate(runs, lanes=2, block=100, progress=seen.append)
@@ -402,17 +407,18 @@ def test_bad_arguments():
 NO_JIT_SCRIPT = """
 import numpy as np, softsmc
 from softsmc import SimConfig
-from softsmc.batch import Run, evaluate, evaluate_scalar
+from softsmc.batch import METRIC_NAMES, Run, evaluate, evaluate_scalar
 runs = [Run(s, {"config": SimConfig(T=0.003, dt=1e-4, decimation=1)}, noise_sigma=1e-3 * (i % 2), noise_seed=i)
         for i, s in enumerate(softsmc.SCHEMES)]
-a = evaluate(runs, block=2).to_numpy()
-b = np.array([list(evaluate_scalar(r).values()) for r in runs])
+cols = list(METRIC_NAMES)
+a = evaluate(runs, block=2)[cols].to_numpy(dtype=float)
+b = np.array([[evaluate_scalar(r)[c] for c in cols] for r in runs])
 assert (np.isnan(a) == np.isnan(b)).all()
 ok = ~np.isnan(b)
 assert np.allclose(a[ok], b[ok], rtol=1e-9, atol=0.0), np.abs(a - b)
 import softsmc.batch as batch
 batch.SPECIALISE_MIN = 1  # the specialised kernel too (its fixed-width view is a reshape here)
-c = evaluate(runs, block=2).to_numpy()
+c = evaluate(runs, block=2)[cols].to_numpy(dtype=float)
 assert (np.isnan(c) == np.isnan(b)).all() and np.allclose(c[ok], b[ok], rtol=1e-9, atol=0.0), np.abs(c - b)
 print("ok")
 """

@@ -126,7 +126,8 @@ def test_structure_key_fixes_codes_and_used_exponents_only():
     F = np.repeat(lanes.lane_matrix_column(P)[:, None], 3, axis=1)
     params = lanes.lane_params
     assert np.array_equal([float(v) for v in params(0, F, 1)], [float(v) for v in P], equal_nan=True)
-    unused = {"a2", "a3", "b3", "a", "b", "b2"}  # exponents of surfaces HOSM+LSM does not have: NaN
+    # exponents of surfaces HOSM+LSM does not have: NaN
+    unused = {"ftsm_a2", "nftsm_a3", "nftsm_b3", "proposed_a", "proposed_b", "proposed_b2"}
     got = params(key, F, 1)._asdict()
     assert all(math.isnan(got[n]) for n in unused)
     names = [n for n in got if n not in unused]
@@ -134,7 +135,7 @@ def test_structure_key_fixes_codes_and_used_exponents_only():
     # an exponent a part reads but the key cannot hold: generic
     assert lanes.structure_key(P._replace(p1=0.6)) == 0
     # one it does not read (the HOSM+LSM scheme has no FTSM surface): still specialised, same key
-    assert lanes.structure_key(P._replace(a2=0.6)) == key
+    assert lanes.structure_key(P._replace(ftsm_a2=0.6)) == key
     # another part code: another key
     assert lanes.structure_key(P._replace(surface=P.surface + 1)) != key
 
@@ -144,17 +145,17 @@ def test_structure_key_takes_the_ftsm_exponent_as_general_unless_it_or_a2_minus_
     from softsmc.batch import Run, prepare
 
     P = prepare(Run("hosm-ftsm", {"config": SimConfig(T=0.01)})).params
-    shift = lanes._EXP_SHIFT["a2"]
+    shift = lanes._EXP_SHIFT["ftsm_a2"]
     assert (lanes.structure_key(P) >> shift) & 15 == lanes.EXPONENTS.index(0.75)  # the reference: a constant
-    general = lanes.structure_key(P._replace(a2=0.66))
+    general = lanes.structure_key(P._replace(ftsm_a2=0.66))
     assert (general >> shift) & 15 == lanes.GENERAL
-    assert lanes.structure_key(P._replace(a2=0.61)) == general  # one key for every such a2
-    assert lanes.structure_key(P._replace(a2=1.75)) == 0  # a2 - 1 = 3/4: a shortcut of apow
-    assert lanes.structure_key(P._replace(a2=math.nan)) == 0
-    assert lanes.structure_key(P._replace(a2=0.66, p1=0.6)) == 0  # the observer's exponents cannot be general
+    assert lanes.structure_key(P._replace(ftsm_a2=0.61)) == general  # one key for every such a2
+    assert lanes.structure_key(P._replace(ftsm_a2=1.75)) == 0  # a2 - 1 = 3/4: a shortcut of apow
+    assert lanes.structure_key(P._replace(ftsm_a2=math.nan)) == 0
+    assert lanes.structure_key(P._replace(ftsm_a2=0.66, p1=0.6)) == 0  # the observer's exponents cannot be general
     # the generated lane parameters hand the value itself (a general exponent) to the parts
-    F = lanes.lane_matrix_column(P._replace(a2=0.66))[:, None]
-    assert float(lanes.lane_params(general, F, 0).a2) == 0.66
+    F = lanes.lane_matrix_column(P._replace(ftsm_a2=0.66))[:, None]
+    assert float(lanes.lane_params(general, F, 0).ftsm_a2) == 0.66
 
 
 def test_shortcuts_are_the_exponents_apow_tests():

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import softsmc
-from softsmc import SimConfig, Variants, core, parts, schemes, signals, simulate
+from softsmc import SimConfig, Variants, core, lanes, parts, schemes, signals, simulate
 from softsmc import surfaces as srf
 from softsmc.controllers import adaptive_gains
 from softsmc.disturbances import Disturbance
@@ -27,8 +27,9 @@ from tests.tolerances import ALGEBRA_ABS, HAND_ABS, HAND_REL, JIT_RTOL, ROUNDOFF
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = SimConfig(T=2.0, decimation=10)
-PAPER = ("sto-lsm", "hosm-lsm", "hosm-nftsm", "hosm-ftsm", "proposed")
-ABLATIONS = ("proposed-fixed", "proposed-sto", "proposed-lsm", "proposed-ftsm", "proposed-no-q3")
+#: the paper's rows and the ablations, as the registry declares them (properties below hold for every row)
+PAPER = tuple(n for n, s in softsmc.SCHEMES.items() if s.paper)
+ABLATIONS = tuple(n for n, s in softsmc.SCHEMES.items() if s.ablation)
 
 
 def _reference_loop():
@@ -56,13 +57,44 @@ def _agree(res, data, scheme):
 
 
 def test_paper_schemes_and_ablations_are_separate():
+    """Every row is exactly one of paper / ablation / extension; the name tuples follow from that."""
+    assert len(PAPER) == 5  # Table 1
     assert softsmc.SCHEME_NAMES == PAPER
     assert softsmc.ablation_names() == ABLATIONS
-    assert softsmc.scheme_names(ablations=True) == PAPER + ABLATIONS
-    for name in ABLATIONS:
-        spec = softsmc.get_scheme(name)
-        assert spec.ablation and spec.parent == "proposed" and spec.doc
-    assert not any(softsmc.get_scheme(n).ablation for n in PAPER)
+    others = tuple(n for n in softsmc.SCHEMES if n not in PAPER)
+    assert softsmc.scheme_names(ablations=True) == PAPER + others
+    for name, spec in softsmc.SCHEMES.items():
+        assert spec.kind == ("paper" if name in PAPER else "ablation" if name in ABLATIONS else "extension")
+        if spec.ablation:
+            assert spec.parent in softsmc.SCHEMES and spec.doc, name
+    with pytest.raises(ValueError, match="paper row or an ablation"):
+        SchemeSpec("x", "X", "#000000", "hosm", "lsm", "stc", ablation=True, parent="proposed", paper=True)
+
+
+def test_every_row_derives_its_absent_signals_and_equations_from_its_parts():
+    for name, spec in softsmc.SCHEMES.items():
+        gone = {n for p in spec.parts for n in p.absent}
+        assert spec.absent == tuple(n for n in signals.SIGNALS if n in gone), name
+        assert spec.equations[:2] == (spec.observer_part.equation, spec.surface_part.equation)
+        assert spec.surface_unit == spec.surface_part.unit and spec.adaptive == spec.law_part.adaptive
+        assert spec.codes == tuple(p.code for p in spec.parts)
+
+
+def test_every_part_code_fits_the_structure_key_and_has_a_dispatch_branch():
+    """The lanes' code fields are as wide as the registry needs (a third observer once fell to key 0)."""
+    fz = parts.frozen()
+    widths = {kind: width for kind, _, width in fz.code_fields}
+    for kind in parts.KINDS:
+        for p in parts.REGISTRIES[kind].values():
+            assert 0 <= p.code < 2 ** widths[kind], (kind, p.name)
+            assert f"if P.{kind} == {p.code}:" in fz.dispatch_source, (kind, p.name)
+    for name in softsmc.SCHEMES:
+        P = build(name, load_gain_set("simulation")[name], load_gain_set("simulation").plant,
+                  trajectory=get_trajectory("simulation"), disturbance=Disturbance())
+        key = lanes.structure_key(P)
+        assert key & 1, name  # every registered scheme with its gains gets a specialised kernel
+        for kind, shift, width in fz.code_fields:
+            assert (key >> shift) & ((1 << width) - 1) == getattr(P, kind), (name, kind)
 
 
 def test_table1_rows_derive_what_was_hand_kept():
@@ -112,6 +144,8 @@ def test_errata_applicability_matches_the_paper_rows():
 def test_every_row_has_its_gains_in_both_sets(gain_set):
     gs = load_gain_set(gain_set)
     for name, spec in softsmc.SCHEMES.items():
+        if spec.kind == "extension" and name not in gs.schemes:
+            continue  # an extension's tables are optional per gain set
         g = gs[name]
         for obj, cls in zip((g.observer, g.surface, g.controller), spec.gain_classes, strict=True):
             assert type(obj) is cls, (name, cls)
@@ -125,7 +159,8 @@ def test_every_row_has_its_gains_in_both_sets(gain_set):
 
 def test_scheme_table_lists_every_row():
     t = schemes.scheme_table()
-    assert list(t.index) == list(PAPER + ABLATIONS)
+    assert list(t.index) == list(softsmc.SCHEMES)
+    assert list(t.index[t["paper"]]) == list(PAPER)
     assert t.loc["proposed-sto", "observer"] == "STO (22)" and t.loc["proposed-sto", "parent"] == "proposed"
     assert t.loc["hosm-nftsm", "surface_unit"] == "rad" and not t.loc["proposed", "ablation"]
     assert list(schemes.scheme_table(softsmc.ablation_names()).index) == list(ABLATIONS)
@@ -175,14 +210,16 @@ def test_a_composed_scheme_runs_through_the_registry_alone(sto_ftsm):
 
 
 def test_an_unknown_code_is_refused_at_build_and_diverges_in_the_loop(monkeypatch):
-    monkeypatch.setitem(parts.LAWS, "pid", parts.Law("pid", 99, "PID", softsmc.params.AdaptiveSTC, True, "always"))
+    stc = parts.LAWS["stc"]
+    pid = parts.Law("pid", "PID", softsmc.params.AdaptiveSTC, lambda tau, s, z, xi, G, P: None, stc.reference)
+    monkeypatch.setitem(parts.LAWS, "pid", pid)  # in the table, never registered: no code
     register(SchemeSpec("hosm-pid", "HOSM+PID", "#000000", "hosm", "lsm", "pid", gains_from=(None, "hosm-lsm",
                                                                                               "hosm-lsm")))
     try:
         gs = load_gain_set("simulation")
-        with pytest.raises(ValueError, match="law 'pid' has code 99, which the compiled core does not implement"):
+        with pytest.raises(ValueError, match="law 'pid' is not a registered part, which the compiled core does not"):
             simulate("hosm-pid")
-        with pytest.raises(ValueError, match="code 99"):
+        with pytest.raises(ValueError, match="not a registered part"):
             DiscreteController("hosm-pid", gs["hosm-pid"], gs.plant, trajectory=get_trajectory("simulation"))
     finally:
         unregister("hosm-pid")
@@ -336,15 +373,19 @@ def test_signal_indices_are_generated_from_the_names():
 
 def test_core_params_are_generated_from_the_dataclasses():
     names = set(core.CoreParams._fields)
-    for cls in GAIN_CLASSES:
-        assert {f.name for f in fields(cls)} <= names, cls.__name__
+    assert set(GAIN_CLASSES) <= set(parts.gain_classes())
+    for cls in parts.gain_classes():  # every registered part's gains, under its namespace
+        ns = parts.namespace(cls)
+        assert {f"{ns}_{f.name}" for f in fields(cls)} <= names, cls.__name__
     for f in fields(softsmc.PlantParams):
         assert {f.name, f.name + "_model"} <= names
     with pytest.raises(ValueError, match=r"missing fields \['observer'"):
         core.make_params({})
     gs = load_gain_set("simulation")
     P = build("proposed", gs["proposed"], gs.plant, trajectory=get_trajectory("simulation"), disturbance=Disturbance())
-    assert P.kz1 == 2.0 and P.lam11 == 14.0 and math.isnan(P.lam1) and math.isnan(P.k1a)
+    assert P.stc_kz1 == 2.0 and P.proposed_lam11 == 14.0 and math.isnan(P.lsm_lam1) and math.isnan(P.sto_k1a)
+    G = parts.gains_view(parts.SURFACES["proposed"], P)  # what the dispatch hands the part's kernel
+    assert G.lam11 == 14.0 and G.mu1 == P.proposed_mu1
     assert (P.observer, P.surface, P.law) == softsmc.get_scheme("proposed").codes
     assert P.traj_c1 == 0.8 and P.dist_amplitude == 1.0 and P.p_max == math.inf and not P.saturate
 
