@@ -54,7 +54,7 @@ def parse_gain_set(doc: dict, name: str, source: str = "gains.toml") -> GainSet:
     readers: dict[str, list[tuple[type, str]]] = {}  # table -> (class, scheme) read from it
     missing: dict[str, str] = {}  # an extension without its tables in this set: scheme -> what is missing
     for scheme, spec in SCHEMES.items():
-        absent = [t for t in spec.gain_tables if t not in sec]
+        absent = list(dict.fromkeys(t for t in spec.gain_tables if t not in sec))
         if absent and spec.kind == "extension":  # optional per gain set (a plugin's scheme, a composition)
             missing[scheme] = ", ".join(f"[{name}.{t}]" for t in absent)
             continue

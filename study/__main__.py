@@ -29,6 +29,30 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: the commands that take ``--plugin PATH.py``: a user's module registering its own parts and schemes
+PLUGIN_COMMANDS = ("simulate", "montecarlo", "explain", "experiment", "settings")
+
+
+def _add_plugin_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--plugin", action="append", default=[], metavar="PATH.py",
+                        help="load a Python file that registers parts, schemes and gains (softsmc.register, "
+                             "docs/architecture.md 'Adding your own controller') before the run; repeatable")
+
+
+def load_plugins(paths: list[str]) -> None:
+    """Load each ``--plugin`` file (:func:`softsmc.load_plugin`); any failure is one StudyError line."""
+    if not paths:
+        return
+    import softsmc
+    from study.common.io import StudyError
+
+    for path in paths:
+        try:
+            softsmc.load_plugin(path)
+        except ValueError as exc:
+            raise StudyError(f"--plugin: {exc}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     from study.common.cli import HelpFormatter
 
@@ -47,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
             p.set_defaults(_missing=module_name)
             continue
         module.add_arguments(p)
+        if name in PLUGIN_COMMANDS:
+            _add_plugin_argument(p)
         p.set_defaults(_run=module.run)
     return parser
 
@@ -65,7 +91,12 @@ def main(argv: list[str] | None = None) -> int:
         from study.common.io import StudyError
     except KeyboardInterrupt:
         return interrupted_at_start()
-    return run_main(lambda: args._run(args), (StudyError,), exiting=argv is None)
+
+    def run() -> int:
+        load_plugins(getattr(args, "plugin", []))
+        return args._run(args)
+
+    return run_main(run, (StudyError,), exiting=argv is None)
 
 
 def interrupted_at_start() -> int:

@@ -243,6 +243,7 @@ def _worker_main(conn, parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _die_with_parent(parent)
+    _load_plugins()
     while True:
         try:
             msg = conn.recv()
@@ -349,8 +350,20 @@ def _stop_processes(workers: list[_Worker], graceful: bool) -> None:
 
 
 # ----------------------------------------------------------------------------- dask
+def _load_plugins() -> None:
+    """The parent's ``--plugin`` files (``$SOFTSMC_PLUGINS``, inherited by a spawned worker): their schemes
+    must exist here too before a task builds one."""
+    import os
+
+    if os.environ.get("SOFTSMC_PLUGINS"):
+        from softsmc.registration import load_env_plugins
+
+        load_env_plugins()
+
+
 def _dask_call(fn, x):
     try:
+        _load_plugins()
         return True, fn(x)
     except BaseException as exc:  # noqa: BLE001 - handed to the caller
         return False, _portable(exc, traceback.format_exc())

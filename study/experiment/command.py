@@ -506,6 +506,12 @@ def plan_run(args) -> tuple[Plan, list[Path]]:
                              f"flex voltages the rig accepts ([safety] volts_min..volts_max = {exp.volts_min:g}-"
                              f"{exp.volts_max:g} V): built for another sensor or unit; fit it again")
     gs = softsmc.load_gain_set(exp.gains)
+    for scheme in schemes:  # a registered extension may lack this gain set's tables: say so before any rig opens
+        if scheme in gs.missing:
+            try:
+                gs[scheme]
+            except ValueError as exc:
+                raise StudyError(f"--scheme {scheme}: {exc}") from None
     import scipy.signal  # noqa: F401 - the velocity-error series needs it; seconds to import, never when closing
 
     import study.experiment.analysis  # noqa: F401 - likewise

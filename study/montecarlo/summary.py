@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from softsmc import get_scheme
+from softsmc import SCHEMES, get_scheme
 from study.montecarlo.config import MonteCarloConfig
 from study.montecarlo.draws import EXTRA_METRICS, METRICS
 
@@ -35,11 +35,14 @@ def _paper_ranking() -> list[str]:
     from softsmc.params import data_dir
 
     t2 = pd.read_csv(data_dir() / "paper" / "table2.csv")
-    return list(t2.sort_values("rmse_angle_deg")["scheme"])
+    return [s for s in t2.sort_values("rmse_angle_deg")["scheme"] if s in SCHEMES and SCHEMES[s].paper]
 
 
 def ranking(df: pd.DataFrame, schemes: tuple[str, ...]) -> dict:
-    """Robustness ranking by angle RMSE: medians, per-draw wins, and the paper's order (Table 2)."""
+    """Robustness ranking by angle RMSE: medians, per-draw wins, and the paper's order (Table 2).
+
+    Keyed by scheme ids. The paper's order covers the schemes it reports (``SchemeSpec.paper``); whether it
+    holds compares our order of those same schemes (an ablation or extension in the sweep takes no part)."""
     wide = df.pivot(index="draw", columns="scheme", values="rmse_q_deg")[list(schemes)]
     # a diverged run ranks last
     filled = wide.fillna(np.inf)
@@ -55,8 +58,9 @@ def ranking(df: pd.DataFrame, schemes: tuple[str, ...]) -> dict:
         for s in schemes:
             if s != "proposed":
                 beats[s] = float((filled["proposed"] < filled[s]).mean())
+    ours_paper = [s for s in ours if s in paper]
     return {"median_rmse_q_deg": med, "order": ours, "paper_order": paper, "win_fraction": wins,
-            "proposed_beats": beats, "holds_order": ours == paper,
+            "proposed_beats": beats, "holds_order": bool(paper) and ours_paper == paper,
             "proposed_best": bool(ours and ours[0] == "proposed")}  # fmt: skip
 
 

@@ -32,11 +32,11 @@ from study.settings.engine import MAGNITUDE, Section, check, library_error, sect
 from study.settings.simulation import (
     SIM_RANGES,
     SIM_UNITS,
-    Errata,
-    Gains,
+    ErrataBase,
     Metrics,
     Schemes,
     TrajectorySection,
+    _GainSet,
     check_divergence_keys,
 )
 
@@ -57,10 +57,10 @@ Saturation = section_from(Limits, "MonteCarloLimits", skip=("p_min", "p_max"),
                           ranges={"qdot_bound": (None, 1.0e9)})
 Saturation.__doc__ = "A4: divergence bounds (softsmc.Limits); no input saturation"
 
-GainSet = _subset(Gains, "GainSet", ["set"],
+GainSet = _subset(_GainSet, "GainSet", ["set"],
                   "The Appendix B gain set, run as it is; the controller's model is its nominal plant (36) on every "
                   "draw")
-Readings = _subset(Errata, "Readings", list(ERRATA),
+Readings = _subset(ErrataBase, "Readings", list(ERRATA),
                    "erratum readings (E1..E11, N1), the same for every scheme (softsmc.Variants)")
 
 

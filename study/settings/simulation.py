@@ -13,6 +13,7 @@ output, execution) are the study's own and are stated here once.
 
 from __future__ import annotations
 
+import functools
 import typing
 from typing import Literal
 
@@ -80,15 +81,24 @@ def _erratum_fields(optional: bool) -> dict:
 SchemeVariants = create_model("SchemeVariants", __base__=Section, __doc__="readings of one scheme only",
                               **_erratum_fields(optional=True))
 
-#: ``[variants]``: one reading per erratum of :class:`softsmc.Variants` (its defaults) and per-scheme tables
-Errata = section_from(
-    Variants, "Errata", types=_ERRATUM_TYPES,
-    extra={_field_name(s): (SchemeVariants | None, Field(None, alias=s, description=f"readings of {s} only"))
-           for s in softsmc.SCHEMES},
-)  # fmt: skip
+#: ``[variants]`` without per-scheme tables: one reading per erratum of :class:`softsmc.Variants` (its defaults)
+ErrataBase = section_from(Variants, "Errata", types=_ERRATUM_TYPES)
 for _eid in ERRATA:
-    Errata.model_fields[_eid].description = _erratum_doc(_eid)
-Errata.model_rebuild(force=True)
+    ErrataBase.model_fields[_eid].description = _erratum_doc(_eid)
+ErrataBase.model_rebuild(force=True)
+
+
+def _errata() -> type[Section]:
+    """``[variants]``: one reading per erratum and one table per registered scheme (built from the registry)."""
+    model = section_from(
+        Variants, "Errata", types=_ERRATUM_TYPES,
+        extra={_field_name(s): (SchemeVariants | None, Field(None, alias=s, description=f"readings of {s} only"))
+               for s in softsmc.SCHEMES},
+    )  # fmt: skip
+    for eid in ERRATA:
+        model.model_fields[eid].description = _erratum_doc(eid)
+    model.model_rebuild(force=True)
+    return model
 
 
 def _gain_overrides(scheme: str) -> type[Section]:
@@ -109,11 +119,13 @@ class _GainSet(Section):
     set: _choices(*softsmc.GAIN_SETS) = setting("simulation", doc="gain set of data/paper/gains.toml (A5)")
 
 
-Gains = create_model(
-    "Gains", __base__=_GainSet, __doc__=_GainSet.__doc__,
-    **{_field_name(s): (_gain_overrides(s) | None, Field(None, alias=s, description=f"gains of {s} only"))
-       for s in softsmc.SCHEMES},
-)  # fmt: skip
+def _gains() -> type[Section]:
+    """``[gains]``: the gain set and one override table per registered scheme (built from the registry)."""
+    return create_model(
+        "Gains", __base__=_GainSet, __doc__=_GainSet.__doc__,
+        **{_field_name(s): (_gain_overrides(s) | None, Field(None, alias=s, description=f"gains of {s} only"))
+           for s in softsmc.SCHEMES},
+    )  # fmt: skip
 
 
 # ---------------------------------------------------------------- the study's own sections
@@ -224,32 +236,59 @@ class Execution(Section):
     workers: int = setting(0, ge=0, le=1024, doc="simulation threads (0 = one per CPU)")
 
 
-class StudySettings(Section):
+def _study_settings(gains: type[Section], errata: type[Section]) -> type[Section]:
     """``data/configs/simulation.toml``: the simulation study (section 5.2 of the paper)."""
+    return create_model(
+        "StudySettings", __base__=Section, __doc__="``data/configs/simulation.toml``: the simulation study "
+                                                   "(section 5.2 of the paper).",
+        schema_version=(Literal[1], setting(1, doc="layout version of the file")),
+        simulation=(Simulation, Field(default_factory=Simulation, description=Simulation.__doc__)),
+        gains=(gains, Field(default_factory=gains, description=gains.__doc__)),
+        trajectory=(TrajectorySection, Field(default_factory=TrajectorySection,
+                                             description=TrajectorySection.__doc__)),
+        disturbance=(Disturbances, Field(default_factory=Disturbances, description="A1: the lumped disturbance")),
+        plant=(Plant, Field(default_factory=Plant, description=Plant.__doc__)),
+        limits=(Saturation, Field(default_factory=Saturation,
+                                  description="A4: saturation and divergence bounds (the bounds apply under "
+                                              "metrics.divergence = \"bound\", A11)")),
+        variants=(errata, Field(default_factory=errata, description="erratum readings (E1..E11, N1) for every scheme")),
+        metrics=(Metrics, Field(default_factory=Metrics, description=Metrics.__doc__)),
+        noise=(Noise, Field(default_factory=Noise, description="measurement noise on q (none in the reference)")),
+        refinement=(Refinement, Field(default_factory=Refinement, description=Refinement.__doc__)),
+        schemes=(Schemes, Field(default_factory=Schemes, description=Schemes.__doc__)),
+        output=(Output, Field(default_factory=Output, description=Output.__doc__)),
+        execution=(Execution, Field(default_factory=Execution, description=Execution.__doc__)),
+    )  # fmt: skip
 
-    schema_version: Literal[1] = setting(1, doc="layout version of the file")
-    simulation: Simulation = Field(default_factory=Simulation, description=Simulation.__doc__)
-    gains: Gains = Field(default_factory=Gains, description=Gains.__doc__)
-    trajectory: TrajectorySection = Field(default_factory=TrajectorySection, description=TrajectorySection.__doc__)
-    disturbance: Disturbances = Field(default_factory=Disturbances, description="A1: the lumped disturbance")
-    plant: Plant = Field(default_factory=Plant, description=Plant.__doc__)
-    limits: Saturation = Field(default_factory=Saturation,
-                               description="A4: saturation and divergence bounds (the bounds apply under "
-                                           "metrics.divergence = \"bound\", A11)")
-    variants: Errata = Field(default_factory=Errata, description="erratum readings (E1..E11, N1) for every scheme")
-    metrics: Metrics = Field(default_factory=Metrics, description=Metrics.__doc__)
-    noise: Noise = Field(default_factory=Noise, description="measurement noise on q (none in the reference)")
-    refinement: Refinement = Field(default_factory=Refinement, description=Refinement.__doc__)
-    schemes: Schemes = Field(default_factory=Schemes, description=Schemes.__doc__)
-    output: Output = Field(default_factory=Output, description=Output.__doc__)
-    execution: Execution = Field(default_factory=Execution, description=Execution.__doc__)
+
+def _registry_key() -> tuple:
+    return tuple((name, spec.gain_classes) for name, spec in softsmc.SCHEMES.items())
+
+
+@functools.lru_cache(maxsize=8)
+def _models(key: tuple) -> dict[str, type[Section]]:
+    gains, errata = _gains(), _errata()
+    return {"Gains": gains, "Errata": errata, "StudySettings": _study_settings(gains, errata)}
+
+
+def models() -> dict[str, type[Section]]:
+    """The models with one table per registered scheme (``Gains``, ``Errata``, ``StudySettings``), built from the
+    registry when first used and again whenever it changed, so that a scheme registered at run time (a
+    ``--plugin``) has its ``[gains.<scheme>]`` and ``[variants.<scheme>]`` tables."""
+    return _models(_registry_key())
+
+
+def __getattr__(name: str):
+    if name in ("Gains", "Errata", "StudySettings"):
+        return models()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 #: sections that may hold one sub-table per scheme
 PER_SCHEME = ("gains", "variants")
 
 
-def dump(settings: StudySettings) -> dict:
+def dump(settings) -> dict:
     """The resolved settings as a plain dict (TOML/JSON types); per-scheme tables hold only the keys given."""
     out = settings.model_dump(mode="json", by_alias=True)
     out.pop("schema_version", None)

@@ -23,11 +23,12 @@ from softsmc.params import data_dir
 from softsmc.readings import READINGS, divergence_bounds
 from study.common.io import StudyError, read_toml
 from study.settings import apply_sets, check, library_error, set_origin
-from study.settings.simulation import PER_SCHEME, StudySettings, check_divergence_keys, dump
+from study.settings import simulation as _schema
+from study.settings.simulation import PER_SCHEME, check_divergence_keys, dump
 
 DEFAULT_CONFIG = data_dir() / "configs" / "simulation.toml"
 
-__all__ = ["DEFAULT_CONFIG", "PER_SCHEME", "StudyConfig", "StudySettings", "VARIANT_PRESETS", "apply_variant",
+__all__ = ["DEFAULT_CONFIG", "PER_SCHEME", "StudyConfig", "VARIANT_PRESETS", "apply_variant",
            "load"]
 
 
@@ -87,7 +88,7 @@ def check_divergence(data: dict, raw: dict, source: str, sets: tuple[str, ...] =
 
 
 def _resolve(doc: dict, source: str, sets: tuple[str, ...] = ()) -> StudyConfig:
-    settings = check(StudySettings, doc, source, sets=sets)
+    settings = check(_schema.StudySettings, doc, source, sets=sets)
     return StudyConfig.from_settings(settings, source, doc, sets)
 
 
@@ -136,7 +137,7 @@ class StudyConfig:
     sets: tuple[str, ...] = field(default=(), repr=False, compare=False)
 
     @classmethod
-    def from_settings(cls, settings: StudySettings, source: str = "", raw: dict | None = None,
+    def from_settings(cls, settings, source: str = "", raw: dict | None = None,
                       sets: tuple[str, ...] = ()) -> StudyConfig:
         data = dump(settings)
         check_divergence(data, raw or {}, source, tuple(sets))
@@ -163,7 +164,7 @@ class StudyConfig:
             apply_variant(doc, name)
         doc = apply_sets(doc, sets)
         if schemes:
-            check(StudySettings, {"schemes": {"run": list(schemes)}}, f"--scheme {','.join(schemes)}")
+            check(_schema.StudySettings, {"schemes": {"run": list(schemes)}}, f"--scheme {','.join(schemes)}")
             doc.setdefault("schemes", {})["run"] = list(schemes)
             sets = sets + (f"schemes.run={json.dumps(list(schemes))}",)
         all_sets = self.sets + tuple(variant_set(v) for v in variants) + sets
@@ -185,7 +186,7 @@ class StudyConfig:
         try:
             return fn()
         except ValueError as exc:
-            section = StudySettings.model_fields[loc[0]].annotation
+            section = _schema.StudySettings.model_fields[loc[0]].annotation
             for part in loc[1:]:
                 section = section.model_fields[part.replace("-", "_")].annotation
                 section = next(a for a in getattr(section, "__args__", (section,)) if a is not type(None))

@@ -51,69 +51,81 @@ def assumptions(c: dict) -> list[tuple[str, str, str]]:
 
 
 def _rank(t2: pd.DataFrame, col: str) -> list[str]:
-    d = t2[["label", col]].copy()
+    """Scheme ids ordered by ``col`` (smallest first; NaN last)."""
+    d = t2[["scheme", col]].copy()
     d[col] = d[col].fillna(np.inf)
-    return list(d.sort_values(col, kind="stable")["label"])
+    return list(d.sort_values(col, kind="stable")["scheme"])
+
+
+def _labels(ids: list[str]) -> str:
+    return " < ".join(softsmc.get_scheme(i).label for i in ids)
 
 
 def claims(t2: pd.DataFrame) -> list[tuple[str, bool, str]]:
-    """(claim, holds, evidence) for the paper's claims about Table 2."""
+    """(claim, holds, evidence) for the paper's claims about Table 2.
+
+    Every comparison is by scheme id; labels only word the claims. The paper's claims are about the schemes
+    it reports (:func:`study.simulation.tables.has_paper`): an ordering is stated over those rows only, and
+    a row the paper has no value for (an ablation, an extension) takes part in none of them.
+    """
     out = []
-    t = t2.set_index("scheme")
-    for col, what in (
-        ("rmse_angle_deg", "angle RMSE"),
-        ("rmse_velocity_deg_s", "velocity RMSE"),
-        ("reaching_time_s", "reaching time"),
-    ):
-        ours, paper = _rank(t2, col), _rank(t2, f"{col}_paper")
-        out.append(
-            (
-                f"ordering of the schemes by {what} (smallest first) is {' < '.join(paper)}",
-                ours == paper,
-                f"ours: {' < '.join(ours)}",
+    paper_rows = t2[t2["continuity_paper"] != tables.NA] if "continuity_paper" in t2 else t2
+    t = paper_rows.set_index("scheme")
+    if len(paper_rows) > 1:
+        for col, what in (
+            ("rmse_angle_deg", "angle RMSE"),
+            ("rmse_velocity_deg_s", "velocity RMSE"),
+            ("reaching_time_s", "reaching time"),
+        ):
+            ours, paper = _rank(paper_rows, col), _rank(paper_rows, f"{col}_paper")
+            out.append(
+                (
+                    f"ordering of the schemes by {what} (smallest first) is {_labels(paper)}",
+                    ours == paper,
+                    f"ours: {_labels(ours)}",
+                )
             )
-        )
     if "proposed" in t.index:
         for col, what in (
             ("rmse_angle_deg", "the smallest angle RMSE"),
             ("reaching_time_s", "the shortest reaching time"),
         ):
-            best = _rank(t2, col)[0]
+            best = _rank(paper_rows, col)[0]
             out.append(
                 (
                     f"the proposed scheme has {what}",
-                    best == "Proposed",
-                    f"ours: best is {best} ({tables.fmt(t.loc[t['label'] == best, col].iloc[0])})",
+                    best == "proposed",
+                    f"ours: best is {softsmc.get_scheme(best).label} ({tables.fmt(t.loc[best, col])})",
                 )
             )
     if "hosm-nftsm" in t.index:
-        worst = [x for x in _rank(t2, "reaching_time_s") if x != "HOSM+FTSM"][-1]
+        worst = [x for x in _rank(paper_rows, "reaching_time_s") if x != "hosm-ftsm"][-1]
         out.append(
             (
                 f"HOSM+NFTSM reaches its surface last ({_num(t, 'hosm-nftsm', 'reaching_time_s_paper')} s)",
-                worst == "HOSM+NFTSM",
-                f"ours: {tables.fmt(t.loc['hosm-nftsm', 'reaching_time_s'])} s; last is {worst}",
+                worst == "hosm-nftsm",
+                f"ours: {tables.fmt(t.loc['hosm-nftsm', 'reaching_time_s'])} s; last is "
+                f"{softsmc.get_scheme(worst).label}",
             )
         )
     if "hosm-ftsm" in t.index:
-        worst = _rank(t2, "rmse_angle_deg")[-1]
+        worst = _rank(paper_rows, "rmse_angle_deg")[-1]
+        others = t["rmse_angle_deg"].drop("hosm-ftsm")
         out.append(
             (
                 "HOSM+FTSM's singularity gives by far the largest RMSE "
                 f"({_num(t, 'hosm-ftsm', 'rmse_angle_deg_paper')} deg, "
                 f"{_num(t, 'hosm-ftsm', 'rmse_velocity_deg_s_paper')} deg/s)",
-                worst == "HOSM+FTSM"
-                and t.loc["hosm-ftsm", "rmse_angle_deg"] > 5 * t["rmse_angle_deg"].drop("hosm-ftsm").max(),
+                worst == "hosm-ftsm" and (others.empty or t.loc["hosm-ftsm", "rmse_angle_deg"] > 5 * others.max()),
                 f"ours: {_num(t, 'hosm-ftsm', 'rmse_angle_deg')} deg, "
                 f"{_num(t, 'hosm-ftsm', 'rmse_velocity_deg_s')} deg/s",
             )
         )
     for f, what in (("continuity", "continuity"), ("singularity_free", "singularity-free")):
-        agree = t2[f"{f}_agrees"]
-        bad = ", ".join(f"{r.label} ({r[f]} vs {r[f + '_paper']})" for _, r in t2[~agree].iterrows())
-        out.append(
-            (f"the {what} column of Table 2", bool(agree.all()), "all agree" if agree.all() else f"differs: {bad}")
-        )
+        bad_rows = paper_rows[[tables.disagrees(a) for a in paper_rows[f"{f}_agrees"]]]
+        bad = ", ".join(f"{r.label} ({r[f]} vs {r[f + '_paper']})" for _, r in bad_rows.iterrows())
+        out.append((f"the {what} column of Table 2", bad_rows.empty,
+                    "all agree" if bad_rows.empty else f"differs: {bad}"))
     return out
 
 

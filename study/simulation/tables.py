@@ -31,6 +31,17 @@ COLUMNS = (
 )
 
 
+#: what a cell shows where the paper has no value (a scheme the paper does not report: an ablation, an extension)
+NA = "n/a"
+
+
+def has_paper(scheme: str, paper: pd.DataFrame | None = None) -> bool:
+    """Whether the paper reports ``scheme``: its registry row says so (``SchemeSpec.paper``) and
+    data/paper/table2.csv has its row."""
+    paper = read_paper() if paper is None else paper
+    return softsmc.get_scheme(scheme).paper and scheme in paper.index
+
+
 def yes_no(flag: bool) -> str:
     return "YES" if flag else "NO"
 
@@ -95,10 +106,10 @@ def table2(
             row["t_diverged_s"] = float(stats[scheme]["t_diverged"]) if row["diverged"] else math.nan
         else:
             row["diverged"], row["t_diverged_s"] = _divergence(df, study_config)
-        p = paper.loc[scheme] if scheme in paper.index else None
-        for f in FLAGS:
-            row[f"{f}_paper"] = p[f] if p is not None else ""
-            row[f"{f}_agrees"] = bool(p is not None and p[f] == row[f])
+        p = paper.loc[scheme] if has_paper(scheme, paper) else None
+        for f in FLAGS:  # no paper value: "n/a", and no agreement either way (None)
+            row[f"{f}_paper"] = p[f] if p is not None else NA
+            row[f"{f}_agrees"] = bool(p[f] == row[f]) if p is not None else None
         for m in NUMERIC:
             row[f"{m}_paper"] = float(p[m]) if p is not None else math.nan
             row[f"{m}_diff"] = row[m] - row[f"{m}_paper"]
@@ -170,25 +181,33 @@ def to_markdown(t2: pd.DataFrame) -> str:
     for _, r in t2.iterrows():
         name = r["label"] + (f" (diverged at t = {r['t_diverged_s']:.4g} s)" if r["diverged"] else "")
         cells = [name]
+        paper = r["continuity_paper"] != NA
         for f in FLAGS:
-            mark = "" if r[f"{f}_agrees"] else " ✗"
+            mark = " ✗" if disagrees(r[f"{f}_agrees"]) else ""
             cells.append(f"{r[f]} / {r[f + '_paper']}{mark}")
         for m in NUMERIC:
             d = r[f"{m}_diff"]
             sign = "+" if np.isfinite(d) and d >= 0 else ""
-            cells.append(f"{fmt(r[m])} / {fmt(r[m + '_paper'])} ({sign}{fmt(d)})")
+            cells.append(f"{fmt(r[m])} / {fmt(r[m + '_paper'])} ({sign}{fmt(d)})" if paper else f"{fmt(r[m])} / {NA}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
+def disagrees(agrees) -> bool:
+    """A verdict that differs from the paper's: False, not None (no paper value) nor NaN (read back from CSV)."""
+    return agrees is False or agrees is np.False_ or (isinstance(agrees, str) and agrees == "False")
+
+
 def footnote(t2: pd.DataFrame) -> str:
     """What the marks of :func:`to_markdown` mean, and how many this table has."""
-    n = int(sum((~t2[f"{f}_agrees"].astype(bool)).sum() for f in FLAGS))
+    n = int(sum(sum(disagrees(a) for a in t2[f"{f}_agrees"]) for f in FLAGS))
+    na = f"; {NA} where the paper reports no such scheme" if "continuity_paper" in t2 and \
+        (t2["continuity_paper"] == NA).any() else ""
     marks = (f"{n} verdict(s) differ from the paper's in this table" if n
              else "no continuity/singularity verdict differs from the paper's in this table")
     return ("Yes/No columns: ours / paper; ✗ marks a verdict that differs from the paper's (" + marks + "). "
             "Numeric columns: ours / paper, with ours minus paper in parentheses (no mark; see report.md for "
-            "which numbers reproduce). Reaching time (A6) and the continuity/singularity columns (A7) follow "
+            f"which numbers reproduce{na}). Reaching time (A6) and the continuity/singularity columns (A7) follow "
             "the definitions in docs/reproduction.md.\n")
 
 
