@@ -449,8 +449,11 @@ def advance(key, width, F, S, noise, n_block):
 @kernel
 def advance_generic(F, S, noise, n_block):
     """:func:`advance` for the generic key 0: the same :func:`softsmc.core.step` and :func:`lane_update`,
-    every field read from ``F``, with a branch around each finished lane. Nothing in it is constant, so nothing
-    vectorises; what it gains is that it skips finished lanes. Returns the number of lanes still running.
+    every field read from ``F``, on the lanes running at the start of each sub-block of :data:`SUB` steps
+    (finished lanes are skipped). Nothing in it is constant, so nothing vectorises; it steps two lanes per
+    loop body, two independent chains the CPU overlaps (one lane per body ran at 0.65-0.8 times the speed
+    of the six short loops per part this kernel had before the step was written once). Returns the number
+    of lanes still running.
 
     Both kernels call the step and the update directly: through one more inline function between them
     (a ``lane_step`` that called both) numba 0.68 lost the update's store of the done flag in this kernel.
@@ -458,6 +461,7 @@ def advance_generic(F, S, noise, n_block):
     n = F.shape[1]
     has_noise = noise.shape[1] > 0
     tt = np.zeros((5, n, SUB))
+    idx = np.zeros(n, dtype=np.int64)
     for j in range(n):
         if S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] >= S[S_N, j]:
             S[S_ACC + A_DONE, j] = 1.0
@@ -465,18 +469,34 @@ def advance_generic(F, S, noise, n_block):
     while b0 < n_block:
         n_sub = min(SUB, n_block - b0)
         time_terms(F, S, noise, b0, n_sub, tt)
+        m = 0  # the lanes running at the start of this sub-block
+        for j in range(n):
+            if S[S_ACC + A_DONE, j] == 0.0:
+                idx[m] = j
+                m += 1
         for bb in range(n_sub):
-            for j in range(n):
-                if S[S_ACC + A_DONE, j] != 0.0:
-                    continue
-                P = lane_params(0, F, j)
-                q = S[S_Q, j]
-                qm = q + tt[4, j, bb] if has_noise else q
-                qd, qd1 = tt[0, j, bb], tt[1, j, bb]
-                st = core.step(qm, q, S[S_QDOT, j], S[S_X + State.qh1, j], S[S_X + State.qh2, j],
-                               S[S_X + State.qh3, j], S[S_X + State.z, j], S[S_X + State.xi, j],
-                               S[S_X + State.eta, j], qd, qd1, tt[2, j, bb], tt[3, j, bb], P)  # fmt: skip
-                lane_update(S, j, True, qm, qd, qd1, st, P)
+            # two lanes per iteration: two independent chains in one body, which the CPU overlaps (an odd
+            # last lane is paired with itself, not live: lane_update keeps a lane that is not live as it is)
+            for i in range(0, m, 2):
+                ja = idx[i]
+                jb = idx[i + 1] if i + 1 < m else ja
+                live_a = S[S_ACC + A_DONE, ja] == 0.0 and S[S_K, ja] < S[S_N, ja]
+                live_b = i + 1 < m and S[S_ACC + A_DONE, jb] == 0.0 and S[S_K, jb] < S[S_N, jb]
+                Pa = lane_params(0, F, ja)
+                Pb = lane_params(0, F, jb)
+                qa, qb = S[S_Q, ja], S[S_Q, jb]
+                qma = qa + tt[4, ja, bb] if has_noise else qa
+                qmb = qb + tt[4, jb, bb] if has_noise else qb
+                sta = core.step(qma, qa, S[S_QDOT, ja], S[S_X + State.qh1, ja], S[S_X + State.qh2, ja],
+                                S[S_X + State.qh3, ja], S[S_X + State.z, ja], S[S_X + State.xi, ja],
+                                S[S_X + State.eta, ja], tt[0, ja, bb], tt[1, ja, bb], tt[2, ja, bb], tt[3, ja, bb],
+                                Pa)  # fmt: skip
+                stb = core.step(qmb, qb, S[S_QDOT, jb], S[S_X + State.qh1, jb], S[S_X + State.qh2, jb],
+                                S[S_X + State.qh3, jb], S[S_X + State.z, jb], S[S_X + State.xi, jb],
+                                S[S_X + State.eta, jb], tt[0, jb, bb], tt[1, jb, bb], tt[2, jb, bb], tt[3, jb, bb],
+                                Pb)  # fmt: skip
+                lane_update(S, ja, live_a, qma, tt[0, ja, bb], tt[1, ja, bb], sta, Pa)
+                lane_update(S, jb, live_b, qmb, tt[0, jb, bb], tt[1, jb, bb], stb, Pb)
         b0 += n_sub
     running = 0
     for j in range(n):
