@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from calibration.flex import FlexLaw
-from study.experiment.rig.config import ADC, Flex, PressureSensor
+from study.settings.experiment import ADC, Flex, PressureSensor
 
 
 # ---------------------------------------------------------------- flex sensor
@@ -23,11 +23,6 @@ def flex_law(flex: Flex) -> FlexLaw:
     """The twin's flex sensor as the shared law (:mod:`calibration.flex`): linear between the datasheet's
     flat and 90 deg resistances, extended to reverse bends."""
     return FlexLaw.linear(flex.r_flat, flex.r_90, flex.r_fixed, flex.v_supply)
-
-
-def flex_resistance(q: float, flex: Flex) -> float:
-    """Flex sensor resistance (Ohm) at bend angle q (rad)."""
-    return float(flex_law(flex).resistance(math.degrees(q)))
 
 
 def flex_volts(q: float, flex: Flex) -> float:
