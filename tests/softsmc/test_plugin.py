@@ -138,3 +138,34 @@ def test_register_refuses_what_is_not_a_part_or_a_bad_kernel():
         softsmc.register_law(parts.Law("bad-exp", "x", softsmc.params.AdaptiveSTC, parts.LAWS["stc"].kernel,
                                        parts.LAWS["stc"].reference, exponents=("q",)))
     assert not math.isnan(0.0)
+
+
+REFREEZE = textwrap.dedent(
+    """
+    import json, sys
+    import numpy as np
+    import softsmc
+    from softsmc import SimConfig, simulate, parts
+    from softsmc.batch import Run, evaluate, evaluate_scalar
+    a = simulate("proposed", config=SimConfig(T=0.5))  # the core built for the paper's registry
+    g0 = parts.frozen().generation
+    softsmc.load_plugin(sys.argv[1])  # parts registered after: the record, dispatch and loop kernels again
+    b = simulate("proposed", config=SimConfig(T=0.5))
+    runs = [Run("leso-lsm-exp", {"config": SimConfig(T=0.5)}) for _ in range(9)]
+    batched = evaluate(runs)["rmse_angle_deg"].tolist()
+    scalar = [evaluate_scalar(r)["rmse_angle_deg"] for r in runs]
+    print(json.dumps({"g0": g0, "g1": parts.frozen().generation, "same": bool(np.array_equal(a.data, b.data)),
+                      "batched": batched, "scalar": scalar}))
+    """
+)
+
+
+def test_parts_registered_after_the_core_was_built_rebuild_it():
+    """In one process: the paper's schemes keep their bits, the new scheme runs in both loops."""
+    env = {k: v for k, v in os.environ.items() if k != "SOFTSMC_PLUGINS"}
+    proc = subprocess.run([sys.executable, "-c", REFREEZE, str(PLUGIN)], capture_output=True, text=True, env=env,
+                          timeout=900, cwd=ROOT)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["g0"] == 0 and r["g1"] > 0 and r["same"]
+    assert r["batched"] == pytest.approx(r["scalar"], rel=1e-12) and all(math.isfinite(x) for x in r["batched"])
