@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import softsmc
-from softsmc._jit import inline_kernel
+from softsmc import inline_kernel
 from softsmc.kernels import sgn
 from softsmc.plant import drift
 

@@ -18,6 +18,7 @@ from softsmc.registration import (
     Observer,
     SchemeSpec,
     Surface,
+    inline_kernel,
     load_plugin,
     register,
     register_gains,
@@ -38,5 +39,5 @@ __all__ = [
     "Result", "SimConfig",
     "simulate", "TRAJECTORIES", "Trajectory", "get_trajectory", "__version__",
     "Observer", "Surface", "Law", "SchemeSpec", "register", "register_observer", "register_surface", "register_law",
-    "register_scheme", "register_gains", "load_plugin",
+    "register_scheme", "register_gains", "load_plugin", "inline_kernel",
 ]  # fmt: skip

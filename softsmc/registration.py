@@ -8,6 +8,7 @@ without editing the package (docs/architecture.md, "Adding your own controller")
     softsmc.register_gains(path_or_dict)       its gains.toml tables ([simulation.<table>], [experiment.<table>])
     softsmc.register(*items)                   any of the above, in order (parts, then schemes, then gains)
     softsmc.load_plugin(path)                  import a plugin file (what ``python -m study ... --plugin`` does)
+    @softsmc.inline_kernel                     the decorator of a part's kernels (numba, inlined into every loop)
 
 A registered part gets the next code of its kind; the record, the compiled dispatch and the batched
 loop's key layout are generated from the registry (:mod:`softsmc.parts`), and the plain-Python
@@ -20,13 +21,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from softsmc._jit import inline_kernel
 from softsmc.gainsets import register_gains
 from softsmc.parts import Law, Observer, Surface, register_law, register_observer, register_part, register_surface
 from softsmc.schemes import SchemeSpec
 from softsmc.schemes import register as register_scheme
 
-__all__ = ["Observer", "Surface", "Law", "SchemeSpec", "register", "register_observer", "register_surface",
-           "register_law", "register_scheme", "register_gains", "load_plugin", "load_env_plugins"]  # fmt: skip
+__all__ = ["Observer", "Surface", "Law", "SchemeSpec", "inline_kernel", "register", "register_observer",
+           "register_surface", "register_law", "register_scheme", "register_gains", "load_plugin",
+           "load_env_plugins"]  # fmt: skip
 
 
 def register(*items):
