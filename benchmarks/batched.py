@@ -75,8 +75,8 @@ def agreement_runs(T: float = 1.0) -> list[Run]:
 def agreement(T: float = 1.0) -> dict:
     """Largest relative metric difference batched vs scalar, and whether the NaN patterns agree."""
     runs = agreement_runs(T)
-    a = evaluate(runs).to_numpy()
-    b = pd.DataFrame([evaluate_scalar(r) for r in runs], columns=list(METRIC_NAMES)).to_numpy()
+    a = evaluate(runs)[list(METRIC_NAMES)].to_numpy(dtype=float)  # the metrics (the status column is text)
+    b = pd.DataFrame([evaluate_scalar(r) for r in runs], columns=list(METRIC_NAMES)).to_numpy(dtype=float)
     nan_equal = bool((np.isnan(a) == np.isnan(b)).all())
     ok = ~np.isnan(b) & ~np.isnan(a)
     rel = np.abs(a[ok] - b[ok]) / np.maximum(np.abs(b[ok]), np.finfo(float).tiny)
