@@ -5,7 +5,7 @@ VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: reproduce test test-all test-slow bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-planted explain-experiment \
+.PHONY: reproduce test test-all test-slow test-time bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-planted explain-experiment \
         firmware firmware-test firmware-bench
 
 help:
@@ -13,6 +13,7 @@ help:
 	@echo "make test              create or reuse .venv, run ruff and the default suite (slow tests excluded)"
 	@echo "make test-all          ruff and the full suite, the full-length end-to-end runs (marker slow) included"
 	@echo "make test-slow         the same as make test-all (its older name)"
+	@echo "make test-time         time the default suite -> the Test suite section of docs/performance.md"
 	@echo "make lint              ruff only"
 	@echo "make bench             benchmarks -> docs/performance.md (installs the bench extra)"
 	@echo "make explain           fit the unreported settings to Table 2 (results/explain) -> docs/explain summaries"
@@ -48,6 +49,9 @@ test-all: $(STAMP)
 	$(VPY) -m pytest $(PYTEST_ARGS)
 
 test-slow: test-all
+
+test-time: $(STAMP)
+	$(VPY) benchmarks/suite_time.py $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(VPY) -m pip install --quiet -e ".[test,bench]"

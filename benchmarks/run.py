@@ -44,7 +44,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 import softsmc  # noqa: E402
-from benchmarks import batched, reference_loop  # noqa: E402
+from benchmarks import batched, reference_loop, suite_time  # noqa: E402
 from benchmarks import peer_opensmc as peer  # noqa: E402
 from softsmc import SimConfig, simulate  # noqa: E402
 from softsmc.core import SIGNALS  # noqa: E402
@@ -323,6 +323,10 @@ def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict
                   f"The same figure comes out of `python -m study montecarlo --draws {mc['timings']['draws']} "
                   "--out results/montecarlo` (`boxplots.png`).", ""]
     L += _batched_section(bt) + _explain_section(ex)
+    # the "Test suite" section is benchmarks/suite_time.py's: carried over, not measured here
+    kept = suite_time.existing_section(path.read_text()) if path.is_file() else None
+    if kept:
+        L += [kept]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L))
 

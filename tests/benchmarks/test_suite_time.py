@@ -1,0 +1,48 @@
+"""benchmarks/suite_time.py reads pytest's output right and replaces only its own section of performance.md."""
+
+from __future__ import annotations
+
+from benchmarks import suite_time
+
+DURATIONS = """
+============================= slowest 60 durations =============================
+12.50s setup    tests/study/test_outputs.py::test_owned_folder_is_replaced
+3.25s call     tests/study/test_interrupts.py::test_simulate_stops[2-130]
+0.01s teardown tests/softsmc/test_jit.py::test_import_does_no_io
+======= 1120 passed, 6 skipped, 13 deselected in 300.12s (0:05:00) =======
+"""
+
+JUNIT = """<?xml version="1.0" encoding="utf-8"?><testsuites><testsuite name="pytest">
+<testcase classname="tests.study.test_outputs" name="test_a" time="2.5" />
+<testcase classname="tests.study.test_outputs" name="test_b" time="1.0" />
+<testcase classname="tests.softsmc.test_batch.TestLanes" name="test_c" time="0.25" />
+</testsuite></testsuites>
+"""
+
+
+def test_durations_rows_and_summary_are_parsed():
+    rows = suite_time.durations(DURATIONS)
+    assert rows == [(12.5, "setup", "tests/study/test_outputs.py::test_owned_folder_is_replaced"),
+                    (3.25, "call", "tests/study/test_interrupts.py::test_simulate_stops[2-130]"),
+                    (0.01, "teardown", "tests/softsmc/test_jit.py::test_import_does_no_io")]
+    assert suite_time.durations(DURATIONS, n=1) == rows[:1]
+    assert suite_time.summary_line(DURATIONS).startswith("1120 passed, 6 skipped")
+
+
+def test_per_file_sums_cases_and_strips_class_names(tmp_path):
+    junit = tmp_path / "j.xml"
+    junit.write_text(JUNIT)
+    assert suite_time.per_file(junit) == {"tests/study/test_outputs.py": 3.5, "tests/softsmc/test_batch.py": 0.25}
+
+
+def test_the_section_is_replaced_in_place_or_appended():
+    doc = "# Performance\n\n## 1. A\n\nkeep a\n\n## Test suite\n\nold\n\n## 2. B\n\nkeep b\n"
+    new = "## Test suite\n\nnew\n"
+    out = suite_time.replace_section(doc, new)
+    assert out == "# Performance\n\n## 1. A\n\nkeep a\n\n## Test suite\n\nnew\n\n## 2. B\n\nkeep b\n"
+    assert suite_time.existing_section(out) == new
+    appended = suite_time.replace_section("# Performance\n\n## 1. A\n\nkeep a\n", new)
+    assert appended == "# Performance\n\n## 1. A\n\nkeep a\n\n## Test suite\n\nnew\n"
+    assert suite_time.existing_section("# Performance\n") is None
+    # at the end of the file
+    assert suite_time.replace_section(appended, "## Test suite\n\nnewer\n").endswith("## Test suite\n\nnewer\n")
