@@ -17,6 +17,7 @@ import argparse
 import datetime as dt
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -34,6 +35,18 @@ def load() -> str:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
     except OSError:
         return "unknown"
+
+
+def cache_state() -> str:
+    """Whether the run starts with an empty numba cache (as CI's fresh clone does: every kernel compiles once)."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    if env:
+        d = Path(env)
+        empty = not d.exists() or not any(d.iterdir())
+        return f"{'cold' if empty else 'warm'} (NUMBA_CACHE_DIR, {'empty' if empty else 'filled'} at the start)"
+    pyc = ROOT / "softsmc" / "__pycache__"
+    found = any(pyc.glob("numba-*/*.nbi")) if pyc.is_dir() else False
+    return "softsmc/__pycache__/numba-* " + ("present (warm if it matches the sources)" if found else "absent (cold)")
 
 
 def per_file(junit: Path) -> dict[str, float]:
@@ -75,6 +88,9 @@ def section(res: dict) -> str:
          f"| load after | {res['load_after']} |",
          f"| wall time | **{res['wall_s']:.0f} s** ({res['wall_s'] / 60:.1f} min; target: about 4 min idle, CI "
          "well under 15 min) |",
+         f"| CPU time | {res['cpu_s']:.0f} s (user + system of pytest and the processes it started; "
+         "less dependent on the load than the wall time) |",
+         f"| numba cache | {res['cache']} |",
          f"| result | {res['summary']} |", ""]
     files = list(res["files"].items())
     L += [f"Per file (the {min(15, len(files))} costliest of {len(files)}; seconds of setup + call + teardown, "
@@ -114,9 +130,12 @@ def main(argv: list[str] | None = None) -> int:
                f"--junitxml={junit}", *extra]
         res = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "load_before": load()}
         print(f"suite_time: {' '.join(cmd[1:])} (load {res['load_before']})", file=sys.stderr)
+        res["cache"] = cache_state()
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         res["wall_s"] = time.perf_counter() - t0
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)  # pytest and every process it waited for
+        res["cpu_s"] = ru.ru_utime + ru.ru_stime
         res["load_after"] = load()
         if args.log:
             Path(args.log).write_text(proc.stdout + proc.stderr)

@@ -69,7 +69,9 @@ def check_closed_run(run, status="interrupted"):
     return summ
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT], ids=lambda s: s.name)
+#: SIGHUP takes the same handler as SIGTERM and SIGINT (study.common.cli.STOP_SIGNALS): run by `make test-all`
+@pytest.mark.parametrize("signum", [signal.SIGTERM, pytest.param(signal.SIGHUP, marks=pytest.mark.slow), signal.SIGINT],
+                         ids=lambda s: s.name)
 def test_stop_signal_vents_flushes_and_closes(tmp_path, signum):
     out = tmp_path / "sig"
     proc = start(out)
