@@ -29,7 +29,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def chosen_command(argv: list[str]) -> str | None:
+    """The command ``argv`` names (its first word that is not an option; the top level has only ``-h``), or None."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command; with ``only`` (a command name, or ``""`` for none), only that command's module
+    is imported and its options added (every command is still listed, with its help line, for ``--help`` and for
+    argparse's own "invalid choice" refusal): a run pays for the imports of its own pipeline, not of all nine."""
     from study.common.cli import HelpFormatter
 
     parser = argparse.ArgumentParser(
@@ -39,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
+        if only is not None and name != only:
+            continue
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
@@ -53,8 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        parser = build_parser()  # imports every command module: seconds in which a Ctrl-C may arrive
-        args = parser.parse_args(argv)
+        words = sys.argv[1:] if argv is None else argv
+        # imports the chosen command's module: seconds in which a Ctrl-C may arrive
+        chosen = chosen_command(words)
+        parser = build_parser(only=chosen if chosen in COMMANDS else "")  # "": none (top-level help, a typo)
+        args = parser.parse_args(words)
         if args.command is None:
             parser.print_help()
             return 2
