@@ -187,8 +187,11 @@ def _is_number(values: dict, field: tuple[str, ...]) -> bool:
 # ------------------------------------------------------------------ I01: Ctrl-C while starting
 def test_ctrl_c_during_the_start_up_imports_is_one_line_and_130(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    # started as from a terminal: SIGINT at its default (a suite run in the background, or by a CI runner,
+    # hands its children SIGINT ignored, and a program that inherits an ignored SIGINT rightly keeps ignoring it)
     proc = subprocess.Popen([sys.executable, "-m", "study", "simulate", "--out", str(tmp_path / "o")], cwd=REPO,
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for_the_start_up_imports(proc.pid)  # inside main(), while build_parser imports the pipelines
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
