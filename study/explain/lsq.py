@@ -129,10 +129,10 @@ class Chain:
     value: float
     stopped: bool = False
     history: list = field(default_factory=list)
+    mask: np.ndarray = field(init=False)  # the modelled cells (:func:`smooth`), fixed by the problem
 
-    @property
-    def mask(self) -> np.ndarray:
-        return smooth(self.problem)
+    def __post_init__(self) -> None:
+        self.mask = smooth(self.problem)
 
     def merit(self, r: np.ndarray) -> float:
         """What the chain lowers: the mean square of the modelled cells (:func:`smooth`)."""
@@ -154,8 +154,9 @@ def _run(chains: Sequence[Chain], points: Sequence[Sequence[dict]], evaluate, ba
     (point, r, D) of each."""
     pairs, counts = [], []
     for c, pts in zip(chains, points, strict=True):
+        names = set(c.problem.sampled.sampled_names)
         for pt in pts:
-            c.study.enqueue_trial({k: v for k, v in pt.items() if k in set(c.problem.sampled.sampled_names)})
+            c.study.enqueue_trial({k: v for k, v in pt.items() if k in names})
         pairs.append((c.study, c.problem))
         counts.append(len(pts))
     search.run_studies(pairs, evaluate, trials=counts, budget_s=None, batch=max(batch, max(counts, default=1)),

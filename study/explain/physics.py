@@ -81,11 +81,6 @@ def plausible(row: Mapping, bounds: Bounds) -> bool:
     return not violations(row, bounds)
 
 
-def reading_plausible(metrics, bounds: Bounds) -> bool:
-    """Whether every run of a reading (a frame of :func:`softsmc.batch.evaluate`, one row per scheme) is."""
-    return all(plausible(r, bounds) for _, r in metrics.iterrows())
-
-
 def attrs_row(attrs: Mapping[str, object], scheme: str, columns) -> dict:
     """One scheme's physics from a trial's user attributes (``<column>:<scheme>``)."""
     row = {c: attrs.get(f"{c}:{scheme}") for c in columns}

@@ -85,9 +85,6 @@ def _optuna():
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
-    # CmaEsSampler's x0 and sigma0 (the refinement's start, study.explain.stages) are deprecated from optuna
-    # 4.9 and kept until 6.0 (pyproject pins optuna < 6)
-    warnings.filterwarnings("ignore", message=r"`(x0|sigma0)` has been deprecated", category=FutureWarning)
     return optuna
 
 
@@ -198,17 +195,14 @@ def _batch_tpe_class():
     return BatchTPESampler
 
 
-def make_sampler(name: str, seed: int, x0: Mapping[str, float] | None = None, sigma0: float | None = None):
-    """A seeded sampler: ``tpe`` (multivariate TPE) or ``cmaes`` (needs the ``cmaes`` package), CMA-ES
-    started at ``x0`` with step ``sigma0`` (a fraction of each range) when given."""
+def make_sampler(name: str, seed: int):
+    """A seeded sampler: ``tpe`` (multivariate TPE), ``cmaes`` (needs the ``cmaes`` package) or ``fixed``
+    (draws nothing of its own: for studies of enqueued points)."""
     optuna = _optuna()
     if name == "fixed":  # a study of enqueued points only (polish, least squares): nothing is drawn
         return optuna.samplers.RandomSampler(seed=seed)
     if name == "tpe":
         return _batch_tpe_class()(seed=seed, multivariate=True, n_startup_trials=10)
-    if name == "cmaes" and x0 is not None:
-        return optuna.samplers.CmaEsSampler(x0=dict(x0), sigma0=sigma0, seed=seed, warn_independent_sampling=False,
-                                            independent_sampler=optuna.samplers.RandomSampler(seed=seed))
     if name == "cmaes":
         try:
             import cmaes  # noqa: F401
@@ -222,8 +216,7 @@ def make_sampler(name: str, seed: int, x0: Mapping[str, float] | None = None, si
 
 
 def open_study(store, problem: Problem, sampler_name: str, seed: int, resume: bool,
-               enqueue: Sequence[Mapping[str, object]] = (), x0: Mapping[str, float] | None = None,
-               sigma0: float | None = None, with_reference: bool = True):
+               enqueue: Sequence[Mapping[str, object]] = (), with_reference: bool = True):
     """Create the study of ``problem`` in ``store`` (or reopen it with ``resume``). A new study's first
     trial is the reference reading (unless not ``with_reference``), then the points ``enqueue``
     (restricted to what it samples)."""
@@ -231,7 +224,7 @@ def open_study(store, problem: Problem, sampler_name: str, seed: int, resume: bo
     existing = {s.study_name: s for s in optuna.get_all_study_summaries(store)} if resume else {}
     n_before = existing[problem.name].n_trials if problem.name in existing else 0
     study = optuna.create_study(study_name=problem.name, storage=store, direction="minimize",
-                                sampler=make_sampler(sampler_name, seed + n_before, x0, sigma0),
+                                sampler=make_sampler(sampler_name, seed + n_before),
                                 load_if_exists=resume)
     names = set(problem.sampled.sampled_names)
     if not resume or problem.name not in existing:

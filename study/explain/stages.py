@@ -343,11 +343,10 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
     for outcome in outcomes:
         n = 1 if final else LSQ_READINGS
         starts = [(t, False) for t in groups(outcome.problem.space, outcome.trials, n)]
-        first = outcome.main.get_trials(deepcopy=False)[:1]
-        if not final and first and first[0].state.name == "COMPLETE" and first[0].value is not None:
-            fixed = json.loads(outcome.main.user_attrs.get("fixed", "{}"))
-            starts.append((TrialView(outcome.main.study_name, 0, float(first[0].value),
-                                     {**fixed, **first[0].params}, dict(first[0].user_attrs)), True))
+        # the reference: the TPE study's first trial
+        ref = next((t for t in outcome.trials if t.study == outcome.main.study_name and t.number == 0), None)
+        if not final and ref is not None:
+            starts.append((ref, True))
         for i, (start, released) in enumerate(starts):
             chain = lsq.open_chain(store, outcome.problem, start, f"{tag}final{i}" if final else f"{tag}{i}",
                                    seed=seed + 300 + i,
