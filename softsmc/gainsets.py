@@ -118,6 +118,7 @@ def register_gains(tables: dict | str | Path) -> None:
                 raise ValueError(f"register_gains: [{set_name}.{table}] is already defined")
     for set_name, sec in tables.items():
         _EXTRA.setdefault(set_name, {}).update(sec)
+    _PARSED.clear()
 
 
 def _with_extra(doc: dict) -> dict:
@@ -139,7 +140,17 @@ def load_gain_set(name: str = "simulation", path: str | Path | None = None) -> G
         raise FileNotFoundError(f"gain file not found: {path} (set SOFTSMC_DATA to the project's data/ folder)")
     if name not in GAIN_SETS:
         raise ValueError(f"unknown gain set {name!r}; valid: {list(GAIN_SETS)}")
-    return parse_gain_set(_with_extra(_read_toml(str(path))), name, str(path))
+    # parsed once per file, set and registry (a registered scheme reads tables of its own); a GainSet is read only
+    key = (name, str(path), tuple((k, id(v)) for k, v in SCHEMES.items()))
+    if key not in _PARSED:
+        if len(_PARSED) >= 16:
+            _PARSED.clear()
+        _PARSED[key] = parse_gain_set(_with_extra(_read_toml(str(path))), name, str(path))
+    return _PARSED[key]
+
+
+#: :func:`load_gain_set`'s results (explain builds a configuration per trial, each reading the set once per scheme)
+_PARSED: dict[tuple, GainSet] = {}
 
 
 # The names below lived in softsmc.params before the registry moved the parsing up here. They stay readable
