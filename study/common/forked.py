@@ -14,7 +14,14 @@ kernel for SIGKILL when the caller dies (Linux), ignores SIGINT (a Ctrl-C reache
 only the caller decides) and exits with ``os._exit`` (no atexit handlers, no flushing of the caller's buffers a
 second time).
 
-Where ``os.fork`` does not exist the function runs in the caller (:attr:`Forked.inline`).
+**Arguments sent later** (``deferred=True``): the child is forked at once, runs ``prepare()`` (its imports:
+matplotlib, while the caller computes the data) and waits; :meth:`Forked.send` hands it the arguments (pickled
+through a pipe, written by a thread of the caller so that the caller goes on), and only then does it call the
+function. :attr:`Forked.elapsed` is the function's time from the arguments' arrival. A child that never gets
+its arguments (the caller joins without sending) fails with a StudyError saying so.
+
+Where ``os.fork`` does not exist the function runs in the caller (:attr:`Forked.inline`): at construction, or
+with ``deferred=True`` in :meth:`Forked.send`.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import pickle
 import signal
 import sys
 import tempfile
+import threading
 import time
 import traceback
 
@@ -50,19 +58,22 @@ def _report(path: str, outcome: tuple) -> None:
 class Forked:
     """``fn(*args)`` in a child process from construction on; ``join()`` for its outcome."""
 
-    def __init__(self, what: str, fn, *args) -> None:
+    def __init__(self, what: str, fn, *args, deferred: bool = False, prepare=None) -> None:
         self.what = what
         self.pid: int | None = None
         #: seconds the function took in the child (set by a successful :meth:`join`)
         self.elapsed: float | None = None
         self.inline = not hasattr(os, "fork")
+        self._fn, self._pipe, self._writer = fn, None, None
         if self.inline:
-            t0 = time.perf_counter()
-            fn(*args)
-            self.elapsed = time.perf_counter() - t0
+            if not deferred:
+                self._call(fn, args)
             return
         fd, self._err = tempfile.mkstemp(prefix="softsmc-forked-", suffix=".txt")
         os.close(fd)
+        read_end = None
+        if deferred:
+            read_end, self._pipe = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
         pid = os.fork()
@@ -75,6 +86,11 @@ class Forked:
                     ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
                 except (OSError, AttributeError):
                     pass
+                if deferred:
+                    os.close(self._pipe)
+                    if prepare is not None:
+                        prepare()
+                    args = self._receive(read_end)
                 t0 = time.perf_counter()
                 fn(*args)
                 _report(self._err, ("ok", time.perf_counter() - t0))  # the child's own wall time, for timings
@@ -88,9 +104,52 @@ class Forked:
                 finally:
                     os._exit(code)
         self.pid = pid
+        if read_end is not None:
+            os.close(read_end)
+
+    def _call(self, fn, args) -> None:
+        t0 = time.perf_counter()
+        fn(*args)
+        self.elapsed = time.perf_counter() - t0
+
+    def _receive(self, fd: int) -> tuple:
+        """In the child: the arguments :meth:`send` pickled, read from the pipe."""
+        with os.fdopen(fd, "rb") as fh:
+            try:
+                return pickle.load(fh)
+            except EOFError:
+                raise StudyError(f"{self.what}: the caller ended before sending the data to draw") from None
+
+    def send(self, *args) -> None:
+        """Hand a ``deferred=True`` child its arguments: pickled here, written to the pipe by a daemon thread."""
+        if self.inline:
+            self._call(self._fn, args)
+            return
+        if self._pipe is None:
+            raise RuntimeError(f"{self.what}: send() on a child that was given its arguments already")
+        data = pickle.dumps(args, protocol=pickle.HIGHEST_PROTOCOL)
+        fd, self._pipe = self._pipe, None
+
+        def write() -> None:
+            try:
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(data)
+            except OSError:  # the child was killed: nobody reads any more
+                pass
+
+        self._writer = threading.Thread(target=write, name="study.common.forked-send", daemon=True)
+        self._writer.start()
+
+    def _close_pipe(self) -> None:
+        if self._pipe is not None:
+            os.close(self._pipe)
+            self._pipe = None
 
     def join(self) -> None:
         """Wait for the child; re-raise its exception (its traceback text attached as a note) if it failed."""
+        self._close_pipe()  # a child still waiting for its arguments gets EOF, and says so
+        if self._writer is not None:
+            self._writer.join()
         if self.pid is None:
             return
         _, status = os.waitpid(self.pid, 0)
@@ -113,6 +172,7 @@ class Forked:
         raise StudyError(f"{self.what} failed in its child process (exit status {code})")
 
     def kill(self) -> None:
+        self._close_pipe()
         if self.pid is None:
             return
         try:

@@ -485,7 +485,11 @@ def _swap(tmp: Path, out: Path) -> None:
 
 
 def write_parquet(df: pd.DataFrame, path: str | Path, meta: dict) -> Path:
-    """Write ``df`` to parquet with ``meta`` (JSON) and the package version embedded."""
+    """Write ``df`` to parquet with ``meta`` (JSON) and the package version embedded.
+
+    Plain encoding, no dictionary pages: the run tables are float signals whose values hardly repeat, where
+    the dictionary attempt cost five times the write itself (issue 24) and made the files larger; what a
+    reader gets back is the same table either way."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     table = pa.Table.from_pandas(df, preserve_index=False)
@@ -494,7 +498,7 @@ def write_parquet(df: pd.DataFrame, path: str | Path, meta: dict) -> Path:
     md[META_KEY] = json.dumps(payload, default=json_default).encode()
     table = table.replace_schema_metadata(md)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    pq.write_table(table, tmp)
+    pq.write_table(table, tmp, use_dictionary=False)
     os.replace(tmp, path)
     return path
 

@@ -71,19 +71,26 @@ class SimulateRun:
 
 
 def run(args) -> int:
-    run = SimulateRun.from_args(args)
-    summary = run_study(run)
+    # the figure child is forked first, before any thread starts: it imports matplotlib while the configuration
+    # is read and the runs go, and draws from the study's own runs as soon as they are done (killed on any error)
+    with outputs.FigureChild() as drawing:
+        run = SimulateRun.from_args(args)
+        summary = run_study(run, drawing)
     print_summary(summary)
     return 0
 
 
-def run_study(run: SimulateRun) -> dict:
-    """Run the whole study into ``run.out`` (atomically). Returns a summary with the phase timings."""
+def run_study(run: SimulateRun, drawing: outputs.FigureChild | None = None) -> dict:
+    """Run the whole study into ``run.out`` (atomically). Returns a summary with the phase timings.
+
+    ``drawing``: the figure child forked for it (:class:`study.simulation.outputs.FigureChild`); one is forked
+    here if not given."""
     t_all = time.perf_counter()
-    with display(run.progress), atomic_dir(run.out, command=COMMAND, inputs=run.inputs) as tmp:
+    with display(run.progress), atomic_dir(run.out, command=COMMAND, inputs=run.inputs) as tmp, \
+            (drawing or outputs.FigureChild()) as drawing:
         say = phase_lines("simulate")
-        simulated = runs.write_runs(run.cfg, tmp, say)
-        written, timings = outputs.write_outputs(tmp, say)
+        simulated = runs.write_runs(run.cfg, tmp, say, on_paper=lambda paper: drawing.send(tmp, run.cfg.data, paper))
+        written, timings = outputs.write_outputs(tmp, say, simulated, drawing)
         timings = {"simulation": simulated["seconds"], **timings, "total": time.perf_counter() - t_all}
         summary = {"out": str(run.out), "written": ["runs/", *written, "timings.json"], "timings_s": timings,
                    "schemes": list(run.cfg.schemes), "ablations": list(simulated["ablations"]),

@@ -26,6 +26,12 @@ import softsmc  # noqa: E402
 from study.common.io import StudyError, atomic_dir, check_out  # noqa: E402
 
 RAD2DEG = 180.0 / math.pi
+#: settings that make drawing cheaper without changing a pixel (issue 24): the axes titles at the top of their
+#: axes (where matplotlib's automatic placement puts them here, nothing being above the axes) instead of placed
+#: by measuring every tick label at each draw
+FAST = {"axes.titley": 1.0}
+#: zlib level of the PNG files: the same pixels as the default 6, in about half the encoding time
+PNG_LEVEL = 1
 FIGURES = ("fig3_pressure", "fig4_pressure_insets", "fig5_surfaces", "fig6_position",
            "fig7_hosm_ftsm", "fig8_velocity")  # fmt: skip
 
@@ -275,9 +281,10 @@ def draw_all(runs: dict[str, pd.DataFrame], out: str | Path, study_config: dict,
     for note in empty_curves(runs, st.diverged):
         print(f"warning: {note}", file=sys.stderr)
     paths = []
-    for name, fn in zip(FIGURES, (fig3, fig4, fig5, fig6, fig7, fig8), strict=True):
-        fig = fn(st)
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=st.dpi)
-        paths.append(path)
+    with matplotlib.rc_context(FAST):
+        for name, fn in zip(FIGURES, (fig3, fig4, fig5, fig6, fig7, fig8), strict=True):
+            fig = fn(st)
+            path = out / f"{name}.png"
+            fig.savefig(path, dpi=st.dpi, pil_kwargs={"compress_level": PNG_LEVEL})
+            paths.append(path)
     return paths

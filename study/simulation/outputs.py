@@ -29,26 +29,70 @@ def read_runs(folder: Path) -> tuple[config_mod.StudyConfig, dict[str, tuple[pd.
     return cfg, runs, refinement, extra
 
 
-def _draw_figures(frames, folder: Path, study_config: dict, t2) -> None:
+def _draw_figures(frames, folder: Path, study_config: dict, rows) -> None:
     """Figures 3-8 (in the child of :class:`study.common.forked.Forked`: matplotlib is imported there, never in
     the parent, which does not draw)."""
     from study.simulation import figures
 
-    figures.draw_all(frames, folder, study_config, t2)
+    figures.draw_all(frames, folder, study_config, rows)
 
 
-def write_outputs(folder: Path, say=print) -> tuple[list[str], dict[str, float]]:
+def _import_figures() -> None:
+    """The figure child's imports (matplotlib), done while the parent simulates."""
+    import study.simulation.figures  # noqa: F401
+
+
+class FigureChild:
+    """Figures 3-8 in a forked child (:class:`study.common.forked.Forked`), forked before the configuration is
+    read and the runs start: it imports matplotlib while they go, and draws as soon as :meth:`send` gives it
+    the study's own runs (the ablations and the refinement runs still going). The child gets the folder, the
+    configuration, the columns it plots and the rows of Table 2 it marks (divergence, reaching time)."""
+
+    def __init__(self) -> None:
+        from study.common.forked import Forked
+
+        self.job = Forked("Figures 3-8", _draw_figures, deferred=True, prepare=_import_figures)
+
+    def send(self, folder: Path, study_config: dict, runs: dict[str, tuple[pd.DataFrame, dict]]) -> None:
+        """Draw ``runs`` (scheme -> (run table, metadata), the study's schemes in order) into ``folder/figures``."""
+        from study.simulation import tables
+
+        frames = {s: df for s, (df, _) in runs.items()}
+        rows = tables.run_rows(frames, study_config, {s: meta["stats"] for s, (_, meta) in runs.items()})
+        plotted = {s: df[[c for c in df.columns if c in FIGURE_COLUMNS]] for s, df in frames.items()}
+        self.job.send(plotted, Path(folder) / "figures", study_config, rows)
+
+    def __enter__(self) -> FigureChild:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.job.__exit__(exc_type, exc, tb)
+
+
+#: the run-table columns Figures 3-8 read (:mod:`study.simulation.figures`)
+FIGURE_COLUMNS = ("t", "p", "s", "q", "qd", "qdot", "qd_dot", "err_q", "err_qdot")
+
+
+def write_outputs(folder: Path, say=print, simulated: dict | None = None,
+                  drawing: FigureChild | None = None) -> tuple[list[str], dict[str, float]]:
     """Write every output into the study folder ``folder``; return (the names written, seconds per phase).
 
-    ``say(text)`` announces each phase (:func:`study.common.cli.phase_lines`)."""
-    from study.common.forked import Forked
+    ``say(text)`` announces each phase (:func:`study.common.cli.phase_lines`). ``simulated`` is what
+    :func:`study.simulation.runs.write_runs` returned when it wrote ``folder/runs`` in this process: the same
+    tables and metadata as the folder holds, so they are not read back (a test holds the two ways equal);
+    ``drawing`` the figure child it already sent the study's runs to. Without them the runs are read from the
+    folder and the figures drawn from those."""
     from study.simulation import ablations, effects, recording, report, tables
 
     timings: dict[str, float] = {}
     written: list[str] = []
     t0 = time.perf_counter()
     say("Table 2 and the ablation table")
-    cfg, all_runs, refinement, extra = read_runs(folder)
+    if simulated is None:
+        cfg, all_runs, refinement, extra = read_runs(folder)
+    else:
+        cfg, all_runs, refinement, extra = (simulated["cfg"], simulated["runs"], simulated["refinement"],
+                                            tuple(simulated["ablations"]))
     frames = {s: all_runs[s][0] for s in cfg.schemes}
     stats = {s: all_runs[s][1]["stats"] for s in cfg.schemes}
     t2 = tables.table2(frames, refinement, cfg.data, stats)
@@ -61,8 +105,11 @@ def write_outputs(folder: Path, say=print) -> tuple[list[str], dict[str, float]]
     # Figures 3-8 are drawn in a forked child (study.common.forked) beside the errata effects, the report and the
     # recording, which need neither the figures nor the GIL much; joined before the folder is committed, killed
     # with it on any error or stop signal
-    say("Figures 3-8 (drawn beside the next steps)")
-    with Forked("Figures 3-8", _draw_figures, frames, folder / "figures", cfg.data, t2) as drawing:
+    if drawing is None:
+        say("Figures 3-8 (drawn beside the next steps)")
+        drawing = FigureChild()
+        drawing.send(folder, cfg.data, {s: all_runs[s] for s in cfg.schemes})
+    with drawing:
         written.append("figures/")
         if cfg["output"]["errata_effects"]:
             say("the errata effects (each erratum's other readings, rerun)")
@@ -84,6 +131,6 @@ def write_outputs(folder: Path, say=print) -> tuple[list[str], dict[str, float]]
                             ablation_md=md.read_text() if md.is_file() else None)
             written.append("recordings/simulation.rrd")
             timings["recording"] = time.perf_counter() - t0
-        drawing.join()
-    timings["figures"] = drawing.elapsed  # the child's drawing time, beside the phases above
+        drawing.job.join()
+    timings["figures"] = drawing.job.elapsed  # the child's drawing time, beside the phases above
     return written, timings

@@ -63,19 +63,38 @@ def simulate_scheme(cfg: config_mod.StudyConfig, scheme: str, dt: float | None =
     }  # fmt: skip
 
 
-def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True, schemes: tuple[str, ...] | None = None):
+def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True, schemes: tuple[str, ...] | None = None, *,
+                 folder: Path | None = None, first: tuple[str, ...] = (), on_first=None):
     """Every scheme (default: the study's) at the reference step, then its refinement runs.
 
-    One pool runs them all. Returns (runs, refinement): scheme -> (table, metadata), and the
-    refinement rows of every scheme.
+    One pool of threads runs them, the longest runs first (the pool ends together; the results do not depend on
+    the order). With ``folder``, the thread that ran a scheme writes its table to ``folder/runs/<scheme>.parquet``
+    (beside the runs still going). The schemes of ``first`` run before all the others, and ``on_first(runs)``
+    gets their (table, metadata) as soon as they are done (Figures 3-8 start drawing from them). Returns (runs,
+    refinement): scheme -> (table, metadata), and the refinement rows of every scheme.
     """
     schemes = cfg.schemes if schemes is None else tuple(schemes)
     jobs = [(s, None) for s in schemes] + [(s, dt) for s in schemes for dt in cfg["refinement"]["dts"]]
-    results = parallel.pmap(lambda job: simulate_scheme(cfg, *job), jobs, backend="threads",
-                            workers=cfg["execution"]["workers"] or 0, desc="simulate", unit="run",
-                            quiet=not progress)  # the compiled loop releases the GIL; cancellable
-    runs = {s: r for (s, dt), r in zip(jobs, results, strict=True) if dt is None}
-    ref_rows = [r for (_, dt), r in zip(jobs, results, strict=True) if dt is not None]
+    T, dt0, T_ref = cfg["simulation"]["T"], cfg["simulation"]["dt"], cfg["refinement"]["T"]
+    steps = {job: (T / dt0 if job[1] is None else T_ref / job[1]) for job in jobs}
+
+    def one(job):
+        out = simulate_scheme(cfg, *job)
+        if folder is not None and job[1] is None:
+            write_parquet(out[0], folder / "runs" / f"{job[0]}.parquet", out[1])
+        return out
+
+    ahead = [(s, None) for s in schemes if s in first]
+    rest = sorted((j for j in jobs if j not in ahead), key=lambda j: -steps[j])
+    results: dict = {}
+    for batch in (ahead, rest):
+        done = parallel.pmap(one, batch, backend="threads", workers=cfg["execution"]["workers"] or 0,
+                             desc="simulate", unit="run", quiet=not progress)  # the compiled loop releases the GIL
+        results.update(zip(batch, done, strict=True))
+        if batch is ahead and ahead and on_first is not None:
+            on_first({s: results[(s, None)] for s, _ in ahead})
+    runs = {s: results[(s, None)] for s in schemes}
+    ref_rows = [results[j] for j in jobs if j[1] is not None]
     return runs, pd.DataFrame(ref_rows)
 
 
@@ -90,9 +109,14 @@ def check_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, quiet: 
     return budget.check(est, what, quiet=quiet, out=out)
 
 
-def write_runs(cfg: config_mod.StudyConfig, folder: Path, say=print) -> dict:
-    """Run the study's schemes and their ablations (and the refinement runs of each) into ``folder/runs``;
-    return ``{"seconds": ..., "ablations": (...), "diverged": {scheme: t_diverged}}``."""
+def write_runs(cfg: config_mod.StudyConfig, folder: Path, say=print, on_paper=None) -> dict:
+    """Run the study's schemes and their ablations (and the refinement runs of each) into ``folder/runs``.
+
+    ``on_paper(runs)``, if given, gets the study's own schemes' (table, metadata) as soon as they are done,
+    before the ablations and the refinement runs (:func:`simulate_all`). Returns ``{"seconds": ...,
+    "ablations": (...), "diverged": {scheme: t_diverged}, "runs": {scheme: (table, metadata)}, "refinement":
+    the refinement rows, "cfg": cfg}``: what :func:`study.simulation.outputs.read_runs` would read back from the
+    folder."""
     from study.simulation import ablations
 
     t0 = time.perf_counter()
@@ -100,11 +124,10 @@ def write_runs(cfg: config_mod.StudyConfig, folder: Path, say=print) -> dict:
     say(f"simulating {len(cfg.schemes) + len(extra)} runs ({len(cfg.schemes)} schemes, {len(extra)} ablations) "
         f"and their refinement runs")
     schemes = cfg.schemes + extra
-    all_runs, refinement = simulate_all(cfg, schemes=schemes)
-    for scheme, (df, meta) in all_runs.items():
-        write_parquet(df, folder / "runs" / f"{scheme}.parquet", meta)
+    all_runs, refinement = simulate_all(cfg, schemes=schemes, folder=folder, first=cfg.schemes, on_first=on_paper)
     write_parquet(refinement, folder / "runs" / "refinement.parquet",
                   {"kind": "refinement", "study_config": cfg.data, "config_source": cfg.source,
                    "ablations": [s for s in schemes if s not in cfg.schemes]})
     diverged = {s: float(m["stats"]["t_diverged"]) for s, (_, m) in all_runs.items() if m["stats"]["diverged"]}
-    return {"seconds": time.perf_counter() - t0, "ablations": extra, "diverged": diverged}
+    return {"seconds": time.perf_counter() - t0, "ablations": extra, "diverged": diverged, "runs": all_runs,
+            "refinement": refinement, "cfg": cfg}

@@ -86,6 +86,26 @@ def read_paper(path: str | Path = PAPER_TABLE2) -> pd.DataFrame:
     return pd.read_csv(path).set_index("scheme")
 
 
+def run_row(scheme: str, df: pd.DataFrame, study_config: dict, stats: dict | None = None) -> dict:
+    """The columns of a Table 2 row that come from the run alone: scheme, label, reaching time and RMSEs
+    (:func:`run_metrics`), divergence (from the run's statistics ``stats``, exact; without them a run that
+    stops short of the horizon is diverged)."""
+    row: dict = {"scheme": scheme, "label": softsmc.get_scheme(scheme).label}
+    row.update(run_metrics(df, study_config))
+    if stats is not None:
+        row["diverged"] = bool(stats["diverged"])
+        row["t_diverged_s"] = float(stats["t_diverged"]) if row["diverged"] else math.nan
+    else:
+        row["diverged"], row["t_diverged_s"] = _divergence(df, study_config)
+    return row
+
+
+def run_rows(runs: dict[str, pd.DataFrame], study_config: dict, stats: dict[str, dict] | None = None) -> pd.DataFrame:
+    """:func:`run_row` of every run (scheme -> run table): what Figures 3-8 mark, before the refinement runs
+    that complete Table 2 are done."""
+    return pd.DataFrame([run_row(s, df, study_config, (stats or {}).get(s)) for s, df in runs.items()])
+
+
 def table2(
     runs: dict[str, pd.DataFrame], refinement: pd.DataFrame, study_config: dict, stats: dict[str, dict] | None = None
 ) -> pd.DataFrame:
@@ -97,15 +117,8 @@ def table2(
     paper = read_paper()
     rows = []
     for scheme, df in runs.items():
-        spec = softsmc.get_scheme(scheme)
-        row: dict = {"scheme": scheme, "label": spec.label}
-        row.update(run_metrics(df, study_config))
+        row = run_row(scheme, df, study_config, (stats or {}).get(scheme))
         row.update(refinement_flags(refinement[refinement["scheme"] == scheme], study_config))
-        if stats is not None and scheme in stats:
-            row["diverged"] = bool(stats[scheme]["diverged"])
-            row["t_diverged_s"] = float(stats[scheme]["t_diverged"]) if row["diverged"] else math.nan
-        else:
-            row["diverged"], row["t_diverged_s"] = _divergence(df, study_config)
         p = paper.loc[scheme] if has_paper(scheme, paper) else None
         for f in FLAGS:  # no paper value: "n/a", and no agreement either way (None)
             row[f"{f}_paper"] = p[f] if p is not None else NA

@@ -5,6 +5,7 @@ import time
 
 import pytest
 
+from study.common.errors import StudyError
 from study.common.forked import Forked
 
 
@@ -44,3 +45,41 @@ def test_an_error_in_the_caller_kills_the_child(tmp_path):
         os.waitpid(pid, os.WNOHANG)  # reaped: no such child any more
     time.sleep(0.1)
     assert not (tmp_path / "late.txt").exists()
+
+
+def _prepared(path):
+    path.write_text("imported")
+
+
+def _append(path, text):
+    with open(path, "a") as fh:
+        fh.write(text)
+
+
+def test_a_deferred_child_prepares_then_waits_for_its_arguments(tmp_path):
+    """deferred=True: prepare() runs at once, the function only once send() handed it its arguments."""
+    ready, out = tmp_path / "ready.txt", tmp_path / "out.txt"
+    with Forked("drawing", _append, deferred=True, prepare=lambda: _prepared(ready)) as job:
+        for _ in range(200):  # the child prepares while the caller goes on
+            if ready.exists():
+                break
+            time.sleep(0.01)
+        assert ready.read_text() == "imported"
+        assert not out.exists()  # no arguments yet: the function has not run
+        job.send(out, "x" * 300_000)  # larger than a pipe's buffer: written by a thread, the caller goes on
+    assert out.read_text() == "x" * 300_000
+    assert job.elapsed is not None and job.pid is None
+
+
+def test_a_deferred_child_never_sent_its_arguments_fails_saying_so():
+    job = Forked("Figures", _append, deferred=True)
+    with pytest.raises(StudyError, match="Figures: the caller ended before sending"):
+        job.join()
+
+
+def test_send_twice_is_refused(tmp_path):
+    with Forked("twice", _append, deferred=True) as job:
+        job.send(tmp_path / "a.txt", "a")
+        with pytest.raises(RuntimeError, match="given its arguments already"):
+            job.send(tmp_path / "a.txt", "b")
+    assert (tmp_path / "a.txt").read_text() == "a"

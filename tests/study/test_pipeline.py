@@ -178,3 +178,32 @@ def test_every_output_is_computed_from_the_runs_alone(tmp_path, tiny_sets):
     assert {"table2.csv", "table2.md", "report.md", "figures/"} <= set(written)
     assert {n: (bare / n).read_bytes() for n in before} == before
     assert set(timings) == {"tables", "figures", "report"}
+
+
+def test_the_cheaper_drawing_settings_change_no_pixel(reduced, tmp_path):
+    """figures.FAST (titles placed at the top of their axes, not by measuring the tick labels) and the PNG
+    level PNG_LEVEL: the same pixels as matplotlib's defaults, in every figure of the reduced study."""
+    import matplotlib
+
+    out, cfg, _ = reduced
+    written = {n: np.asarray(Image.open(out / "figures" / f"{n}.png").convert("RGB")) for n in figures.FIGURES}
+    runs, refinement, study_config, stats = tables.load_runs(out)
+    st = figures._Style(runs, study_config, tables.table2(runs, refinement, study_config, stats))
+    with matplotlib.rc_context({k: matplotlib.rcParamsDefault[k] for k in figures.FAST}):
+        for name, fn in zip(figures.FIGURES, (figures.fig3, figures.fig4, figures.fig5, figures.fig6,
+                                              figures.fig7, figures.fig8), strict=True):
+            fn(st).savefig(tmp_path / f"{name}.png", dpi=st.dpi)
+            default = np.asarray(Image.open(tmp_path / f"{name}.png").convert("RGB"))
+            np.testing.assert_array_equal(written[name], default, err_msg=name)
+
+
+def test_run_tables_are_written_without_dictionary_pages(reduced):
+    """The float signals hardly repeat: plain pages (issue 24: the dictionary attempt cost five times the write);
+    the table read back is the run table all the same (test_run_tables_hold_every_sample_and_the_config)."""
+    import pyarrow.parquet as pq
+
+    out, cfg, _ = reduced
+    md = pq.read_metadata(out / "runs" / f"{cfg.schemes[0]}.parquet")
+    for i in range(md.num_columns):
+        col = md.row_group(0).column(i)
+        assert not col.has_dictionary_page and "RLE_DICTIONARY" not in col.encodings, col.path_in_schema
