@@ -23,7 +23,15 @@ from study.settings.engine import (
     setting,
     split_set,
 )
-from study.settings.montecarlo import MonteCarloSettings
+
+
+def __getattr__(name: str):
+    """:class:`MonteCarloSettings` on first use: the other pipelines (``simulate``) do not import its models."""
+    if name == "MonteCarloSettings":
+        from study.settings.montecarlo import MonteCarloSettings
+
+        return MonteCarloSettings
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["STRICT", "MonteCarloSettings", "Section", "apply_sets", "attribute_docs", "bound_text", "check", "describe",
            "json_schema", "library_error", "section_from", "set_origin", "setting", "split_set"]
