@@ -92,6 +92,16 @@ def estimate(T: float, dt: float, decimation: int, runs: int, refinement_steps: 
                     disk_bytes=per_run * runs * DISK_COPIES)
 
 
+def study(T: float, dt: float, decimation: int, schemes: int, refinement_T: float, refinement_dts, workers: int = 0,
+          repeats: int = 1) -> Estimate:
+    """:func:`estimate` of a simulation study: ``schemes`` reference runs of ``T/dt`` steps and, for each, one
+    refinement run (A7) of ``refinement_T`` at each step of ``refinement_dts``, ``repeats`` times; ``workers``
+    0 = one per CPU."""
+    ref_steps = schemes * sum(refinement_T / d for d in refinement_dts)
+    return estimate(T, dt, decimation, runs=schemes * repeats, refinement_steps=ref_steps * repeats,
+                    workers=workers or os.cpu_count() or 1)
+
+
 def free_disk(path: str | Path) -> float:
     """Bytes free for an unprivileged user on the file system that holds ``path`` (its first existing
     ancestor); infinite if it cannot be asked."""

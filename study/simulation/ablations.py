@@ -43,16 +43,10 @@ MATTERS = 0.01
 PART_KINDS = ("observer", "surface", "law")
 
 
-def enabled(cfg) -> bool:
-    """Whether the study runs the ablations (``[output] ablations``, on by default)."""
-    return bool(cfg["output"].get("ablations", True))
-
-
 def names(cfg) -> tuple[str, ...]:
-    """The ablations this study runs: those whose parent is among its schemes (none if disabled)."""
-    if not enabled(cfg):
-        return ()
-    return tuple(a for a in softsmc.ablation_names() if softsmc.get_scheme(a).parent in cfg.schemes)
+    """The ablations this study runs (:attr:`study.simulation.config.StudyConfig.ablations`: those whose parent
+    is among its schemes, none if ``[output] ablations`` is off)."""
+    return cfg.ablations
 
 
 def run_row(df: pd.DataFrame, meta: dict, refinement: pd.DataFrame, study_config: dict) -> dict:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import softsmc
+from study.common import budget
 from study.common.cli import display, phase_lines
 from study.common.io import atomic_dir, check_out
 from study.simulation import config as config_mod
@@ -66,7 +67,9 @@ class SimulateRun:
         """Read the command line: load the configuration, check ``--out`` and the study's size."""
         cfg = config_mod.load(args.config, args.sets, args.variants, args.schemes)
         run = cls.of(cfg, args.out, not args.quiet, (args.config,) if args.config else ())
-        runs.check_size(cfg, "simulate", quiet=args.quiet, out=run.out)
+        sim, ref = cfg["simulation"], cfg["refinement"]
+        budget.check(budget.study(sim["T"], sim["dt"], sim["decimation"], len(cfg.schemes), ref["T"], ref["dts"],
+                                  cfg["execution"]["workers"]), "simulate", quiet=args.quiet, out=run.out)
         return run
 
 
@@ -89,7 +92,13 @@ def run_study(run: SimulateRun, drawing: outputs.FigureChild | None = None) -> d
     with display(run.progress), atomic_dir(run.out, command=COMMAND, inputs=run.inputs) as tmp, \
             (drawing or outputs.FigureChild()) as drawing:
         say = phase_lines("simulate")
-        simulated = runs.write_runs(run.cfg, tmp, say, on_paper=lambda paper: drawing.send(tmp, run.cfg.data, paper))
+
+        def draw(paper: dict) -> None:
+            say("Figures 3-8 (drawn from the study's runs, beside the ablations, the refinement runs and the steps "
+                "after them)")
+            drawing.send(tmp, run.cfg.data, paper)
+
+        simulated = runs.write_runs(run.cfg, tmp, say, on_paper=draw)
         written, timings = outputs.write_outputs(tmp, say, simulated, drawing)
         timings = {"simulation": simulated["seconds"], **timings, "total": time.perf_counter() - t_all}
         summary = {"out": str(run.out), "written": ["runs/", *written, "timings.json"], "timings_s": timings,

@@ -150,13 +150,19 @@ class StudyConfig:
     source: str = ""
     raw: dict = field(default_factory=dict, repr=False, compare=False)
     sets: tuple[str, ...] = field(default=(), repr=False, compare=False)
+    #: the ablations the study runs beside its schemes: those of :func:`softsmc.ablation_names` whose parent is
+    #: among them, none if ``[output] ablations`` is off (stated once here, at resolution)
+    ablations: tuple[str, ...] = field(default=(), compare=False)
 
     @classmethod
     def from_settings(cls, settings, source: str = "", raw: dict | None = None,
                       sets: tuple[str, ...] = ()) -> StudyConfig:
         data = dump(settings)
         check_divergence(data, raw or {}, source, tuple(sets))
-        cfg = cls(data, source, copy.deepcopy(raw or {}), tuple(sets))
+        schemes = tuple(data["schemes"]["run"])
+        extra = tuple(a for a in softsmc.ablation_names() if softsmc.get_scheme(a).parent in schemes) \
+            if data["output"]["ablations"] else ()
+        cfg = cls(data, source, copy.deepcopy(raw or {}), tuple(sets), extra)
         base = cfg._build(("plant",), lambda: cfg.gain_set().plant)
         data["plant"] = {f.name: getattr(base, f.name) if data["plant"][f.name] is None else data["plant"][f.name]
                          for f in fields(PlantParams)}

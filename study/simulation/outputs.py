@@ -29,12 +29,13 @@ def read_runs(folder: Path) -> tuple[config_mod.StudyConfig, dict[str, tuple[pd.
     return cfg, runs, refinement, extra
 
 
-def _draw_figures(frames, folder: Path, study_config: dict, rows) -> None:
+def _draw_figures(frames, stats, folder: Path, study_config: dict) -> None:
     """Figures 3-8 (in the child of :class:`study.common.forked.Forked`: matplotlib is imported there, never in
-    the parent, which does not draw)."""
-    from study.simulation import figures
+    the parent, which does not draw), marked with the runs' divergence and reaching times (the rows of Table 2
+    that come from the runs alone, :func:`study.simulation.tables.run_rows`)."""
+    from study.simulation import figures, tables
 
-    figures.draw_all(frames, folder, study_config, rows)
+    figures.draw_all(frames, folder, study_config, tables.run_rows(frames, study_config, stats))
 
 
 def _import_figures() -> None:
@@ -55,12 +56,9 @@ class FigureChild:
 
     def send(self, folder: Path, study_config: dict, runs: dict[str, tuple[pd.DataFrame, dict]]) -> None:
         """Draw ``runs`` (scheme -> (run table, metadata), the study's schemes in order) into ``folder/figures``."""
-        from study.simulation import tables
-
-        frames = {s: df for s, (df, _) in runs.items()}
-        rows = tables.run_rows(frames, study_config, {s: meta["stats"] for s, (_, meta) in runs.items()})
-        plotted = {s: df[[c for c in df.columns if c in FIGURE_COLUMNS]] for s, df in frames.items()}
-        self.job.send(plotted, Path(folder) / "figures", study_config, rows)
+        plotted = {s: df[[c for c in df.columns if c in FIGURE_COLUMNS]] for s, (df, _) in runs.items()}
+        self.job.send(plotted, {s: meta["stats"] for s, (_, meta) in runs.items()}, Path(folder) / "figures",
+                      study_config)
 
     def __enter__(self) -> FigureChild:
         return self

@@ -6,7 +6,6 @@ after this (:mod:`study.simulation.outputs`) is computed from the folder alone.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -102,10 +101,8 @@ def check_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, quiet: 
     """Refuse, before any work, a study whose runs record too few samples or cannot fit in memory (or, with
     ``out``, on the disk there)."""
     sim, ref = cfg["simulation"], cfg["refinement"]
-    n = len(cfg.schemes)
-    ref_steps = n * sum(ref["T"] / dt for dt in ref["dts"])
-    est = budget.estimate(sim["T"], sim["dt"], sim["decimation"], runs=n * repeats,
-                          refinement_steps=ref_steps * repeats, workers=cfg["execution"]["workers"] or os.cpu_count())
+    est = budget.study(sim["T"], sim["dt"], sim["decimation"], len(cfg.schemes), ref["T"], ref["dts"],
+                       cfg["execution"]["workers"], repeats)
     return budget.check(est, what, quiet=quiet, out=out)
 
 
@@ -117,10 +114,8 @@ def write_runs(cfg: config_mod.StudyConfig, folder: Path, say=print, on_paper=No
     "ablations": (...), "diverged": {scheme: t_diverged}, "runs": {scheme: (table, metadata)}, "refinement":
     the refinement rows, "cfg": cfg}``: what :func:`study.simulation.outputs.read_runs` would read back from the
     folder."""
-    from study.simulation import ablations
-
     t0 = time.perf_counter()
-    extra = ablations.names(cfg)
+    extra = cfg.ablations
     say(f"simulating {len(cfg.schemes) + len(extra)} runs ({len(cfg.schemes)} schemes, {len(extra)} ablations) "
         f"and their refinement runs")
     schemes = cfg.schemes + extra

@@ -12,7 +12,7 @@ import softsmc
 from softsmc import metrics
 from softsmc.schemes import scheme_table
 from study.common.io import read_parquet
-from study.simulation import ablations
+from study.simulation import ablations, config
 from tests.tolerances import HAND_REL
 
 #: the table's numbers round-trip through CSV (pandas writes floats at full precision); the recomputation
@@ -106,13 +106,10 @@ def test_paragraph_counts_what_the_table_says():
 
 
 def test_disabled_ablations_run_nothing():
-    class Cfg(dict):
-        schemes = ("proposed",)
-
-    assert ablations.names(Cfg(output={"ablations": False})) == ()
-    assert ablations.names(Cfg(output={})) == softsmc.ablation_names()
-    Cfg.schemes = ("hosm-lsm",)  # no parent in the study: no ablation
-    assert ablations.names(Cfg(output={})) == ()
+    assert config.load(sets=["output.ablations=false"]).ablations == ()
+    assert ablations.names(config.load(sets=['schemes.run=["proposed"]'])) == softsmc.ablation_names()
+    # no parent in the study: no ablation
+    assert config.load(sets=['schemes.run=["hosm-lsm"]']).ablations == ()
 
 
 def test_ablations_follow_their_parents_overrides():

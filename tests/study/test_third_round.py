@@ -68,7 +68,8 @@ def test_the_readme_lists_every_output_of_make_reproduce(full_study):
 def test_a_run_outside_a_terminal_prints_one_line_per_phase(full_study):
     _, proc = full_study
     phases = [ln for ln in proc.stderr.splitlines() if ln.startswith("simulate [")]
-    assert [p.split("]: ", 1)[1].split(" ")[0] for p in phases] == ["simulating", "Table", "Figures", "the", "the",
+    # the figures start as soon as the study's own runs are done, before the ablations and refinement runs end
+    assert [p.split("]: ", 1)[1].split(" ")[0] for p in phases] == ["simulating", "Figures", "Table", "the", "the",
                                                                      "the"]
     # the recording comes after the report: its Verdict tab shows the claims, errata and effects (issue 23)
     assert "errata" in phases[3] and "report" in phases[4] and "recording" in phases[5]
