@@ -67,8 +67,9 @@ class FigureChild:
         self.job.__exit__(exc_type, exc, tb)
 
 
-#: the run-table columns Figures 3-8 read (:mod:`study.simulation.figures`)
-FIGURE_COLUMNS = ("t", "p", "s", "q", "qd", "qdot", "qd_dot", "err_q", "err_qdot")
+#: the run-table columns the figure child gets: those Figures 3-8 plot (:mod:`study.simulation.figures`) and those
+#: the Table 2 metrics it marks are computed from under any reading (q_meas for A9, qh2 for A10)
+FIGURE_COLUMNS = ("t", "p", "s", "q", "qd", "qdot", "qd_dot", "err_q", "err_qdot", "q_meas", "qh2")
 
 
 def write_outputs(folder: Path, say=print, simulated: dict | None = None,
@@ -109,7 +110,7 @@ def write_outputs(folder: Path, say=print, simulated: dict | None = None,
         drawing.send(folder, cfg.data, {s: all_runs[s] for s in cfg.schemes})
     with drawing:
         written.append("figures/")
-        if cfg["output"]["errata_effects"]:
+        if cfg.settings.output.errata_effects:
             say("the errata effects (each erratum's other readings, rerun)")
             t0 = time.perf_counter()
             written += tables.write_effects(effects.errata_effects(cfg, t2), folder, cfg.data, cfg.source)
@@ -120,7 +121,7 @@ def write_outputs(folder: Path, say=print, simulated: dict | None = None,
         written.append("report.md")
         timings["report"] = time.perf_counter() - t0
 
-        if cfg["output"]["recording"]:  # after the report: its Verdict tab shows the claims, errata and effects
+        if cfg.settings.output.recording:  # after the report: its Verdict tab shows the claims, errata and effects
             say("the recording (recordings/simulation.rrd)")
             t0 = time.perf_counter()
             md = folder / ablations.MD
