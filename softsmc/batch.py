@@ -19,12 +19,22 @@ import heapq
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from softsmc import metrics as mt
+
+if TYPE_CHECKING:
+    from softsmc.disturbances import Disturbance
+    from softsmc.errata import Variants
+    from softsmc.gainsets import GainSet
+    from softsmc.params import PlantParams
+    from softsmc.schemes import Limits, SchemeGains
+    from softsmc.simulation import SimConfig
+    from softsmc.trajectories import Trajectory
 
 #: the columns of :func:`evaluate`, in order: (name, unit, meaning)
 #: The first nine are NaN (but diverged, t_diverged, steps and peak_pressure_kPa) when the run diverged; the
@@ -53,14 +63,53 @@ COLUMNS: tuple[str, ...] = (*METRIC_NAMES, STATUS)
 
 
 @dataclass(frozen=True)
+class Arguments:
+    """The arguments of :func:`softsmc.simulate` a :class:`Run` carries: all but ``scheme`` and ``noise`` (the
+    noise stream comes from the run's ``noise_sigma`` and ``noise_seed``), typed, with simulate's defaults.
+
+    Attributes
+    ----------
+    gains : gain-set name, GainSet or one scheme's SchemeGains.  variants : errata readings (None: reference).
+    config : SimConfig (None: SimConfig()).  trajectory : name or Trajectory.  disturbance : None: sin(t) (A1).
+    plant : the true plant (None: the gain set's).  model : the controller's model (None: the plant).
+    limits : saturation and divergence bounds (None: Limits()).  strict_condition : see softsmc.simulate.
+    """
+
+    gains: str | GainSet | SchemeGains = "simulation"
+    variants: Variants | None = None
+    config: SimConfig | None = None
+    trajectory: str | Trajectory = "simulation"
+    disturbance: Disturbance | None = None
+    plant: PlantParams | None = None
+    model: PlantParams | None = None
+    limits: Limits | None = None
+    strict_condition: bool = False
+
+    @classmethod
+    def of(cls, kwargs: Mapping) -> Arguments:
+        """The arguments of a mapping of simulate's keyword arguments; a key simulate does not take (or takes
+        from elsewhere: noise) is a TypeError naming it."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise TypeError(f"Run.kwargs: {unknown} are not arguments of softsmc.simulate() other than scheme "
+                            "and noise (noise comes from noise_sigma and noise_seed)")
+        return cls(**kwargs)
+
+    def as_kwargs(self) -> dict:
+        """The keyword arguments of :func:`softsmc.simulate` (every one, defaults included)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
 class Run:
     """One run to evaluate.
 
     Attributes
     ----------
     scheme : a name of :data:`softsmc.SCHEMES`.
-    kwargs : keyword arguments of :func:`softsmc.simulate` other than ``scheme`` and ``noise``
-        (gains, variants, config, trajectory, disturbance, plant, model, limits).
+    arguments : the :class:`Arguments` of :func:`softsmc.simulate` (gains, variants, config, trajectory,
+        disturbance, plant, model, limits); a mapping of them is accepted and typed (:meth:`Arguments.of`).
     noise_sigma : standard deviation of the measurement noise on q (rad); 0 = none.
     noise_seed : seed of the noise stream (``numpy.random.default_rng``).
     reaching_tol : the tolerance of the reaching-time bands (A6, :func:`softsmc.metrics.reaching_time`).
@@ -68,18 +117,27 @@ class Run:
     angle_rmse : the angle RMSE's reading (A9): "true" (q_d - q) or "measured" (q_d - q_meas).
     velocity_rmse : the velocity RMSE's reading (A10): "true" (q_d' - q') or "observer" (q_d' - qh2).
 
-    The divergence reading (A11) is the ``limits`` of ``kwargs``
+    The divergence reading (A11) is the ``limits`` of ``arguments``
     (:func:`softsmc.readings.divergence_limits`). The readings are :data:`softsmc.readings.READINGS`.
     """
 
     scheme: str
-    kwargs: Mapping = field(default_factory=dict)
+    arguments: Arguments = field(default_factory=Arguments)
     noise_sigma: float = 0.0
     noise_seed: int = 0
     reaching_tol: float = 0.05
     reaching: str = "relative"
     angle_rmse: str = "true"
     velocity_rmse: str = "true"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.arguments, Arguments):
+            object.__setattr__(self, "arguments", Arguments.of(self.arguments))
+
+    @property
+    def kwargs(self) -> dict:
+        """The arguments as :func:`softsmc.simulate`'s keyword arguments (:meth:`Arguments.as_kwargs`)."""
+        return self.arguments.as_kwargs()
 
 
 def noise_stream(sigma: float, seed: int, n_steps: int) -> np.ndarray | None:
@@ -127,9 +185,9 @@ def evaluate_scalar(run: Run) -> dict[str, float]:
     """The metrics of one run by the scalar loop (:func:`softsmc.simulate`): the definition."""
     from softsmc.simulation import SimConfig, simulate
 
-    cfg = run.kwargs.get("config") or SimConfig()
+    cfg = run.arguments.config or SimConfig()
     noise = noise_stream(run.noise_sigma, run.noise_seed, cfg.n_steps)
-    res = simulate(run.scheme, **{**run.kwargs, "config": cfg}, noise=noise)
+    res = simulate(run.scheme, **{**run.arguments.as_kwargs(), "config": cfg}, noise=noise)
     return metrics_of(res, run)
 
 
@@ -148,11 +206,6 @@ WIDE_MIN = 48
 TAIL_SHARE = 0.4
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
-
-#: the keyword arguments of softsmc.simulate a Run may carry (all but scheme and noise)
-_SIMULATE_KEYS = ("gains", "variants", "config", "trajectory", "disturbance", "plant", "model", "limits",
-                  "strict_condition")  # fmt: skip
-
 
 @dataclass(frozen=True)
 class Prepared:
@@ -188,11 +241,7 @@ def prepare(run: Run) -> Prepared:
     from softsmc.trajectories import get_trajectory
 
     get_scheme(run.scheme)
-    kw = dict(run.kwargs)
-    unknown = sorted(set(kw) - set(_SIMULATE_KEYS))
-    if unknown:
-        raise TypeError(f"Run.kwargs: {unknown} are not arguments of softsmc.simulate() other than scheme "
-                        "and noise (noise comes from noise_sigma and noise_seed)")
+    a = run.arguments
     if not run.reaching_tol > 0:
         raise ValueError(f"Run.reaching_tol = {run.reaching_tol} must be > 0")
     from softsmc.readings import check_reading
@@ -201,17 +250,15 @@ def prepare(run: Run) -> Prepared:
         check_reading(key, getattr(run, key), "Run.")
     if not (math.isfinite(run.noise_sigma) and run.noise_sigma >= 0.0):
         raise ValueError(f"Run.noise_sigma = {run.noise_sigma} must be >= 0 rad")
-    cfg = kw.get("config") or SimConfig()
-    sg, gs_plant = _resolve_gains(kw.get("gains", "simulation"), run.scheme)
-    plant = kw.get("plant")
+    cfg = a.config or SimConfig()
+    sg, gs_plant = _resolve_gains(a.gains, run.scheme)
+    plant = a.plant
     if plant is None:
         plant = gs_plant if gs_plant is not None else load_gain_set("simulation").plant
-    trajectory = kw.get("trajectory", "simulation")
-    traj = get_trajectory(trajectory) if isinstance(trajectory, str) else trajectory
-    dist = kw.get("disturbance")
-    P = build(run.scheme, sg, plant, model=kw.get("model"), variants=kw.get("variants") or Variants(),
-              trajectory=traj, disturbance=Disturbance() if dist is None else dist,
-              limits=kw.get("limits") or Limits(), strict_condition=kw.get("strict_condition", False))  # fmt: skip
+    traj = get_trajectory(a.trajectory) if isinstance(a.trajectory, str) else a.trajectory
+    P = build(run.scheme, sg, plant, model=a.model, variants=a.variants or Variants(), trajectory=traj,
+              disturbance=Disturbance() if a.disturbance is None else a.disturbance, limits=a.limits or Limits(),
+              strict_condition=a.strict_condition)  # fmt: skip
     y0 = np.array([cfg.q0, cfg.qdot0])
     xc0 = initial_state(qh0=cfg.qh0, z0=cfg.z0, xi0=cfg.xi0)
     return Prepared(run, P, cfg, y0, xc0)

@@ -67,9 +67,9 @@ class SimulateRun:
         """Read the command line: load the configuration, check ``--out`` and the study's size."""
         cfg = config_mod.load(args.config, args.sets, args.variants, args.schemes)
         run = cls.of(cfg, args.out, not args.quiet, (args.config,) if args.config else ())
-        sim, ref = cfg["simulation"], cfg["refinement"]
-        budget.check(budget.study(sim["T"], sim["dt"], sim["decimation"], len(cfg.schemes), ref["T"], ref["dts"],
-                                  cfg["execution"]["workers"]), "simulate", quiet=args.quiet, out=run.out)
+        sim, ref = cfg.settings.simulation, cfg.settings.refinement
+        budget.check(budget.study(sim.T, sim.dt, sim.decimation, len(cfg.schemes), ref.T, ref.dts,
+                                  cfg.settings.execution.workers), "simulate", quiet=args.quiet, out=run.out)
         return run
 
 

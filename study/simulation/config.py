@@ -12,6 +12,7 @@ library's objects; a value the library refuses is named by its key (and its ``--
 from __future__ import annotations
 
 import copy
+import functools
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field, fields, replace
@@ -22,7 +23,7 @@ from softsmc import ERRATA, Disturbance, Limits, PlantParams, SimConfig, Variant
 from softsmc.params import data_dir
 from softsmc.readings import READINGS, divergence_bounds
 from study.common.io import StudyError, read_toml
-from study.settings import apply_sets, check, library_error, set_origin
+from study.settings import Section, apply_sets, check, library_error, set_origin
 from study.settings import simulation as _schema
 from study.settings.simulation import PER_SCHEME, check_divergence_keys, dump
 
@@ -78,15 +79,6 @@ def variant_set(name: str) -> str:
     return f"metrics.{READINGS[eid].key}={reading}" if eid in READINGS else f"variants.{name}"
 
 
-def check_divergence(data: dict, raw: dict, source: str, sets: tuple[str, ...] = ()) -> None:
-    """Under an A11 reading other than "bound" the divergence bounds of ``[limits]`` do not apply: one given
-    in the file or by ``--set`` is a one-line error (:func:`study.settings.simulation.check_divergence_keys`);
-    in the resolved ``data`` they are None (so a configuration written back from it loads again)."""
-    if check_divergence_keys(data["metrics"]["divergence"], raw, source, sets) is not None:
-        for k in ("q_bound", "qdot_bound"):
-            data["limits"][k] = None
-
-
 def _resolve(doc: dict, source: str, sets: tuple[str, ...] = ()) -> StudyConfig:
     settings = check(_schema.StudySettings, doc, source, sets=sets)
     return StudyConfig.from_settings(settings, source, doc, sets)
@@ -128,6 +120,11 @@ def from_resolved(data: dict, source: str = "") -> StudyConfig:
     return cfg
 
 
+def _field(scheme: str) -> str:
+    """The attribute of a per-scheme table (``[gains.<scheme>]``, ``[variants.<scheme>]``) in the typed settings."""
+    return scheme.replace("-", "_")
+
+
 def _lineage(scheme: str) -> tuple[str, ...]:
     """``(parent, scheme)`` for an ablation, ``(scheme,)`` otherwise: whose per-scheme overrides apply, in order.
 
@@ -142,11 +139,13 @@ def _lineage(scheme: str) -> tuple[str, ...]:
 class StudyConfig:
     """A validated study configuration and its resolution into library objects.
 
-    ``data`` is the resolved configuration as a plain dict (every default filled in,
-    the plant's m, L, kp, g from the gain set); it is what runs embed in their metadata.
+    ``settings`` is the resolved configuration, typed (:class:`study.settings.simulation.StudySettings`, frozen:
+    every default filled in, the plant's m, L, kp, g from the gain set, the divergence bounds None where the A11
+    reading replaces them); the study reads it by attribute (``cfg.settings.refinement.dts``). ``data`` is the
+    same as a plain dict (TOML/JSON types): what runs embed in their metadata, and what ``cfg["section"]`` reads.
     """
 
-    data: dict
+    settings: Section
     source: str = ""
     raw: dict = field(default_factory=dict, repr=False, compare=False)
     sets: tuple[str, ...] = field(default=(), repr=False, compare=False)
@@ -157,20 +156,32 @@ class StudyConfig:
     @classmethod
     def from_settings(cls, settings, source: str = "", raw: dict | None = None,
                       sets: tuple[str, ...] = ()) -> StudyConfig:
-        data = dump(settings)
-        check_divergence(data, raw or {}, source, tuple(sets))
-        schemes = tuple(data["schemes"]["run"])
+        """Resolve checked ``settings``: the plant from the gain set, the divergence bounds, the ablations; every
+        scheme's library objects built once so that a bad value fails, named, before any run."""
+        sets = tuple(sets)
+        if check_divergence_keys(settings.metrics.divergence, raw or {}, source, sets) is not None:
+            settings = settings.model_copy(update={"limits": settings.limits.model_copy(
+                update={"q_bound": None, "qdot_bound": None})})  # the A11 reading's bounds apply (limits())
+        schemes = tuple(settings.schemes.run)
         extra = tuple(a for a in softsmc.ablation_names() if softsmc.get_scheme(a).parent in schemes) \
-            if data["output"]["ablations"] else ()
-        cfg = cls(data, source, copy.deepcopy(raw or {}), tuple(sets), extra)
+            if settings.output.ablations else ()
+        cfg = cls(settings, source, copy.deepcopy(raw or {}), sets, extra)
         base = cfg._build(("plant",), lambda: cfg.gain_set().plant)
-        data["plant"] = {f.name: getattr(base, f.name) if data["plant"][f.name] is None else data["plant"][f.name]
-                         for f in fields(PlantParams)}
+        given = settings.plant
+        plant = {f.name: getattr(base, f.name) if getattr(given, f.name) is None else getattr(given, f.name)
+                 for f in fields(PlantParams)}
+        cfg = cls(settings.model_copy(update={"plant": given.model_copy(update=plant)}), source, cfg.raw, sets, extra)
         # build everything once so bad values fail before any run
-        overridden = [k for sec in PER_SCHEME for k, v in data[sec].items() if isinstance(v, dict)]
+        overridden = [s for sec in (settings.gains, settings.variants) for s in softsmc.SCHEMES
+                      if getattr(sec, _field(s)) is not None]
         for scheme in dict.fromkeys(cfg.schemes + tuple(overridden)):
-            cfg.simulate_kwargs(scheme, with_noise=False)
+            cfg.arguments(scheme)
         return cfg
+
+    @functools.cached_property
+    def data(self) -> dict:
+        """The resolved configuration as a plain dict (:func:`study.settings.simulation.dump`)."""
+        return dump(self.settings)
 
     def with_(self, sets: Iterable[str] = (), variants: Iterable[str] = (),
               schemes: Iterable[str] = ()) -> StudyConfig:
@@ -192,7 +203,7 @@ class StudyConfig:
 
     @property
     def schemes(self) -> tuple[str, ...]:
-        return tuple(self.data["schemes"]["run"])
+        return tuple(self.settings.schemes.run)
 
     def to_json(self) -> str:
         return json.dumps({"source": self.source, **self.data}, sort_keys=True)
@@ -216,42 +227,49 @@ class StudyConfig:
             raise StudyError(f"{where}: {name} {msg}{doc}" if key else f"{where}: [{name}]{msg}") from None
 
     def sim_config(self, **changes) -> SimConfig:
-        s = {**self.data["simulation"], **changes}
+        s = {**self.settings.simulation.model_dump(), **changes}
         s["qh0"] = tuple(s["qh0"])
         return self._build(("simulation",), lambda: SimConfig(**s))
 
     def disturbance(self) -> Disturbance:
-        return self._build(("disturbance",), lambda: Disturbance(**self.data["disturbance"]))
+        return self._build(("disturbance",), lambda: Disturbance(**self.settings.disturbance.model_dump()))
 
     def gain_set(self):
-        return softsmc.load_gain_set(self.data["gains"]["set"])
+        return softsmc.load_gain_set(self.settings.gains.set)
 
     def plant(self) -> PlantParams:
-        return self._build(("plant",), lambda: PlantParams(**self.data["plant"]))
+        return self._build(("plant",), lambda: PlantParams(**self.settings.plant.model_dump()))
 
     def limits(self) -> Limits:
         """The saturation and the divergence bounds: ``[limits]``'s, or those of the A11 reading
         ``metrics.divergence`` (:func:`softsmc.readings.divergence_bounds`)."""
-        lim = self.data["limits"]
-        bounds = divergence_bounds(self.data["metrics"]["divergence"]) or (lim["q_bound"], lim["qdot_bound"])
+        lim = self.settings.limits
+        bounds = divergence_bounds(self.settings.metrics.divergence) or (lim.q_bound, lim.qdot_bound)
         kw = {"q_bound": bounds[0], "qdot_bound": bounds[1]}
-        if lim["saturate"]:
-            kw.update(p_min=lim["p_min"], p_max=lim["p_max"])
+        if lim.saturate:
+            kw.update(p_min=lim.p_min, p_max=lim.p_max)
         return self._build(("limits",), lambda: Limits(**kw))
 
+    def _overrides(self, section: str, scheme: str) -> dict:
+        """The keys of ``[section.<parent>]`` then ``[section.<scheme>]`` that are given (an ablation follows its
+        parent's table, then its own: :func:`_lineage`)."""
+        over: dict = {}
+        for name in _lineage(scheme):
+            table = getattr(getattr(self.settings, section), _field(name))
+            if table is not None:
+                over.update({k: v for k, v in table.model_dump().items() if v is not None})
+        return over
+
     def variants(self, scheme: str) -> Variants:
-        v = self.data["variants"]
-        base = {k: v[k] for k in ERRATA}
-        for name in _lineage(scheme):  # an ablation takes its parent's [variants.<parent>] first, then its own
-            base.update(v.get(name) or {})
+        v = self.settings.variants
+        base = {k: getattr(v, k) for k in ERRATA}
+        base.update(self._overrides("variants", scheme))
         return self._build(("variants",), lambda: Variants(**base))
 
     def gains(self, scheme: str):
         """The scheme's SchemeGains with the ``[gains.<scheme>]`` overrides applied."""
         sg = self.gain_set()[scheme]
-        over: dict = {}
-        for name in _lineage(scheme):  # an ablation follows its parent's [gains.<parent>], then its own table
-            over.update(self.data["gains"].get(name) or {})
+        over = self._overrides("gains", scheme)
 
         def build():
             parts = {}
@@ -268,35 +286,32 @@ class StudyConfig:
         """The measurement noise on q of a run of ``n_steps`` steps (rad per step), None for sigma = 0."""
         from softsmc.batch import noise_stream
 
-        return noise_stream(self.data["noise"]["sigma"], self.data["noise"]["seed"], n_steps)
+        return noise_stream(self.settings.noise.sigma, self.settings.noise.seed, n_steps)
+
+    def arguments(self, scheme: str, **sim_changes):
+        """The typed arguments of :func:`softsmc.simulate` for ``scheme`` (:class:`softsmc.batch.Arguments`: all
+        but the noise), ``sim_changes`` applied to its SimConfig."""
+        from softsmc.batch import Arguments
+
+        softsmc.get_scheme(scheme)
+        return Arguments(gains=self.gains(scheme), variants=self.variants(scheme),
+                         config=self.sim_config(**sim_changes), trajectory=self.settings.trajectory.name,
+                         disturbance=self.disturbance(), plant=self.plant(), limits=self.limits())
 
     def simulate_kwargs(self, scheme: str, *, with_noise: bool = True, **sim_changes) -> dict:
-        """Keyword arguments of :func:`softsmc.simulate` for ``scheme``.
-
-        With ``with_noise`` they include the ``[noise]`` stream of the run's step count (None when
-        sigma = 0: the reference study is unchanged); without it they are what
-        :class:`softsmc.batch.Run` takes (it draws the same stream from sigma and seed itself).
-        """
-        softsmc.get_scheme(scheme)
-        config = self.sim_config(**sim_changes)
-        return {
-            "gains": self.gains(scheme),
-            "variants": self.variants(scheme),
-            "config": config,
-            "trajectory": self.data["trajectory"]["name"],
-            "disturbance": self.disturbance(),
-            "plant": self.plant(),
-            "limits": self.limits(),
-            **({"noise": self.noise(config.n_steps)} if with_noise else {}),
-        }
+        """Keyword arguments of :func:`softsmc.simulate` for ``scheme``: :meth:`arguments` and, with ``with_noise``,
+        the ``[noise]`` stream of the run's step count (None when sigma = 0: the reference study is unchanged)."""
+        a = self.arguments(scheme, **sim_changes)
+        kw = {k: v for k, v in a.as_kwargs().items() if k not in ("model", "strict_condition")}
+        return {**kw, "noise": self.noise(a.config.n_steps)} if with_noise else kw
 
     def batch_run(self, scheme: str):
-        """The :class:`softsmc.batch.Run` of ``scheme`` under this configuration: its simulate arguments
-        (the divergence reading A11 in their limits), the ``[noise]`` stream's sigma and seed, and the
-        readings of ``[metrics]`` (A6 with its tolerance, A9, A10)."""
+        """The :class:`softsmc.batch.Run` of ``scheme`` under this configuration: its :meth:`arguments` (the
+        divergence reading A11 in their limits), the ``[noise]`` stream's sigma and seed, and the readings of
+        ``[metrics]`` (A6 with its tolerance, A9, A10)."""
         from softsmc.batch import Run
 
-        m, n = self.data["metrics"], self.data["noise"]
-        return Run(scheme, self.simulate_kwargs(scheme, with_noise=False), noise_sigma=float(n["sigma"]),
-                   noise_seed=int(n["seed"]), reaching_tol=float(m["reaching_tol"]), reaching=m["reaching"],
-                   angle_rmse=m["angle_rmse"], velocity_rmse=m["velocity_rmse"])
+        m, n = self.settings.metrics, self.settings.noise
+        return Run(scheme, self.arguments(scheme), noise_sigma=float(n.sigma), noise_seed=int(n.seed),
+                   reaching_tol=float(m.reaching_tol), reaching=m.reaching, angle_rmse=m.angle_rmse,
+                   velocity_rmse=m.velocity_rmse)

@@ -63,6 +63,6 @@ def errata_effects(cfg: config_mod.StudyConfig, t2: pd.DataFrame, progress: bool
             row[f"{k}_change"] = v - ref.loc[scheme, k]
         return row
 
-    rows = parallel.pmap(one, jobs(cfg), backend="threads", workers=cfg["execution"]["workers"] or 0,
+    rows = parallel.pmap(one, jobs(cfg), backend="threads", workers=cfg.settings.execution.workers,
                          desc="errata effects", unit="run", quiet=not progress)  # fmt: skip
     return pd.DataFrame(rows, columns=list(COLUMNS))

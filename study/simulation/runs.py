@@ -41,10 +41,10 @@ def peak_kind(scheme: str) -> str:
 def simulate_scheme(cfg: config_mod.StudyConfig, scheme: str, dt: float | None = None):
     """One run of ``scheme``: at the study's step, its (table, metadata); at a refinement step ``dt``, over the
     refinement horizon (A7), its statistics as a row."""
-    ref = cfg["refinement"]
-    n = None if dt is None else max(1, int(round(ref["T"] / dt)))
+    ref = cfg.settings.refinement
+    n = None if dt is None else max(1, int(round(ref.T / dt)))
     res = softsmc.simulate(scheme, **cfg.simulate_kwargs(scheme, **({} if dt is None else
-                                                                   {"T": ref["T"], "dt": dt, "decimation": n})))
+                                                                   {"T": ref.T, "dt": dt, "decimation": n})))
     st = res.stats
     if dt is None:
         meta = {"kind": "run", "scheme": scheme, "study_config": cfg.data, "config_source": cfg.source,
@@ -52,9 +52,9 @@ def simulate_scheme(cfg: config_mod.StudyConfig, scheme: str, dt: float | None =
         return run_table(res), meta
     kind = peak_kind(scheme)
     return {
-        "scheme": scheme, "dt": dt, "T": ref["T"], "steps": int(st["steps"]),
+        "scheme": scheme, "dt": dt, "T": ref.T, "steps": int(st["steps"]),
         "diverged": bool(st["diverged"]), "t_diverged": st["t_diverged"],
-        "jump": metrics.jump_quantile(res.du_hist, ref["jump_quantile"]), "max_du": st["max_du"],
+        "jump": metrics.jump_quantile(res.du_hist, ref.jump_quantile), "max_du": st["max_du"],
         "max_abs_u": st["max_abs_u"], "max_singular_term": st["max_singular_term"],
         "zero_base_events": st["zero_base_events"],
         "min_neg_power_base": st["min_neg_power_base"], "peak_kind": kind, "peak": st[kind],
@@ -73,8 +73,9 @@ def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True, schemes: tu
     refinement): scheme -> (table, metadata), and the refinement rows of every scheme.
     """
     schemes = cfg.schemes if schemes is None else tuple(schemes)
-    jobs = [(s, None) for s in schemes] + [(s, dt) for s in schemes for dt in cfg["refinement"]["dts"]]
-    T, dt0, T_ref = cfg["simulation"]["T"], cfg["simulation"]["dt"], cfg["refinement"]["T"]
+    sim, ref = cfg.settings.simulation, cfg.settings.refinement
+    jobs = [(s, None) for s in schemes] + [(s, dt) for s in schemes for dt in ref.dts]
+    T, dt0, T_ref = sim.T, sim.dt, ref.T
     steps = {job: (T / dt0 if job[1] is None else T_ref / job[1]) for job in jobs}
 
     def one(job):
@@ -87,7 +88,7 @@ def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True, schemes: tu
     rest = sorted((j for j in jobs if j not in ahead), key=lambda j: -steps[j])
     results: dict = {}
     for batch in (ahead, rest):
-        done = parallel.pmap(one, batch, backend="threads", workers=cfg["execution"]["workers"] or 0,
+        done = parallel.pmap(one, batch, backend="threads", workers=cfg.settings.execution.workers,
                              desc="simulate", unit="run", quiet=not progress)  # the compiled loop releases the GIL
         results.update(zip(batch, done, strict=True))
         if batch is ahead and ahead and on_first is not None:
@@ -100,9 +101,9 @@ def simulate_all(cfg: config_mod.StudyConfig, progress: bool = True, schemes: tu
 def check_size(cfg: config_mod.StudyConfig, what: str, repeats: int = 1, quiet: bool = False, out=None):
     """Refuse, before any work, a study whose runs record too few samples or cannot fit in memory (or, with
     ``out``, on the disk there)."""
-    sim, ref = cfg["simulation"], cfg["refinement"]
-    est = budget.study(sim["T"], sim["dt"], sim["decimation"], len(cfg.schemes), ref["T"], ref["dts"],
-                       cfg["execution"]["workers"], repeats)
+    sim, ref = cfg.settings.simulation, cfg.settings.refinement
+    est = budget.study(sim.T, sim.dt, sim.decimation, len(cfg.schemes), ref.T, ref.dts, cfg.settings.execution.workers,
+                       repeats)
     return budget.check(est, what, quiet=quiet, out=out)
 
 

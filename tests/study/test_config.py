@@ -399,3 +399,35 @@ def test_an_old_reaching_relative_key_in_a_file_names_metrics_reaching(tmp_path)
     with pytest.raises(StudyError, match=re.escape(f"{path}: metrics has no key reaching_relative any more: use "
                                                    "metrics.reaching")):
         config.load(path)
+
+
+def test_the_resolved_configuration_is_typed_and_its_dict_derived():
+    """StudyConfig.settings is the typed, frozen resolution (issue 25 item 3); data is its plain-dict form."""
+    import pydantic
+
+    from study.settings.simulation import dump
+
+    cfg = config.load(sets=["gains.proposed.sigma=0.05"], variants=["A11=never"])
+    s = cfg.settings
+    assert s.refinement.dts == [1.0e-3, 1.0e-4, 1.0e-5] and s.schemes.run == list(cfg.schemes)
+    plant = softsmc.load_gain_set("simulation").plant
+    assert (s.plant.m, s.plant.L) == (plant.m, plant.L)  # filled in from the gain set
+    assert s.limits.q_bound is None and s.limits.qdot_bound is None  # the A11 reading "never" replaces them
+    assert s.gains.proposed.sigma == 0.05
+    assert cfg.data == dump(s) and cfg["limits"]["q_bound"] is None
+    with pytest.raises(pydantic.ValidationError):
+        s.noise.sigma = 1.0  # frozen
+
+
+def test_a_batch_run_carries_typed_arguments():
+    from softsmc.batch import Arguments, Run
+
+    cfg = config.load()
+    run = cfg.batch_run("proposed")
+    assert isinstance(run.arguments, Arguments)
+    assert run.arguments.config == cfg.sim_config() and run.arguments.variants == cfg.variants("proposed")
+    assert Run("proposed", {"config": softsmc.SimConfig(T=1.0)}).arguments == Arguments(config=softsmc.SimConfig(T=1.0))
+    assert run.kwargs == {**cfg.simulate_kwargs("proposed", with_noise=False), "model": None,
+                          "strict_condition": False}
+    with pytest.raises(TypeError, match=r"\['noise'\] are not arguments of softsmc.simulate\(\)"):
+        Run("proposed", {"noise": None})
