@@ -246,9 +246,11 @@ def _section3(st: dict | None) -> list[str]:
             lines, share = _study_split(st["timings"])
             ph = st["timings"].get("timings_s", {})
             outside = st["wall_s"] - ph.get("total", math.nan)
-            L += ["Phase split from the command's `timings.json` (Figures 3-8 are drawn in a forked child beside the",
-                  "errata effects, the report and the recording: their time overlaps those phases, so the shares",
-                  "add up to more than 100 %):", ""] + lines + [""]
+            L += ["Phase split from the command's `timings.json`. Figures 3-8 are drawn in a forked child, forked",
+                  "before the configuration is read (it imports matplotlib meanwhile) and drawing from the moment",
+                  "the five paper runs are done: its time (the drawing alone) overlaps the rest of the simulation",
+                  "phase (the ablations and the refinement runs), the errata effects, the report and the recording,",
+                  "so the shares add up to more than 100 %:", ""] + lines + [""]
             L += [f"Outside the phases (interpreter start, imports, argument parsing, the output folder's commit): "
                   f"{outside:.2f} s.", ""]
             if share is not None:
