@@ -67,6 +67,34 @@ class FigureChild:
         self.job.__exit__(exc_type, exc, tb)
 
 
+class Background:
+    """``fn()`` in a daemon thread from construction on; :meth:`result` waits for (its value, its seconds) and
+    re-raises its exception. On an error or a stop signal in the caller the thread is left to end with the
+    process: it writes nothing (the caller writes its result)."""
+
+    def __init__(self, fn) -> None:
+        import threading
+
+        self._out: tuple = ()
+        self._thread = threading.Thread(target=self._run, args=(fn,), name="study.simulation.outputs-background",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self, fn) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._out = (True, fn(), time.perf_counter() - t0)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller by result()
+            self._out = (False, exc, 0.0)
+
+    def result(self):
+        self._thread.join()
+        ok, value, seconds = self._out
+        if not ok:
+            raise value
+        return value, seconds
+
+
 #: the run-table columns the figure child gets: those Figures 3-8 plot (:mod:`study.simulation.figures`) and those
 #: the Table 2 metrics it marks are computed from under any reading (q_meas for A9, qh2 for A10)
 FIGURE_COLUMNS = ("t", "p", "s", "q", "qd", "qdot", "qd_dot", "err_q", "err_qdot", "q_meas", "qh2")
@@ -110,26 +138,35 @@ def write_outputs(folder: Path, say=print, simulated: dict | None = None,
         drawing.send(folder, cfg.data, {s: all_runs[s] for s in cfg.schemes})
     with drawing:
         written.append("figures/")
+        reruns = None
         if cfg.settings.output.errata_effects:
-            say("the errata effects (each erratum's other readings, rerun)")
-            t0 = time.perf_counter()
-            written += tables.write_effects(effects.errata_effects(cfg, t2), folder, cfg.data, cfg.source)
-            timings["errata_effects"] = time.perf_counter() - t0
-        say("the report")
-        t0 = time.perf_counter()
-        report.write(folder, t2, cfg)
-        written.append("report.md")
-        timings["report"] = time.perf_counter() - t0
+            # rerun on the pool's threads (the compiled loop releases the GIL) while this thread logs the recording
+            say("the errata effects (each erratum's other readings, rerun beside the recording)")
+            reruns = Background(lambda: effects.errata_effects(cfg, t2))
 
-        if cfg.settings.output.recording:  # after the report: its Verdict tab shows the claims, errata and effects
+        def effects_and_report() -> pd.DataFrame | None:
+            """The errata effects (waited for) and the report, written; the effects table as written."""
+            if reruns is not None:
+                table, timings["errata_effects"] = reruns.result()
+                written.extend(tables.write_effects(table, folder, cfg.data, cfg.source))
+            say("the report")
+            t0 = time.perf_counter()
+            report.write(folder, t2, cfg)
+            written.append("report.md")
+            timings["report"] = time.perf_counter() - t0
+            return tables.read_effects(folder)
+
+        if cfg.settings.output.recording:  # its Verdict tab, logged last, shows the claims, errata and effects
             say("the recording (recordings/simulation.rrd)")
             t0 = time.perf_counter()
             md = folder / ablations.MD
             recording.write(folder / "recordings" / "simulation.rrd", frames, t2, cfg,
-                            ablation_runs={s: all_runs[s][0] for s in extra}, effects=tables.read_effects(folder),
+                            ablation_runs={s: all_runs[s][0] for s in extra}, effects=effects_and_report,
                             ablation_md=md.read_text() if md.is_file() else None)
             written.append("recordings/simulation.rrd")
             timings["recording"] = time.perf_counter() - t0
+        else:
+            effects_and_report()
         drawing.job.join()
     timings["figures"] = drawing.job.elapsed  # the child's drawing time, beside the phases above
     return written, timings

@@ -566,12 +566,13 @@ def _same(a: pd.DataFrame, b: pd.DataFrame, col: str) -> bool:
 
 
 def write(path: str | Path, runs: dict[str, pd.DataFrame], t2: pd.DataFrame | str, cfg, *,
-          ablation_runs: dict[str, pd.DataFrame] | None = None, effects: pd.DataFrame | None = None,
+          ablation_runs: dict[str, pd.DataFrame] | None = None, effects=None,
           ablation_md: str | None = None) -> Path:
     """Write the recording of ``runs`` (scheme -> run table) and ``ablation_runs`` to ``path``.
 
     ``t2`` is Table 2 (or its markdown, for a recording without the verdict's claims);
-    ``effects`` the errata-effects table and ``ablation_md`` the ablation table of the study.
+    ``effects`` the errata-effects table, or a function returning it that is called once every series is
+    logged (the pipeline reruns the errata meanwhile), and ``ablation_md`` the ablation table of the study.
     """
     from study.simulation import report, tables
 
@@ -600,7 +601,6 @@ def write(path: str | Path, runs: dict[str, pd.DataFrame], t2: pd.DataFrame | st
             rec.log(ent, rr.TextDocument(md, media_type=rr.MediaType.MARKDOWN), static=True)
 
         doc(TABLE2, table2_document(table2_md))
-        doc(VERDICT, verdict_document(table, table2_md, cfg, effects, notes, fig5))
         doc(FIG5_NOTES, fig5)
         for key, md in notes.items():
             doc(f"{NOTES}/{key}", md)
@@ -633,6 +633,8 @@ def write(path: str | Path, runs: dict[str, pd.DataFrame], t2: pd.DataFrame | st
                                  columns=rr.Scalars.columns(scalars=[float(s_all[i])]))
         for name in ablations:
             _log_run(rec, ablation_root(ablations, name), ablation_runs[name], name, full_rate=False, reference=first)
+        # the Verdict last: it shows the errata effects, which the caller may still be computing (a callable)
+        doc(VERDICT, verdict_document(table, table2_md, cfg, effects() if callable(effects) else effects, notes, fig5))
     return path
 
 

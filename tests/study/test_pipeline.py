@@ -207,3 +207,20 @@ def test_run_tables_are_written_without_dictionary_pages(reduced):
     for i in range(md.num_columns):
         col = md.row_group(0).column(i)
         assert not col.has_dictionary_page and "RLE_DICTIONARY" not in col.encodings, col.path_in_schema
+
+
+def test_background_hands_back_the_value_its_time_and_its_exception():
+    """outputs.Background: the errata reruns beside the recording; result() waits, an error is raised in the caller."""
+    import time
+
+    from study.simulation.outputs import Background
+
+    job = Background(lambda: (time.sleep(0.05), 42)[1])
+    value, seconds = job.result()
+    assert value == 42 and seconds >= 0.05
+
+    def broken():
+        raise KeyError("E7")
+
+    with pytest.raises(KeyError, match="E7"):
+        Background(broken).result()

@@ -71,8 +71,9 @@ def test_a_run_outside_a_terminal_prints_one_line_per_phase(full_study):
     # the figures start as soon as the study's own runs are done, before the ablations and refinement runs end
     assert [p.split("]: ", 1)[1].split(" ")[0] for p in phases] == ["simulating", "Figures", "Table", "the", "the",
                                                                      "the"]
-    # the recording comes after the report: its Verdict tab shows the claims, errata and effects (issue 23)
-    assert "errata" in phases[3] and "report" in phases[4] and "recording" in phases[5]
+    # the errata reruns go beside the recording's series; the report is written once they are in, and the
+    # recording's Verdict tab, which shows the claims, errata and effects (issue 23), is logged after it
+    assert "errata" in phases[3] and "recording" in phases[4] and "report" in phases[5]
 
 
 # ------------------------------------------------------------------ G09: empty curves are named
