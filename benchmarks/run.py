@@ -34,6 +34,7 @@ import json
 import math
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -146,10 +147,13 @@ def bench_study(tmp: Path) -> dict:
     out = tmp / "simulation"
     cmd = [sys.executable, "-m", "study", "simulate", "--out", str(out), "--quiet"]
     first = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)  # fmt: skip
     wall = time.perf_counter() - t0
-    res = {"wall_s": wall, "rc": proc.returncode or first.returncode,
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its figure child (waited for)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    res = {"wall_s": wall, "cpu_s": cpu, "rc": proc.returncode or first.returncode,
            "stderr": (proc.stderr or first.stderr).strip().splitlines()[-3:]}
     tj = out / "timings.json"
     if proc.returncode == 0 and tj.is_file():
@@ -241,7 +245,11 @@ def _section3(st: dict | None) -> list[str]:
     else:
         L += [f"End to end (subprocess, ten runs with the ablations and their refinement runs, tables, figures, "
               f"errata effects, report, recording), cold process with warm caches (the second of two runs): "
-              f"**{st['wall_s']:.1f} s** wall (target: under 4 s, issue 24).", ""]
+              f"**{st['wall_s']:.1f} s** wall (target: under 4 s, issue 24)."]
+        if "cpu_s" in st:
+            L += [f"CPU time of that run (user + system, the command and its figure child; less dependent on the "
+                  f"load than the wall time): {st['cpu_s']:.1f} s on the {os.cpu_count()} cores."]
+        L += [""]
         if "timings" in st:
             lines, share = _study_split(st["timings"])
             ph = st["timings"].get("timings_s", {})
@@ -249,12 +257,15 @@ def _section3(st: dict | None) -> list[str]:
             L += ["Phase split from the command's `timings.json`. Figures 3-8 are drawn in a forked child, forked",
                   "before the configuration is read (it imports matplotlib meanwhile) and drawing from the moment",
                   "the five paper runs are done: its time (the drawing alone) overlaps the rest of the simulation",
-                  "phase (the ablations and the refinement runs), the errata effects, the report and the recording,",
-                  "so the shares add up to more than 100 %:", ""] + lines + [""]
+                  "phase (the ablations and the refinement runs), the errata effects, the report and the recording.",
+                  "The errata reruns go on the pool's threads beside the recording's series, and the recording waits",
+                  "for them (and the report) before its Verdict tab: its time includes theirs. So the shares add up",
+                  "to more than 100 %:", ""] + lines + [""]
             L += [f"Outside the phases (interpreter start, imports, argument parsing, the output folder's commit): "
                   f"{outside:.2f} s.", ""]
             if share is not None:
-                L += [f"Recording + tables: {share:.0%} of the reported total (target: at most 30 %).", ""]
+                L += [f"Recording + tables: {share:.0%} of the reported total (target: at most 30 %; the recording's "
+                      "time includes the errata reruns it waits for).", ""]
         else:
             L += ["The command wrote no `timings.json`: phase split unavailable.", ""]
     return L
