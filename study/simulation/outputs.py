@@ -29,26 +29,97 @@ def read_runs(folder: Path) -> tuple[config_mod.StudyConfig, dict[str, tuple[pd.
     return cfg, runs, refinement, extra
 
 
-def _draw_figures(frames, folder: Path, study_config: dict, t2) -> None:
+def _draw_figures(frames, stats, folder: Path, study_config: dict) -> None:
     """Figures 3-8 (in the child of :class:`study.common.forked.Forked`: matplotlib is imported there, never in
-    the parent, which does not draw)."""
-    from study.simulation import figures
+    the parent, which does not draw), marked with the runs' divergence and reaching times (the rows of Table 2
+    that come from the runs alone, :func:`study.simulation.tables.run_rows`)."""
+    from study.simulation import figures, tables
 
-    figures.draw_all(frames, folder, study_config, t2)
+    figures.draw_all(frames, folder, study_config, tables.run_rows(frames, study_config, stats))
 
 
-def write_outputs(folder: Path, say=print) -> tuple[list[str], dict[str, float]]:
+def _import_figures() -> None:
+    """The figure child's imports (matplotlib), done while the parent simulates."""
+    import study.simulation.figures  # noqa: F401
+
+
+class FigureChild:
+    """Figures 3-8 in a forked child (:class:`study.common.forked.Forked`), forked before the configuration is
+    read and the runs start: it imports matplotlib while they go, and draws as soon as :meth:`send` gives it
+    the study's own runs (the ablations and the refinement runs still going). The child gets the folder, the
+    configuration, the columns it plots and the rows of Table 2 it marks (divergence, reaching time)."""
+
+    def __init__(self) -> None:
+        from study.common.forked import Forked
+
+        self.job = Forked("Figures 3-8", _draw_figures, deferred=True, prepare=_import_figures)
+
+    def send(self, folder: Path, study_config: dict, runs: dict[str, tuple[pd.DataFrame, dict]]) -> None:
+        """Draw ``runs`` (scheme -> (run table, metadata), the study's schemes in order) into ``folder/figures``."""
+        plotted = {s: df[[c for c in df.columns if c in FIGURE_COLUMNS]] for s, (df, _) in runs.items()}
+        self.job.send(plotted, {s: meta["stats"] for s, (_, meta) in runs.items()}, Path(folder) / "figures",
+                      study_config)
+
+    def __enter__(self) -> FigureChild:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.job.__exit__(exc_type, exc, tb)
+
+
+class Background:
+    """``fn()`` in a daemon thread from construction on; :meth:`result` waits for (its value, its seconds) and
+    re-raises its exception. On an error or a stop signal in the caller the thread is left to end with the
+    process: it writes nothing (the caller writes its result)."""
+
+    def __init__(self, fn) -> None:
+        import threading
+
+        self._out: tuple = ()
+        self._thread = threading.Thread(target=self._run, args=(fn,), name="study.simulation.outputs-background",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self, fn) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._out = (True, fn(), time.perf_counter() - t0)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller by result()
+            self._out = (False, exc, 0.0)
+
+    def result(self):
+        self._thread.join()
+        ok, value, seconds = self._out
+        if not ok:
+            raise value
+        return value, seconds
+
+
+#: the run-table columns the figure child gets: those Figures 3-8 plot (:mod:`study.simulation.figures`) and those
+#: the Table 2 metrics it marks are computed from under any reading (q_meas for A9, qh2 for A10)
+FIGURE_COLUMNS = ("t", "p", "s", "q", "qd", "qdot", "qd_dot", "err_q", "err_qdot", "q_meas", "qh2")
+
+
+def write_outputs(folder: Path, say=print, simulated: dict | None = None,
+                  drawing: FigureChild | None = None) -> tuple[list[str], dict[str, float]]:
     """Write every output into the study folder ``folder``; return (the names written, seconds per phase).
 
-    ``say(text)`` announces each phase (:func:`study.common.cli.phase_lines`)."""
-    from study.common.forked import Forked
+    ``say(text)`` announces each phase (:func:`study.common.cli.phase_lines`). ``simulated`` is what
+    :func:`study.simulation.runs.write_runs` returned when it wrote ``folder/runs`` in this process: the same
+    tables and metadata as the folder holds, so they are not read back (a test holds the two ways equal);
+    ``drawing`` the figure child it already sent the study's runs to. Without them the runs are read from the
+    folder and the figures drawn from those."""
     from study.simulation import ablations, effects, recording, report, tables
 
     timings: dict[str, float] = {}
     written: list[str] = []
     t0 = time.perf_counter()
     say("Table 2 and the ablation table")
-    cfg, all_runs, refinement, extra = read_runs(folder)
+    if simulated is None:
+        cfg, all_runs, refinement, extra = read_runs(folder)
+    else:
+        cfg, all_runs, refinement, extra = (simulated["cfg"], simulated["runs"], simulated["refinement"],
+                                            tuple(simulated["ablations"]))
     frames = {s: all_runs[s][0] for s in cfg.schemes}
     stats = {s: all_runs[s][1]["stats"] for s in cfg.schemes}
     t2 = tables.table2(frames, refinement, cfg.data, stats)
@@ -61,29 +132,41 @@ def write_outputs(folder: Path, say=print) -> tuple[list[str], dict[str, float]]
     # Figures 3-8 are drawn in a forked child (study.common.forked) beside the errata effects, the report and the
     # recording, which need neither the figures nor the GIL much; joined before the folder is committed, killed
     # with it on any error or stop signal
-    say("Figures 3-8 (drawn beside the next steps)")
-    with Forked("Figures 3-8", _draw_figures, frames, folder / "figures", cfg.data, t2) as drawing:
+    if drawing is None:
+        say("Figures 3-8 (drawn beside the next steps)")
+        drawing = FigureChild()
+        drawing.send(folder, cfg.data, {s: all_runs[s] for s in cfg.schemes})
+    with drawing:
         written.append("figures/")
-        if cfg["output"]["errata_effects"]:
-            say("the errata effects (each erratum's other readings, rerun)")
-            t0 = time.perf_counter()
-            written += tables.write_effects(effects.errata_effects(cfg, t2), folder, cfg.data, cfg.source)
-            timings["errata_effects"] = time.perf_counter() - t0
-        say("the report")
-        t0 = time.perf_counter()
-        report.write(folder, t2, cfg)
-        written.append("report.md")
-        timings["report"] = time.perf_counter() - t0
+        reruns = None
+        if cfg.settings.output.errata_effects:
+            # rerun on the pool's threads (the compiled loop releases the GIL) while this thread logs the recording
+            say("the errata effects (each erratum's other readings, rerun beside the recording)")
+            reruns = Background(lambda: effects.errata_effects(cfg, t2))
 
-        if cfg["output"]["recording"]:  # after the report: its Verdict tab shows the claims, errata and effects
+        def effects_and_report() -> pd.DataFrame | None:
+            """The errata effects (waited for) and the report, written; the effects table as written."""
+            if reruns is not None:
+                table, timings["errata_effects"] = reruns.result()
+                written.extend(tables.write_effects(table, folder, cfg.data, cfg.source))
+            say("the report")
+            t0 = time.perf_counter()
+            report.write(folder, t2, cfg)
+            written.append("report.md")
+            timings["report"] = time.perf_counter() - t0
+            return tables.read_effects(folder)
+
+        if cfg.settings.output.recording:  # its Verdict tab, logged last, shows the claims, errata and effects
             say("the recording (recordings/simulation.rrd)")
             t0 = time.perf_counter()
             md = folder / ablations.MD
             recording.write(folder / "recordings" / "simulation.rrd", frames, t2, cfg,
-                            ablation_runs={s: all_runs[s][0] for s in extra}, effects=tables.read_effects(folder),
+                            ablation_runs={s: all_runs[s][0] for s in extra}, effects=effects_and_report,
                             ablation_md=md.read_text() if md.is_file() else None)
             written.append("recordings/simulation.rrd")
             timings["recording"] = time.perf_counter() - t0
-        drawing.join()
-    timings["figures"] = drawing.elapsed  # the child's drawing time, beside the phases above
+        else:
+            effects_and_report()
+        drawing.job.join()
+    timings["figures"] = drawing.job.elapsed  # the child's drawing time, beside the phases above
     return written, timings
