@@ -4,6 +4,9 @@ VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
+# the suite runs on 2 worker processes (pytest-xdist), a test file per worker at a time (its module fixtures
+# built once); PYTEST_WORKERS= (empty) runs it in this one process
+PYTEST_WORKERS ?= -n 2 --dist loadfile
 
 .PHONY: reproduce test test-all test-slow test-time bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-planted explain-experiment \
         firmware firmware-test firmware-bench
@@ -42,16 +45,16 @@ reproduce: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
-	$(VPY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(VPY) -m pytest -m "not slow" $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 test-all: $(STAMP)
 	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
-	$(VPY) -m pytest $(PYTEST_ARGS)
+	$(VPY) -m pytest $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 test-slow: test-all
 
 test-time: $(STAMP)
-	$(VPY) benchmarks/suite_time.py $(PYTEST_ARGS)
+	$(VPY) benchmarks/suite_time.py --cold-and-warm $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(VPY) -m pip install --quiet -e ".[test,bench]"

@@ -7,8 +7,13 @@ machine is shared; a loaded machine inflates every number). From the JUnit file:
 slowest phases, setup of shared fixtures shown separately. The section replaces the previous one;
 ``benchmarks/run.py`` (``make bench``) keeps it when it rewrites the rest of the file.
 
-Usage: ``.venv/bin/python benchmarks/suite_time.py [--out docs/performance.md] [--log FILE] [PYTEST_ARGS...]``.
-A wall time here is a measurement, never a test: no test asserts one.
+``--cold`` runs the suite with an empty numba cache (a fresh ``NUMBA_CACHE_DIR``, as CI's fresh clone starts: every
+kernel compiles once); ``--cold-and-warm`` then runs it again on the cache the first run filled, and the section
+shows both side by side (``make test-time``). Without either flag the suite runs on whatever cache there is.
+
+Usage: ``.venv/bin/python benchmarks/suite_time.py [--out docs/performance.md] [--log FILE] [--cold |
+--cold-and-warm] [PYTEST_ARGS...]`` (``make test-time`` passes the Makefile's ``PYTEST_WORKERS``, ``-n 2 --dist
+loadfile``). A wall time here is a measurement, never a test: no test asserts one.
 """
 
 from __future__ import annotations
@@ -76,31 +81,46 @@ def summary_line(stdout: str) -> str:
     return lines[-1] if lines else "no summary line"
 
 
-def section(res: dict) -> str:
+def section(runs: list[dict]) -> str:
+    """The section for one or more runs (cold, then warm): a column each in the summary, the per-file and slowest
+    tables of the last run (the warm one, when both ran)."""
+    last = runs[-1]
+    head = "| |" + "".join(f" {r['label']} |" for r in runs)
     L = [HEADING, "",
-         "Written by `.venv/bin/python benchmarks/suite_time.py` (the default suite, `pytest -m \"not slow\"`, as "
-         "`make test` runs it after ruff); do not edit by hand. The machine is shared by several engineers: the load "
-         "average (1, 5, 15 min) before and after the run is given, and at a load above the 2 cores every time "
-         "below is inflated. No test asserts a wall time.", "",
-         "| | |", "|---|---|",
-         f"| date | {res['date']} |",
-         f"| load before | {res['load_before']} |",
-         f"| load after | {res['load_after']} |",
-         f"| wall time | **{res['wall_s']:.0f} s** ({res['wall_s'] / 60:.1f} min; target: about 4 min idle, CI "
-         "well under 15 min) |",
-         f"| CPU time | {res['cpu_s']:.0f} s (user + system of pytest and the processes it started; "
-         "less dependent on the load than the wall time) |",
-         f"| numba cache | {res['cache']} |",
-         f"| result | {res['summary']} |", ""]
-    files = list(res["files"].items())
-    L += [f"Per file (the {min(15, len(files))} costliest of {len(files)}; seconds of setup + call + teardown, "
-          "shared fixtures counted in the file that first uses them):", "",
+         "Written by `.venv/bin/python benchmarks/suite_time.py` (`make test-time`: the default suite, `pytest -m "
+         "\"not slow\"`, as `make test` runs it after ruff, on the same 2 workers); do not edit by hand. The machine "
+         "is shared by several engineers: the load average (1, 5, 15 min) before and after each run is given, and at a "
+         "load above the 2 cores every time below is inflated. No test asserts a wall time.", "",
+         head, "|---|" + "---|" * len(runs)]
+
+    def row(name, fmt):
+        return f"| {name} |" + "".join(f" {fmt(r)} |" for r in runs)
+
+    L += [row("date", lambda r: r["date"]),
+          row("pytest arguments", lambda r: f"`{r['args']}`"),
+          row("load before", lambda r: r["load_before"]),
+          row("load after", lambda r: r["load_after"]),
+          row("wall time", lambda r: f"**{r['wall_s']:.0f} s** ({r['wall_s'] / 60:.1f} min)"),
+          row("CPU time", lambda r: f"{r['cpu_s']:.0f} s"),
+          row("numba cache", lambda r: r["cache"]),
+          row("result", lambda r: r["summary"]), "",
+          "Target: about 4 min (240 s) wall on the idle machine; CI (a fresh clone: a cold cache) well under its "
+          "90 min. CPU time is user + system of pytest and every process it started (its workers included): less "
+          "dependent on the load than the wall time.", ""]
+    files = list(last["files"].items())
+    L += [f"Per file, {last['label']} run (the {min(15, len(files))} costliest of {len(files)}; seconds of setup + "
+          "call + teardown, shared fixtures counted in the file that first uses them):", "",
           "| file | s | share |", "|---|---|---|"]
-    tot = sum(res["files"].values()) or 1.0
+    tot = sum(last["files"].values()) or 1.0
     L += [f"| `{f}` | {s:.1f} | {100 * s / tot:.0f}% |" for f, s in files[:15]]
-    L += ["", "The 20 slowest phases (pytest `--durations`; a `setup` row is a fixture's first build):", "",
-          "| s | phase | test |", "|---|---|---|"]
-    L += [f"| {s:.1f} | {ph} | `{t}` |" for s, ph, t in res["durations"]]
+    L += ["", f"The 20 slowest phases, {last['label']} run (pytest `--durations`; a `setup` row is a fixture's first "
+          "build):", "", "| s | phase | test |", "|---|---|---|"]
+    L += [f"| {s:.1f} | {ph} | `{t}` |" for s, ph, t in last["durations"]]
+    if len(runs) > 1:
+        first = runs[0]
+        L += ["", f"The 10 slowest phases of the {first['label']} run (where compilation goes):", "",
+              "| s | phase | test |", "|---|---|---|"]
+        L += [f"| {s:.1f} | {ph} | `{t}` |" for s, ph, t in first["durations"][:10]]
     return "\n".join(L) + "\n"
 
 
@@ -119,33 +139,63 @@ def existing_section(text: str) -> str | None:
     return m.group(0).rstrip("\n") + "\n" if m else None
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default=str(ROOT / "docs" / "performance.md"))
-    ap.add_argument("--log", help="also save pytest's full output here")
-    args, extra = ap.parse_known_args(argv)
+def run_suite(extra: list[str], label: str, env: dict[str, str] | None = None, log: Path | None = None) -> dict:
+    """One timed run of the default suite (a subprocess); the numbers of :func:`section`."""
     with tempfile.TemporaryDirectory(prefix="softsmc-suite-") as tmp:
         junit = Path(tmp) / "junit.xml"
         cmd = [sys.executable, "-m", "pytest", "-m", "not slow", "-q", "-p", "no:randomly", "--durations=60",
                f"--junitxml={junit}", *extra]
-        res = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "load_before": load()}
-        print(f"suite_time: {' '.join(cmd[1:])} (load {res['load_before']})", file=sys.stderr)
-        res["cache"] = cache_state()
+        res = {"label": label, "args": " ".join(["-m", "'not slow'", *extra]),
+               "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "load_before": load()}
+        print(f"suite_time: {label}: {' '.join(cmd[1:])} (load {res['load_before']})", file=sys.stderr)
+        old_env = os.environ.copy()
+        os.environ.update(env or {})
+        try:
+            res["cache"] = cache_state()
+        finally:
+            os.environ.clear()
+            os.environ.update(old_env)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env={**os.environ, **(env or {})})
         res["wall_s"] = time.perf_counter() - t0
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)  # pytest and every process it waited for
-        res["cpu_s"] = ru.ru_utime + ru.ru_stime
+        res["cpu_s"] = (ru.ru_utime + ru.ru_stime) - (before.ru_utime + before.ru_stime)
         res["load_after"] = load()
-        if args.log:
-            Path(args.log).write_text(proc.stdout + proc.stderr)
+        if log is not None:
+            log.write_text(proc.stdout + proc.stderr)
         res["summary"] = summary_line(proc.stdout)
         res["durations"] = durations(proc.stdout)
         res["files"] = per_file(junit) if junit.is_file() else {}
+        res["returncode"] = proc.returncode
+    print(f"suite_time: {label}: {res['wall_s']:.0f} s wall, {res['cpu_s']:.0f} s CPU, {res['summary']}",
+          file=sys.stderr)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "performance.md"))
+    ap.add_argument("--log", help="also save pytest's full output here (FILE, and FILE.cold for the cold run)")
+    cache = ap.add_mutually_exclusive_group()
+    cache.add_argument("--cold", action="store_true", help="run on an empty numba cache (a fresh NUMBA_CACHE_DIR)")
+    cache.add_argument("--cold-and-warm", action="store_true",
+                       help="run on an empty numba cache, then again on the cache that run filled")
+    args, extra = ap.parse_known_args(argv)
+    log = Path(args.log) if args.log else None
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="softsmc-numba-") as cache_dir:
+        if args.cold or args.cold_and_warm:
+            env = {"NUMBA_CACHE_DIR": cache_dir}
+            runs.append(run_suite(extra, "cold cache", env, log.with_name(log.name + ".cold") if log else None))
+            if args.cold_and_warm:
+                runs.append(run_suite(extra, "warm cache", env, log))
+        else:
+            runs.append(run_suite(extra, "this run", None, log))
     out = Path(args.out)
-    out.write_text(replace_section(out.read_text() if out.is_file() else "# Performance\n", section(res)))
-    print(f"suite_time: {res['wall_s']:.0f} s, {res['summary']} -> {out}", file=sys.stderr)
-    return proc.returncode
+    out.write_text(replace_section(out.read_text() if out.is_file() else "# Performance\n", section(runs)))
+    print(f"suite_time: -> {out}", file=sys.stderr)
+    return max(r["returncode"] for r in runs)
 
 
 if __name__ == "__main__":

@@ -62,7 +62,7 @@ def _cache_dir() -> str:
     for base in (here, Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "softsmc"):
         try:
             (base / name).mkdir(parents=True, exist_ok=True)
-            probe = base / name / ".write-test"
+            probe = base / name / f".write-test-{os.getpid()}"  # per process: parallel ones probe at once
             probe.touch()
             probe.unlink()
             return str(base / name)

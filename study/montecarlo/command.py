@@ -58,9 +58,10 @@ def run(args: argparse.Namespace) -> int:
     est = sweep.check_fits(sweep.estimate(cfg, args.draws, workers))
     print(f"montecarlo: {est.describe()}", file=sys.stderr, flush=True)
     with atomic_dir(out, command=COMMAND, inputs=inputs) as tmp:
-        warm_cache(cfg, sweep.chunk_size(cfg, args.draws, workers))
-        if est.seconds > LOUD_S:
-            est = est.with_speed(calibrate(cfg))
+        chunk = sweep.chunk_size(cfg, args.draws, workers)
+        warm_cache(cfg, chunk)
+        if est.seconds > LOUD_S:  # timed on the kernels the sweep's chunks run (warm_cache compiled them)
+            est = est.with_speed(calibrate(cfg, draws=chunk))
             print(f"montecarlo: calibrated on this machine: about {human_duration(est.seconds)} "
                   f"({est.steps_per_s:.3g} steps/s per worker, {workers} worker(s))", file=sys.stderr, flush=True)
         t0 = time.perf_counter()

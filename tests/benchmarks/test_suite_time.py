@@ -46,3 +46,23 @@ def test_the_section_is_replaced_in_place_or_appended():
     assert suite_time.existing_section("# Performance\n") is None
     # at the end of the file
     assert suite_time.replace_section(appended, "## Test suite\n\nnewer\n").endswith("## Test suite\n\nnewer\n")
+
+
+def _run(label, wall, files):
+    return {"label": label, "args": "-m 'not slow' -n 2", "date": "2026-12-24 02:00 UTC", "load_before": "0.10",
+            "load_after": "0.20", "wall_s": wall, "cpu_s": wall * 1.5, "cache": "cold", "summary": "3 passed",
+            "files": files, "durations": [(wall / 2, "call", f"tests/a.py::{label}")]}
+
+
+def test_a_cold_and_a_warm_run_are_side_by_side():
+    cold = _run("cold cache", 300.0, {"tests/a.py": 200.0, "tests/b.py": 100.0})
+    warm = _run("warm cache", 120.0, {"tests/b.py": 90.0, "tests/a.py": 30.0})
+    text = suite_time.section([cold, warm])
+    assert text.startswith("## Test suite\n")
+    assert "| | cold cache | warm cache |" in text
+    assert "| wall time | **300 s** (5.0 min) | **120 s** (2.0 min) |" in text
+    assert "| CPU time | 450 s | 180 s |" in text
+    # the tables of the last run (warm), its files costliest first; the cold run's slowest phases after them
+    assert text.index("| `tests/b.py` | 90.0 | 75% |") < text.index("| `tests/a.py` | 30.0 | 25% |")
+    assert "`tests/a.py::warm cache`" in text and "slowest phases of the cold cache run" in text
+    assert "cold cache run" not in suite_time.section([warm])

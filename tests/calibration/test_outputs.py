@@ -34,6 +34,8 @@ from calibration.synth import SynthCamera, SynthSettings, synthesize
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "data" / "samples" / "calibration"
 MANIFEST = ".softsmc-manifest.json"
+#: a hang guard, not a speed limit: how long a run may take to start or to stop on a loaded machine
+HANG_S = 120.0
 
 
 # ---------------------------------------------------------------- fixtures
@@ -282,12 +284,12 @@ def test_signal_during_run_leaves_no_partial_folder(sig, code, long_video, compl
     proc = subprocess.Popen([sys.executable, "-m", "calibration", "run", str(long_video),
                              str(SAMPLE / "sensor.csv"), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + HANG_S
     while not _siblings(out) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
     time.sleep(0.3)                                  # well inside the video (it takes > 1 s)
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=HANG_S)
     assert proc.returncode == code, err
     assert "Traceback" not in err and "interrupted" in err
     assert _siblings(out) == []
@@ -299,11 +301,11 @@ def test_killed_run_leaves_a_partial_folder_that_the_next_run_removes(long_video
     proc = subprocess.Popen([sys.executable, "-m", "calibration", "run", str(long_video),
                              str(SAMPLE / "sensor.csv"), "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + HANG_S
     while not _siblings(out) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
     proc.kill()                                      # SIGKILL: no chance to clean up
-    proc.wait(timeout=30)
+    proc.wait(timeout=HANG_S)
     assert len(_siblings(out)) == 1 and not out.exists()
     assert main(_run_args(tiny, out)) == 0
     assert _siblings(out) == [] and (out / "calibration.json").is_file()

@@ -211,9 +211,19 @@ def test_threads_give_the_same_numbers_and_pass_errors_on(mixed, monkeypatch):
         evaluate(runs, lanes=3, block=100, workers=2)
 
 
-def test_specialised_kernels_equal_scalar_for_ablations(monkeypatch, mixed):
-    """The same for the ablations (each its own structure key: about 5 s of compilation each)."""
-    _specialised(monkeypatch, mixed, tuple(s for s in softsmc.SCHEMES if s not in softsmc.SCHEME_NAMES))
+#: the ablations whose part codes (observer, surface, law) no paper scheme has: the fixed-gain law, the STO observer
+#: under the proposed surface. The others recombine the paper schemes' codes with other exponents or flags; their
+#: kernels (each its own structure key: about 10 s of compilation each with a cold cache) run under `make test-all`.
+NEW_CODES = ("proposed-fixed", "proposed-sto")
+
+
+@pytest.mark.parametrize("which", ["new-codes", pytest.param("the-others", marks=pytest.mark.slow)])
+def test_specialised_kernels_equal_scalar_for_ablations(monkeypatch, mixed, which):
+    """The same for the ablations."""
+    paper = {softsmc.SCHEMES[s].codes for s in softsmc.SCHEME_NAMES}
+    ablations = tuple(s for s in softsmc.SCHEMES if s not in softsmc.SCHEME_NAMES)
+    assert {s for s in ablations if softsmc.SCHEMES[s].codes not in paper} == set(NEW_CODES)
+    _specialised(monkeypatch, mixed, tuple(s for s in ablations if (s in NEW_CODES) == (which == "new-codes")))
 
 
 def test_lane_count_and_block_do_not_change_numbers(mixed):

@@ -22,10 +22,13 @@ def _sleep_and_write(path):
 
 
 def test_the_child_writes_and_reports_its_time(tmp_path):
+    t0 = time.perf_counter()
     with Forked("writing", _write, tmp_path / "a.txt", "done") as job:
         assert job.pid is not None and job.pid != os.getpid()
+    took = time.perf_counter() - t0
     assert (tmp_path / "a.txt").read_text() == "done"
-    assert job.elapsed is not None and 0 <= job.elapsed < 30 and job.pid is None
+    # its own time, within the time the caller saw it take (no wall-time limit: the machine may be loaded)
+    assert job.elapsed is not None and 0 <= job.elapsed <= took and job.pid is None
 
 
 def test_the_childs_exception_is_raised_in_the_caller():

@@ -29,7 +29,10 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="re
 HANG_S = 60.0
 #: minutes of compiled runs queued on two threads (1 s each would end before a slow stop did)
 LONG_SIMULATE = ["simulate", "--set", "simulation.T=2000", "--set", "simulation.decimation=1000", "--quiet"]
-LONG_MONTECARLO = ["montecarlo", "--draws", "1000", "--workers", "2", "--no-progress"]
+#: chunks of 4 draws run on the batched evaluator's generic kernel (fewer than softsmc.batch.SPECIALISE_MIN runs of a
+#: scheme): the automatic chunk (64 draws) would first compile the wide kernel of every scheme (about 10 s each
+#: with a cold numba cache), which no other default test needs; what is stopped, and how, is the same
+LONG_MONTECARLO = ["montecarlo", "--draws", "1000", "--workers", "2", "--no-progress", "--set", "run.chunk=4"]
 
 
 def _children(pid: int) -> set[int]:

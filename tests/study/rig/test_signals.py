@@ -19,6 +19,11 @@ from study.experiment.rig.record import count_rows, entity, verify
 ROOT = Path(__file__).resolve().parents[3]
 
 
+#: a hang guard, not a speed limit: a stopped run still running this long hangs (a loaded 2-core machine slows a
+#: clean stop tenfold; no test asserts a wall time)
+HANG_S = 120.0
+
+
 def latest(out: Path) -> Path:
     return out / (out / "latest").readlink()
 
@@ -49,7 +54,7 @@ def stop_with(proc, *signums, gap=0.002):
         if i and gap:
             time.sleep(gap)
         proc.send_signal(s)
-    stdout, stderr = proc.communicate(timeout=30)
+    stdout, stderr = proc.communicate(timeout=HANG_S)
     return stdout.decode(), stderr.decode(), time.monotonic() - t0
 
 
