@@ -13,10 +13,10 @@ PYTEST_WORKERS ?= -n 2 --dist loadfile
 
 help:
 	@echo "make reproduce         create .venv, install, regenerate the simulation study into results/simulation"
-	@echo "make test              create or reuse .venv, run ruff and the default suite (slow tests excluded)"
+	@echo "make test              create or reuse .venv, run ruff and the default suite (slow tests excluded; 2 workers)"
 	@echo "make test-all          ruff and the full suite, the full-length end-to-end runs (marker slow) included"
 	@echo "make test-slow         the same as make test-all (its older name)"
-	@echo "make test-time         time the default suite -> the Test suite section of docs/performance.md"
+	@echo "make test-time         time the default suite, cold then warm numba cache -> docs/performance.md (Test suite)"
 	@echo "make lint              ruff only"
 	@echo "make bench             benchmarks -> docs/performance.md (installs the bench extra)"
 	@echo "make explain           fit the unreported settings to Table 2 (results/explain) -> docs/explain summaries"

@@ -14,12 +14,13 @@ settings.register_profile("explore", deadline=None, max_examples=500, print_blob
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 #: Test modules whose checks depend on wall-clock timing of other processes or threads
-#: (a pty emulator streaming at up to 2 kHz, subprocesses stopped by signals). On this
+#: (a pty emulator streaming at up to 2 kHz, subprocesses stopped by signals, the real viewer
+#: under Xvfb, which at a load of 8 was once captured with its plot half drawn). On this
 #: 2-core machine a test can lose a time slice to the rest of the suite; such a test is
 #: run again, up to twice. A real fault fails all three runs; the others never rerun.
 TIMING_MODULES = (
     "tests/study/rig/", "tests/study/test_interrupts.py", "tests/study/test_outputs.py",
-    "tests/study/test_parallel.py", "tests/calibration/test_outputs.py",
+    "tests/study/test_parallel.py", "tests/calibration/test_outputs.py", "tests/study/test_screenshots.py",
 )
 
 
