@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import softsmc
+from study.common import budget
 from study.common.cli import display, phase_lines
 from study.common.io import atomic_dir, check_out
 from study.simulation import config as config_mod
@@ -66,24 +67,39 @@ class SimulateRun:
         """Read the command line: load the configuration, check ``--out`` and the study's size."""
         cfg = config_mod.load(args.config, args.sets, args.variants, args.schemes)
         run = cls.of(cfg, args.out, not args.quiet, (args.config,) if args.config else ())
-        runs.check_size(cfg, "simulate", quiet=args.quiet, out=run.out)
+        sim, ref = cfg.settings.simulation, cfg.settings.refinement
+        budget.check(budget.study(sim.T, sim.dt, sim.decimation, len(cfg.schemes), ref.T, ref.dts,
+                                  cfg.settings.execution.workers), "simulate", quiet=args.quiet, out=run.out)
         return run
 
 
 def run(args) -> int:
-    run = SimulateRun.from_args(args)
-    summary = run_study(run)
+    # the figure child is forked first, before any thread starts: it imports matplotlib while the configuration
+    # is read and the runs go, and draws from the study's own runs as soon as they are done (killed on any error)
+    with outputs.FigureChild() as drawing:
+        run = SimulateRun.from_args(args)
+        summary = run_study(run, drawing)
     print_summary(summary)
     return 0
 
 
-def run_study(run: SimulateRun) -> dict:
-    """Run the whole study into ``run.out`` (atomically). Returns a summary with the phase timings."""
+def run_study(run: SimulateRun, drawing: outputs.FigureChild | None = None) -> dict:
+    """Run the whole study into ``run.out`` (atomically). Returns a summary with the phase timings.
+
+    ``drawing``: the figure child forked for it (:class:`study.simulation.outputs.FigureChild`); one is forked
+    here if not given."""
     t_all = time.perf_counter()
-    with display(run.progress), atomic_dir(run.out, command=COMMAND, inputs=run.inputs) as tmp:
+    with display(run.progress), atomic_dir(run.out, command=COMMAND, inputs=run.inputs) as tmp, \
+            (drawing or outputs.FigureChild()) as drawing:
         say = phase_lines("simulate")
-        simulated = runs.write_runs(run.cfg, tmp, say)
-        written, timings = outputs.write_outputs(tmp, say)
+
+        def draw(paper: dict) -> None:
+            say("Figures 3-8 (drawn from the study's runs, beside the ablations, the refinement runs and the steps "
+                "after them)")
+            drawing.send(tmp, run.cfg.data, paper)
+
+        simulated = runs.write_runs(run.cfg, tmp, say, on_paper=draw)
+        written, timings = outputs.write_outputs(tmp, say, simulated, drawing)
         timings = {"simulation": simulated["seconds"], **timings, "total": time.perf_counter() - t_all}
         summary = {"out": str(run.out), "written": ["runs/", *written, "timings.json"], "timings_s": timings,
                    "schemes": list(run.cfg.schemes), "ablations": list(simulated["ablations"]),
