@@ -134,8 +134,9 @@ def replace_section(text: str, new: str) -> str:
 
 
 def existing_section(text: str) -> str | None:
-    """The ``## Test suite`` section of ``text`` (for ``benchmarks/run.py`` to carry over), or None."""
-    m = re.search(rf"^{re.escape(HEADING)}\n.*?(?=^## |\Z)", text, re.M | re.S)
+    """The ``## Test suite`` section of ``text`` and the hand-written ``## Test suite...`` sections right after it
+    (for ``benchmarks/run.py`` to carry over), or None."""
+    m = re.search(rf"^{re.escape(HEADING)}\n.*?(?=^## (?!{re.escape(HEADING[3:])})|\Z)", text, re.M | re.S)
     return m.group(0).rstrip("\n") + "\n" if m else None
 
 

@@ -44,6 +44,12 @@ def test_the_section_is_replaced_in_place_or_appended():
     appended = suite_time.replace_section("# Performance\n\n## 1. A\n\nkeep a\n", new)
     assert appended == "# Performance\n\n## 1. A\n\nkeep a\n\n## Test suite\n\nnew\n"
     assert suite_time.existing_section("# Performance\n") is None
+    # a hand-written "## Test suite: ..." section after the generated one stays, and `make bench` carries both over
+    notes = "## Test suite: notes\n\nby hand\n"
+    doc2 = f"# Performance\n\n## Test suite\n\nold\n\n{notes}\n## 2. B\n\nkeep b\n"
+    out2 = suite_time.replace_section(doc2, new)
+    assert out2 == f"# Performance\n\n## Test suite\n\nnew\n\n{notes}\n## 2. B\n\nkeep b\n"
+    assert suite_time.existing_section(out2) == f"## Test suite\n\nnew\n\n{notes}"
     # at the end of the file
     assert suite_time.replace_section(appended, "## Test suite\n\nnewer\n").endswith("## Test suite\n\nnewer\n")
 
