@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,15 +44,10 @@ from pathlib import Path
 from softsmc.params import data_dir
 from study.common.io import StudyError, read_toml
 from study.explain.physics import Bounds
+from study.settings.explain import INDEXED as _INDEXED
 from study.simulation.config import StudyConfig
 
 DEFAULT_SPACE = data_dir() / "configs" / "explain.toml"
-KINDS = ("float", "log-float", "int", "categorical")
-_TOP = ("schema_version", "description", "fixed", "params", "not_searched", "physics")
-_FIELDS = {"float": ("low", "high", "exact"), "log-float": ("low", "high", "exact"), "int": ("low", "high", "exact"),
-           "categorical": ("choices", "also")}
-_COMMON = ("key", "kind", "source", "plausible")
-_INDEXED = re.compile(r"^(?P<key>[\w.-]+)\[(?P<i>\d+)\]$")
 
 
 @dataclass(frozen=True)
@@ -346,119 +340,32 @@ def load(path: str | Path | None = None, base: StudyConfig | None = None) -> Spa
 
 
 def parse(doc: dict, where: str, base: StudyConfig) -> Space:
-    """A :class:`Space` from a parsed space document (see :func:`load`)."""
-    bad = [k for k in doc if k not in _TOP]
-    if bad:
-        raise StudyError(f"{where}: unknown key {bad[0]!r}; valid: {list(_TOP)}")
-    if doc.get("schema_version", 1) != 1:
-        raise StudyError(f"{where}: schema_version = {doc['schema_version']!r}; this version reads 1")
-    fixed = doc.get("fixed", [])
-    if not isinstance(fixed, list) or not all(isinstance(s, str) for s in fixed):
-        raise StudyError(f"{where}: fixed must be a list of KEY=VALUE strings")
+    """A :class:`Space` from a parsed space document (see :func:`load`): the file's schema is
+    :mod:`study.settings.explain`; here the checks that need ``base``."""
+    from study.settings.explain import validate
+
+    model = validate(doc, where)
     try:
-        base = base.with_(sets=fixed) if fixed else base
+        base = base.with_(sets=model.fixed) if model.fixed else base
     except StudyError as exc:
         raise StudyError(f"{where}: fixed: {exc}") from None
-    not_searched = doc.get("not_searched", {})
-    if not isinstance(not_searched, dict) or not all(isinstance(v, str) for v in not_searched.values()):
-        raise StudyError(f"{where}: [not_searched] must map a setting's name to the reason (a string)")
-    table = doc.get("params")
-    if not isinstance(table, dict) or not table:
-        raise StudyError(f"{where}: no [params.NAME] tables: a space needs at least one parameter")
-    params, keys = [], {}
-    for name, spec in table.items():
-        p = _param(name, spec, where)
-        for key in p.assignments(p.choices[0] if p.kind == "categorical" else p.low):
-            if key in keys:
-                raise StudyError(f"{where}: params.{name}: key {key!r} is already set by params.{keys[key]}")
-            keys[key] = name
+    params = []
+    for name, spec in model.params.items():
+        p = _param(name, spec)
         _check_against_config(p, base, where)
         params.append(p)
-    return Space(tuple(params), where, tuple(fixed), dict(not_searched), str(doc.get("description", "")),
-                 _physics(doc.get("physics", {}), where))
+    physics = {k: v for k, v in model.physics.model_dump().items() if v is not None}
+    return Space(tuple(params), where, tuple(model.fixed), dict(model.not_searched), model.description,
+                 Bounds(**physics))
 
 
-def _physics(table, where: str) -> Bounds:
-    """The ``[physics]`` table: ``p_max_Pa``, ``max_abs_q_rad`` and their ``source`` (all optional)."""
-    if not isinstance(table, dict):
-        raise StudyError(f"{where}: [physics] must be a table")
-    valid = ("p_max_Pa", "max_abs_q_rad", "source")
-    bad = [k for k in table if k not in valid]
-    if bad:
-        raise StudyError(f"{where}: [physics]: unknown key {bad[0]!r}; valid: {list(valid)}")
-    try:
-        return Bounds(**table)
-    except (ValueError, TypeError) as exc:
-        raise StudyError(f"{where}: {exc}") from None
-
-
-def _param(name: str, spec, where: str) -> Param:
-    at = f"{where}: params.{name}"
-    if not isinstance(spec, dict):
-        raise StudyError(f"{at}: expected a table [params.{name}], found {type(spec).__name__}")
-    kind = spec.get("kind")
-    if kind not in KINDS:
-        raise StudyError(f"{at}: kind = {kind!r}; valid: {list(KINDS)}")
-    valid = _COMMON + _FIELDS[kind]
-    bad = [k for k in spec if k not in valid]
-    if bad:
-        raise StudyError(f"{at}: unknown key {bad[0]!r} for kind {kind}; valid: {list(valid)}")
-    for req in ("key", "source"):
-        if not isinstance(spec.get(req), str) or not spec[req].strip():
-            raise StudyError(f"{at}: {req} must be a non-empty string")
-    key = spec["key"]
-    if "." not in key.split("[")[0]:
-        raise StudyError(f"{at}: key {key!r} must be section.key of the simulation config, e.g. simulation.z0")
-    plausible = spec.get("plausible", [])
-    if not isinstance(plausible, list):
-        raise StudyError(f"{at}: plausible must be a list")
-    if kind == "categorical":
-        choices = spec.get("choices")
-        if not isinstance(choices, list) or len(choices) < 2:
-            raise StudyError(f"{at}: choices must be a list of at least two values (an empty or single-value "
-                             "range searches nothing; put a single value in fixed)")
-        if any(isinstance(c, dict | list) for c in choices) or len(set(map(repr, choices))) != len(choices):
-            raise StudyError(f"{at}: choices must be distinct scalars (number, string or bool)")
-        also = spec.get("also", {})
-        if not isinstance(also, dict):
-            raise StudyError(f"{at}: also must be a table KEY = [one value per choice]")
-        for k, vals in also.items():
-            if not isinstance(vals, list) or len(vals) != len(choices):
-                raise StudyError(f"{at}: also.{k} must list one value per choice ({len(choices)})")
-        bad_p = [c for c in plausible if c not in choices]
-        if bad_p:
-            raise StudyError(f"{at}: plausible value {bad_p[0]!r} is not among the choices")
-        return Param(name, key, kind, spec["source"], choices=tuple(choices),
-                     also={k: tuple(v) for k, v in also.items()}, plausible=tuple(plausible))
-    for b in ("low", "high"):
-        v = spec.get(b)
-        if kind == "int" and not (isinstance(v, int) and not isinstance(v, bool)):
-            raise StudyError(f"{at}: {b} must be an integer, found {v!r}")
-        if not _is_number(v):
-            raise StudyError(f"{at}: {b} must be a finite number, found {v!r}")
-    low, high = spec["low"], spec["high"]
-    if not low < high:
-        raise StudyError(f"{at}: empty range: low = {low!r} must be < high = {high!r}")
-    if kind == "log-float" and low <= 0:
-        raise StudyError(f"{at}: a log-float range needs low > 0, found low = {low!r}")
-    if kind != "int":
-        low, high = float(low), float(high)
-    if plausible:
-        if len(plausible) != 2 or not all(_is_number(x) for x in plausible) or not low <= plausible[0] <= \
-                plausible[1] <= high:
-            raise StudyError(f"{at}: plausible must be [lo, hi] with low <= lo <= hi <= high")
-    exact = spec.get("exact", [])
-    exact = exact if isinstance(exact, list) else [exact]
-    for v in exact:
-        if not _is_number(v) or (kind == "int" and not isinstance(v, int)):
-            raise StudyError(f"{at}: exact must be a list of finite {'integers' if kind == 'int' else 'numbers'}, "
-                             f"found {v!r}")
-        if kind == "log-float" and v <= 0:
-            raise StudyError(f"{at}: exact value {v!r} of a log-float must be > 0")
-    if len(set(exact)) != len(exact):
-        raise StudyError(f"{at}: exact values must be distinct, found {exact}")
-    exact = tuple(float(v) if kind != "int" else v for v in exact)
-    return Param(name, key, kind, spec["source"], low=low, high=high, plausible=tuple(plausible), exact=exact)
+def _param(name: str, spec) -> Param:
+    """The :class:`Param` of a validated ``[params.NAME]`` table."""
+    if spec.kind == "categorical":
+        return Param(name, spec.key, spec.kind, spec.source, choices=tuple(spec.choices),
+                     also={k: tuple(v) for k, v in spec.also.items()}, plausible=tuple(spec.plausible))
+    return Param(name, spec.key, spec.kind, spec.source, low=spec.low, high=spec.high,
+                 plausible=tuple(spec.plausible), exact=tuple(spec.exact))
 
 
 def _check_against_config(p: Param, base: StudyConfig, where: str) -> None:
