@@ -28,9 +28,11 @@ settings the simulator cannot express, with the reason, so that the report lists
 (``p_max_Pa``, ``max_abs_q_rad``, ``source``) bounds a physically plausible run
 (:mod:`study.explain.physics`).
 
-:func:`load` checks everything before any run: unknown keys, wrong types, empty ranges, and every
-bound of every parameter is resolved through :class:`study.simulation.config.StudyConfig`, so an unknown config
-key or a value the schema refuses is a one-line error naming the file and the parameter.
+The file's schema (unknown keys, wrong types, empty ranges, the exact values, ``also``, two
+parameters setting one key) is stated once, as the models of :mod:`study.settings.explain`.
+:func:`load` checks a file against it before any run, then resolves every bound of every parameter
+through :class:`study.simulation.config.StudyConfig`, so an unknown config key or a value the
+simulation schema refuses is a one-line error naming the file and the parameter as well.
 """
 
 from __future__ import annotations
@@ -387,3 +389,19 @@ def _check_against_config(p: Param, base: StudyConfig, where: str) -> None:
             space.config({p.name: v}, base)
         except StudyError as exc:
             raise StudyError(f"{where}: params.{p.name} = {v!r}: {exc}") from None
+
+
+def resolved(path: str | Path | None = None, sets=()) -> dict:
+    """The checked space file as plain data, every default filled in (``python -m study settings --pipeline
+    explain``); ``sets`` (``params.z0.high=5``) are applied to the file first, as ``--set`` is elsewhere."""
+    from study.settings import apply_sets
+    from study.settings.explain import validate
+    from study.simulation import config as config_mod
+
+    path = Path(path) if path is not None else DEFAULT_SPACE
+    sets = tuple(s.strip() for s in sets)
+    doc = apply_sets(read_toml(path, what="search space"), sets)
+    where = str(path) if not sets else f"{path} with --set {', '.join(sets)}"
+    parse(doc, where, config_mod.load())
+    model = validate(doc, where)
+    return {"source": str(path), **model.model_dump()}

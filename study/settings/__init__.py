@@ -5,7 +5,9 @@ one ``--set`` parser, unknown keys rejected everywhere, one-line errors naming k
 - :mod:`study.settings.simulation`: ``simulation.toml`` (simulate, sensitivity);
 - :mod:`study.settings.montecarlo`: ``montecarlo.toml`` (:class:`MonteCarloSettings`, ``python -m study montecarlo``);
 - :mod:`study.settings.experiment`: ``experiment.toml`` and ``twin.toml`` (the rig: frozen pydantic dataclasses with
-  their TOML table layout, checked by this engine and worded by its one error formatter).
+  their TOML table layout, checked by this engine and worded by its one error formatter);
+- :mod:`study.settings.explain`: the search space of ``python -m study explain`` (``explain.toml``: one model per
+  kind of parameter; :mod:`study.explain.space` adds the checks against the simulation config).
 """
 
 from study.settings.engine import (

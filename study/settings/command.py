@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
-PIPELINES = ("simulation", "montecarlo", "experiment", "twin")
+PIPELINES = ("simulation", "montecarlo", "experiment", "twin", "explain")
 
 
 def add_arguments(p) -> None:
@@ -37,6 +37,10 @@ def schema(pipeline: str) -> dict:
         from study.settings.montecarlo import MonteCarloSettings
 
         return json_schema(MonteCarloSettings)
+    if pipeline == "explain":
+        from study.settings.explain import SpaceFile
+
+        return json_schema(SpaceFile)
     from study.settings import experiment as rc
 
     return TypeAdapter(rc.ExperimentConfig if pipeline == "experiment" else rc.TwinConfig).json_schema()
@@ -52,6 +56,10 @@ def resolved(pipeline: str, path: str | None, sets: list[str]) -> dict:
         from study.montecarlo.config import load_config
 
         return dataclasses.asdict(load_config(path, sets))
+    if pipeline == "explain":
+        from study.explain import space
+
+        return space.resolved(path, sets)
     from study.settings import experiment as rc
 
     cfg = rc.load_experiment(path, sets) if pipeline == "experiment" else rc.load_twin(path, sets)
@@ -73,9 +81,13 @@ def annotated(values: dict, sch: dict) -> list[str]:
     unit and range come from the JSON schema ``sch``."""
     defs = sch.get("$defs", {})
 
-    def node(n: dict) -> dict:
+    def node(n: dict, value=None) -> dict:
         while "$ref" in n:
             n = defs[n["$ref"].split("/")[-1]]
+        if "oneOf" in n and isinstance(value, dict):  # a tagged union: the member whose tag the value holds
+            tag = n.get("discriminator", {}).get("mapping", {}).get(str(value.get("kind")))
+            if tag:
+                return node({"$ref": tag})
         for alt in n.get("anyOf", []):
             alt = node(alt)
             if alt.get("type") != "null":
@@ -103,7 +115,9 @@ def annotated(values: dict, sch: dict) -> list[str]:
 
     lines: list[str] = []
 
-    def walk(vals: dict, props: dict, path: tuple[str, ...]) -> None:
+    def walk(vals: dict, props: dict, path: tuple[str, ...], items: dict | None = None) -> None:
+        """``items``: the schema of every key of a table of tables (``[params.NAME]``)."""
+        items = items or {}
         scalars = [(k, v) for k, v in vals.items() if not isinstance(v, dict)]
         tables = [(k, v) for k, v in vals.items() if isinstance(v, dict)]
         if scalars and path:
@@ -113,7 +127,9 @@ def annotated(values: dict, sch: dict) -> list[str]:
             n = node(props.get(k, {}))
             lines.append(f"{k.ljust(width)} = {json.dumps(v, default=str)}{note(n)}")
         for k, v in tables:
-            walk(v, node(props.get(k, {})).get("properties", {}), (*path, k))
+            n = node(props.get(k, items), v)
+            extra = n.get("additionalProperties")
+            walk(v, n.get("properties", {}), (*path, k), extra if isinstance(extra, dict) else None)
 
     walk(values, node(sch).get("properties", {}), ())
     return lines

@@ -93,7 +93,7 @@ class _Range(_Param):
 class NumericParam(_Range):
     """``kind = "float"`` or ``"log-float"`` (sampled uniformly in log): a range of reals."""
 
-    kind: Literal["float", "log-float"]
+    kind: Literal["float", "log-float"] = setting(doc="float, or log-float (sampled uniformly in log)")
     low: Number = _field(must="a finite number", doc="lower end of the range (the key's unit)")
     high: Number = _field(must="a finite number", doc="upper end of the range (the key's unit)")
     exact: list[Number] = _field([], must="a list of finite numbers", doc="exact natural values, sampled as a "
@@ -103,7 +103,7 @@ class NumericParam(_Range):
 class IntParam(_Range):
     """``kind = "int"``: a range of integers."""
 
-    kind: Literal["int"]
+    kind: Literal["int"] = setting(doc="int: a range of integers")
     low: Integer = _field(must="an integer", doc="lower end of the range")
     high: Integer = _field(must="an integer", doc="upper end of the range")
     exact: list[Integer] = _field([], must="a list of finite integers", doc="exact natural values, sampled as a "
@@ -113,7 +113,7 @@ class IntParam(_Range):
 class CategoricalParam(_Param):
     """``kind = "categorical"``: ``choices``, and other keys each choice sets (``also``)."""
 
-    kind: Literal["categorical"]
+    kind: Literal["categorical"] = setting(doc="categorical: one of the choices")
     choices: list = _field(must="a list of at least two values (an empty or single-value range searches nothing; "
                                 "put a single value in fixed)", doc="the values searched", min_length=2)
     also: dict[str, list] = _field({}, must="a table KEY = [one value per choice]",

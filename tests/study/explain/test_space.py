@@ -155,3 +155,78 @@ def test_the_reference_point_is_the_base_configuration_where_the_space_holds_it(
     assert "lam13" not in ref  # None in the gain set (E8: equal to lambda11), left to the sampler
     # a base whose decimation does not match dt's coupled choice is not the dt choice's point
     assert "dt" not in s.reference(config.load(sets=["simulation.decimation=5"]))
+
+
+@pytest.mark.parametrize(("text", "fragment"), [
+    ("params = { z0 = 3 }", "params.z0: expected a table [params.z0], found int"),
+    ("[params.z0]\nkey = 'simulation.z0'\nlow = 0.1\nhigh = 1.0\nsource = 'x'", "params.z0: kind = None; valid: "),
+    ("[params.z0]\nkey = 'z0'\nkind = 'float'\nlow = 0.1\nhigh = 1.0\nsource = 'x'",
+     "params.z0: key 'z0' must be section.key of the simulation config"),
+    ("[params.z0]\nkey = 'simulation.z0'\nkind = 'float'\nlow = 0.1\nhigh = 1.0\nsource = 'x'\nexact = [1e300]",
+     "params.z0: exact = 1e+300 must be <= 1e+12"),
+    ("[params.n]\nkey = 'noise.seed'\nkind = 'int'\nlow = 0\nhigh = 3\nsource = 'x'\nexact = [1.5]",
+     "params.n: exact must be a list of finite integers, found 1.5"),
+    ("[params.z0]\nkey = 'simulation.z0'\nkind = 'float'\nlow = 0.1\nhigh = 1.0\nsource = 'x'\nplausible = [0.0, 0.5]",
+     "params.z0: plausible must be [lo, hi] with low <= lo <= hi <= high"),
+    ("[params.E9]\nkey = 'variants.E9'\nkind = 'categorical'\nchoices = ['reference', 'literal']\nsource = 'x'\n"
+     "plausible = ['typo']", "params.E9: plausible value 'typo' is not among the choices"),
+    ("[params.E9]\nkey = 'variants.E9'\nkind = 'categorical'\nchoices = ['reference', 'reference']\nsource = 'x'",
+     "params.E9: choices must be distinct scalars"),
+    ("[params.z0]\nkey = 'simulation.z0'\nkind = 'float'\nlow = 0.1\nhigh = 1.0\nsource = 'x'\n"
+     "[physics]\np_max_Pa = -1.0", "physics.p_max_Pa = -1.0 must be > 0 Pa gauge"),
+    ("schema_version = 2", "schema_version = 2 must be one of [1] (this version reads 1)"),
+])  # fmt: skip
+def test_the_schema_models_word_each_refusal_in_one_line(base, tmp_path, text, fragment):
+    """The file's schema (study.settings.explain) refuses what the file alone decides, before the config is asked."""
+    path = _write(tmp_path, text)
+    with pytest.raises(StudyError) as err:
+        space.load(path, base)
+    msg = str(err.value)
+    assert fragment in msg, msg
+    assert msg.startswith(f"{path}") and "\n" not in msg
+
+
+def test_an_unknown_key_lists_the_kinds_keys_kind_first(base, tmp_path):
+    path = _write(tmp_path, GOOD + "step = 2\n")
+    with pytest.raises(StudyError) as err:
+        space.load(path, base)
+    assert str(err.value).endswith("unknown key 'step' for kind log-float; valid: ['kind', 'key', 'source', "
+                                   "'plausible', 'low', 'high', 'exact']")
+
+
+def test_physics_keys_left_out_take_the_bounds_defaults(base, tmp_path):
+    from study.explain.physics import DEFAULT_MAX_ABS_Q_RAD
+
+    s = space.load(_write(tmp_path, GOOD + "[physics]\np_max_Pa = 2.0e5\nsource = 'a rig'\n"), base)
+    assert s.physics.p_max_Pa == 2.0e5 and s.physics.max_abs_q_rad == DEFAULT_MAX_ABS_Q_RAD
+    assert s.physics.source == "a rig"
+    # an int low of a float kind reads as a float, an int kind's values stay integers; a scalar exact is a list
+    s = space.load(_write(tmp_path, "[params.z0]\nkey = 'simulation.z0'\nkind = 'float'\nlow = 1\nhigh = 2\n"
+                                    "exact = 1\nsource = 'x'\n[params.n]\nkey = 'noise.seed'\nkind = 'int'\n"
+                                    "low = 0\nhigh = 3\nexact = [1]\nsource = 'x'\n"), base)
+    assert (s["z0"].low, s["z0"].exact) == (1.0, (1.0,)) and isinstance(s["z0"].low, float)
+    assert (s["n"].low, s["n"].exact) == (0, (1,)) and isinstance(s["n"].exact[0], int)
+
+
+def test_the_settings_command_shows_the_space_with_its_docs(capsys):
+    import json
+
+    from study.__main__ import main
+    from study.settings.engine import json_schema
+    from study.settings.explain import SpaceFile
+
+    assert main(["settings", "--pipeline", "explain", "--json", "--set", "params.z0.high=15.0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["params"]["z0"]["high"] == 15.0 and out["params"]["E9"]["kind"] == "categorical"
+    assert main(["settings", "--pipeline", "explain"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "[params.z0]" in lines
+    low = next(ln for ln in lines[lines.index("[params.z0]"):] if ln.startswith("low "))
+    assert "lower end of the range" in low
+    assert main(["settings", "--pipeline", "explain", "--set", "params.z0.low=-1"]) == 2
+    assert "params.z0: a log-float range needs low > 0" in capsys.readouterr().err
+    schema = json_schema(SpaceFile)
+    for name, d in schema["$defs"].items():  # every key of every table documented
+        assert d.get("description"), name
+        for key, prop in d.get("properties", {}).items():
+            assert prop.get("description") or "$ref" in prop, f"{name}.{key}"
