@@ -140,7 +140,7 @@ if JIT_DISABLED:
 
 else:
     from llvmlite import ir
-    from numba.core import types
+    from numba.core import cgutils, types
     from numba.core.imputils import impl_ret_borrowed
     from numba.extending import intrinsic
     from numba.np.arrayobj import make_array, populate_array
@@ -171,3 +171,61 @@ else:
             return impl_ret_borrowed(context, builder, retty, dst._getvalue())
 
         return retty(arr, rows, cols), codegen
+
+
+if JIT_DISABLED:
+
+    def select(cond, a, b):
+        """``a if cond else b``."""
+        return a if cond else b
+
+else:
+
+    @intrinsic
+    def select(typingctx, cond, a, b):
+        """``a if cond else b`` for two float64 (or two booleans) as one LLVM ``select``: both sides are
+        evaluated, no branch. Why: ``a if c else b`` is a branch in numba's IR; when a side loads from an
+        array LLVM may not hoist the load (it cannot prove it safe), and a lane loop with dozens of such
+        diamonds around its stores is not vectorised by the LLVM of numba 0.68 (softsmc.lanes.lane_update).
+        The caller makes sure both sides are safe to evaluate (in bounds)."""
+        if not isinstance(cond, types.Boolean):
+            return None
+        if a == types.float64 and b == types.float64:
+            ty = types.float64
+        elif isinstance(a, types.Boolean) and isinstance(b, types.Boolean):
+            ty = types.boolean
+        else:
+            return None
+
+        def codegen(context, builder, sig, args):
+            c, x, y = args
+            return builder.select(context.cast(builder, c, sig.args[0], types.boolean), x, y)
+
+        return ty(cond, ty, ty), codegen
+
+
+if JIT_DISABLED:
+
+    def larger(a: float, b: float) -> float:
+        """``max(b, a)`` for numbers that are not NaN."""
+        return a if a > b else b
+
+else:
+
+    @intrinsic
+    def larger(typingctx, a, b):
+        """The larger of two float64 that are not NaN (LLVM's ``maxnum``): then Python's ``max(b, a)``,
+        ``a if a > b else b``, to the bit, unless they are zeros of opposite signs (either may come back).
+        Why: a running maximum ``S[r, j] = a if a > S[r, j] else S[r, j]`` is a select between a new value
+        and the old one of the same address, which LLVM's x86 backend stores as a masked store (on AMD Zen 3
+        as costly as tens of plain stores); ``maxnum`` is one ``vmaxpd`` and a plain store. The caller makes
+        sure that neither operand is NaN and that no -0 meets a +0."""
+        if not (a == types.float64 and b == types.float64):
+            return None
+
+        def codegen(context, builder, sig, args):
+            d = ir.DoubleType()
+            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(d, [d, d]), "llvm.maxnum.f64")
+            return builder.call(fn, args, fastmath=("nnan", "nsz"))  # no NaN fix-up: one vmaxpd
+
+        return types.float64(types.float64, types.float64), codegen

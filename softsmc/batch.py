@@ -231,7 +231,8 @@ def lane_metrics(acc: np.ndarray, j: int, steps: int, dt: float, decimation: int
 
     out = dict.fromkeys(METRIC_NAMES, math.nan)
     diverged = bool(acc[ln.A_DIV, j])
-    out.update(diverged=float(diverged), t_diverged=float(acc[ln.A_TDIV, j]), steps=float(steps),
+    out.update(diverged=float(diverged), t_diverged=float(acc[ln.A_TDIV, j]) if diverged else math.nan,
+               steps=float(steps),
                status=status_name(acc[ln.A_DIV, j]))
     out.update(_physics(dt, float(acc[ln.A_MDU, j]), float(acc[ln.A_MP, j]), float(inertia(max_q, P.m, P.L)),
                         max_q, float(acc[ln.A_NEGM, j])))

@@ -59,7 +59,7 @@ from numba.extending import overload
 
 from softsmc import core, parts
 from softsmc._exponent import general
-from softsmc._jit import JIT_DISABLED, fixed_shape, inline_kernel, kernel
+from softsmc._jit import JIT_DISABLED, fixed_shape, inline_kernel, kernel, larger, select
 from softsmc.disturbances import disturbance
 from softsmc.kernels import SHORTCUTS
 from softsmc.plant import inertia
@@ -70,7 +70,7 @@ from softsmc.trajectories import reference
 ACC_NAMES: tuple[str, ...] = (
     "done",  # 1 once the lane has taken its n_steps or diverged
     "diverged",  # the status of a diverged lane (softsmc.signals.Status: closed_loop's two tests), 0 if none
-    "t_diverged",  # time of divergence (s), NaN if none
+    "t_diverged",  # time of divergence (s), +0 until then (softsmc.batch.lane_metrics: NaN if none)
     "sum_e_q",  # sum over recorded samples of (q_d - q)^2 (rad^2)
     "sum_e_qdot",  # sum over recorded samples of (q_d' - q')^2 (rad^2/s^2)
     "rows",  # recorded samples (k % decimation == 0)
@@ -250,10 +250,10 @@ def reset_acc(acc: np.ndarray, j: int, reaching_tol: float, relative: bool, q0: 
     readings choose among them (:func:`softsmc.batch.lane_metrics`). The largest |q| starts at |q0|, the
     initial angle (the kernels fold in each state an Euler update reaches)."""
     acc[:, j] = 0.0
-    acc[A_TDIV, j] = math.nan
+    acc[A_TDIV, j] = 0.0  # the time of divergence, added once (lane_update); batch.lane_metrics: NaN if none
     acc[A_LOUT, j] = -1.0
     acc[A_LREC, j] = -1.0
-    acc[A_S0, j] = math.nan
+    acc[A_S0, j] = 0.0  # s(t0), added at the first sample (lane_update)
     acc[A_CROSS, j] = -1.0
     acc[A_MAXQ, j] = abs(q0)
     acc[A_BOUND, j] = -reaching_tol if relative else reaching_tol
@@ -319,12 +319,31 @@ assert N_STATE == 6, "the lane update writes the Euler update of the six control
 
 
 @inline_kernel
+def _fold_max(x, S, r, j) -> None:
+    """``S[r, j] = max(S[r, j], x)`` (Python's max: x only if it is larger) for an ``x`` and an ``S[r, j]``
+    that are not NaN and not -0 (:func:`softsmc._jit.larger`)."""
+    S[r, j] = larger(x, S[r, j])
+
+
+@inline_kernel
 def lane_update(S, j, live, qm, qd, qd1, st, P) -> None:
     """The rest of one lane's step after :func:`softsmc.core.step` (``st``), written once for both kernels
-    as selects (a lane that is not ``live`` keeps its state and accumulators): the finiteness test
-    (divergence at t = k dt, status non-finite), the metric accumulation policy (full-rate statistics as
-    :func:`softsmc.core.closed_loop`'s; at recorded samples the RMSE (37) sums, A6, A9, A10; no signal is
-    saved), the explicit-Euler update, the bound test (divergence at (k + 1) dt, status out of bounds)."""
+    without a branch: the finiteness test (divergence at t = k dt, status non-finite), the metric
+    accumulation policy (full-rate statistics as :func:`softsmc.core.closed_loop`'s; at recorded samples
+    the RMSE (37) sums, A6, A9, A10; no signal is saved), the explicit-Euler update, the bound test
+    (divergence at (k + 1) dt, status out of bounds).
+
+    A lane that does not ``go`` (it is finished, or this step ends it) keeps its steps taken and its
+    accumulators; its state (q, q', the controller state, u of the previous step) takes the update all
+    the same: a finished lane's state is never read again (its slot is loaded afresh), so it need not be
+    kept. Every accumulator is updated by an addition of a selected term (0 when nothing is added: the sums
+    start at +0 and never hold -0, so adding +0 keeps their bits) or by a running maximum (:func:`_fold_max`:
+    the step indices, the flags and the magnitudes only grow). Why this form: the lane loop must be
+    straight-line code to vectorise, and ``S[r, j] = x if c else S[r, j]`` (a select between a new value and
+    the old one of the same address) is stored by LLVM's x86 backend as a masked store, which on this
+    machine's core (AMD Zen 3) costs as much as tens of plain ones. Every choice is a
+    :func:`softsmc._jit.select` (no branch) and every test a non-short-circuit ``&``/``|``. The numbers are
+    the same bits as the selects of the old value (issue 24; tests/study/montecarlo/test_pinned_metrics.py)."""
     kk = S[S_K, j]
     h = S[S_DT, j]
     q = S[S_Q, j]
@@ -332,67 +351,66 @@ def lane_update(S, j, live, qm, qd, qd1, st, P) -> None:
     qh2 = S[S_X + State.qh2, j]
     u, p, s = st.u, st.p, st.s
     finite = core.finite_step(st)
-    go = live and finite
-    stop1 = live and not finite
+    go = live & finite
+    stop1 = live & (not finite)
     # full-rate statistics, as closed_loop
     du = abs(u - S[S_ACC + A_UPREV, j])
-    later = go and kk > 0.0
-    S[S_ACC + A_TV, j] = S[S_ACC + A_TV, j] + du if later else S[S_ACC + A_TV, j]
-    S[S_ACC + A_MDU, j] = du if later and du > S[S_ACC + A_MDU, j] else S[S_ACC + A_MDU, j]
-    S[S_ACC + A_UPREV, j] = u if go else S[S_ACC + A_UPREV, j]
-    S[S_ACC + A_MP, j] = max(S[S_ACC + A_MP, j], abs(p)) if go else S[S_ACC + A_MP, j]
+    later = go & (kk > 0.0)
+    S[S_ACC + A_TV, j] = S[S_ACC + A_TV, j] + select(later, du, 0.0)
+    _fold_max(select(later, du, 0.0), S, S_ACC + A_MDU, j)
+    S[S_ACC + A_UPREV, j] = u
+    _fold_max(select(go, abs(p), 0.0), S, S_ACC + A_MP, j)
     # a step taken from a state with M(q) < 0 (the plant's own M(q), shared with the plant's)
-    negm = go and inertia(q, P.m, P.L) < 0.0
-    S[S_ACC + A_NEGM, j] = S[S_ACC + A_NEGM, j] + 1.0 if negm else S[S_ACC + A_NEGM, j]
+    negm = go & (inertia(q, P.m, P.L) < 0.0)
+    S[S_ACC + A_NEGM, j] = S[S_ACC + A_NEGM, j] + select(negm, 1.0, 0.0)
     # recorded samples (k = next_rec, the next multiple of the decimation): RMSE (37) sums, A6, A9, A10
-    rec = go and kk == S[S_ACC + A_NEXT, j]
+    rec = go & (kk == S[S_ACC + A_NEXT, j])
     eq = qd - q
     ev = qd1 - qdot
     em = qd - qm
     eo = qd1 - qh2
-    S[S_ACC + A_SQ, j] = S[S_ACC + A_SQ, j] + eq * eq if rec else S[S_ACC + A_SQ, j]
-    S[S_ACC + A_SQD, j] = S[S_ACC + A_SQD, j] + ev * ev if rec else S[S_ACC + A_SQD, j]
-    S[S_ACC + A_SQM, j] = S[S_ACC + A_SQM, j] + em * em if rec else S[S_ACC + A_SQM, j]
-    S[S_ACC + A_SQO, j] = S[S_ACC + A_SQO, j] + eo * eo if rec else S[S_ACC + A_SQO, j]
+    S[S_ACC + A_SQ, j] = S[S_ACC + A_SQ, j] + select(rec, eq * eq, 0.0)
+    S[S_ACC + A_SQD, j] = S[S_ACC + A_SQD, j] + select(rec, ev * ev, 0.0)
+    S[S_ACC + A_SQM, j] = S[S_ACC + A_SQM, j] + select(rec, em * em, 0.0)
+    S[S_ACC + A_SQO, j] = S[S_ACC + A_SQO, j] + select(rec, eo * eo, 0.0)
     acs = abs(s)
     tol = S[S_ACC + A_BOUND, j]
-    rec0 = rec and S[S_ACC + A_ROWS, j] == 0.0  # the first recorded sample
-    first = rec0 and tol < 0.0  # relative: a fraction of |s(t0)|
-    S[S_ACC + A_BOUND, j] = (-tol * acs if acs != 0.0 else -tol) if first else tol
-    s0 = s if rec0 else S[S_ACC + A_S0, j]
+    rec0 = rec & (S[S_ACC + A_ROWS, j] == 0.0)  # the first recorded sample
+    first = rec0 & (tol < 0.0)  # relative: a fraction of |s(t0)|: -tol |s|, or -tol if s = 0
+    bound = tol * select(first, select(acs != 0.0, -acs, -1.0), 1.0)
+    S[S_ACC + A_BOUND, j] = bound
+    s0 = S[S_ACC + A_S0, j] + select(rec0, s, 0.0)  # +0 until the first sample (reset_acc)
     S[S_ACC + A_S0, j] = s0
-    cross = rec and S[S_ACC + A_CROSS, j] < 0.0 and (s == 0.0 or (s0 > 0.0 and s < 0.0)
-                                                     or (s0 < 0.0 and s > 0.0))  # fmt: skip
-    S[S_ACC + A_CROSS, j] = kk if cross else S[S_ACC + A_CROSS, j]
-    out = rec and not (acs <= S[S_ACC + A_BOUND, j])  # NaN counts as outside
-    S[S_ACC + A_LOUT, j] = kk if out else S[S_ACC + A_LOUT, j]
-    S[S_ACC + A_LREC, j] = kk if rec else S[S_ACC + A_LREC, j]
-    S[S_ACC + A_ROWS, j] = S[S_ACC + A_ROWS, j] + 1.0 if rec else S[S_ACC + A_ROWS, j]
-    S[S_ACC + A_NEXT, j] = S[S_ACC + A_NEXT, j] + S[S_DEC, j] if rec else S[S_ACC + A_NEXT, j]
+    cross = rec & (S[S_ACC + A_CROSS, j] < 0.0) & ((s == 0.0) | ((s0 > 0.0) & (s < 0.0)) | ((s0 < 0.0) & (s > 0.0)))
+    _fold_max(select(cross, kk, -1.0), S, S_ACC + A_CROSS, j)
+    out = rec & (not (acs <= bound))  # NaN counts as outside
+    _fold_max(select(out, kk, -1.0), S, S_ACC + A_LOUT, j)
+    _fold_max(select(rec, kk, -1.0), S, S_ACC + A_LREC, j)
+    S[S_ACC + A_ROWS, j] = S[S_ACC + A_ROWS, j] + select(rec, 1.0, 0.0)
+    S[S_ACC + A_NEXT, j] = S[S_ACC + A_NEXT, j] + select(rec, S[S_DEC, j], 0.0)
     # explicit Euler (q' = q'' integrated; q' of the plant is the state's qdot itself)
     q1 = q + h * qdot
     qdot1 = qdot + h * st.ddq
-    S[S_Q, j] = q1 if go else q
-    S[S_QDOT, j] = qdot1 if go else qdot
-    qh1, qh3 = S[S_X + State.qh1, j], S[S_X + State.qh3, j]
-    z, xi, eta = S[S_X + State.z, j], S[S_X + State.xi, j], S[S_X + State.eta, j]
-    S[S_X + State.qh1, j] = qh1 + h * st.dqh1 if go else qh1
-    S[S_X + State.qh2, j] = qh2 + h * st.dqh2 if go else qh2
-    S[S_X + State.qh3, j] = qh3 + h * st.dqh3 if go else qh3
-    S[S_X + State.z, j] = z + h * st.dz if go else z
-    S[S_X + State.xi, j] = xi + h * st.dxi if go else xi
-    S[S_X + State.eta, j] = eta + h * st.deta if go else eta
+    S[S_Q, j] = q1
+    S[S_QDOT, j] = qdot1
+    S[S_X + State.qh1, j] = S[S_X + State.qh1, j] + h * st.dqh1
+    S[S_X + State.qh2, j] = qh2 + h * st.dqh2
+    S[S_X + State.qh3, j] = S[S_X + State.qh3, j] + h * st.dqh3
+    S[S_X + State.z, j] = S[S_X + State.z, j] + h * st.dz
+    S[S_X + State.xi, j] = S[S_X + State.xi, j] + h * st.dxi
+    S[S_X + State.eta, j] = S[S_X + State.eta, j] + h * st.deta
     # the largest |q| of the states reached (also one the bound test refuses; NaN is not larger)
-    maxq = S[S_ACC + A_MAXQ, j]
-    S[S_ACC + A_MAXQ, j] = abs(q1) if go and abs(q1) > maxq else maxq
+    _fold_max(select(go, abs(q1), 0.0), S, S_ACC + A_MAXQ, j)
     # the bound test after the update (divergence at (k + 1) dt), steps taken, done
-    S[S_K, j] = kk + 1.0 if go else kk
-    stop2 = go and not core.in_bounds(q1, qdot1, P)
-    stop = stop1 or stop2
-    S[S_ACC + A_DIV, j] = (STATUS_NON_FINITE if stop1 else STATUS_OUT_OF_BOUNDS) if stop else S[S_ACC + A_DIV, j]
-    S[S_ACC + A_TDIV, j] = (kk * h if stop1 else (kk + 1.0) * h) if stop else S[S_ACC + A_TDIV, j]
-    done = stop or (go and kk + 1.0 >= S[S_N, j])
-    S[S_ACC + A_DONE, j] = 1.0 if done else S[S_ACC + A_DONE, j]
+    S[S_K, j] = kk + select(go, 1.0, 0.0)
+    stop2 = go & (not core.in_bounds(q1, qdot1, P))
+    stop = stop1 | stop2
+    # set once: a lane that stops is done, and never live again (both start at +0: reset_acc)
+    S[S_ACC + A_DIV, j] = S[S_ACC + A_DIV, j] + select(stop, select(stop1, STATUS_NON_FINITE, STATUS_OUT_OF_BOUNDS),
+                                                       0.0)  # fmt: skip
+    S[S_ACC + A_TDIV, j] = S[S_ACC + A_TDIV, j] + select(stop, select(stop1, kk * h, (kk + 1.0) * h), 0.0)
+    done = stop | (go & (kk + 1.0 >= S[S_N, j])) | (S[S_ACC + A_DONE, j] != 0.0)
+    S[S_ACC + A_DONE, j] = select(done, 1.0, 0.0)
 
 
 @kernel
@@ -430,9 +448,9 @@ def advance(key, width, F, S, noise, n_block):
         for bb in range(n_sub):
             for j in range(n):
                 P = lane_params(key, F, j)
-                live = S[S_ACC + A_DONE, j] == 0.0 and S[S_K, j] < S[S_N, j]
+                live = (S[S_ACC + A_DONE, j] == 0.0) & (S[S_K, j] < S[S_N, j])
                 q = S[S_Q, j]
-                qm = q + tt[4, j, bb] if has_noise else q
+                qm = select(has_noise, q + tt[4, j, bb], q)
                 qd, qd1 = tt[0, j, bb], tt[1, j, bb]
                 st = core.step(qm, q, S[S_QDOT, j], S[S_X + State.qh1, j], S[S_X + State.qh2, j],
                                S[S_X + State.qh3, j], S[S_X + State.z, j], S[S_X + State.xi, j],
@@ -476,7 +494,7 @@ def advance_generic(F, S, noise, n_block):
                 m += 1
         for bb in range(n_sub):
             # two lanes per iteration: two independent chains in one body, which the CPU overlaps (an odd
-            # last lane is paired with itself, not live: lane_update keeps a lane that is not live as it is)
+            # last lane is paired with itself, whose second step is computed and dropped)
             for i in range(0, m, 2):
                 ja = idx[i]
                 jb = idx[i + 1] if i + 1 < m else ja
@@ -496,7 +514,8 @@ def advance_generic(F, S, noise, n_block):
                                 S[S_X + State.eta, jb], tt[0, jb, bb], tt[1, jb, bb], tt[2, jb, bb], tt[3, jb, bb],
                                 Pb)  # fmt: skip
                 lane_update(S, ja, live_a, qma, tt[0, ja, bb], tt[1, ja, bb], sta, Pa)
-                lane_update(S, jb, live_b, qmb, tt[0, jb, bb], tt[1, jb, bb], stb, Pb)
+                if i + 1 < m:  # not for the odd lane's twin: lane_update moves the state of a lane that is not live
+                    lane_update(S, jb, live_b, qmb, tt[0, jb, bb], tt[1, jb, bb], stb, Pb)
         b0 += n_sub
     running = 0
     for j in range(n):
@@ -506,6 +525,28 @@ def advance_generic(F, S, noise, n_block):
 
 
 _compiled: dict[tuple, object] = {}
+
+
+def _compile_vectorised(dispatcher, sig):
+    """``dispatcher.compile(sig)`` with numba's first module pass at -O3 with the loop vectoriser (what
+    ``NUMBA_OPT=max`` does for every function of a process), for this compilation only.
+
+    Why: numba optimises a function before it links in its callees, then the linked module in a cheap
+    pass at -O0 and a full one. For the lane loop of :func:`advance` (numba 0.68, LLVM 20) neither
+    vectorises it: the first sees calls, the full pass sees the inlined loop after passes that leave it
+    unvectorisable, and the step ran one lane at a time (about 4x slower than the vectorised loop).
+    Vectorised in the cheap pass it runs 4 lanes per instruction. The same IEEE operations per lane
+    (numba allows no reassociation or contraction): the same bits. A codegen without these attributes
+    compiles as it is."""
+    cg = dispatcher.targetctx.codegen()
+    if not (hasattr(cg, "_loopvect") and hasattr(cg, "_opt_level")):
+        return dispatcher.compile(sig)
+    saved = cg._loopvect, cg._opt_level
+    cg._loopvect, cg._opt_level = True, 3
+    try:
+        return dispatcher.compile(sig)
+    finally:
+        cg._loopvect, cg._opt_level = saved
 
 
 def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int) -> int:
@@ -532,7 +573,7 @@ def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int)
            numba.typeof(noise), numba.int64)
     entry = _compiled.get(sig)
     if entry is None:
-        entry = _compiled[sig] = advance.compile(sig)
+        entry = _compiled[sig] = _compile_vectorised(advance, sig)
     return entry(int(key), int(width), F, S, noise, int(n_block))
 
 
