@@ -19,7 +19,7 @@ Measured side by side in one run:
 7. the firmware core's 1 ms tick (:mod:`benchmarks.firmware_tick`): Cortex-M3 cycles per millisecond from
    QEMU's trace, and microseconds per tick through the host binding.
 
-``--only study,firmware`` runs those sections alone and splices them into the existing report (the other
+``--only study,firmware,montecarlo`` runs those sections alone and splices them into the existing report (the other
 sections and their machine line stay as the last full run wrote them; the spliced ones say when they ran).
 
 Usage: ``.venv/bin/python benchmarks/run.py [--quick] [--mc-draws N] [--scaling-draws N]
@@ -49,7 +49,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 import softsmc  # noqa: E402
-from benchmarks import batched, firmware_tick, reference_loop, suite_time  # noqa: E402
+from benchmarks import batched, firmware_tick, lane_asm, reference_loop, suite_time  # noqa: E402
 from benchmarks import peer_opensmc as peer  # noqa: E402
 from softsmc import SimConfig, simulate  # noqa: E402
 from softsmc.core import SIGNALS  # noqa: E402
@@ -163,13 +163,25 @@ def bench_montecarlo(tmp: Path, draws: int, workers: int, scheduler: str = "loca
            "--scheduler", scheduler, "--out", str(out), "--no-progress"]  # fmt: skip
     if T is not None:
         cmd += ["--set", f"simulation.T={T}"]
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    cpu0 = _children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         return {"wall_s": wall, "rc": proc.returncode, "stderr": proc.stderr[-2000:]}
     timings = json.loads((out / "timings.json").read_text())
-    return {"wall_s": wall, "rc": 0, "timings": timings, "summary": (out / "summary.md").read_text(), "out": out}
+    load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    return {"wall_s": wall, "rc": 0, "timings": timings, "summary": (out / "summary.md").read_text(), "out": out,
+            "cpu_s": _children_cpu() - cpu0, "load": (load0, load1)}
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of the finished child processes (the command and its workers)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def bench_batched(T: float, repeat: int) -> dict:
@@ -258,6 +270,77 @@ def _section3(st: dict | None) -> list[str]:
     return L
 
 
+def _section4(mc: dict | None, scaling: list) -> list[str]:
+    """Section 4: the Monte Carlo timing run, its cost per lane-step, the scaling runs, the results."""
+    L = ["## 4. Monte Carlo robustness study", ""]
+    if mc is None:
+        L += ["Skipped.", ""]
+    elif mc["rc"] != 0:
+        L += [f"Failed (exit {mc['rc']}): `{mc['stderr'][-500:]}`", ""]
+    else:
+        t = mc["timings"]
+        L += [f"`python -m study montecarlo --draws {t['draws']} --workers {t['workers']}` at T = {t['T']:g} s, "
+              f"dt = {t['dt']:g} s: {t['runs']} runs, {t['steps'] / 1e9:.2f} G steps, "
+              f"**{t['total_s']:.0f} s** end to end (sweep {t['sweep_s']:.0f} s, outputs {t['outputs_s']:.1f} s; "
+              f"target: 1000 draws x 5 schemes at most 30 s, issue 24). Process wall time {mc['wall_s']:.0f} s.",
+              "Each worker evaluates its chunk of draws x schemes with the batched evaluator (section 5).", ""]
+        L += _per_lane_step(mc)
+    if scaling:
+        base = next((s for s in scaling if s.get("rc") == 0 and s["timings"]["workers"] == 1
+                     and s["timings"]["scheduler"] == "local"), None)  # fmt: skip
+        L += ["Scaling with workers (same draws and seed, identical results):", "",
+              "| executor | workers | draws | sweep (s) | runs/s | speed-up |", "|---|---|---|---|---|---|"]
+        for s in scaling:
+            if s.get("rc") != 0:
+                L.append(f"| failed | | | | | `{s.get('stderr', '')[-200:]}` |")
+                continue
+            t = s["timings"]
+            sp = base["timings"]["sweep_s"] / t["sweep_s"] if base else math.nan
+            L.append(f"| {t['scheduler']} | {t['workers']} | {t['draws']} | {t['sweep_s']:.1f} | "
+                     f"{t['runs'] / t['sweep_s']:.1f} | {sp:.2f}x |")
+        L += [""]
+    if mc is not None and mc["rc"] == 0:
+        summary = mc["summary"].split("\n", 2)[2]  # drop the title
+        summary = summary.replace("\n## ", "\n### ")
+        L += ["### Results of this run", "", summary.strip(), ""]
+        if mc.get("figure"):
+            L += [f"![Monte Carlo distributions per scheme]({mc['figure']})", "",
+                  f"The same figure comes out of `python -m study montecarlo --draws {mc['timings']['draws']} "
+                  "--out results/montecarlo` (`boxplots.png`).", ""]
+    return L
+
+
+def _per_lane_step(mc: dict) -> list[str]:
+    """The sweep's cost per lane-step (per core, from the wall time and the CPU time) beside the compute limit
+    of the compiled lane loop (benchmarks/lane_asm.py), when that was measured."""
+    t = mc["timings"]
+    per_core = t["sweep_s"] * t["workers"] / t["steps"] * 1e9
+    L = [f"Per lane-step: **{per_core:.1f} ns** per core (sweep wall time x {t['workers']} workers / {t['steps']:.3g} "
+         f"steps); the command's CPU time {mc['cpu_s']:.0f} s (compilation of a cold numba cache included) is "
+         f"{mc['cpu_s'] / t['steps'] * 1e9:.1f} ns per lane-step. Load average {mc['load'][0]:.2f} before the run, "
+         f"{mc['load'][1]:.2f} after.", ""]
+    asm = mc.get("asm")
+    if asm:
+        rows, ghz = asm
+        L += [f"The compiled lane loop (`benchmarks/lane_asm.py`: the 64-lane kernel's innermost loop in numba's "
+              f"`inspect_asm`, 4 lanes per iteration in AVX2 float64 vectors; clock {ghz:.2f} GHz from a dependent "
+              "multiply-add chain). Compute limit per lane-step: the divider (`vdivpd` about 5 cycles, `vsqrtpd` "
+              "about 9 per 256-bit vector on Zen 3, from the instruction tables) or the front end (6 instructions "
+              "per cycle), whichever is larger; the loop has no libm call (the cube roots and the disturbance's "
+              "sine are softsmc.elementary's, the reference's sine is computed once per step for all lanes).", "",
+              "| scheme | instructions / 4 lanes | vdivpd | vsqrtpd | vector mul/add/sub/max | masked stores | calls "
+              "| limit (ns/lane-step) |", "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            if not r.get("vectorised"):
+                L.append(f"| {r['scheme']} | not vectorised | | | | | | |")
+                continue
+            lim = lane_asm.limits(r, ghz)
+            L.append(f"| {r['scheme']} | {r['instructions']} | {r['vdivpd']} | {r['vsqrtpd']} | {r['arith']} | "
+                     f"{r['masked_stores']} | {r['calls']} | {lim['limit_ns']:.1f} |")
+        L.append("")
+    return L
+
+
 def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict | None, st: dict | None,
                  mc: dict | None, scaling: list[dict], quick: bool, bt: dict | None = None,
                  ex: list | None = None, fw: tuple | None = None) -> None:
@@ -310,40 +393,7 @@ def write_report(path: Path, info: dict, cvp: dict, cold: float | None, pr: dict
               "difference over the run: " + ", ".join(f"{k} {v:.1e}" for k, v in pr["diff"].items() if k != "t") + ".",
               ""]  # fmt: skip
     L += _section3(st)
-    L += ["## 4. Monte Carlo robustness study", ""]
-    if mc is None:
-        L += ["Skipped.", ""]
-    elif mc["rc"] != 0:
-        L += [f"Failed (exit {mc['rc']}): `{mc['stderr'][-500:]}`", ""]
-    else:
-        t = mc["timings"]
-        L += [f"`python -m study montecarlo --draws {t['draws']} --workers {t['workers']}` at T = {t['T']:g} s, "
-              f"dt = {t['dt']:g} s: {t['runs']} runs, {t['steps'] / 1e9:.2f} G steps, "
-              f"**{t['total_s']:.0f} s** end to end (sweep {t['sweep_s']:.0f} s, outputs {t['outputs_s']:.1f} s; "
-              f"target: 1000 draws x 5 schemes at most 60 s, issue 12). Process wall time {mc['wall_s']:.0f} s.",
-              "Each worker evaluates its chunk of draws x schemes with the batched evaluator (section 5).", ""]
-    if scaling:
-        base = next((s for s in scaling if s.get("rc") == 0 and s["timings"]["workers"] == 1
-                     and s["timings"]["scheduler"] == "local"), None)  # fmt: skip
-        L += ["Scaling with workers (same draws and seed, identical results):", "",
-              "| executor | workers | draws | sweep (s) | runs/s | speed-up |", "|---|---|---|---|---|---|"]
-        for s in scaling:
-            if s.get("rc") != 0:
-                L.append(f"| failed | | | | | `{s.get('stderr', '')[-200:]}` |")
-                continue
-            t = s["timings"]
-            sp = base["timings"]["sweep_s"] / t["sweep_s"] if base else math.nan
-            L.append(f"| {t['scheduler']} | {t['workers']} | {t['draws']} | {t['sweep_s']:.1f} | "
-                     f"{t['runs'] / t['sweep_s']:.1f} | {sp:.2f}x |")
-        L += [""]
-    if mc is not None and mc["rc"] == 0:
-        summary = mc["summary"].split("\n", 2)[2]  # drop the title
-        summary = summary.replace("\n## ", "\n### ")
-        L += ["### Results of this run", "", summary.strip(), ""]
-        if mc.get("figure"):
-            L += [f"![Monte Carlo distributions per scheme]({mc['figure']})", "",
-                  f"The same figure comes out of `python -m study montecarlo --draws {mc['timings']['draws']} "
-                  "--out results/montecarlo` (`boxplots.png`).", ""]
+    L += _section4(mc, scaling)
     L += _batched_section(bt) + _explain_section(ex) + firmware_tick.section(*(fw or (None, None)))
     # the "Test suite" section is benchmarks/suite_time.py's: carried over, not measured here
     kept = suite_time.existing_section(path.read_text()) if path.is_file() else None
@@ -465,6 +515,9 @@ def main(argv: list[str] | None = None) -> int:
         if n_mc > 0:
             print(f"bench: montecarlo {n_mc} draws", file=sys.stderr)
             mc = bench_montecarlo(tmp, n_mc, os.cpu_count() or 1, "local", T=T_mc)
+            if not q and mc.get("rc") == 0:
+                print("bench: the lane loop's assembly (benchmarks/lane_asm.py)", file=sys.stderr)
+                mc["asm"] = lane_asm.table()
             fig = mc.get("out", Path()) / "boxplots.png" if mc.get("rc") == 0 else None
             if fig is not None and fig.is_file() and not q:
                 img = Path(args.out).parent / "img" / "montecarlo_boxplots.png"
@@ -488,9 +541,9 @@ def main(argv: list[str] | None = None) -> int:
 def only(args) -> int:
     """``--only``: the named sections alone, spliced into the existing report."""
     want = {w.strip() for w in args.only.split(",") if w.strip()}
-    bad = want - {"study", "firmware"}
+    bad = want - {"study", "firmware", "montecarlo"}
     if bad:
-        print(f"bench: --only {', '.join(sorted(bad))}: use study, firmware", file=sys.stderr)
+        print(f"bench: --only {', '.join(sorted(bad))}: use study, firmware, montecarlo", file=sys.stderr)
         return 2
     info = machine_info()
     sections = []
@@ -498,6 +551,13 @@ def only(args) -> int:
         print("bench: python -m study simulate (twice, the second timed)", file=sys.stderr)
         with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
             sections.append(_section3(bench_study(Path(tmpdir))))
+    if "montecarlo" in want:  # the timing run alone (no scaling runs), the compiled loop's make-up beside it
+        print(f"bench: montecarlo {args.mc_draws} draws", file=sys.stderr)
+        with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
+            mc = bench_montecarlo(Path(tmpdir), args.mc_draws, os.cpu_count() or 1, "local")
+            print("bench: the lane loop's assembly (benchmarks/lane_asm.py)", file=sys.stderr)
+            mc["asm"] = lane_asm.table()
+            sections.append(_section4(mc, []))
     if "firmware" in want:
         print("bench: firmware tick (QEMU trace, host binding)", file=sys.stderr)
         sections.append(firmware_tick.section(firmware_tick.cortex_m3(), firmware_tick.host_binding()))
