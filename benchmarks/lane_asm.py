@@ -3,7 +3,8 @@
 For each Monte Carlo scheme the specialised 64-lane kernel is compiled afresh (numba does not show the
 assembly of cached code, so a private ``NUMBA_CACHE_DIR`` in a temporary folder), and the innermost loop
 that holds the step's divisions (the loop over the lanes) is read from ``inspect_asm``: its instructions
-per iteration (one iteration = 4 lanes in float64 AVX2 vectors), the vector divisions and square roots,
+per iteration (4 lanes per float64 AVX2 vector, one or more vectors per iteration: the step of the lane
+index), the vector divisions and square roots,
 the other vector arithmetic, masked stores and calls. From those, a compute limit per lane-step:
 
 - the divider: ``vdivpd`` and ``vsqrtpd`` on 256-bit vectors share one unit; on this AMD Zen 3 core a
@@ -11,7 +12,7 @@ the other vector arithmetic, masked stores and calls. From those, a compute limi
   instruction tables, not measured here);
 - the front end: at most 6 instructions dispatched per cycle;
 
-the larger of the two, per 4 lanes, at the clock measured by a dependent multiply-add chain (6 cycles).
+the larger of the two, per lane, at the clock measured by a dependent multiply-add chain (6 cycles).
 
 ``python benchmarks/lane_asm.py`` prints the table (about a minute per scheme: each kernel compiles).
 """
@@ -47,7 +48,15 @@ def loop_stats(asm: str) -> dict:
     _, a, b = min(loops)
     body = [ln for ln in lines[a:b + 1] if re.match(r"\s+[a-z]", ln)]
     ops = collections.Counter(re.match(r"\s+([a-z0-9]+)", ln).group(1) for ln in body)
-    return {"vectorised": True, "instructions": len(body), "vdivpd": ops["vdivpd"], "vsqrtpd": ops["vsqrtpd"],
+    # lanes per iteration: the step of the lane index, the index register of the commonest address (base, index, 8)
+    index = collections.Counter(m.group(1) for ln in body if (m := re.search(r"\(%\w+,(%\w+),8\)", ln)))
+    lanes = 4
+    if index:
+        reg = index.most_common(1)[0][0]
+        steps = [int(m.group(1)) for ln in body if (m := re.match(rf"\s+addq\s+\$(\d+), {reg}$", ln.rstrip()))]
+        lanes = steps[0] if steps else 4
+    return {"vectorised": True, "lanes": lanes, "instructions": len(body), "vdivpd": ops["vdivpd"],
+            "vsqrtpd": ops["vsqrtpd"],
             "arith": sum(ops[k] for k in _ARITH),
             "masked_stores": sum(1 for ln in body if re.match(r"\s+vmaskmovpd\s+%ymm\d+, %ymm\d+, ", ln)),
             "calls": sum(1 for ln in body if "call" in ln)}
@@ -87,8 +96,9 @@ def _one(scheme: str) -> dict:
 
 def limits(row: dict, ghz: float) -> dict:
     """The compute limit (ns per lane-step) of one scheme's loop: the divider's and the front end's."""
-    div = (row["vdivpd"] * DIV_CYCLES + row["vsqrtpd"] * SQRT_CYCLES) / 4.0
-    front = row["instructions"] / DISPATCH / 4.0
+    lanes = row.get("lanes", 4)
+    div = (row["vdivpd"] * DIV_CYCLES + row["vsqrtpd"] * SQRT_CYCLES) / lanes
+    front = row["instructions"] / DISPATCH / lanes
     return {"divider_ns": div / ghz, "dispatch_ns": front / ghz, "limit_ns": max(div, front) / ghz}
 
 
@@ -117,14 +127,14 @@ def main() -> int:
         return 0
     rows, ghz = table(sys.argv[1:] or None)
     print(f"clock {ghz:.2f} GHz")
-    print("| scheme | instructions / 4 lanes | vdivpd | vsqrtpd | mul/add/sub/max | masked stores | calls | "
+    print("| scheme | lanes / iteration | instructions | vdivpd | vsqrtpd | mul/add/sub/max | masked stores | calls | "
           "divider ns | dispatch ns |")
     for r in rows:
         if not r["vectorised"]:
             print(f"| {r['scheme']} | not vectorised | | | | | | | |")
             continue
         lim = limits(r, ghz)
-        print(f"| {r['scheme']} | {r['instructions']} | {r['vdivpd']} | {r['vsqrtpd']} | {r['arith']} | "
+        print(f"| {r['scheme']} | {r['lanes']} | {r['instructions']} | {r['vdivpd']} | {r['vsqrtpd']} | {r['arith']} | "
               f"{r['masked_stores']} | {r['calls']} | {lim['divider_ns']:.1f} | {lim['dispatch_ns']:.1f} |")
     return 0
 

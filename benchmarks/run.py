@@ -323,20 +323,20 @@ def _per_lane_step(mc: dict) -> list[str]:
     if asm:
         rows, ghz = asm
         L += [f"The compiled lane loop (`benchmarks/lane_asm.py`: the 64-lane kernel's innermost loop in numba's "
-              f"`inspect_asm`, 4 lanes per iteration in AVX2 float64 vectors; clock {ghz:.2f} GHz from a dependent "
+              f"`inspect_asm`, AVX2 float64 vectors of 4 lanes; clock {ghz:.2f} GHz from a dependent "
               "multiply-add chain). Compute limit per lane-step: the divider (`vdivpd` about 5 cycles, `vsqrtpd` "
               "about 9 per 256-bit vector on Zen 3, from the instruction tables) or the front end (6 instructions "
               "per cycle), whichever is larger; the loop has no libm call (the cube roots and the disturbance's "
               "sine are softsmc.elementary's, the reference's sine is computed once per step for all lanes).", "",
-              "| scheme | instructions / 4 lanes | vdivpd | vsqrtpd | vector mul/add/sub/max | masked stores | calls "
-              "| limit (ns/lane-step) |", "|---|---|---|---|---|---|---|---|"]
+              "| scheme | lanes / iteration | instructions | vdivpd | vsqrtpd | vector mul/add/sub/max | masked stores "
+              "| calls | limit (ns/lane-step) |", "|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             if not r.get("vectorised"):
-                L.append(f"| {r['scheme']} | not vectorised | | | | | | |")
+                L.append(f"| {r['scheme']} | not vectorised | | | | | | | |")
                 continue
             lim = lane_asm.limits(r, ghz)
-            L.append(f"| {r['scheme']} | {r['instructions']} | {r['vdivpd']} | {r['vsqrtpd']} | {r['arith']} | "
-                     f"{r['masked_stores']} | {r['calls']} | {lim['limit_ns']:.1f} |")
+            L.append(f"| {r['scheme']} | {r.get('lanes', 4)} | {r['instructions']} | {r['vdivpd']} | {r['vsqrtpd']} | "
+                     f"{r['arith']} | {r['masked_stores']} | {r['calls']} | {lim['limit_ns']:.1f} |")
         L.append("")
     return L
 

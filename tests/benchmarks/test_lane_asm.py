@@ -15,6 +15,7 @@ f:
 \tvmaskmovpd\t%ymm1, %ymm4, 512(%r14,%r8,8)
 \tvmaskmovpd\t512(%r14), %ymm4, %ymm5
 \tcallq\t*%rax
+\taddq\t$8, %r8
 \tjne\t.LBB0_1
 .LBB0_2:
 \tvdivpd\t%ymm1, %ymm0, %ymm2
@@ -25,8 +26,8 @@ f:
 
 def test_the_innermost_loop_around_the_first_division_is_counted():
     st = lane_asm.loop_stats(ASM)
-    assert st == {"vectorised": True, "instructions": 9, "vdivpd": 1, "vsqrtpd": 1, "arith": 2, "masked_stores": 1,
-                  "calls": 1}  # fmt: skip
+    assert st == {"vectorised": True, "lanes": 8, "instructions": 10, "vdivpd": 1, "vsqrtpd": 1, "arith": 2,
+                  "masked_stores": 1, "calls": 1}  # fmt: skip
     assert lane_asm.loop_stats("f:\n\tvdivsd\t%xmm0, %xmm1, %xmm1\n\tretq\n") == {"vectorised": False}
 
 
@@ -42,9 +43,9 @@ def test_section4_states_the_cost_per_lane_step_with_load_and_cpu_time():
           "timings": {"draws": 1000, "workers": 2, "T": 50.0, "dt": 1e-4, "runs": 5000, "steps": 2.5e9, "total_s": 30.0,
                       "sweep_s": 25.0, "outputs_s": 1.0, "scheduler": "local"},
           "asm": ([{"scheme": "hosm-lsm", "vectorised": True, "instructions": 600, "vdivpd": 15, "vsqrtpd": 4,
-                    "arith": 170, "masked_stores": 0, "calls": 0}], 3.0)}  # fmt: skip
+                    "arith": 170, "lanes": 4, "masked_stores": 0, "calls": 0}], 3.0)}  # fmt: skip
     text = "\n".join(run._section4(mc, []))
     assert "**20.0 ns** per core" in text  # 25 s x 2 / 2.5e9
     assert "24.0 ns per lane-step" in text  # 60 s / 2.5e9
     assert "0.50 before the run, 1.50 after" in text
-    assert "| hosm-lsm | 600 | 15 | 4 | 170 | 0 | 0 | 9.2 |" in text  # 27.75 / 3 GHz
+    assert "| hosm-lsm | 4 | 600 | 15 | 4 | 170 | 0 | 0 | 9.2 |" in text  # 27.75 / 3 GHz
