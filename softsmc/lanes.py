@@ -541,22 +541,12 @@ def _compile_vectorised(dispatcher, sig):
     cg = dispatcher.targetctx.codegen()
     if not (hasattr(cg, "_loopvect") and hasattr(cg, "_opt_level")):
         return dispatcher.compile(sig)
-    import llvmlite.binding as llvm
-
     saved = cg._loopvect, cg._opt_level
     cg._loopvect, cg._opt_level = True, 3
-    llvm.set_option("", f"-force-vector-interleave={INTERLEAVE}")
     try:
         return dispatcher.compile(sig)
     finally:
         cg._loopvect, cg._opt_level = saved
-        llvm.set_option("", "-force-vector-interleave=0")  # 0: the vectoriser's own choice again
-
-
-#: vectors per iteration of the vectorised lane loop (LLVM's interleave count, forced: its cost model says 1).
-#: Two independent 4-lane chains side by side let the core overlap their latencies: about 10 % faster
-#: (64 lanes, T = 2 s, kernel only, under load: 35.4 against 39.2 ns per lane-step)
-INTERLEAVE = 2
 
 
 def run(key: int, F: np.ndarray, S: np.ndarray, noise: np.ndarray, n_block: int) -> int:
