@@ -316,7 +316,7 @@ def _per_lane_step(mc: dict) -> list[str]:
     t = mc["timings"]
     per_core = t["sweep_s"] * t["workers"] / t["steps"] * 1e9
     L = [f"Per lane-step: **{per_core:.1f} ns** per core (sweep wall time x {t['workers']} workers / {t['steps']:.3g} "
-         f"steps); the command's CPU time {mc['cpu_s']:.0f} s (compilation of a cold numba cache included) is "
+         f"steps); the command's CPU time {mc['cpu_s']:.0f} s (with any numba compilation a cold cache needs) is "
          f"{mc['cpu_s'] / t['steps'] * 1e9:.1f} ns per lane-step. Load average {mc['load'][0]:.2f} before the run, "
          f"{mc['load'][1]:.2f} after.", ""]
     asm = mc.get("asm")
@@ -555,6 +555,12 @@ def only(args) -> int:
         print(f"bench: montecarlo {args.mc_draws} draws", file=sys.stderr)
         with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
             mc = bench_montecarlo(Path(tmpdir), args.mc_draws, os.cpu_count() or 1, "local")
+            fig = mc.get("out", Path()) / "boxplots.png" if mc.get("rc") == 0 else None
+            if fig is not None and fig.is_file():
+                img = Path(args.out).parent / "img" / "montecarlo_boxplots.png"
+                img.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(fig, img)
+                mc["figure"] = f"img/{img.name}"
             print("bench: the lane loop's assembly (benchmarks/lane_asm.py)", file=sys.stderr)
             mc["asm"] = lane_asm.table()
             sections.append(_section4(mc, []))
