@@ -25,9 +25,9 @@ coordinates u in [0, 1] (log scale for ``log-float``). Each iteration:
 
 The model is the RMSE cells only (:func:`smooth`): a reaching time is the time of an event and jumps
 where s grazes its band, so a difference quotient across it is no slope. The reaching times choose
-between the candidates: many readings fit the RMSE cells, and the event times tell them apart (one
-chain from the reference fitted the planted "tame" table to D = 0.058 choosing so; chains choosing by
-the RMSE cells alone matched those to about 1 % and ended at D = 0.21 and 2.6 on the reaching times).
+between the candidates: many readings fit the RMSE cells, and the event times tell them apart (the
+planted "tame" table is fitted to D = 0.016 by a chain that chooses so, and to 0.19 by one that
+chooses by the RMSE cells alone).
 
 All chains of a stage run in lockstep (one evaluator call per step); every evaluated point is a trial
 of an Optuna study of its own (``lsq:<problem>:<chain>``, enqueued points, a sampler that draws nothing),
