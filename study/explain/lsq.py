@@ -5,8 +5,7 @@ is a nonlinear least-squares problem in the continuous settings, and where the r
 them a Gauss-Newton step goes to the optimum in a few iterations where a sampler needs hundreds of
 draws (a reading that moves five settings inside their ranges, planted and fed back, is the test case:
 ``data/configs/explain_planted.toml``). One **chain** holds one categorical reading fixed (every
-categorical of its start point; the staged search releases its exact values onto their ranges at the same
-values, :func:`release`) and moves the continuous settings
+categorical and every exact-value choice of its start point) and moves the continuous settings
 (``float`` and ``log-float``, a mixture's only when it is on its range; ``int`` settings stay) in unit
 coordinates u in [0, 1] (log scale for ``log-float``). Each iteration:
 

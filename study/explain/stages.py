@@ -14,8 +14,7 @@ every scheme alone first, then for the shared configuration:
    the shared settings of each scheme's best in turn).
 2. **Least squares** (``lsq:<study>:<chain>``, :mod:`study.explain.lsq`): Levenberg-Marquardt chains on
    the log ratios of the RMSE cells, each holding one categorical reading: from the best trials of the
-   :data:`LSQ_READINGS` best readings, and from the reference, each with its exact values released onto
-   their ranges (the same configuration, but a chain can move them).
+   :data:`LSQ_READINGS` best readings, and from the reference with its exact values released.
 3. **Blocks** (``block:<study>:<round>:<block>``): TPE over one block of settings at a time (a
    scheme's own settings, or one group of the shared ones: horizon, initial state, disturbance, plant,
    limits, measurement, errata), the rest held at the best point so far (:func:`block_stage`): readings
@@ -353,16 +352,15 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
     chains, owners = [], []
     for outcome in unsolved(outcomes):
         n = 1 if final else LSQ_READINGS
-        starts = groups(outcome.problem.space, outcome.trials, n)
+        starts = [(t, False) for t in groups(outcome.problem.space, outcome.trials, n)]
         # the reference: the TPE study's first trial
         ref = next((t for t in outcome.trials if t.study == outcome.main.study_name and t.number == 0), None)
         if not final and ref is not None:
-            starts.append(ref)
-        for i, start in enumerate(starts):
-            # exact values released: a chain from z(0) = 1 exactly can move z(0); one that must stay exact
-            # (q̂2(0) = 0 of the singular start) jumps on its difference step and is left out of the model
+            starts.append((ref, True))
+        for i, (start, released) in enumerate(starts):
             chain = lsq.open_chain(store, outcome.problem, start, f"{tag}final{i}" if final else f"{tag}{i}",
-                                   seed=seed + 300 + i, resume=resume, released=True)
+                                   seed=seed + 300 + i,
+                                   resume=resume, released=released)
             if chain.params:
                 chains.append(chain)
                 owners.append(outcome)
