@@ -229,7 +229,7 @@ def sparse_steps(c: Chain, J: np.ndarray, *, support: int = SUPPORT, beam: int =
 def lsq_stage(chains: Sequence[Chain], evaluate, *, iterations: int = ITERATIONS, batch: int, bar=None) -> None:
     """Run ``chains`` (in lockstep) for ``iterations`` Levenberg-Marquardt iterations each (module doc)."""
     for _ in range(iterations):
-        live = [c for c in chains if not c.stopped and c.params and c.merit(c.r) > 0 and c.value > objective.SOLVED]
+        live = [c for c in chains if not c.stopped and c.params and c.merit(c.r) > 0]
         if not live:
             return
         # 1. the Jacobian, by forward differences

@@ -33,9 +33,6 @@ from study.simulation import tables
 
 #: the |log ratio| of a diverged / undefined cell, and the cap of every cell
 PENALTY = 10.0
-#: a D at or below this fits every cell to about 0.1 %, past any precision a claim needs: the staged search
-#: refines such a fit no further (a per-scheme fit of one cell reaches it in its first least-squares chain)
-SOLVED = 1e-3
 #: the columns that can be fitted
 TARGETS = ("rmse_angle_deg", "rmse_velocity_deg_s", "reaching_time_s")
 #: the column whose printed cell may be undefined (a reaching time never reached) and is then fitted as such

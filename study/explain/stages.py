@@ -29,10 +29,6 @@ every scheme alone first, then for the shared configuration:
    change moves the continuous optimum, and a continuous move can make another discrete change pay),
    until a cycle lowers D by less than :data:`GAIN`.
 
-A fit whose best D is at most :data:`study.explain.objective.SOLVED` (every cell within about 0.1 %) is
-refined no further (:func:`unsolved`): a per-scheme fit of the angle column alone is one cell, matched by
-its first least-squares chain, and its later stages had cost a third of an angle-only run.
-
 Every study lives in the one journal; a trial's whole point is its parameters over its study's
 fixed ones (:meth:`study.explain.search.Problem.point`, kept in the study's ``fixed`` attribute), so
 every trial of every stage can be read back as a point of the whole space (:class:`TrialView`).
@@ -47,7 +43,7 @@ from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import softsmc
-from study.explain import lsq, objective, search
+from study.explain import lsq, search
 from study.explain.search import Problem
 from study.explain.space import Param, Space
 
@@ -64,11 +60,6 @@ CYCLES = 3
 BLOCK_SHARE = 8
 
 _COMPLETE = SimpleNamespace(name="COMPLETE")
-
-
-def unsolved(outcomes: Sequence[Outcome]) -> list[Outcome]:
-    """The outcomes still worth refining: no trial yet, or a best D above :data:`objective.SOLVED`."""
-    return [o for o in outcomes if o.best is None or o.best.value > objective.SOLVED]
 
 
 @dataclass(frozen=True)
@@ -259,12 +250,11 @@ def block_stage(store, outcomes: Sequence[Outcome], evaluate, *, trials: int, se
     outcomes' i-th blocks run in lockstep. ``schemes`` (all the study's) decide which settings are a
     scheme's own (:func:`own`), also for an outcome that fits one scheme alone."""
     for r in range(rounds):
-        outcomes = unsolved(outcomes)
         plans = [blocks(o.problem.space, schemes, o.problem.searched) for o in outcomes]
         for i in range(max((len(p) for p in plans), default=0)):
             pairs, owners, counts = [], [], []
             for outcome, plan in zip(outcomes, plans, strict=True):
-                if i >= len(plan) or not unsolved([outcome]) or outcome.best is None:
+                if i >= len(plan) or outcome.best is None:
                     continue
                 g, names = plan[i]
                 problem, best = outcome.problem, outcome.best
@@ -315,7 +305,7 @@ def polish_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, res
     study of their own, all outcomes in lockstep); a round's study is appended to its outcome, whose best
     point then starts the next round. An outcome whose round found nothing better stops; at most
     ``rounds`` rounds. ``tag`` tells a later polish's studies from an earlier one's."""
-    live = unsolved(outcomes)
+    live = list(outcomes)
     for r in range(rounds):
         pairs, owners, counts, before = [], [], [], []
         for outcome in live:
@@ -338,7 +328,7 @@ def polish_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, res
         live = []
         for (st, _), outcome, b in zip(pairs, owners, before, strict=True):
             outcome.studies.append(st)
-            if outcome.best.value < (1.0 - GAIN) * b and unsolved([outcome]):
+            if outcome.best.value < (1.0 - GAIN) * b:
                 live.append(outcome)
 
 
@@ -350,7 +340,7 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
     settings away lies in); ``final``: one chain from the best point alone (after the polish has moved its
     discrete choices). Their studies are appended to the outcomes."""
     chains, owners = [], []
-    for outcome in unsolved(outcomes):
+    for outcome in outcomes:
         n = 1 if final else LSQ_READINGS
         starts = [(t, False) for t in groups(outcome.problem.space, outcome.trials, n)]
         # the reference: the TPE study's first trial
@@ -375,7 +365,7 @@ def cycles(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: b
     (:func:`lsq_stage` with ``final``): a discrete change moves the continuous optimum, and a continuous
     move can make another discrete change pay. An outcome whose cycle lowered D by less than :data:`GAIN`
     (relative) stops."""
-    live = unsolved(outcomes)
+    live = list(outcomes)
     for c in range(n):
         if not live:
             return
@@ -383,8 +373,7 @@ def cycles(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: b
         polish_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, tag=f"c{c}-")
         lsq_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, final=True,
                   tag=f"c{c}-")
-        live = [o for o, b in zip(live, before, strict=True)
-                if o.best is not None and o.best.value < (1.0 - GAIN) * b and unsolved([o])]
+        live = [o for o, b in zip(live, before, strict=True) if o.best is not None and o.best.value < (1.0 - GAIN) * b]
 
 
 def per_scheme_problems(shared: Problem) -> list[Problem]:

@@ -354,26 +354,3 @@ def test_a_schemes_own_best_may_come_from_the_shared_trials(tmp_path, base):
     assert report.scheme_distance(good, "hosm-lsm", shared) == pytest.approx(math.log(25.0))
     worse = stages.TrialView("shared", 8, 9.0, {}, {"rmse_angle_deg:proposed": 3.0, "diverged:proposed": False})
     assert report.own_best(_Outcome(per, [own]), [_Outcome(shared, [worse])]) is own
-
-
-def test_a_solved_fit_is_refined_no_further(tmp_path):
-    """A table planted at the space's reference: its first trial (the reference) has D = 0 <= SOLVED, so no
-    least-squares, block or polish study opens, for the shared fit nor for either scheme alone."""
-    fixed = [*PLANT_FIXED, f'schemes.run={list(PLANT_SCHEMES)!r}'.replace("'", '"'), "simulation.T=4.0"]
-    sp = tmp_path / "space.toml"
-    sp.write_text(textwrap.dedent(PLANT_SPACE.format(fixed=", ".join(f"'{s}'" for s in fixed))))
-    base = config.load(sets=fixed)
-    s = space.load(sp, base)
-    b = s.base(base)
-    assert s.reference(b)["T:exact"] == 4.0  # the reference point is the base configuration
-    m = batch.evaluate([b.batch_run(sc) for sc in PLANT_SCHEMES])
-    m.insert(0, "scheme", list(PLANT_SCHEMES))
-    paper = tmp_path / "paper.csv"
-    m[["scheme", "rmse_angle_deg", "rmse_velocity_deg_s", "reaching_time_s"]].to_csv(paper, index=False)
-    out = tmp_path / "out"
-    assert main(["explain", "--space", str(sp), "--paper", str(paper), "--trials", "8", "--batch", "8", "--seed",
-                 "0", "--workers", "1", "--out", str(out), "--quiet"]) == 0
-    trials = pd.read_parquet(out / "trials.parquet")
-    assert sorted(set(trials["study"])) == ["per-scheme:hosm-ftsm", "per-scheme:proposed", "shared"]
-    assert trials.groupby("study").size().to_dict() == dict.fromkeys(trials["study"].unique(), 8)
-    assert trials["value"].min() == 0.0
