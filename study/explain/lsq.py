@@ -11,22 +11,14 @@ coordinates u in [0, 1] (log scale for ``log-float``). Each iteration:
 
 1. the Jacobian of r by forward differences, one point per setting (a step of :data:`STEP` of the
    range, backwards at the upper bound), evaluated together as one batch of lanes;
-2. candidate steps, all evaluated as one batch: one damped Gauss-Newton (Marquardt) step per damping
-   of :data:`DAMPING`, ``(JᵀJ + λ diag(JᵀJ) + ε I) δ = -Jᵀ r``, and the **sparse steps**
-   (:func:`sparse_steps`): the same step restricted to a few settings, the supports of 1 to
-   :data:`SUPPORT` settings that the linear model ranks best (a beam search over supports). There are
-   more settings than modelled cells, so the full step is one of many that fit the model, and it moves
-   every setting a little; a reading that moves a few settings (a planted one, or the printed one if
-   the paper changed a few things) is one of the sparse steps. Every step is clipped to the box;
-3. the candidate with the lowest D (the whole objective, reaching times included) is taken if it lowers
-   the chain's D, else the chain stops (a local optimum of its reading, as far as a first-order model
-   sees).
+2. one damped Gauss-Newton (Marquardt) step per damping of :data:`DAMPING`,
+   ``(JᵀJ + λ diag(JᵀJ) + ε I) δ = -Jᵀ r``, clipped to the box, all evaluated as one batch;
+3. the best of them is taken if it lowers the chain's merit, else the chain stops (a local optimum of
+   its reading, as far as a first-order model sees).
 
-The model is the RMSE cells only (:func:`smooth`): a reaching time is the time of an event and jumps
-where s grazes its band, so a difference quotient across it is no slope. The reaching times choose
-between the candidates: many readings fit the RMSE cells, and the event times tell them apart (the
-planted "tame" table is fitted to D = 0.016 by a chain that chooses so, and to 0.19 by one that
-chooses by the RMSE cells alone).
+The model and the merit are the RMSE cells only (:func:`smooth`): a reaching time is the time of an
+event and jumps where s grazes its band, so a difference quotient across it is no slope. The reaching
+times still count in every trial's D, which is what the report ranks.
 
 All chains of a stage run in lockstep (one evaluator call per step); every evaluated point is a trial
 of an Optuna study of its own (``lsq:<problem>:<chain>``, enqueued points, a sampler that draws nothing),
@@ -55,12 +47,6 @@ STEP = 1e-3
 JUMP = 0.5
 #: the Marquardt dampings tried at each iteration (relative to diag(JᵀJ))
 DAMPING = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
-#: the largest support of a sparse step (settings moved), its beam width, and the steps kept per size
-SUPPORT = 8
-BEAM = 8
-PER_SIZE = 2
-#: the damping of a sparse step
-SPARSE_DAMPING = 1e-3
 
 
 def residuals(problem: Problem, attrs: Mapping[str, object], value: float) -> np.ndarray:
@@ -89,8 +75,8 @@ def residuals(problem: Problem, attrs: Mapping[str, object], value: float) -> np
 def smooth(problem: Problem) -> np.ndarray:
     """Which cells of :func:`residuals` the linear model fits: the RMSE cells, continuous functionals of the
     trajectory. A reaching time is the time of an event (the first entry of s into its band) and jumps
-    when s grazes the band's edge: it is left out of the model, unless the problem fits nothing else. It
-    still counts in every trial's D, by which a chain chooses its steps."""
+    when s grazes the band's edge: it is left out of the model and of a chain's merit, unless the problem
+    fits nothing else. Every trial's value is still the whole D, and the report takes the best of those."""
     mask = []
     for s in problem.schemes:
         for t in problem.targets:
@@ -149,7 +135,7 @@ class Chain:
         self.mask = smooth(self.problem)
 
     def merit(self, r: np.ndarray) -> float:
-        """The linear model's mean square of ``r`` (the modelled cells, :func:`smooth`); zero: nothing to model."""
+        """What the chain lowers: the mean square of the modelled cells (:func:`smooth`)."""
         return float(np.mean(r[self.mask] ** 2))
 
     @property
@@ -183,47 +169,18 @@ def _run(chains: Sequence[Chain], points: Sequence[Sequence[dict]], evaluate, ba
     return out
 
 
-def _solve(J: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
-    """The Marquardt step ``(JᵀJ + λ diag(JᵀJ) + ε I) δ = -Jᵀ r`` (the columns of ``J``: the settings moved)."""
+def step(c: Chain, J: np.ndarray, lam: float) -> np.ndarray:
+    """The Marquardt step of damping ``lam`` from ``c``'s u, clipped to the unit box."""
+    J, r = J[c.mask], c.r[c.mask]
     A = J.T @ J
     g = J.T @ r
     d = np.diag(A).copy()
     A = A + lam * np.diag(np.where(d > 0, d, 1.0)) + 1e-12 * np.eye(len(d))
     try:
-        return -np.linalg.solve(A, g)
+        delta = -np.linalg.solve(A, g)
     except np.linalg.LinAlgError:
-        return -np.linalg.lstsq(A, g, rcond=None)[0]
-
-
-def step(c: Chain, J: np.ndarray, lam: float) -> np.ndarray:
-    """The Marquardt step of damping ``lam`` from ``c``'s u, clipped to the unit box."""
-    return np.clip(c.u + _solve(J[c.mask], c.r[c.mask], lam), 0.0, 1.0)
-
-
-def sparse_steps(c: Chain, J: np.ndarray, *, support: int = SUPPORT, beam: int = BEAM, per_size: int = PER_SIZE,
-                 lam: float = SPARSE_DAMPING) -> list[np.ndarray]:
-    """Marquardt steps of ``c`` that move a few settings: for each support size k = 1 .. ``support`` (at most
-    the modelled cells, and the settings with a nonzero slope), the ``per_size`` supports whose clipped step
-    leaves the smallest linear-model residual |r + J δ|², found by a beam search (the ``beam`` best supports
-    of size k - 1, each grown by every other setting). Returns the new points u, best support first per size."""
-    Jm, r, u = J[c.mask], c.r[c.mask], c.u
-    live = [j for j in range(Jm.shape[1]) if np.any(Jm[:, j] != 0.0)]
-    k_max = min(support, len(live), len(r))
-
-    def scored(sup: tuple[int, ...]) -> tuple[float, np.ndarray]:
-        delta = np.zeros(len(u))
-        delta[list(sup)] = _solve(Jm[:, list(sup)], r, lam)
-        new = np.clip(u + delta, 0.0, 1.0)
-        pred = r + Jm @ (new - u)
-        return float(pred @ pred), new
-
-    out, frontier = [], [()]
-    for _k in range(k_max):
-        grown = {tuple(sorted((*sup, j))) for sup in frontier for j in live if j not in sup}
-        ranked = sorted(((*scored(sup), sup) for sup in grown), key=lambda x: (x[0], x[2]))
-        out += [new for _, new, _ in ranked[:per_size]]
-        frontier = [sup for _, _, sup in ranked[:beam]]
-    return out
+        delta = -np.linalg.lstsq(A, g, rcond=None)[0]
+    return np.clip(c.u + delta, 0.0, 1.0)
 
 
 def lsq_stage(chains: Sequence[Chain], evaluate, *, iterations: int = ITERATIONS, batch: int, bar=None) -> None:
@@ -246,16 +203,15 @@ def lsq_stage(chains: Sequence[Chain], evaluate, *, iterations: int = ITERATIONS
             J = np.where(np.abs(dr) > JUMP, 0.0, dr) / h
             jacobians.append(J)
             for pt, r, v in rows:  # a probe that happens to be better is taken at once
-                if v < c.value:
+                if c.merit(r) < c.merit(c.r):
                     c.point, c.r, c.value = pt, r, v
-        # 2. the candidate steps: the damped full steps, then the sparse ones
-        steps = [[c.at(x) for x in [step(c, J, lam) for lam in DAMPING] + sparse_steps(c, J)]
-                 for c, J in zip(live, jacobians, strict=True)]
+        # 2. the damped steps
+        steps = [[c.at(step(c, J, lam)) for lam in DAMPING] for c, J in zip(live, jacobians, strict=True)]
         res = _run(live, steps, evaluate, batch, bar)
         for c, rows in zip(live, res, strict=True):
-            pt, r, v = min(rows, key=lambda row: row[2])
+            pt, r, v = min(rows, key=lambda row: c.merit(row[1]))
             c.history.append(v)
-            if v < c.value:
+            if c.merit(r) < c.merit(c.r):
                 c.point, c.r, c.value = pt, r, v
             else:
                 c.stopped = True

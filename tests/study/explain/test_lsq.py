@@ -133,25 +133,3 @@ def test_a_chain_from_the_released_reference_recovers_a_planted_continuous_readi
     assert chain.point["E9"] == start.params["E9"]  # the categorical reading is held
     trials = [t for t in chain.study.trials if t.value is not None]
     assert min(t.value for t in trials) == pytest.approx(chain.value)  # every point is a trial
-
-
-def test_a_sparse_step_finds_the_reading_that_moves_one_setting(setup):
-    """r(u) = J (u - u*) with u* one setting away from u and more settings than cells: the full Marquardt step
-    is the minimum-norm fit and moves every setting; the best sparse step of size one lands on u*."""
-    sp, base = setup
-    paper = objective.Paper({s: {"rmse_angle_deg": 1.0} for s in SCHEMES})  # two modelled cells
-    prob = search.Problem("p", SCHEMES, ("rmse_angle_deg",), paper, sp, base)
-    a = Param(name="a2", key="gains.hosm-ftsm.a2", kind="float", low=0.0, high=1.0, source="test")
-    params = (sp["amplitude"], sp["z0"], a)
-    J = np.array([[1.0, 0.8, 0.3], [0.2, 1.0, 0.9]])
-    point = {"amplitude": lsq.from_unit(params[0], 0.5), "z0": lsq.from_unit(params[1], 0.5), "z0:exact": "range",
-             "a2": 0.5}
-    c = lsq.Chain(prob, None, params, point, np.zeros(2), 1.0)
-    u_star = c.u + np.array([0.0, 0.25, 0.0])
-    c.r = J @ (c.u - u_star)
-    full = lsq.step(c, J, 1e-9)
-    assert np.count_nonzero(np.abs(full - c.u) > 1e-6) == 3  # the minimum-norm fit moves all three
-    np.testing.assert_allclose(J @ (full - u_star), 0.0, atol=1e-6)  # and fits the model exactly
-    sparse = lsq.sparse_steps(c, J, lam=1e-12)
-    assert len(sparse) == 2 * lsq.PER_SIZE  # sizes 1 and 2 (two cells), PER_SIZE each
-    np.testing.assert_allclose(sparse[0], u_star, atol=1e-9)
