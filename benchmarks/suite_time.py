@@ -50,7 +50,7 @@ def cache_state() -> str:
         empty = not d.exists() or not any(d.iterdir())
         return f"{'cold' if empty else 'warm'} (NUMBA_CACHE_DIR, {'empty' if empty else 'filled'} at the start)"
     pyc = ROOT / "softsmc" / "__pycache__"
-    found = any(pyc.glob("numba-*/*.nbi")) if pyc.is_dir() else False
+    found = any(pyc.glob("numba-*/**/*.nbi")) if pyc.is_dir() else False  # the index files sit a folder deeper
     return "softsmc/__pycache__/numba-* " + ("present (warm if it matches the sources)" if found else "absent (cold)")
 
 

@@ -72,3 +72,17 @@ def test_a_cold_and_a_warm_run_are_side_by_side():
     assert text.index("| `tests/b.py` | 90.0 | 75% |") < text.index("| `tests/a.py` | 30.0 | 25% |")
     assert "`tests/a.py::warm cache`" in text and "slowest phases of the cold cache run" in text
     assert "cold cache run" not in suite_time.section([warm])
+
+
+def test_the_cache_probe_finds_index_files_a_folder_deep(tmp_path, monkeypatch):
+    """numba keeps its index files in a folder per source tree inside the hashed cache folder
+    (softsmc/__pycache__/numba-<hash>/softsmc_<hash>/*.nbi): the probe finds them there."""
+    from benchmarks import suite_time
+
+    deep = tmp_path / "softsmc" / "__pycache__" / "numba-abc" / "softsmc_def"
+    deep.mkdir(parents=True)
+    monkeypatch.setattr(suite_time, "ROOT", tmp_path)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    assert "absent (cold)" in suite_time.cache_state()
+    (deep / "lanes.advance-1.py311.nbi").write_bytes(b"")
+    assert "present" in suite_time.cache_state()
