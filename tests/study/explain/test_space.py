@@ -124,12 +124,18 @@ def test_a_point_becomes_set_overrides_with_list_elements_merged(base, tmp_path)
     ("[params\n", "not valid TOML"),
 ])  # fmt: skip
 def test_bad_space_files_are_one_line_errors_naming_file_and_parameter(base, tmp_path, text, fragment):
+    path, msg = _refusal(base, tmp_path, text, fragment)
+    assert str(path) in msg
+
+
+def _refusal(base, tmp_path, text: str, fragment: str):
+    """The space file ``text`` is refused with a one-line StudyError holding ``fragment``: (its path, the message)."""
     path = _write(tmp_path, text)
     with pytest.raises(StudyError) as err:
         space.load(path, base)
     msg = str(err.value)
-    assert fragment in msg, msg
-    assert str(path) in msg and "\n" not in msg
+    assert fragment in msg and "\n" not in msg, msg
+    return path, msg
 
 
 def test_an_unknown_config_key_names_the_valid_ones(base, tmp_path):
@@ -178,12 +184,8 @@ def test_the_reference_point_is_the_base_configuration_where_the_space_holds_it(
 ])  # fmt: skip
 def test_the_schema_models_word_each_refusal_in_one_line(base, tmp_path, text, fragment):
     """The file's schema (study.settings.explain) refuses what the file alone decides, before the config is asked."""
-    path = _write(tmp_path, text)
-    with pytest.raises(StudyError) as err:
-        space.load(path, base)
-    msg = str(err.value)
-    assert fragment in msg, msg
-    assert msg.startswith(f"{path}") and "\n" not in msg
+    path, msg = _refusal(base, tmp_path, text, fragment)
+    assert msg.startswith(f"{path}")
 
 
 def test_an_unknown_key_lists_the_kinds_keys_kind_first(base, tmp_path):
