@@ -47,8 +47,21 @@ from typing import Any
 KINDS = ("observer", "surface", "law")
 
 
+class _Part:
+    """What every part spec derives: its ``code`` in the compiled core (one per distinct kernel tuple of its
+    kind, :func:`_code`) and, for a one-kernel part, its ``kernels``."""
+
+    @property
+    def kernels(self) -> tuple:
+        return (self.kernel,)
+
+    @property
+    def code(self) -> int:
+        return _code(self)
+
+
 @dataclass(frozen=True)
-class Observer:
+class Observer(_Part):
     """A state observer.
 
     Attributes
@@ -88,13 +101,9 @@ class Observer:
     def table(self) -> str:
         return self.gain_table or self.name
 
-    @property
-    def code(self) -> int:
-        return _code(self)
-
 
 @dataclass(frozen=True)
-class Surface:
+class Surface(_Part):
     """A sliding surface. ``unit`` is the unit of s (for figures); ``general`` maps an exponent field to
     the shifts at which the kernel uses it as an exponent (it may then be a general exponent of the
     batched loop, :mod:`softsmc._exponent`); ``record(gains, reading)`` returns record values of its
@@ -114,17 +123,10 @@ class Surface:
     namespace: str = ""
     kind = "surface"
 
-    @property
-    def kernels(self) -> tuple:
-        return (self.kernel,)
-
-    @property
-    def code(self) -> int:
-        return _code(self)
 
 
 @dataclass(frozen=True)
-class Law:
+class Law(_Part):
     """A control law (the reaching part of tau).
 
     Attributes
@@ -152,13 +154,6 @@ class Law:
         if self.q3 not in ("always", "E11", "never"):
             raise ValueError(f"Law {self.name!r}: q3 = {self.q3!r} must be 'always', 'E11' or 'never'")
 
-    @property
-    def kernels(self) -> tuple:
-        return (self.kernel,)
-
-    @property
-    def code(self) -> int:
-        return _code(self)
 
 
 OBSERVERS: dict[str, Observer] = {}
