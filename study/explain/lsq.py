@@ -20,6 +20,17 @@ The model and the merit are the RMSE cells only (:func:`smooth`): a reaching tim
 event and jumps where s grazes its band, so a difference quotient across it is no slope. The reaching
 times still count in every trial's D, which is what the report ranks.
 
+A **sparse** chain (``Chain.sparse``, the last stage of the shared search) adds to the candidates of
+step 2 the same step restricted to a few settings (:func:`sparse_steps`: the supports of 1 to
+:data:`SUPPORT` settings that the linear model ranks best, by a beam search over supports), and chooses
+between all candidates, and takes a probe, by the whole D (reaching times included). There are more
+settings than modelled cells, so the full step is one of many that fit the model and it moves every
+setting a little; a reading that moves a few settings (a planted one, or the printed one if the paper
+changed a few things) is one of the sparse steps, and the event times tell apart readings that fit the
+RMSE cells alike. Measured (Dec 24): one sparse chain from the released reference fits the planted tame
+table to D = 0.058 in five iterations, where a chain of the earlier stages stalls at 0.43 and one that
+chooses by the RMSE cells alone ends at 0.21.
+
 All chains of a stage run in lockstep (one evaluator call per step); every evaluated point is a trial
 of an Optuna study of its own (``lsq:<problem>:<chain>``, enqueued points, a sampler that draws nothing),
 so the report reads them as any other stage's.
@@ -47,6 +58,12 @@ STEP = 1e-3
 JUMP = 0.5
 #: the Marquardt dampings tried at each iteration (relative to diag(JᵀJ))
 DAMPING = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+#: a sparse step's largest support (settings moved), its beam width, and the steps kept per support size
+SUPPORT = 8
+BEAM = 8
+PER_SIZE = 2
+#: the damping of a sparse step
+SPARSE_DAMPING = 1e-3
 
 
 def residuals(problem: Problem, attrs: Mapping[str, object], value: float) -> np.ndarray:
@@ -127,6 +144,7 @@ class Chain:
     point: dict
     r: np.ndarray
     value: float
+    sparse: bool = False  # sparse steps among the candidates, the choice by the whole D (module doc)
     stopped: bool = False
     history: list = field(default_factory=list)
     mask: np.ndarray = field(init=False)  # the modelled cells (:func:`smooth`), fixed by the problem
@@ -137,6 +155,15 @@ class Chain:
     def merit(self, r: np.ndarray) -> float:
         """What the chain lowers: the mean square of the modelled cells (:func:`smooth`)."""
         return float(np.mean(r[self.mask] ** 2))
+
+    def better(self, r: np.ndarray, value: float) -> bool:
+        """Whether a point of log ratios ``r`` and D ``value`` improves on the chain's: by the merit, or for a
+        sparse chain by D."""
+        return value < self.value if self.sparse else self.merit(r) < self.merit(self.r)
+
+    def rank(self, row) -> float:
+        """The key a candidate ``(point, r, D)`` is chosen by: its merit, or for a sparse chain its D."""
+        return row[2] if self.sparse else self.merit(row[1])
 
     @property
     def u(self) -> np.ndarray:
@@ -169,18 +196,46 @@ def _run(chains: Sequence[Chain], points: Sequence[Sequence[dict]], evaluate, ba
     return out
 
 
-def step(c: Chain, J: np.ndarray, lam: float) -> np.ndarray:
-    """The Marquardt step of damping ``lam`` from ``c``'s u, clipped to the unit box."""
-    J, r = J[c.mask], c.r[c.mask]
+def _solve(J: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
+    """The Marquardt step ``(JᵀJ + λ diag(JᵀJ) + ε I) δ = -Jᵀ r`` (``J``'s columns: the settings moved)."""
     A = J.T @ J
     g = J.T @ r
     d = np.diag(A).copy()
     A = A + lam * np.diag(np.where(d > 0, d, 1.0)) + 1e-12 * np.eye(len(d))
     try:
-        delta = -np.linalg.solve(A, g)
+        return -np.linalg.solve(A, g)
     except np.linalg.LinAlgError:
-        delta = -np.linalg.lstsq(A, g, rcond=None)[0]
-    return np.clip(c.u + delta, 0.0, 1.0)
+        return -np.linalg.lstsq(A, g, rcond=None)[0]
+
+
+def step(c: Chain, J: np.ndarray, lam: float) -> np.ndarray:
+    """The Marquardt step of damping ``lam`` from ``c``'s u, clipped to the unit box."""
+    return np.clip(c.u + _solve(J[c.mask], c.r[c.mask], lam), 0.0, 1.0)
+
+
+def sparse_steps(c: Chain, J: np.ndarray, *, support: int = SUPPORT, beam: int = BEAM, per_size: int = PER_SIZE,
+                 lam: float = SPARSE_DAMPING) -> list[np.ndarray]:
+    """Marquardt steps of ``c`` that move a few settings: for each support size k = 1 .. ``support`` (at most
+    the modelled cells and the settings with a nonzero slope), the ``per_size`` supports whose clipped step
+    leaves the smallest linear-model residual |r + J δ|², by a beam search (the ``beam`` best supports of
+    size k - 1, each grown by every other setting). The new points u, the best support first per size."""
+    Jm, r, u = J[c.mask], c.r[c.mask], c.u
+    live = [j for j in range(Jm.shape[1]) if np.any(Jm[:, j] != 0.0)]
+
+    def scored(sup: tuple[int, ...]) -> tuple[float, np.ndarray]:
+        delta = np.zeros(len(u))
+        delta[list(sup)] = _solve(Jm[:, list(sup)], r, lam)
+        new = np.clip(u + delta, 0.0, 1.0)
+        pred = r + Jm @ (new - u)
+        return float(pred @ pred), new
+
+    out, frontier = [], [()]
+    for _ in range(min(support, len(live), len(r))):
+        grown = {tuple(sorted((*sup, j))) for sup in frontier for j in live if j not in sup}
+        ranked = sorted(((*scored(sup), sup) for sup in grown), key=lambda x: (x[0], x[2]))
+        out += [new for _, new, _ in ranked[:per_size]]
+        frontier = [sup for _, _, sup in ranked[:beam]]
+    return out
 
 
 def lsq_stage(chains: Sequence[Chain], evaluate, *, iterations: int = ITERATIONS, batch: int, bar=None) -> None:
@@ -203,15 +258,16 @@ def lsq_stage(chains: Sequence[Chain], evaluate, *, iterations: int = ITERATIONS
             J = np.where(np.abs(dr) > JUMP, 0.0, dr) / h
             jacobians.append(J)
             for pt, r, v in rows:  # a probe that happens to be better is taken at once
-                if c.merit(r) < c.merit(c.r):
+                if c.better(r, v):
                     c.point, c.r, c.value = pt, r, v
-        # 2. the damped steps
-        steps = [[c.at(step(c, J, lam)) for lam in DAMPING] for c, J in zip(live, jacobians, strict=True)]
+        # 2. the damped steps (and a sparse chain's sparse ones)
+        steps = [[c.at(x) for x in [step(c, J, lam) for lam in DAMPING] + (sparse_steps(c, J) if c.sparse else [])]
+                 for c, J in zip(live, jacobians, strict=True)]
         res = _run(live, steps, evaluate, batch, bar)
         for c, rows in zip(live, res, strict=True):
-            pt, r, v = min(rows, key=lambda row: c.merit(row[1]))
+            pt, r, v = min(rows, key=c.rank)
             c.history.append(v)
-            if c.merit(r) < c.merit(c.r):
+            if c.better(r, v):
                 c.point, c.r, c.value = pt, r, v
             else:
                 c.stopped = True
@@ -231,10 +287,10 @@ def release(problem: Problem, point: Mapping[str, object]) -> dict:
 
 
 def open_chain(store, problem: Problem, start, index: int, *, seed: int, resume: bool,
-               released: bool = False) -> Chain:
+               released: bool = False, sparse: bool = False) -> Chain:
     """A chain of ``problem`` from the trial ``start`` (a :class:`study.explain.stages.TrialView`): its
     categorical reading and every setting it does not move fixed at ``start``'s point; with ``released``,
-    from :func:`release` of it (its exact values free to move)."""
+    from :func:`release` of it (its exact values free to move); ``sparse``: a sparse chain (module doc)."""
     point = release(problem, start.params) if released else dict(start.params)
     params = moved(problem, point)
     names = tuple(p.name for p in params)
@@ -242,4 +298,4 @@ def open_chain(store, problem: Problem, start, index: int, *, seed: int, resume:
                   fixed={k: v for k, v in point.items() if k not in names})
     st = search.open_study(store, sub, "fixed", seed, resume, with_reference=False)
     r = residuals(problem, start.user_attrs, start.value)
-    return Chain(sub, st, params, point, r, float(start.value))
+    return Chain(sub, st, params, point, r, float(start.value), sparse=sparse)

@@ -28,6 +28,11 @@ every scheme alone first, then for the shared configuration:
    :data:`CYCLES` times, the polish and then one least-squares chain from the best point (a discrete
    change moves the continuous optimum, and a continuous move can make another discrete change pay),
    until a cycle lowers D by less than :data:`GAIN`.
+6. **Sparse chains** (``lsq:shared:sparse<i>``, the shared study only, :func:`sparse_stage`): sparse
+   least-squares chains (:mod:`study.explain.lsq`, steps that move a few settings, chosen by the whole D)
+   from the best point and from the reference, exact values released, then one more cycle. They come
+   last so that every stage before runs as it did without them: D can only go down. A reading that moves
+   a few continuous settings from the reference (the planted tame table) is what they find.
 
 Every study lives in the one journal; a trial's whole point is its parameters over its study's
 fixed ones (:meth:`study.explain.search.Problem.point`, kept in the study's ``fixed`` attribute), so
@@ -360,20 +365,42 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
 
 
 def cycles(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
-           n: int = CYCLES) -> None:
+           n: int = CYCLES, tag: str = "") -> None:
     """Up to ``n`` cycles of :func:`polish_stage` then one least-squares chain from the best point
     (:func:`lsq_stage` with ``final``): a discrete change moves the continuous optimum, and a continuous
     move can make another discrete change pay. An outcome whose cycle lowered D by less than :data:`GAIN`
-    (relative) stops."""
+    (relative) stops. ``tag`` tells a later set of cycles' studies from an earlier one's."""
     live = list(outcomes)
     for c in range(n):
         if not live:
             return
         before = [o.best.value if o.best is not None else math.inf for o in live]
-        polish_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, tag=f"c{c}-")
+        polish_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, tag=f"{tag}c{c}-")
         lsq_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, final=True,
-                  tag=f"c{c}-")
+                  tag=f"{tag}c{c}-")
         live = [o for o, b in zip(live, before, strict=True) if o.best is not None and o.best.value < (1.0 - GAIN) * b]
+
+
+def sparse_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
+                 iterations: int = lsq.ITERATIONS) -> None:
+    """Stage 6: sparse chains (:class:`study.explain.lsq.Chain` with ``sparse``) from each outcome's best point
+    and from its reference (its TPE study's first trial), both with their exact values released, in lockstep;
+    their studies are appended to the outcomes."""
+    chains, owners = [], []
+    for outcome in outcomes:
+        starts = [outcome.best]
+        ref = next((t for t in outcome.trials if t.study == outcome.main.study_name and t.number == 0), None)
+        if ref is not None and ref.params != outcome.best.params:
+            starts.append(ref)
+        for i, start in enumerate(starts):
+            chain = lsq.open_chain(store, outcome.problem, start, f"sparse{i}", seed=seed + 400 + i, resume=resume,
+                                   released=True, sparse=True)
+            if chain.params:
+                chains.append(chain)
+                owners.append(outcome)
+    lsq.lsq_stage(chains, evaluate, iterations=iterations, batch=batch, bar=bar)
+    for chain, outcome in zip(chains, owners, strict=True):
+        outcome.studies.append(chain.study)
 
 
 def per_scheme_problems(shared: Problem) -> list[Problem]:
@@ -428,6 +455,10 @@ def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, se
     lsq_stage(store, [main], evaluate, **kw)
     block_stage(store, [main], evaluate, trials=blocks_n, schemes=shared.schemes, **kw)
     cycles(store, [main], evaluate, **kw)
+    before = main.best.value
+    sparse_stage(store, [main], evaluate, **kw)
+    if main.best.value < (1.0 - GAIN) * before:  # a sparse step moved the point: its discrete choices again
+        cycles(store, [main], evaluate, n=1, tag="s", **{**kw, "seed": seed + 1000})
     # resumed, a stage may open fewer studies than the run before did (a polish that stops a round earlier):
     # every study in the journal is part of the search
     return reload(store, shared) if resume else [main, *per]
@@ -445,6 +476,6 @@ def total_trials(budget: Budget, shared: Problem) -> int:
     n_blocks = len(blocks(space, shared.schemes)) + sum(
         len(blocks(space, shared.schemes, relevant(space, s))) for s in shared.schemes)
     cont = sum(1 for p in space.params if p.kind in ("float", "log-float"))
-    chains = (LSQ_READINGS + 1 + CYCLES) * (len(shared.schemes) + 1)
+    chains = (LSQ_READINGS + 1 + CYCLES) * (len(shared.schemes) + 1) + 2  # + the two sparse chains
     return ((len(shared.schemes) + 1) * budget.tpe + polish + per_block * n_blocks
             + chains * lsq.ITERATIONS * (cont // 2 + len(lsq.DAMPING)))

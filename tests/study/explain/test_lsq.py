@@ -133,3 +133,43 @@ def test_a_chain_from_the_released_reference_recovers_a_planted_continuous_readi
     assert chain.point["E9"] == start.params["E9"]  # the categorical reading is held
     trials = [t for t in chain.study.trials if t.value is not None]
     assert min(t.value for t in trials) == pytest.approx(chain.value)  # every point is a trial
+
+
+def test_a_sparse_step_finds_the_reading_that_moves_one_setting(setup):
+    """r(u) = J (u - u*) with u* one setting away from u and more settings than cells: the full Marquardt step
+    is the minimum-norm fit and moves every setting; the best sparse step of size one lands on u*."""
+    sp, base = setup
+    paper = objective.Paper({s: {"rmse_angle_deg": 1.0} for s in SCHEMES})  # two modelled cells
+    prob = search.Problem("p", SCHEMES, ("rmse_angle_deg",), paper, sp, base)
+    a = Param(name="a2", key="gains.hosm-ftsm.a2", kind="float", low=0.0, high=1.0, source="test")
+    params = (sp["amplitude"], sp["z0"], a)
+    J = np.array([[1.0, 0.8, 0.3], [0.2, 1.0, 0.9]])
+    point = {"amplitude": lsq.from_unit(params[0], 0.5), "z0": lsq.from_unit(params[1], 0.5), "z0:exact": "range",
+             "a2": 0.5}
+    c = lsq.Chain(prob, None, params, point, np.zeros(2), 1.0, sparse=True)
+    u_star = c.u + np.array([0.0, 0.25, 0.0])
+    c.r = J @ (c.u - u_star)
+    full = lsq.step(c, J, 1e-9)
+    assert np.count_nonzero(np.abs(full - c.u) > 1e-6) == 3  # the minimum-norm fit moves all three
+    np.testing.assert_allclose(J @ (full - u_star), 0.0, atol=1e-6)  # and fits the model exactly
+    sparse = lsq.sparse_steps(c, J, lam=1e-12)
+    assert len(sparse) == 2 * lsq.PER_SIZE  # sizes 1 and 2 (two cells), PER_SIZE each
+    np.testing.assert_allclose(sparse[0], u_star, atol=1e-9)
+    assert np.count_nonzero(np.abs(sparse[0] - c.u) > 1e-9) == 1
+
+
+def test_a_sparse_chain_chooses_by_d_and_an_earlier_chain_by_the_rmse_cells(setup):
+    """Of two candidates, one with the smaller RMSE-cell merit and one with the smaller D (its reaching time
+    fits): a sparse chain takes the second, a chain of the earlier stages the first."""
+    sp, base = setup
+    paper = objective.Paper({s: {"rmse_angle_deg": 1.0, "reaching_time_s": 1.0} for s in SCHEMES})
+    prob = search.Problem("p", SCHEMES, ("rmse_angle_deg", "reaching_time_s"), paper, sp, base)
+    r0 = np.array([0.5, 0.5, 0.5, 0.5])
+    rmse_fit = ({}, np.array([0.1, 2.0, 0.1, 2.0]), math.sqrt(np.mean(np.array([0.1, 2.0, 0.1, 2.0]) ** 2)))
+    d_fit = ({}, np.array([0.3, 0.1, 0.3, 0.1]), math.sqrt(np.mean(np.array([0.3, 0.1, 0.3, 0.1]) ** 2)))
+    for sparse, want in ((True, d_fit), (False, rmse_fit)):
+        c = lsq.Chain(prob, None, (), {}, r0, 0.5, sparse=sparse)
+        assert min([rmse_fit, d_fit], key=c.rank) is want
+        assert c.better(want[1], want[2])
+    c = lsq.Chain(prob, None, (), {}, r0, 0.5, sparse=True)
+    assert not c.better(rmse_fit[1], rmse_fit[2])  # its D (1.42) is worse though its RMSE cells fit better
