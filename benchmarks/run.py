@@ -14,13 +14,14 @@ Measured side by side in one run:
 5. the batched evaluator of issue 12 (:mod:`benchmarks.batched`): its steps per second against
    the scalar loop's for each paper scheme, and the agreement of its metrics;
 6. ``python -m study explain`` end to end, when the command is available: ``--strategy joint --trials N``
-   (the speed target's 2000 trials of the shared configuration) and the staged search at ``make explain``'s
-   budget (``--trials 200``: each scheme alone, the shared configuration, CMA-ES refinements);
+   (the speed target's 2000 trials of the shared configuration, issue 24: at most 4 minutes) and the staged
+   search at ``make explain``'s budget (``--trials 100``, one of its two runs: each scheme alone, the shared
+   configuration, least squares, blocks, polish, sparse chains; issue 21: both runs within 10 minutes);
 7. the firmware core's 1 ms tick (:mod:`benchmarks.firmware_tick`): Cortex-M3 cycles per millisecond from
    QEMU's trace, and microseconds per tick through the host binding.
 
-``--only study,firmware,montecarlo`` runs those sections alone and splices them into the existing report (the other
-sections and their machine line stay as the last full run wrote them; the spliced ones say when they ran).
+``--only study,firmware,montecarlo,explain`` runs those sections alone and splices them into the existing report
+(the other sections and their machine line stay as the last full run wrote them; the spliced ones say when they ran).
 
 Usage: ``.venv/bin/python benchmarks/run.py [--quick] [--mc-draws N] [--scaling-draws N]
 [--explain-trials N]``.
@@ -194,12 +195,12 @@ def bench_batched(T: float, repeat: int) -> dict:
             "repeat": repeat}  # fmt: skip
 
 
-#: wall-time bound of the explain section (s; the target is 600): the run is stopped and reported as not finished
-EXPLAIN_TIMEOUT_S = 660
+#: wall-time bound of each explain run (s): the run is stopped and reported as not finished
+EXPLAIN_TIMEOUT_S = 1200
 
 
 #: the staged search's budget of ``make explain`` (EXPLAIN_ARGS), timed beside the joint 2000 trials
-STAGED_TRIALS = 200
+STAGED_TRIALS = 100
 
 
 def bench_explain(tmp: Path, trials: int, strategy: str = "joint") -> dict:
@@ -472,8 +473,8 @@ def _explain_section(runs: list | None) -> list[str]:
 def _explain_run(ex: dict) -> list[str]:
     L: list[str] = []
     cmd = f"python -m study explain --strategy {ex.get('strategy', 'joint')} --trials {ex.get('trials')}"
-    target = ("target: 2000 trials in at most 6 minutes" if ex.get("strategy", "joint") == "joint" else
-              "make explain's budget for one of its two runs; target: both within 10 minutes")
+    target = ("target: 2000 trials in at most 4 minutes, issue 24" if ex.get("strategy", "joint") == "joint" else
+              "make explain's budget, all targets, one of its two runs; target: both within 10 minutes, issue 21")
     if "skipped" in ex:
         return L + [f"Skipped: {ex['skipped']}.", ""]
     if ex.get("timeout"):
@@ -554,9 +555,9 @@ def main(argv: list[str] | None = None) -> int:
 def only(args) -> int:
     """``--only``: the named sections alone, spliced into the existing report."""
     want = {w.strip() for w in args.only.split(",") if w.strip()}
-    bad = want - {"study", "firmware", "montecarlo"}
+    bad = want - {"study", "firmware", "montecarlo", "explain"}
     if bad:
-        print(f"bench: --only {', '.join(sorted(bad))}: use study, firmware, montecarlo", file=sys.stderr)
+        print(f"bench: --only {', '.join(sorted(bad))}: use study, firmware, montecarlo, explain", file=sys.stderr)
         return 2
     info = machine_info()
     sections = []
@@ -577,6 +578,13 @@ def only(args) -> int:
             print("bench: the lane loop's assembly (benchmarks/lane_asm.py)", file=sys.stderr)
             mc["asm"] = lane_asm.table()
             sections.append(_section4(mc, []))
+    if "explain" in want and args.explain_trials > 0:
+        ex = []
+        with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
+            for strategy, n in (("joint", args.explain_trials), ("staged", min(STAGED_TRIALS, args.explain_trials))):
+                print(f"bench: python -m study explain --strategy {strategy} --trials {n}", file=sys.stderr)
+                ex.append(bench_explain(Path(tmpdir), n, strategy))
+        sections.append(_explain_section(ex))
     if "firmware" in want:
         print("bench: firmware tick (QEMU trace, host binding)", file=sys.stderr)
         sections.append(firmware_tick.section(firmware_tick.cortex_m3(), firmware_tick.host_binding()))

@@ -17,3 +17,16 @@ def test_splice_replaces_a_section_and_appends_a_new_one(tmp_path):
     assert text.index("## 2. Peer") < text.index("new 3") < text.index("## 4. MC") < text.index("## 7. Firmware")
     assert "peer text" in text and "\nmc\n" in text and text.rstrip().endswith("fw")
     assert text.count("benchmarks/run.py --only`, 2026-12-23 23:00 UTC") == 2
+
+
+def test_the_explain_section_states_each_runs_own_target_and_a_timeout():
+    from benchmarks.run import _explain_section
+
+    joint = {"strategy": "joint", "trials": 2000, "wall_s": 250.0, "rc": 0, "stdout": ["explain: best D = 1.2"]}
+    staged = {"strategy": "staged", "trials": 100, "wall_s": 1200.0, "timeout": True}
+    lines = _explain_section([joint, staged])
+    text = "\n".join(lines)
+    assert lines[0] == "## 6. `python -m study explain`"
+    assert "**250 s** wall (4.2 min; target: 2000 trials in at most 4 minutes, issue 24)" in text
+    assert "`explain: best D = 1.2`" in text
+    assert "--strategy staged --trials 100` did not finish within 1200 s" in text and "10 minutes, issue 21" in text
