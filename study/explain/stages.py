@@ -31,8 +31,8 @@ every scheme alone first, then for the shared configuration:
 6. **Sparse chains** (``lsq:shared:sparse<i>``, the shared study only, :func:`sparse_stage`): sparse
    least-squares chains (:mod:`study.explain.lsq`, steps that move a few settings, chosen by the whole D)
    from the best point and from the reference, exact values released, then one more cycle. They come
-   last so that every stage before runs as it did without them: D can only go down. A reading that moves
-   a few continuous settings from the reference (the planted tame table) is what they find.
+   last so that every stage before runs as it did without them: D can only go down. At make explain's
+   budget they take the planted tame table from D = 0.34 to 0.044 (by a reading other than the planted one).
 
 Every study lives in the one journal; a trial's whole point is its parameters over its study's
 fixed ones (:meth:`study.explain.search.Problem.point`, kept in the study's ``fixed`` attribute), so
