@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 # the suite runs on 2 worker processes (pytest-xdist), a test file per worker at a time (its module fixtures
 # built once); PYTEST_WORKERS= (empty) runs it in this one process
-PYTEST_WORKERS ?= -n 2 --dist loadfile --no-loadscope-reorder
+PYTEST_WORKERS ?= -n 2 --dist loadfile
 
 .PHONY: reproduce test test-all test-slow test-time bench lint calibrate-sample wheel check-wheel clean help screenshots explain explain-planted explain-experiment \
         firmware firmware-test firmware-bench

@@ -13,8 +13,7 @@ shows both side by side (``make test-time``). Without either flag the suite runs
 
 Usage: ``.venv/bin/python benchmarks/suite_time.py [--out docs/performance.md] [--log FILE] [--cold |
 --cold-and-warm] [PYTEST_ARGS...]`` (``make test-time`` passes the Makefile's ``PYTEST_WORKERS``, ``-n 2 --dist
-loadfile --no-loadscope-reorder``: whole files, the costliest first, tests/conftest.py's COSTLIEST_FIRST). A wall
-time here is a measurement, never a test: no test asserts one.
+loadfile``). A wall time here is a measurement, never a test: no test asserts one.
 """
 
 from __future__ import annotations

@@ -86,21 +86,3 @@ def test_the_cache_probe_finds_index_files_a_folder_deep(tmp_path, monkeypatch):
     assert "absent (cold)" in suite_time.cache_state()
     (deep / "lanes.advance-1.py311.nbi").write_bytes(b"")
     assert "present" in suite_time.cache_state()
-
-
-def test_every_costliest_first_file_exists_and_is_collected_first():
-    """conftest's COSTLIEST_FIRST names real files (a renamed one would silently lose its place), and the
-    ordering hook puts their tests ahead of every other file's, keeping each file's own order."""
-    from pathlib import Path
-    from types import SimpleNamespace
-
-    from tests import conftest
-
-    root = Path(__file__).resolve().parents[2]
-    for f in conftest.COSTLIEST_FIRST:
-        assert (root / f).is_file(), f
-    items = [SimpleNamespace(path=root / p, n=n) for n, p in enumerate(
-        ["tests/softsmc/test_a.py", conftest.COSTLIEST_FIRST[1], "tests/softsmc/test_a.py", conftest.COSTLIEST_FIRST[0],
-         conftest.COSTLIEST_FIRST[1]])]
-    items.sort(key=conftest._cost_rank)
-    assert [i.n for i in items] == [3, 1, 4, 0, 2]
