@@ -64,12 +64,16 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check softsmc study calibration benchmarks tests
 
 # the committed summaries of docs/reproduction.md ("What it takes to reproduce the printed numbers"):
-# the staged search (each scheme alone, then the shared configuration: TPE, least squares, blocks, polish), all targets
-# and the angle column alone
+# the staged search (each scheme alone, then the shared configuration: TPE, least squares, blocks, polish, sparse
+# chains), all targets and the angle column alone. The two runs go side by side, the angle run on one evaluation
+# thread: one run alone keeps about 1.5 of the 2 cores busy (its Python between the batched evaluations is serial).
+# A run's trials depend on its seed, not on the load or the thread count, so the results are those of the runs one
+# after the other (checked file for file). Both must succeed.
 EXPLAIN_ARGS ?= --trials 100 --seed 0
 explain: $(STAMP)
-	$(VPY) -m study explain $(EXPLAIN_ARGS) --out results/explain --quiet
-	$(VPY) -m study explain $(EXPLAIN_ARGS) --targets rmse_angle_deg --out results/explain-angle --quiet
+	$(VPY) -m study explain $(EXPLAIN_ARGS) --out results/explain --quiet & all=$$!; \
+	$(VPY) -m study explain $(EXPLAIN_ARGS) --workers 1 --targets rmse_angle_deg --out results/explain-angle \
+	    --quiet; angle=$$?; wait $$all; test $$? -eq 0 -a $$angle -eq 0
 	mkdir -p docs/explain
 	cp results/explain/best.toml results/explain/best_plausible.toml results/explain/fit.csv \
 	    results/explain/fit_plausible.csv results/explain/fit_per_scheme.csv results/explain/mechanisms.csv \
