@@ -344,21 +344,34 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
     study's first trial: the reference's own basin, which a planted or printed reading a few continuous
     settings away lies in); ``final``: one chain from the best point alone (after the polish has moved its
     discrete choices). Their studies are appended to the outcomes."""
-    chains, owners = [], []
+    plans = []
     for outcome in outcomes:
         n = 1 if final else LSQ_READINGS
         starts = [(t, False) for t in groups(outcome.problem.space, outcome.trials, n)]
-        # the reference: the TPE study's first trial
-        ref = next((t for t in outcome.trials if t.study == outcome.main.study_name and t.number == 0), None)
+        ref = _reference_trial(outcome)
         if not final and ref is not None:
             starts.append((ref, True))
-        for i, (start, released) in enumerate(starts):
-            chain = lsq.open_chain(store, outcome.problem, start, f"{tag}final{i}" if final else f"{tag}{i}",
-                                   seed=seed + 300 + i,
-                                   resume=resume, released=released)
-            if chain.params:
-                chains.append(chain)
-                owners.append(outcome)
+        plans += [(outcome, start, f"{tag}final{i}" if final else f"{tag}{i}", seed + 300 + i, released)
+                  for i, (start, released) in enumerate(starts)]
+    _run_chains(store, plans, evaluate, resume=resume, batch=batch, bar=bar, iterations=iterations)
+
+
+def _reference_trial(outcome: Outcome) -> TrialView | None:
+    """The reference reading of ``outcome``: its TPE study's first trial."""
+    return next((t for t in outcome.trials if t.study == outcome.main.study_name and t.number == 0), None)
+
+
+def _run_chains(store, plans: Sequence[tuple], evaluate, *, resume: bool, batch: int, bar, iterations: int,
+                sparse: bool = False) -> None:
+    """Open a least-squares chain per plan ``(outcome, start trial, index, seed, released)``, run them all in
+    lockstep and append each chain's study to its outcome (a chain with nothing to move is left out)."""
+    chains, owners = [], []
+    for outcome, start, index, chain_seed, released in plans:
+        chain = lsq.open_chain(store, outcome.problem, start, index, seed=chain_seed, resume=resume,
+                               released=released, sparse=sparse)
+        if chain.params:
+            chains.append(chain)
+            owners.append(outcome)
     lsq.lsq_stage(chains, evaluate, iterations=iterations, batch=batch, bar=bar)
     for chain, outcome in zip(chains, owners, strict=True):
         outcome.studies.append(chain.study)
@@ -386,21 +399,14 @@ def sparse_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, res
     """Stage 6: sparse chains (:class:`study.explain.lsq.Chain` with ``sparse``) from each outcome's best point
     and from its reference (its TPE study's first trial), both with their exact values released, in lockstep;
     their studies are appended to the outcomes."""
-    chains, owners = [], []
+    plans = []
     for outcome in outcomes:
         starts = [outcome.best]
-        ref = next((t for t in outcome.trials if t.study == outcome.main.study_name and t.number == 0), None)
+        ref = _reference_trial(outcome)
         if ref is not None and ref.params != outcome.best.params:
             starts.append(ref)
-        for i, start in enumerate(starts):
-            chain = lsq.open_chain(store, outcome.problem, start, f"sparse{i}", seed=seed + 400 + i, resume=resume,
-                                   released=True, sparse=True)
-            if chain.params:
-                chains.append(chain)
-                owners.append(outcome)
-    lsq.lsq_stage(chains, evaluate, iterations=iterations, batch=batch, bar=bar)
-    for chain, outcome in zip(chains, owners, strict=True):
-        outcome.studies.append(chain.study)
+        plans += [(outcome, start, f"sparse{i}", seed + 400 + i, True) for i, start in enumerate(starts)]
+    _run_chains(store, plans, evaluate, resume=resume, batch=batch, bar=bar, iterations=iterations, sparse=True)
 
 
 def per_scheme_problems(shared: Problem) -> list[Problem]:
