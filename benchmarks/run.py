@@ -224,6 +224,16 @@ def bench_explain(tmp: Path, trials: int, strategy: str = "joint") -> dict:
     return res
 
 
+def bench_explain_runs(tmp: Path, trials: int) -> list[dict]:
+    """Section 6's two runs: the joint search of ``trials`` trials, and the staged search at make explain's budget
+    (at most ``trials``)."""
+    out = []
+    for strategy, n in (("joint", trials), ("staged", min(STAGED_TRIALS, trials))):
+        print(f"bench: python -m study explain --strategy {strategy} --trials {n}", file=sys.stderr)
+        out.append(bench_explain(tmp, n, strategy))
+    return out
+
+
 # --------------------------------------------------------------------------------------
 def _fmt_sps(x: float) -> str:
     return f"{x / 1e6:.2f} M" if x >= 1e6 else f"{x / 1e3:.1f} k"
@@ -540,10 +550,7 @@ def main(argv: list[str] | None = None) -> int:
                 mc["figure"] = f"img/{img.name}"
         n_ex = min(args.explain_trials, 50) if q else args.explain_trials
         if n_ex > 0:
-            ex = []
-            for strategy, n in (("joint", n_ex), ("staged", min(STAGED_TRIALS, n_ex))):
-                print(f"bench: python -m study explain --strategy {strategy} --trials {n}", file=sys.stderr)
-                ex.append(bench_explain(tmp, n, strategy))
+            ex = bench_explain_runs(tmp, n_ex)
     print("bench: firmware tick (QEMU trace, host binding)", file=sys.stderr)
     fw = (firmware_tick.cortex_m3(20 if q else 100), firmware_tick.host_binding(20_000 if q else 100_000))
     out = Path(args.out)
@@ -579,12 +586,8 @@ def only(args) -> int:
             mc["asm"] = lane_asm.table()
             sections.append(_section4(mc, []))
     if "explain" in want and args.explain_trials > 0:
-        ex = []
         with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
-            for strategy, n in (("joint", args.explain_trials), ("staged", min(STAGED_TRIALS, args.explain_trials))):
-                print(f"bench: python -m study explain --strategy {strategy} --trials {n}", file=sys.stderr)
-                ex.append(bench_explain(Path(tmpdir), n, strategy))
-        sections.append(_explain_section(ex))
+            sections.append(_explain_section(bench_explain_runs(Path(tmpdir), args.explain_trials)))
     if "firmware" in want:
         print("bench: firmware tick (QEMU trace, host binding)", file=sys.stderr)
         sections.append(firmware_tick.section(firmware_tick.cortex_m3(), firmware_tick.host_binding()))

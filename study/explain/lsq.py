@@ -156,14 +156,10 @@ class Chain:
         """What the chain lowers: the mean square of the modelled cells (:func:`smooth`)."""
         return float(np.mean(r[self.mask] ** 2))
 
-    def better(self, r: np.ndarray, value: float) -> bool:
-        """Whether a point of log ratios ``r`` and D ``value`` improves on the chain's: by the merit, or for a
-        sparse chain by D."""
-        return value < self.value if self.sparse else self.merit(r) < self.merit(self.r)
-
-    def rank(self, row) -> float:
-        """The key a candidate ``(point, r, D)`` is chosen by: its merit, or for a sparse chain its D."""
-        return row[2] if self.sparse else self.merit(row[1])
+    def score(self, r: np.ndarray, value: float) -> float:
+        """What the chain chooses candidates by and lowers, for a point of log ratios ``r`` and D ``value``: the
+        merit, or for a sparse chain D itself."""
+        return value if self.sparse else self.merit(r)
 
     @property
     def u(self) -> np.ndarray:
@@ -258,16 +254,16 @@ def lsq_stage(chains: Sequence[Chain], evaluate, *, iterations: int = ITERATIONS
             J = np.where(np.abs(dr) > JUMP, 0.0, dr) / h
             jacobians.append(J)
             for pt, r, v in rows:  # a probe that happens to be better is taken at once
-                if c.better(r, v):
+                if c.score(r, v) < c.score(c.r, c.value):
                     c.point, c.r, c.value = pt, r, v
         # 2. the damped steps (and a sparse chain's sparse ones)
         steps = [[c.at(x) for x in [step(c, J, lam) for lam in DAMPING] + (sparse_steps(c, J) if c.sparse else [])]
                  for c, J in zip(live, jacobians, strict=True)]
         res = _run(live, steps, evaluate, batch, bar)
         for c, rows in zip(live, res, strict=True):
-            pt, r, v = min(rows, key=c.rank)
+            pt, r, v = min(rows, key=lambda row: c.score(row[1], row[2]))
             c.history.append(v)
-            if c.better(r, v):
+            if c.score(r, v) < c.score(c.r, c.value):
                 c.point, c.r, c.value = pt, r, v
             else:
                 c.stopped = True

@@ -169,7 +169,8 @@ def test_a_sparse_chain_chooses_by_d_and_an_earlier_chain_by_the_rmse_cells(setu
     d_fit = ({}, np.array([0.3, 0.1, 0.3, 0.1]), math.sqrt(np.mean(np.array([0.3, 0.1, 0.3, 0.1]) ** 2)))
     for sparse, want in ((True, d_fit), (False, rmse_fit)):
         c = lsq.Chain(prob, None, (), {}, r0, 0.5, sparse=sparse)
-        assert min([rmse_fit, d_fit], key=c.rank) is want
-        assert c.better(want[1], want[2])
+        assert min([rmse_fit, d_fit], key=lambda row: c.score(row[1], row[2])) is want
+        assert c.score(want[1], want[2]) < c.score(c.r, c.value)  # and it improves on the chain's point
     c = lsq.Chain(prob, None, (), {}, r0, 0.5, sparse=True)
-    assert not c.better(rmse_fit[1], rmse_fit[2])  # its D (1.42) is worse though its RMSE cells fit better
+    # its D (1.42) is worse than the chain's 0.5 though its RMSE cells fit better
+    assert c.score(rmse_fit[1], rmse_fit[2]) > c.score(c.r, c.value)
