@@ -194,16 +194,20 @@ def evaluate_scalar(run: Run) -> dict[str, float]:
 #: lanes (slots) advanced together by one call of the compiled kernel (see docs/performance.md)
 DEFAULT_LANES = 64
 #: fewest runs of one structure key that get a kernel specialised for it, the narrow one
-#: (softsmc.lanes.NARROW lanes, computed used or not: 8 runs there go as fast as on the generic
-#: kernel); fewer share the generic kernel. A specialisation takes about 5 s to compile the first
-#: time on a machine, then comes from the on-disk cache.
-SPECIALISE_MIN = 8
+#: (softsmc.lanes.NARROW lanes, computed used or not); fewer share the generic kernel. Measured (Dec 24,
+#: 200 000 steps, per scheme): the narrow kernel's step costs about as much for 1 lane as for 16 (400-1300 ns),
+#: the generic kernel's about 190-290 ns per running lane, so they break even at 4-5 runs. A specialisation
+#: takes about 5 s to compile the first time on a machine, then comes from the on-disk cache.
+SPECIALISE_MIN = 5
 #: fewest runs of one structure key that get the wide specialised kernel (softsmc.lanes.WIDTH lanes);
 #: fewer cycle through the narrow kernel's slots, which is faster than leaving wide lanes unused
 WIDE_MIN = 48
 #: a specialised group whose running lanes fall below this share of its kernel's width, with no
-#: run left to load, goes on on the generic kernel (below it the generic one is faster per run)
-TAIL_SHARE = 0.4
+#: run left to load, goes on on the generic kernel (below it the generic one is faster per run: 4 of the
+#: narrow kernel's 16 lanes, the break-even above). study explain's least-squares chains evaluate six damped
+#: steps at a time: 8 runs and 40 % had put them on the generic kernel, which took 62 % of the kernels' time
+#: in its first 48 evaluator calls; with 5 and 30 % those calls take 19 % less CPU, to the same bits
+TAIL_SHARE = 0.3
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
 
