@@ -1,7 +1,8 @@
 """Issue 26 (third bad-input round): silent wrong results and misleading wordings of ``calibration``.
 
 K07: a sync found on a small part of the log; K13/X06: a sensor log in millivolts, and a calibration
-built from one; K46: an LED region outside the frame; K15: "milliseconds?" asked of a merely short log.
+built from one; K46: an LED region outside the frame; K15: "milliseconds?" asked of a merely short log;
+K36: the wording of a synthetic session too long to write.
 The session is the synthetic 12 s one of ``conftest.py`` (real video, real CSV files).
 """
 
@@ -110,3 +111,15 @@ def test_the_time_unit_gate_names_the_likely_cause(session, session_angles, t_sc
     assert err.value.gate == "time_unit" and words in str(err.value)
     if words != "milliseconds?":
         assert "milliseconds" not in str(err.value)
+
+
+def test_a_too_long_synthetic_session_names_both_options_with_their_units():
+    """K36: the refusal reads "--duration 1e+09 s at --fps 30 makes 3e+10 frames", each option beside its
+    own value and unit (it once read "--duration x --fps 3e10")."""
+    from calibration.synth import SynthSettings
+
+    with pytest.raises(CalibrationError) as err:
+        SynthSettings(duration_s=1e9, fps=30.0)
+    msg = str(err.value)
+    assert "--duration 1e+09 s at --fps 30 makes 3e+10 frames" in msg and "at most 1e6 frames" in msg
+    SynthSettings(duration_s=3e4, fps=30.0)  # 9e5 frames, under the bound: accepted
