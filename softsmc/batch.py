@@ -206,7 +206,8 @@ WIDE_MIN = 48
 #: run left to load, goes on on the generic kernel (below it the generic one is faster per run: 4 of the
 #: narrow kernel's 16 lanes, the break-even above). study explain's least-squares chains evaluate six damped
 #: steps at a time: 8 runs and 40 % had put them on the generic kernel, which took 62 % of the kernels' time
-#: in its first 48 evaluator calls; with 5 and 30 % those calls take 19 % less CPU, to the same bits
+#: in its first 48 evaluator calls; with 5 and 30 % those calls, replayed by a one-off script, took 19 % less CPU
+#: (212 -> 172 s), to the same bits
 TAIL_SHARE = 0.3
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
