@@ -133,7 +133,7 @@ def make_evaluator(executor: parallel.Executor) -> search.Evaluator:
     from softsmc import batch
 
     if executor.backend == "threads":
-        return lambda runs: batch.evaluate(list(runs), workers=executor.n_workers)
+        return Remembered(lambda runs: batch.evaluate(list(runs), workers=executor.n_workers))
 
     def evaluate(runs):
         runs = list(runs)
@@ -143,7 +143,51 @@ def make_evaluator(executor: parallel.Executor) -> search.Evaluator:
         out.index = [i for c in chunks for i in c]
         return out.sort_index().reset_index(drop=True)
 
-    return evaluate
+    return Remembered(evaluate)
+
+
+class Remembered:
+    """An evaluator that runs each distinct run once and looks up its repeats.
+
+    A run's metrics are a function of the run alone (:func:`softsmc.batch.evaluate` gives the same bits
+    whichever kernel and whichever other runs share its call; tested), and the staged search asks for the
+    same run again and again: a polish neighbour or a difference step that moves one scheme's own setting
+    leaves the other schemes' runs as they were, a block study's first trial is the best point so far, and
+    the point an own-settings fit composes was run piece by piece. About one run in six of a make explain
+    run repeats an earlier one (Dec 24, counted from its trials). Runs are told apart by their ``repr``
+    (every field, each float to the bit; 0.0 and -0.0 differ). ``evaluated`` counts the runs actually run."""
+
+    def __init__(self, evaluate) -> None:
+        self._evaluate = evaluate
+        self._frames: list[pd.DataFrame] = []
+        self._where: dict[str, tuple[int, int]] = {}  # repr(run) -> (frame, row)
+        self.evaluated = 0
+
+    def __call__(self, runs) -> pd.DataFrame:
+        runs = list(runs)
+        keys = [repr(r) for r in runs]
+        new: dict[str, int] = {}
+        for i, k in enumerate(keys):
+            if k not in self._where and k not in new:
+                new[k] = i
+        if new:
+            df = self._evaluate([runs[i] for i in new.values()]).reset_index(drop=True)
+            f = len(self._frames)
+            self._frames.append(df)
+            self._where.update({k: (f, j) for j, k in enumerate(new)})
+            self.evaluated += len(new)
+        where = [self._where[k] for k in keys]
+        frames = sorted({f for f, _ in where})
+        if len(frames) == 1:
+            return self._frames[frames[0]].iloc[[j for _, j in where]].reset_index(drop=True)
+        parts, order = [], []
+        for f in frames:
+            rows = [(i, j) for i, (g, j) in enumerate(where) if g == f]
+            parts.append(self._frames[f].iloc[[j for _, j in rows]])
+            order += [i for i, _ in rows]
+        out = pd.concat(parts, ignore_index=True)
+        out.index = order
+        return out.sort_index().reset_index(drop=True)
 
 
 def _experiment_module():

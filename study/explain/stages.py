@@ -33,6 +33,15 @@ every scheme alone first, then for the shared configuration:
    from the best point and from the reference, exact values released, then one more cycle. They come
    last so that every stage before runs as it did without them: D can only go down. At make explain's
    budget they take the planted tame table from D = 0.34 to 0.044 (by a reading other than the planted one).
+7. **The reference line** (``own:shared:line:r``, then ``<stage>:shared:line:...``, :func:`reference_line`): a
+   second shared outcome that starts at the reference with each scheme's own settings fitted alone
+   (:func:`own_stage`: a scheme's cells depend on the shared settings and its own alone, so these are separate
+   single-run problems) and goes through stages 3 and 4 beside the TPE's best, in lockstep: the blocks of the
+   shared settings, then :data:`LINE_CYCLES` cycles, each with another own-settings fit between polish and least
+   squares; its studies then join the shared outcome. Its start is the same for every seed: the angle column's
+   odd row (HOSM+FTSM 26.4 degrees, the others 1-3) is an own-settings reading (literal E9, a2 in its window)
+   plus a round horizon from it, where the TPE's best reached it at seed 0 and missed it at seed 1 (D = 1.02
+   without the line).
 
 Every study lives in the one journal; a trial's whole point is its parameters over its study's
 fixed ones (:meth:`study.explain.search.Problem.point`, kept in the study's ``fixed`` attribute), so
@@ -41,6 +50,7 @@ every trial of every stage can be read back as a point of the whole space (:clas
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -63,6 +73,10 @@ GAIN = 0.005
 CYCLES = 3
 #: trials of each block of the coordinate stage: the TPE budget divided by this
 BLOCK_SHARE = 8
+#: runs of one scheme's own-settings fit (:func:`own_stage`) at one point: the TPE budget times this
+OWN_SHARE = 0.5
+#: cycles of the reference line (:func:`reference_line`), at most
+LINE_CYCLES = 2
 
 _COMPLETE = SimpleNamespace(name="COMPLETE")
 
@@ -213,6 +227,18 @@ class Budget:
         return cls(trials)
 
 
+@dataclass(frozen=True)
+class OwnFit:
+    """The own-settings fits of the reference line's cycles (:func:`cycles`, :func:`own_stage`): the per-scheme
+    outcomes (scheme -> outcome) their studies join, runs per scheme, the names of the problems they are for, and
+    how many cycles those problems run (:data:`LINE_CYCLES`)."""
+
+    per: Mapping[str, Outcome]
+    n: int
+    problems: frozenset
+    cycles: int
+
+
 def tpe_stage(store, problems: Sequence[Problem], evaluate, budget: Budget, *, sampler: str, seed: int,
               resume: bool, batch: int, bar=None, enqueue: Sequence[Mapping] = (),
               budget_s: float | None = None) -> list[Outcome]:
@@ -247,15 +273,17 @@ def blocks(space: Space, schemes: Sequence[str], names: Sequence[str] | None = N
 
 
 def block_stage(store, outcomes: Sequence[Outcome], evaluate, *, trials: int, seed: int, resume: bool, batch: int,
-                schemes: Sequence[str], bar=None, rounds: int = 1) -> None:
+                schemes: Sequence[str], bar=None, rounds: int = 1, shared_only: Sequence[str] = ()) -> None:
     """Block coordinate descent with TPE: for each block of :func:`blocks` in turn, a TPE study of that
     block's parameters alone (``trials`` trials, the current best point first), everything else held at
     the best point so far; ``rounds`` passes. A reading that moves a few settings away from the reference
     (exact zeros kept) is in reach of it, where a draw of every setting at once moves them all. The
     outcomes' i-th blocks run in lockstep. ``schemes`` (all the study's) decide which settings are a
-    scheme's own (:func:`own`), also for an outcome that fits one scheme alone."""
+    scheme's own (:func:`own`), also for an outcome that fits one scheme alone. The outcomes of the problems
+    named in ``shared_only`` skip the schemes' own blocks (:func:`own_stage` fits those)."""
     for r in range(rounds):
-        plans = [blocks(o.problem.space, schemes, o.problem.searched) for o in outcomes]
+        plans = [[(g, ns) for g, ns in blocks(o.problem.space, schemes, o.problem.searched)
+                  if o.problem.name not in shared_only or not g.startswith("own:")] for o in outcomes]
         for i in range(max((len(p) for p in plans), default=0)):
             pairs, owners, counts = [], [], []
             for outcome, plan in zip(outcomes, plans, strict=True):
@@ -357,7 +385,10 @@ def lsq_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume
 
 
 def _reference_trial(outcome: Outcome) -> TrialView | None:
-    """The reference reading of ``outcome``: its TPE study's first trial."""
+    """The reference reading of ``outcome``: its TPE study's first trial (none for the reference line, which
+    starts from the shared study's: :func:`reference_line`)."""
+    if outcome.problem.name.endswith(f":{LINE}"):
+        return None
     return next((t for t in outcome.trials if t.study == outcome.main.study_name and t.number == 0), None)
 
 
@@ -378,17 +409,25 @@ def _run_chains(store, plans: Sequence[tuple], evaluate, *, resume: bool, batch:
 
 
 def cycles(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, resume: bool, batch: int, bar=None,
-           n: int = CYCLES, tag: str = "") -> None:
+           n: int = CYCLES, tag: str = "", own_fit: OwnFit | None = None) -> None:
     """Up to ``n`` cycles of :func:`polish_stage` then one least-squares chain from the best point
     (:func:`lsq_stage` with ``final``): a discrete change moves the continuous optimum, and a continuous
     move can make another discrete change pay. An outcome whose cycle lowered D by less than :data:`GAIN`
-    (relative) stops. ``tag`` tells a later set of cycles' studies from an earlier one's."""
+    (relative) stops. ``tag`` tells a later set of cycles' studies from an earlier one's. ``own_fit`` puts
+    :func:`own_stage` between the polish and the chain for the outcomes of its problems, which run at most its
+    number of cycles."""
     live = list(outcomes)
     for c in range(n):
+        if own_fit is not None:
+            live = [o for o in live if o.problem.name not in own_fit.problems or c < own_fit.cycles]
         if not live:
             return
         before = [o.best.value if o.best is not None else math.inf for o in live]
         polish_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, tag=f"{tag}c{c}-")
+        fitted = [o for o in live if own_fit is not None and o.problem.name in own_fit.problems]
+        if fitted:
+            own_stage(store, fitted, own_fit.per, evaluate, n=own_fit.n, seed=seed + 10 * c, resume=resume,
+                      batch=batch, bar=bar, tag=f"{tag}c{c}")
         lsq_stage(store, live, evaluate, seed=seed + 10 * c, resume=resume, batch=batch, bar=bar, final=True,
                   tag=f"{tag}c{c}-")
         live = [o for o, b in zip(live, before, strict=True) if o.best is not None and o.best.value < (1.0 - GAIN) * b]
@@ -407,6 +446,142 @@ def sparse_stage(store, outcomes: Sequence[Outcome], evaluate, *, seed: int, res
             starts.append(ref)
         plans += [(outcome, start, f"sparse{i}", seed + 400 + i, True) for i, start in enumerate(starts)]
     _run_chains(store, plans, evaluate, resume=resume, batch=batch, bar=bar, iterations=iterations, sparse=True)
+
+
+# ---------------------------------------------------------------- each scheme's own settings, alone
+def own_candidates(space: Space, point: Mapping[str, object], names: Sequence[str], n: int, seed: int) -> list[dict]:
+    """About ``n`` points that differ from ``point`` in ``names`` alone (one scheme's own settings): the point
+    itself, then every discrete reading of ``names`` (the product of each categorical's choices and each
+    mixture's exact-value choices) with the point's continuous values, and for each reading whose continuous
+    settings are free (a mixture on its range) a Latin hypercube of them over their ranges (uniform, in log for
+    ``log-float``; ``seed`` seeds it), the same number of points for each such reading."""
+    params = [space[x] for x in names]
+    discrete = [(p.name, list(p.choices)) if p.kind == "categorical" else (p.exact_name, p.exact_choices)
+                for p in params if p.kind == "categorical" or p.exact]
+    readings = [dict(zip([d[0] for d in discrete], combo, strict=True))
+                for combo in itertools.product(*(d[1] for d in discrete))]
+    out = _unique([dict(point)] + [{**point, **r} for r in readings])
+    numeric = [p for p in params if p.kind != "categorical"]
+
+    def free(p: Param, reading: Mapping[str, object]) -> bool:
+        return not p.exact or reading.get(p.exact_name, point.get(p.exact_name)) == Param.RANGE
+
+    open_readings = [(r, [p for p in numeric if free(p, r)]) for r in readings]
+    open_readings = [(r, ps) for r, ps in open_readings if ps]
+    if not open_readings:
+        return out
+    from scipy.stats import qmc
+
+    m = max(2, (n - len(out)) // len(open_readings))
+    rng = qmc.LatinHypercube(d=len(numeric), seed=seed)
+    for r, ps in open_readings:
+        for u in rng.random(m):
+            q = {**point, **r}
+            for p, x in zip(numeric, u, strict=True):
+                if p in ps:
+                    q[p.name] = _from_unit(p, float(x))
+            out.append(q)
+    return _unique(out)
+
+
+def _unique(points: Sequence[dict]) -> list[dict]:
+    """``points`` without repeats, in order."""
+    seen, out = set(), []
+    for q in points:
+        key = json.dumps(q, sort_keys=True, default=str)
+        if key not in seen:
+            seen.add(key)
+            out.append(q)
+    return out
+
+
+def _from_unit(p: Param, u: float):
+    """The value at ``u`` in [0, 1] of ``p``'s range (log scale for ``log-float``; an ``int`` rounds down)."""
+    if p.kind == "log-float":
+        return float(math.exp(math.log(p.low) + u * (math.log(p.high) - math.log(p.low))))
+    if p.kind == "int":
+        return int(min(p.high, p.low + math.floor(u * (p.high - p.low + 1))))
+    return float(p.low + u * (p.high - p.low))
+
+
+def own_stage(store, outcomes: Sequence[Outcome], per: Mapping[str, Outcome], evaluate, *, n: int, seed: int,
+              resume: bool, batch: int, bar=None, tag: str = "", starts: Sequence[Mapping] | None = None) -> None:
+    """Each scheme's own settings (:func:`own`: its gains and errata, which move no other scheme) fitted alone at
+    the best point of each outcome (or at ``starts``, one point per outcome). D² is a mean over cells and a
+    scheme's cells depend on the shared settings and its own alone, so for a given shared point the schemes'
+    own settings are separate problems, each a run per trial where a shared trial is one run per scheme:
+    each scheme's :func:`own_candidates` (``n`` runs) go to a study of the per-scheme problem (``per``: scheme ->
+    its outcome, to which the study is appended; ``own:per-scheme:<scheme>:<outcome>-<tag>``), and the point with
+    every scheme's best own settings is then evaluated as one trial of ``own:<outcome>:<tag>``, appended to the
+    outcome. The point's own values are each scheme's first candidate, so its D is no higher than the start's.
+    A narrow reading of one scheme's own settings (literal E9 with a2 in its window of about 0.06) is then
+    reached wherever the shared settings allow it, where a draw or a step of all settings at once misses it."""
+    jobs = []  # (outcome, start, [(scheme, its own sampled names, its study)])
+    pairs, counts = [], []
+    for k, outcome in enumerate(outcomes):
+        problem = outcome.problem
+        start = starts[k] if starts is not None else (outcome.best.params if outcome.best is not None else None)
+        if start is None or len(problem.schemes) < 2:
+            continue
+        searched = set(problem.space.names if problem.searched is None else problem.searched)
+        subs = []
+        for i, (s, names) in enumerate(own(problem.space, problem.schemes).items()):
+            names = tuple(x for x in names if x in searched)
+            if not names or s not in per:
+                continue
+            cand = own_candidates(problem.space, start, names, n, seed + 500 + i)
+            owned = _names_of(problem.space, names)
+            sub = replace(per[s].problem, name=f"own:{per[s].problem.name}:{problem.name}-{tag}", searched=names,
+                          fixed={key: v for key, v in start.items() if key not in owned})
+            st = search.open_study(store, sub, "fixed", seed + 500 + i, resume, enqueue=cand, with_reference=False)
+            subs.append((s, owned, st))
+            pairs.append((st, sub))
+            counts.append(len(cand))
+        jobs.append((outcome, dict(start), subs))
+    if pairs:
+        # a candidate is one run where a shared trial is one per scheme: as many runs per call as a shared batch
+        runs = max(len(o.problem.schemes) for o in outcomes)
+        search.run_studies(pairs, evaluate, trials=counts, budget_s=None, batch=batch * runs, bar=bar)
+    pairs, owners = [], []
+    for outcome, start, subs in jobs:
+        point = dict(start)
+        for s, owned, st in subs:
+            per[s].studies.append(st)
+            done = [t for t in st.get_trials(deepcopy=False) if t.state.name == "COMPLETE" and t.value is not None]
+            if done:
+                best = min(done, key=lambda t: (t.value, t.number))
+                point.update({key: v for key, v in best.params.items() if key in owned})
+        sub = replace(outcome.problem, name=f"own:{outcome.problem.name}:{tag}")
+        pairs.append((search.open_study(store, sub, "fixed", seed + 500, resume, enqueue=[point],
+                                        with_reference=False), sub))
+        owners.append(outcome)
+    if pairs:
+        search.run_studies(pairs, evaluate, trials=1, budget_s=None, batch=batch, bar=bar)
+        for (st, _), outcome in zip(pairs, owners, strict=True):
+            outcome.studies.append(st)
+
+
+#: the name suffix of the reference line's problem (:func:`reference_line`)
+LINE = "line"
+
+
+def reference_line(store, main: Outcome, per: Mapping[str, Outcome], evaluate, *, n: int, seed: int, resume: bool,
+                   batch: int, bar=None) -> Outcome | None:
+    """The start of the reference line: a second shared outcome (its problem ``<shared>:line``, so its studies
+    are the shared study's in the journal) whose first point is the reference (the shared TPE study's first
+    trial) with each scheme's own settings fitted alone (:func:`own_stage`). The blocks of the shared settings and
+    :data:`LINE_CYCLES` cycles refine it beside the TPE's best, in lockstep, its cycles with :func:`own_stage`
+    between polish and least squares; its studies then join the shared outcome. The reference is the same point
+    for every seed, and the printed table's odd row (HOSM+FTSM at 26.4 degrees where the others print 1-3)
+    lies a few discrete settings from it (literal E9, a2 in its window, a round horizon), which the TPE's best
+    reaches or not depending on the seed (seed 1: D = 1.02 without the line)."""
+    ref = _reference_trial(main)
+    if ref is None:
+        return None
+    line = Outcome(replace(main.problem, name=f"{main.problem.name}:{LINE}"), [])
+    own_stage(store, [line], per, evaluate, n=n, seed=seed, resume=resume, batch=batch, bar=bar, tag="r",
+              starts=[ref.params])
+    return line if line.best is not None else None
 
 
 def per_scheme_problems(shared: Problem) -> list[Problem]:
@@ -430,7 +605,7 @@ def reload(store, shared: Problem) -> list[Outcome]:
     out = []
     for p in [shared, *per_scheme_problems(shared)]:
         mine = [n for n in names if n == p.name or any(n.startswith(f"{k}:{p.name}:") for k in
-                                                        ("block", "polish", "refine", "lsq"))]
+                                                        ("block", "polish", "refine", "lsq", "own"))]
         if p.name not in mine:
             raise search.StudyError(f"--resume: the journal holds no study {p.name!r}")
         mine.remove(p.name)
@@ -458,13 +633,20 @@ def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, se
     bests = {o.problem.schemes[0]: dict(o.best.params) for o in per if o.best is not None}
     combos = combinations(shared.space, reference, bests) if len(bests) > 1 else []
     (main,) = tpe_stage(store, [shared], evaluate, budget, sampler=sampler, enqueue=combos, budget_s=half, **kw)
-    lsq_stage(store, [main], evaluate, **kw)
-    block_stage(store, [main], evaluate, trials=blocks_n, schemes=shared.schemes, **kw)
-    cycles(store, [main], evaluate, **kw)
+    per_by = {o.problem.schemes[0]: o for o in per}
+    n_own = max(8, round(budget.tpe * OWN_SHARE))
+    line = reference_line(store, main, per_by, evaluate, n=n_own, **kw)
+    outs = [main] + ([line] if line is not None else [])
+    lines = frozenset(o.problem.name for o in outs[1:])
+    lsq_stage(store, [main], evaluate, **kw)  # the line starts from a fit already: its chains are in its cycles
+    block_stage(store, outs, evaluate, trials=blocks_n, schemes=shared.schemes, shared_only=lines, **kw)
+    cycles(store, outs, evaluate, own_fit=OwnFit(per_by, n_own, lines, LINE_CYCLES), **kw)
     before = main.best.value
     sparse_stage(store, [main], evaluate, **kw)
     if main.best.value < (1.0 - GAIN) * before:  # a sparse step moved the point: its discrete choices again
         cycles(store, [main], evaluate, n=1, tag="s", **{**kw, "seed": seed + 1000})
+    if line is not None:  # the line's studies are the shared study's (their names say which line)
+        main.studies.extend(line.studies)
     # resumed, a stage may open fewer studies than the run before did (a polish that stops a round earlier):
     # every study in the journal is part of the search
     return reload(store, shared) if resume else [main, *per]
@@ -472,8 +654,9 @@ def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, se
 
 def total_trials(budget: Budget, shared: Problem) -> int:
     """Trials the stages add, estimated for a progress bar: TPE, blocks, polish (four rounds of the reference
-    point's neighbours) and least squares (the first chains and one per cycle, :data:`study.explain.lsq.ITERATIONS`
-    iterations over half the continuous settings) for the shared study and each scheme."""
+    point's neighbours), the reference line's own-settings fits and least squares (the first chains and one per
+    cycle, :data:`study.explain.lsq.ITERATIONS` iterations over half the continuous settings) for the shared study
+    (both lines) and each scheme."""
     space = shared.space
     ref = space.reference(shared.base)
     polish = 4 * (len(neighbours(space, ref)) + sum(
@@ -482,6 +665,11 @@ def total_trials(budget: Budget, shared: Problem) -> int:
     n_blocks = len(blocks(space, shared.schemes)) + sum(
         len(blocks(space, shared.schemes, relevant(space, s))) for s in shared.schemes)
     cont = sum(1 for p in space.params if p.kind in ("float", "log-float"))
-    chains = (LSQ_READINGS + 1 + CYCLES) * (len(shared.schemes) + 1) + 2  # + the two sparse chains
-    return ((len(shared.schemes) + 1) * budget.tpe + polish + per_block * n_blocks
-            + chains * lsq.ITERATIONS * (cont // 2 + len(lsq.DAMPING)))
+    shared_polish = 2 * LINE_CYCLES * len(neighbours(space, ref))
+    shared_blocks = len(blocks(space, shared.schemes))
+    chains = (LSQ_READINGS + 1 + CYCLES) * (len(shared.schemes) + 1) + LINE_CYCLES + 2  # + the line's, the sparse
+    # the reference line (stage 7): the shared polish and blocks once more, and its own-settings fits
+    n_own = max(8, round(budget.tpe * OWN_SHARE))
+    own_fits = (1 + LINE_CYCLES) * n_own * sum(1 for ns in own(space, shared.schemes).values() if ns)
+    return ((len(shared.schemes) + 1) * budget.tpe + polish + shared_polish + per_block * (n_blocks + shared_blocks)
+            + own_fits + chains * lsq.ITERATIONS * (cont // 2 + len(lsq.DAMPING)))

@@ -342,3 +342,28 @@ def test_batch_tpe_sampler_samples_what_optunas_tpe_samples():
     ours, sampler = params(cls)
     assert ours == params(optuna.samplers.TPESampler)[0] and len(ours) == 48
     assert sum(len(m) for m in sampler._converted.values()) >= 38  # finished trials were kept, not reconverted
+
+
+def test_a_remembered_evaluator_runs_each_run_once_and_returns_the_same_rows():
+    """The staged search asks for the same run again and again; the evaluator runs it once and looks up its
+    repeats, rows in the order asked and equal to the bit to those of a fresh evaluation."""
+    from study.explain.command import Remembered
+
+    cfg = config.load(sets=["simulation.T=0.5"])
+    a, b = cfg.batch_run("hosm-lsm"), cfg.batch_run("proposed")
+    c = config.load(sets=["simulation.T=0.5", "simulation.q0=0.01"]).batch_run("proposed")
+    zero = config.load(sets=["simulation.T=0.5", "simulation.q0=-0.0"]).batch_run("hosm-lsm")
+    calls = []
+
+    def counted(runs):
+        calls.append(len(runs))
+        return batch.evaluate(list(runs))
+
+    ev = Remembered(counted)
+    first = ev([a, b, a])
+    assert calls == [2] and ev.evaluated == 2  # a repeat inside one call is run once
+    pd.testing.assert_frame_equal(first, batch.evaluate([a, b, a]))
+    again = ev([c, b, zero, a])  # two new runs (q0 = -0.0 is not q0 = 0.0), two looked up, across frames
+    assert calls == [2, 2] and ev.evaluated == 4
+    pd.testing.assert_frame_equal(again, batch.evaluate([c, b, zero, a]))
+    assert ev([b, a]).equals(first.iloc[[1, 0]].reset_index(drop=True)) and calls == [2, 2]

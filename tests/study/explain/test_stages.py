@@ -355,3 +355,62 @@ def test_a_schemes_own_best_may_come_from_the_shared_trials(tmp_path, base):
     assert report.scheme_distance(good, "hosm-lsm", shared) == pytest.approx(math.log(25.0))
     worse = stages.TrialView("shared", 8, 9.0, {}, {"rmse_angle_deg:proposed": 3.0, "diverged:proposed": False})
     assert report.own_best(_Outcome(per, [own]), [_Outcome(shared, [worse])]) is own
+
+
+# ---------------------------------------------------------------- each scheme's own settings, alone
+def test_own_candidates_cover_each_reading_and_stratify_the_range(tmp_path, base):
+    s = _space(tmp_path, MIXTURE, base)
+    point = {**s.reference(base), "E9": "reference", "a2": 0.75}
+    cand = stages.own_candidates(s, point, ("E9", "a2"), 21, seed=3)
+    assert cand[0] == point  # the point itself first: the fit can only keep or lower its D
+    assert cand[1] == {**point, "E9": "literal"}  # each other reading with the point's a2 (its own is cand[0])
+    moved = {k for c in cand for k in c if c[k] != point[k]}
+    assert moved == {"E9", "a2"}  # nothing but the scheme's own settings moves
+    for e9 in ("reference", "literal"):
+        a2 = sorted(c["a2"] for c in cand[2:] if c["E9"] == e9 and c["a2"] != 0.75)
+        assert len(a2) == 9  # (21 - 2) // 2 per reading (the point and the other reading first)
+        # a Latin hypercube: one point in each ninth of [0.55, 0.95]
+        assert [int((a - 0.55) / (0.4 / 9)) for a in a2] == list(range(9))
+    # a mixture on an exact value has no continuous value to draw: that reading is a single point
+    mix = stages.own_candidates(s, point, ("qh2_0",), 10, seed=0)
+    exact = [c for c in mix if c["qh2_0:exact"] == 0.0]
+    ranged = [c for c in mix if c["qh2_0:exact"] == "range"]
+    assert len(exact) == 1 and len(ranged) == 9 and all(-0.5 <= c["qh2_0"] <= 0.5 for c in ranged)
+    # log-float: uniform in log
+    logs = sorted(c["sigma"] for c in stages.own_candidates(s, point, ("sigma",), 12, seed=1)[1:])
+    assert [int(math.log(v / 0.002) / (math.log(100.0) / len(logs))) for v in logs] == list(range(len(logs)))
+
+
+def test_own_fit_solves_each_scheme_alone_and_their_sum_is_the_shared_d(tmp_path, base):
+    """D² is a mean over cells and a scheme's cells depend on the shared settings and its own alone: the
+    point made of every scheme's best own settings has the D that their separate fits add up to, no more
+    than the start's."""
+    from study.explain import objective, search
+
+    s = _space(tmp_path, MIXTURE, base)
+    paper = objective.Paper({"hosm-ftsm": {"rmse_angle_deg": 4.0}, "proposed": {"rmse_angle_deg": 0.5}})
+    shared = search.Problem("shared", ("hosm-ftsm", "proposed"), ("rmse_angle_deg",), paper, s, base)
+    per = {p.schemes[0]: stages.Outcome(p) for p in stages.per_scheme_problems(shared)}
+    evaluate = lambda runs: batch.evaluate(list(runs))  # noqa: E731
+    store = optuna.storages.InMemoryStorage()
+    ref = s.reference(base)
+    (start,) = search.evaluate_points(shared, [ref], evaluate)
+    line = stages.Outcome(replace(shared, name="shared:line"))
+    stages.own_stage(store, [line], per, evaluate, n=8, seed=0, resume=False, batch=4, starts=[ref], tag="r")
+    (ftsm,), (prop,) = per["hosm-ftsm"].studies, per["proposed"].studies
+    assert ftsm.study_name == "own:per-scheme:hosm-ftsm:shared:line-r"
+    best = {}
+    for name, st in (("hosm-ftsm", ftsm), ("proposed", prop)):
+        trials = st.get_trials(deepcopy=False)
+        assert {k for t in trials for k in t.params} == ({"E9", "a2"} if name == "hosm-ftsm" else {"sigma"})
+        best[name] = min(trials, key=lambda t: t.value)
+    composite = line.best
+    assert composite.study == "own:shared:line:r"
+    assert composite.params["E9"] == best["hosm-ftsm"].params["E9"]
+    assert composite.params["sigma"] == best["proposed"].params["sigma"]
+    want = math.sqrt((best["hosm-ftsm"].value ** 2 + best["proposed"].value ** 2) / 2)
+    assert composite.value == pytest.approx(want, rel=1e-12)
+    assert composite.value < start["value"]  # a2, E9 and sigma move D here
+    for name in best:  # each scheme's first candidate is the start's own settings: its fit is no worse
+        first = per[name].studies[0].get_trials(deepcopy=False)[0]
+        assert best[name].value <= first.value
