@@ -153,8 +153,9 @@ class Remembered:
     whichever kernel and whichever other runs share its call; tested), and the staged search asks for the
     same run again and again: a polish neighbour or a difference step that moves one scheme's own setting
     leaves the other schemes' runs as they were, a block study's first trial is the best point so far, and
-    the point an own-settings fit composes was run piece by piece. About one run in six of a make explain
-    run repeats an earlier one (Dec 24, counted from its trials). Runs are told apart by their ``repr``
+    the point an own-settings fit composes was run piece by piece: 22 % of the least-squares runs of make
+    explain's angle-only run repeat an earlier one (Dec 24, counted from its trials). Runs are told apart by
+    their ``repr``
     (every field, each float to the bit; 0.0 and -0.0 differ). ``evaluated`` counts the runs actually run."""
 
     def __init__(self, evaluate) -> None:

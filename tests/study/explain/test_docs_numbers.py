@@ -47,16 +47,19 @@ def test_the_quoted_planted_distances_are_the_committed_ones():
         assert f"{r['plant']}: D = {r['D']:.3g}" in text, r["plant"]
 
 
-def test_the_previous_best_reading_still_gives_its_quoted_distance():
-    """docs/explain/previous_best.toml, the best shared reading of the previous search (kept because this
-    version's search ends above it), re-run by this version: the D that docs/reproduction.md quotes for it."""
+@pytest.mark.parametrize("name, quoted", [("previous_best.toml", 0.4586), ("seed1_best.toml", 0.4407)])
+def test_a_kept_reading_still_gives_its_quoted_distance(name, quoted):
+    """docs/explain/previous_best.toml (the best shared reading of the previous search) and seed1_best.toml
+    (the all-targets best of this version's search at --seed 1, closer than the committed seed-0 run's), kept
+    because they are closer to Table 2 than docs/explain/best.toml, re-run by this version: the D that
+    docs/reproduction.md quotes for each."""
     from softsmc import batch
     from study.explain import objective
     from study.simulation import config
 
-    cfg = config.load(EXPLAIN / "previous_best.toml")
+    cfg = config.load(EXPLAIN / name)
     m = batch.evaluate([cfg.batch_run(s) for s in cfg.schemes])
     m.insert(0, "scheme", list(cfg.schemes))
     d = objective.distance(m, objective.Paper.read(), objective.TARGETS)
-    assert d == pytest.approx(0.4586, abs=5e-4)
+    assert d == pytest.approx(quoted, abs=5e-4)
     assert f"D = {d:.3g}" in _text("docs/reproduction.md")
