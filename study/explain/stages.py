@@ -39,7 +39,7 @@ every scheme alone first, then for the shared configuration:
    single-run problems) and goes through stages 3 and 4 beside the TPE's best, in lockstep: the blocks of the
    shared settings, then :data:`LINE_CYCLES` cycles, each with another own-settings fit between polish and least
    squares; its studies then join the shared outcome. Its start is the same for every seed: the angle column's
-   odd row (HOSM+FTSM 26.4 degrees, the others 1-3) is an own-settings reading (literal E9, a2 in its window)
+   odd row (HOSM+FTSM an order of magnitude above the others) is an own-settings reading (literal E9, a2 in its window)
    plus a round horizon from it, where the TPE's best reached it at seed 0 and missed it at seed 1 (D = 1.02
    without the line).
 
@@ -572,7 +572,7 @@ def reference_line(store, main: Outcome, per: Mapping[str, Outcome], evaluate, *
     trial) with each scheme's own settings fitted alone (:func:`own_stage`). The blocks of the shared settings and
     :data:`LINE_CYCLES` cycles refine it beside the TPE's best, in lockstep, its cycles with :func:`own_stage`
     between polish and least squares; its studies then join the shared outcome. The reference is the same point
-    for every seed, and the printed table's odd row (HOSM+FTSM at 26.4 degrees where the others print 1-3)
+    for every seed, and the printed table's odd row (HOSM+FTSM an order of magnitude above the others)
     lies a few discrete settings from it (literal E9, a2 in its window, a round horizon), which the TPE's best
     reaches or not depending on the seed (seed 1: D = 1.02 without the line)."""
     ref = _reference_trial(main)
