@@ -28,17 +28,20 @@ every scheme alone first, then for the shared configuration:
    :data:`CYCLES` times, the polish and then one least-squares chain from the best point (a discrete
    change moves the continuous optimum, and a continuous move can make another discrete change pay),
    until a cycle lowers D by less than :data:`GAIN`.
-6. **Sparse chains** (``lsq:shared:sparse<i>``, the shared study only, :func:`sparse_stage`): sparse
+6. **Sparse chains** (``lsq:shared:sparse<i>``, the shared outcomes only, :func:`sparse_stage`): sparse
    least-squares chains (:mod:`study.explain.lsq`, steps that move a few settings, chosen by the whole D)
-   from the best point and from the reference, exact values released, then one more cycle. They come
+   from the best point and from the reference, exact values released (the reference line: from its best
+   point), then one more cycle for an outcome they moved. They come
    last so that every stage before runs as it did without them: D can only go down. At make explain's
    budget they take the planted tame table from D = 0.34 to 0.044 (by a reading other than the planted one).
 7. **The reference line** (``own:shared:line:r``, then ``<stage>:shared:line:...``, :func:`reference_line`): a
    second shared outcome that starts at the reference with each scheme's own settings fitted alone
    (:func:`own_stage`: a scheme's cells depend on the shared settings and its own alone, so these are separate
-   single-run problems) and goes through stages 3 and 4 beside the TPE's best, in lockstep: the blocks of the
-   shared settings, then :data:`LINE_CYCLES` cycles, each with another own-settings fit between polish and least
-   squares; its studies then join the shared outcome. Its start is the same for every seed: the angle column's
+   single-run problems) and goes through stages 2 to 6 beside the TPE's best, in lockstep: one least-squares
+   chain from that start, the blocks of the shared settings, :data:`LINE_CYCLES` cycles, each with another
+   own-settings fit between polish and least squares, and one sparse chain from its best point (then one more
+   cycle if it moved it); its studies then join the shared outcome. Its sparse chain took the seed-2 angle-only line
+   from D = 0.439 to 0.271 (docs/reproduction.md). Its start is the same for every seed: the angle column's
    odd row (HOSM+FTSM an order of magnitude above the others) is an own-settings reading (literal E9, a2 in its window)
    plus a round horizon from it, where the TPE's best reached it at seed 0 and missed it at seed 1 (D = 1.02
    without the line).
@@ -569,9 +572,10 @@ def reference_line(store, main: Outcome, per: Mapping[str, Outcome], evaluate, *
                    batch: int, bar=None) -> Outcome | None:
     """The start of the reference line: a second shared outcome (its problem ``<shared>:line``, so its studies
     are the shared study's in the journal) whose first point is the reference (the shared TPE study's first
-    trial) with each scheme's own settings fitted alone (:func:`own_stage`). The blocks of the shared settings and
-    :data:`LINE_CYCLES` cycles refine it beside the TPE's best, in lockstep, its cycles with :func:`own_stage`
-    between polish and least squares; its studies then join the shared outcome. The reference is the same point
+    trial) with each scheme's own settings fitted alone (:func:`own_stage`). One least-squares chain, the blocks of
+    the shared settings, :data:`LINE_CYCLES` cycles and one sparse chain refine it beside the TPE's best, in
+    lockstep (:func:`staged`), its cycles with :func:`own_stage` between polish and least squares; its studies then
+    join the shared outcome. The reference is the same point
     for every seed, and the printed table's odd row (HOSM+FTSM an order of magnitude above the others)
     lies a few discrete settings from it (literal E9, a2 in its window, a round horizon), which the TPE's best
     reaches or not depending on the seed (seed 1: D = 1.02 without the line)."""
@@ -638,13 +642,14 @@ def staged(store, shared: Problem, evaluate, budget: Budget, *, sampler: str, se
     line = reference_line(store, main, per_by, evaluate, n=n_own, **kw)
     outs = [main] + ([line] if line is not None else [])
     lines = frozenset(o.problem.name for o in outs[1:])
-    lsq_stage(store, [main], evaluate, **kw)  # the line starts from a fit already: its chains are in its cycles
+    lsq_stage(store, outs, evaluate, **kw)  # the line: one chain, from its own-settings fit
     block_stage(store, outs, evaluate, trials=blocks_n, schemes=shared.schemes, shared_only=lines, **kw)
     cycles(store, outs, evaluate, own_fit=OwnFit(per_by, n_own, lines, LINE_CYCLES), **kw)
-    before = main.best.value
-    sparse_stage(store, [main], evaluate, **kw)
-    if main.best.value < (1.0 - GAIN) * before:  # a sparse step moved the point: its discrete choices again
-        cycles(store, [main], evaluate, n=1, tag="s", **{**kw, "seed": seed + 1000})
+    before = [o.best.value for o in outs]
+    sparse_stage(store, outs, evaluate, **kw)  # the line: one chain, from its best point
+    moved = [o for o, b in zip(outs, before, strict=True) if o.best.value < (1.0 - GAIN) * b]
+    if moved:  # a sparse step moved the point: its discrete choices again
+        cycles(store, moved, evaluate, n=1, tag="s", **{**kw, "seed": seed + 1000})
     if line is not None:  # the line's studies are the shared study's (their names say which line)
         main.studies.extend(line.studies)
     # resumed, a stage may open fewer studies than the run before did (a polish that stops a round earlier):
@@ -667,7 +672,7 @@ def total_trials(budget: Budget, shared: Problem) -> int:
     cont = sum(1 for p in space.params if p.kind in ("float", "log-float"))
     shared_polish = 2 * LINE_CYCLES * len(neighbours(space, ref))
     shared_blocks = len(blocks(space, shared.schemes))
-    chains = (LSQ_READINGS + 1 + CYCLES) * (len(shared.schemes) + 1) + LINE_CYCLES + 2  # + the line's, the sparse
+    chains = (LSQ_READINGS + 1 + CYCLES) * (len(shared.schemes) + 1) + LINE_CYCLES + 4  # + the line's, the sparse
     # the reference line (stage 7): the shared polish and blocks once more, and its own-settings fits
     n_own = max(8, round(budget.tpe * OWN_SHARE))
     own_fits = (1 + LINE_CYCLES) * n_own * sum(1 for ns in own(space, shared.schemes).values() if ns)

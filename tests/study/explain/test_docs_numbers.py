@@ -50,7 +50,8 @@ def test_the_quoted_planted_distances_are_the_committed_ones():
 @pytest.mark.parametrize("name, quoted", [("previous_best.toml", 0.4586), ("seed1_best.toml", 0.4407)])
 def test_a_kept_reading_still_gives_its_quoted_distance(name, quoted):
     """docs/explain/previous_best.toml (the best shared reading of the previous search) and seed1_best.toml
-    (the all-targets best of this version's search at --seed 1, closer than the committed seed-0 run's), kept
+    (the all-targets best of this version's search at --seed 1 before the reference line had its chains, closer than
+    the committed seed-0 run's), kept
     because they are closer to Table 2 than docs/explain/best.toml, re-run by this version: the D that
     docs/reproduction.md quotes for each."""
     from softsmc import batch

@@ -260,6 +260,8 @@ def test_a_planted_singular_reading_is_recovered(tmp_path):
     trials = pd.read_parquet(out / "trials.parquet")
     assert {"per-scheme:hosm-ftsm", "per-scheme:proposed", "shared"} <= set(trials["problem"])
     assert "lsq:shared:sparse0" in set(trials["study"])  # the last stage: sparse chains of the shared study
+    # the reference line: its own-settings start, one least-squares chain from it, one sparse chain from its best
+    assert {"own:shared:line:r", "lsq:shared:line:0", "lsq:shared:line:sparse0"} <= set(trials["study"])
     # the physics of the singular run is reported, and judged unphysical
     mech = pd.read_csv(out / "mechanisms.csv")
     row = mech[(mech["scheme"] == "hosm-ftsm") & (mech["reading"] == "shared best")].iloc[0]
