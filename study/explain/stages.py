@@ -40,8 +40,8 @@ every scheme alone first, then for the shared configuration:
    single-run problems) and goes through stages 2 to 6 beside the TPE's best, in lockstep: one least-squares
    chain from that start, the blocks of the shared settings, :data:`LINE_CYCLES` cycles, each with another
    own-settings fit between polish and least squares, and one sparse chain from its best point (then one more
-   cycle if it moved it); its studies then join the shared outcome. Its sparse chain took the seed-2 angle-only line
-   from D = 0.439 to 0.271 (docs/reproduction.md). Its start is the same for every seed: the angle column's
+   cycle if it moved it); its studies then join the shared outcome (docs/reproduction.md: what the two chains did
+   at three seeds). Its start is the same for every seed: the angle column's
    odd row (HOSM+FTSM an order of magnitude above the others) is an own-settings reading (literal E9, a2 in its window)
    plus a round horizon from it, where the TPE's best reached it at seed 0 and missed it at seed 1 (D = 1.02
    without the line).
