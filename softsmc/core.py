@@ -41,6 +41,7 @@ from softsmc import controllers as ctl
 from softsmc import parts
 from softsmc._jit import JIT_DISABLED, inline_kernel, kernel
 from softsmc.disturbances import CHANNELS, Disturbance, disturbance
+from softsmc.elementary import float_bits
 from softsmc.params import Limits, PlantParams
 from softsmc.plant import acceleration, inertia, input_from_tau, tau_from_input
 from softsmc.signals import (
@@ -75,6 +76,7 @@ __all__ = [
 #: holds zeros and everything below 2^(HIST_E_LO - 1); the last bin everything above.
 HIST_E_LO, HIST_SUB, HIST_OCTAVES = -60, 16, 80
 HIST_BINS = HIST_SUB * HIST_OCTAVES
+_HIST_SUB_BITS = HIST_SUB.bit_length() - 1  # HIST_SUB is a power of two: its bins are mantissa bits
 
 
 def hist_upper_edge(k: int) -> float:
@@ -340,6 +342,15 @@ def in_bounds(q: float, qdot: float, P) -> bool:
 
 
 @inline_kernel
+def hist_bin(du: float) -> int:
+    """The bin of ``du > 0`` (HIST_E_LO): frexp's exponent and top mantissa bits read off the bit pattern."""
+    bits = float_bits(du)
+    ex = (bits >> 52) - 1022  # du = m 2^ex, 0.5 <= m < 1 for a normal du (a subnormal lands in bin 0 either way)
+    b = (ex - HIST_E_LO) * HIST_SUB + ((bits >> (52 - _HIST_SUB_BITS)) & (HIST_SUB - 1))
+    return min(max(b, 0), HIST_BINS - 1)
+
+
+@inline_kernel
 def _statistics(stats, hist, k: int, u_prev: float, q: float, st, P) -> None:
     """The statistics policy of :func:`closed_loop`: every step's contribution at full resolution."""
     u, p = st.u, st.p
@@ -350,9 +361,7 @@ def _statistics(stats, hist, k: int, u_prev: float, q: float, st, P) -> None:
             stats[Stat.max_du] = du
         b = 0
         if du > 0.0:
-            mant, ex = math.frexp(du)
-            b = (ex - HIST_E_LO) * HIST_SUB + int((2.0 * mant - 1.0) * HIST_SUB)
-            b = min(max(b, 0), HIST_BINS - 1)
+            b = hist_bin(du)
         hist[b] += 1
     stats[Stat.max_abs_u] = max(stats[Stat.max_abs_u], abs(u))
     stats[Stat.max_abs_p] = max(stats[Stat.max_abs_p], abs(p))
@@ -388,6 +397,12 @@ _NON_FINITE = float(Status.non_finite)
 _OUT_OF_BOUNDS = float(Status.out_of_bounds)
 
 
+#: steps whose time-only terms (the reference q_d, q_d', q_d'' and the disturbance signal) :func:`closed_loop`
+#: computes together, ahead of the steps: the sine calls then sit in a loop of their own instead of in the step's
+#: dependent chain (the values are the same to the bit: the same functions of the same t = k dt)
+TIME_BLOCK = 64
+
+
 @kernel
 def closed_loop(P, y0, xc0, dt: float, n_steps: int, decimation: int, noise, out, hist):
     """Explicit-Euler closed loop, the controller evaluated every step (A4).
@@ -406,6 +421,10 @@ def closed_loop(P, y0, xc0, dt: float, n_steps: int, decimation: int, noise, out
     -------
     float64[N_STATS] statistics at full resolution (see STAT_NAMES; the statistics policy,
     :func:`_statistics`), with the run's :class:`softsmc.signals.Status`.
+
+    The step is :func:`step` with the reference and the disturbance signal of :data:`TIME_BLOCK` steps computed
+    ahead (as :func:`_step_at` would, to the bit), so that no libm call is left in the step's dependent chain
+    (the jump histogram's bin is read off the bits, :func:`hist_bin`): 10-20 % faster per step (issue 24).
     """
     stats = np.zeros(N_STATS)
     y = y0.copy()
@@ -419,12 +438,23 @@ def closed_loop(P, y0, xc0, dt: float, n_steps: int, decimation: int, noise, out
     stats[Stat.t_diverged] = math.nan
     stats[Stat.min_neg_power_base] = math.inf
     stats[Stat.min_inertia] = math.inf
+    tt = np.empty((4, TIME_BLOCK))
     k = 0
     while k < n_steps:
+        b = k % TIME_BLOCK
+        if b == 0:  # the time-only terms of the next TIME_BLOCK steps
+            for i in range(min(TIME_BLOCK, n_steps - k)):
+                ti = (k + i) * dt
+                tt[0, i], tt[1, i], tt[2, i] = reference(ti, P.traj_kind, P.traj_c0, P.traj_c1, P.traj_c2,
+                                                         P.traj_c3)
+            for i in range(min(TIME_BLOCK, n_steps - k)):
+                tt[3, i] = disturbance_signal((k + i) * dt, P)
         t = k * dt
         _physics(stats, y[0], P)  # the state q_k this step starts from (q_0 included)
         qm = y[0] + noise[k] if has_noise else y[0]
-        qd, qd1, qd2, st = _step_at(t, qm, y[0], y[1], xc, disturbance_signal(t, P), P)
+        qd, qd1, qd2 = tt[0, b], tt[1, b], tt[2, b]
+        st = step(qm, y[0], y[1], xc[State.qh1], xc[State.qh2], xc[State.qh3], xc[State.z], xc[State.xi],
+                  xc[State.eta], qd, qd1, qd2, tt[3, b], P)
         if not finite_step(st):
             stats[Stat.diverged] = 1.0
             stats[Stat.t_diverged] = t

@@ -96,12 +96,35 @@ def test_jump_quantile_hand_values():
         metrics.jump_quantile(h, 1.5)
 
 
-@given(st.floats(1e-12, 1e6))
-def test_every_jump_lies_in_its_bin(du):
-    """The loop's bin formula puts du strictly below its bin's upper edge and at or above the one before."""
+def _frexp_bin(du: float) -> int:
+    """The bin as the histogram's definition states it (HIST_E_LO), through frexp."""
     mant, ex = math.frexp(du)
     b = (ex - core.HIST_E_LO) * core.HIST_SUB + int((2.0 * mant - 1.0) * core.HIST_SUB)
-    assert core.hist_upper_edge(b - 1) <= du * (1 + ULP_REL) and du < core.hist_upper_edge(b)
+    return min(max(b, 0), core.HIST_BINS - 1)
+
+
+@given(st.floats(1e-12, 1e6))
+def test_every_jump_lies_in_its_bin(du):
+    """The loop's bin (read off the bits) puts du strictly below its bin's upper edge and at or above the one
+    before, and is the bin of the definition through frexp."""
+    b = core.hist_bin(du)
+    assert b == _frexp_bin(du)
+    if b == core.HIST_BINS - 1:  # the last bin also holds everything above the top octave, 2^19 N m and up
+        assert du >= core.hist_upper_edge(b - 1)
+    else:
+        assert core.hist_upper_edge(b - 1) <= du * (1 + ULP_REL) and du < core.hist_upper_edge(b)
+
+
+def test_bit_bin_is_the_frexp_bin_at_the_edges():
+    """Powers of two, the doubles either side of every sub-bin edge, the clamped ends, subnormals, the largest."""
+    vals = [5e-324, 2.2250738585072014e-308, 2.0**-61, 2.0**-60, 2.0**-59, 1e-300, 2.0**19, 2.0**20, 2.0**21,
+            1.7976931348623157e308]
+    for e in range(-62, 22, 3):
+        for sub in range(16):
+            edge = (0.5 + sub / 32) * 2.0 ** (e + 1)
+            vals += [np.nextafter(edge, 0.0), edge, np.nextafter(edge, np.inf)]
+    for du in vals:
+        assert core.hist_bin(float(du)) == _frexp_bin(float(du)), du
 
 
 def test_jump_quantile_of_a_run_is_the_true_quantile_to_one_bin():
