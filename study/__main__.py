@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 #: command name -> (module, one-line help)
@@ -28,6 +29,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "settings": ("study.settings.command", "print a pipeline's resolved settings (every default) or their JSON schema"),
 }
 
+
+#: commands that fork a helper before their module's imports, on the real command line only: command -> (module,
+#: fork function, discard function), a module that imports only the standard library (issue 24: the figure child
+#: of ``simulate`` imports matplotlib while the parent imports numba and pandas)
+EARLY: dict[str, tuple[str, str, str]] = {
+    "simulate": ("study.simulation.drawing", "fork_early", "discard_early"),
+}
+
+#: commands run with one OpenBLAS thread (set before numpy is imported, unless the caller set it): their linear
+#: algebra is a few tiny fits, and the idle worker threads OpenBLAS starts (numpy's and scipy's, one per core)
+#: spin; in ``simulate`` they took 0.5 of its 8.6 CPU seconds on the two cores (issue 24, docs/performance.md)
+ONE_BLAS_THREAD = ("simulate",)
 
 #: the commands that take ``--plugin PATH.py``: a user's module registering its own parts and schemes
 PLUGIN_COMMANDS = ("simulate", "montecarlo", "explain", "experiment", "settings")
@@ -83,9 +96,31 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    command = command_of(sys.argv[1:] if argv is None else argv)
+    if command in ONE_BLAS_THREAD and "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    early = _early_helper(command, sys.argv[1:]) if argv is None else None
+    try:
+        return _main(argv, command)
+    finally:
+        if early is not None:  # a helper the command did not take (it failed to parse, or stopped before)
+            getattr(early, EARLY[command][2])()
+
+
+def _early_helper(command: str, argv: list[str]):
+    """Fork the helper of ``command`` (:data:`EARLY`) unless only its help is asked for; its module, or None."""
+    if command not in EARLY or any(a in ("-h", "--help") for a in argv):
+        return None
+    module_name, fork, _ = EARLY[command]
+    module = importlib.import_module(module_name)
+    getattr(module, fork)()
+    return module
+
+
+def _main(argv: list[str] | None, command: str) -> int:
     try:
         # imports the command's module (seconds in which a Ctrl-C may arrive), not the other commands'
-        parser = build_parser(only=command_of(sys.argv[1:] if argv is None else argv))
+        parser = build_parser(only=command)
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()

@@ -41,16 +41,16 @@ from study.common.errors import StudyError
 PR_SET_PDEATHSIG = 1
 
 
-def _report(path: str, outcome: tuple) -> None:
-    """The child's outcome for the parent; an exception that does not pickle goes as a RuntimeError naming it."""
+def _report(fd: int, outcome: tuple) -> None:
+    """The child's outcome for the parent, written at the start of the file ``fd`` both hold; an exception that
+    does not pickle goes as a RuntimeError naming it."""
     try:
         data = pickle.dumps(outcome)
     except Exception:  # noqa: BLE001 - whatever the exception holds
         exc = outcome[1]
         data = pickle.dumps(("error", RuntimeError(f"{type(exc).__name__}: {exc}"), outcome[2]))
     try:
-        with open(path, "wb") as fh:
-            fh.write(data)
+        os.pwrite(fd, data, 0)
     except OSError:
         pass
 
@@ -69,8 +69,9 @@ class Forked:
             if not deferred:
                 self._call(fn, args)
             return
-        fd, self._err = tempfile.mkstemp(prefix="softsmc-forked-", suffix=".txt")
-        os.close(fd)
+        # the outcome's file has no name (nothing is left on disk if both processes are killed): the child writes
+        # at its start, the parent reads it back after waiting
+        self._err = tempfile.TemporaryFile(prefix="softsmc-forked-")
         read_end = None
         if deferred:
             read_end, self._pipe = os.pipe()
@@ -93,10 +94,10 @@ class Forked:
                     args = self._receive(read_end)
                 t0 = time.perf_counter()
                 fn(*args)
-                _report(self._err, ("ok", time.perf_counter() - t0))  # the child's own wall time, for timings
+                _report(self._err.fileno(), ("ok", time.perf_counter() - t0))  # the child's own wall time, for timings
                 code = 0
             except BaseException as exc:  # noqa: BLE001 - reported to the parent through the file
-                _report(self._err, ("error", exc, traceback.format_exc()))
+                _report(self._err.fileno(), ("error", exc, traceback.format_exc()))
             finally:
                 try:
                     sys.stdout.flush()
@@ -155,12 +156,12 @@ class Forked:
         _, status = os.waitpid(self.pid, 0)
         self.pid = None
         try:
-            with open(self._err, "rb") as fh:
-                outcome = pickle.load(fh)
-        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError):
+            fd = self._err.fileno()
+            outcome = pickle.loads(os.pread(fd, os.fstat(fd).st_size, 0))
+        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError, ValueError):
             outcome = None
         finally:
-            self._unlink()
+            self._close_outcome()
         code = os.waitstatus_to_exitcode(status)
         if code == 0 and outcome is not None and outcome[0] == "ok":
             self.elapsed = outcome[1]
@@ -181,11 +182,12 @@ class Forked:
         except (ProcessLookupError, ChildProcessError):
             pass
         self.pid = None
-        self._unlink()
+        self._close_outcome()
 
-    def _unlink(self) -> None:
+    def _close_outcome(self) -> None:
+        """Close the outcome's file (it has no name to remove)."""
         try:
-            os.unlink(self._err)
+            self._err.close()
         except (OSError, AttributeError):
             pass
 

@@ -22,6 +22,7 @@ from study.common.cli import display, phase_lines
 from study.common.io import atomic_dir, check_out
 from study.simulation import config as config_mod
 from study.simulation import outputs, runs
+from study.simulation.drawing import FigureChild
 
 COMMAND = "python -m study simulate"
 
@@ -74,23 +75,24 @@ class SimulateRun:
 
 
 def run(args) -> int:
-    # the figure child is forked first, before any thread starts: it imports matplotlib while the configuration
-    # is read and the runs go, and draws from the study's own runs as soon as they are done (killed on any error)
-    with outputs.FigureChild() as drawing:
+    # the figure child was forked at start-up (study.__main__, study.simulation.drawing.fork_early), or is forked
+    # here, before any thread starts: it imports matplotlib while the configuration is read and the runs go, and
+    # draws from the study's own runs as soon as they are done (killed on any error)
+    with FigureChild.take() as drawing:
         run = SimulateRun.from_args(args)
         summary = run_study(run, drawing)
     print_summary(summary)
     return 0
 
 
-def run_study(run: SimulateRun, drawing: outputs.FigureChild | None = None) -> dict:
+def run_study(run: SimulateRun, drawing: FigureChild | None = None) -> dict:
     """Run the whole study into ``run.out`` (atomically). Returns a summary with the phase timings.
 
-    ``drawing``: the figure child forked for it (:class:`study.simulation.outputs.FigureChild`); one is forked
+    ``drawing``: the figure child forked for it (:class:`study.simulation.drawing.FigureChild`); one is forked
     here if not given."""
     t_all = time.perf_counter()
     with display(run.progress), atomic_dir(run.out, command=COMMAND, inputs=run.inputs) as tmp, \
-            (drawing or outputs.FigureChild()) as drawing:
+            (drawing or FigureChild()) as drawing:
         say = phase_lines("simulate")
 
         def draw(paper: dict) -> None:

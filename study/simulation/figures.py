@@ -22,8 +22,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-import softsmc  # noqa: E402
-from study.common.io import StudyError, atomic_dir, check_out  # noqa: E402
+from study.common.errors import StudyError  # noqa: E402
 
 RAD2DEG = 180.0 / math.pi
 #: settings that make drawing cheaper without changing a pixel (issue 24): the axes titles at the top of their
@@ -45,6 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from study.common.io import atomic_dir, check_out
     from study.simulation.tables import load_runs, table2
 
     source = Path(args.source)
@@ -61,7 +61,9 @@ def run(args) -> int:
 
 
 class _Style:
-    def __init__(self, runs: dict[str, pd.DataFrame], study_config: dict, t2: pd.DataFrame | None):
+    def __init__(self, runs: dict[str, pd.DataFrame], study_config: dict, t2: pd.DataFrame | None,
+                 looks: dict[str, dict[str, str]]):
+        self.looks = looks
         o = study_config["output"]
         self.size = (o["figure_width_px"] / o["figure_dpi"], o["figure_height_px"] / o["figure_dpi"])
         self.dpi = o["figure_dpi"]
@@ -84,7 +86,7 @@ class _Style:
         return fig
 
     def label(self, scheme: str) -> str:
-        lab = softsmc.get_scheme(scheme).label
+        lab = self.looks[scheme]["label"]
         if scheme in self.diverged:
             lab += f" (diverged at t = {self.diverged[scheme]:.3g} s)"
         return lab
@@ -105,7 +107,7 @@ def _plot_schemes(ax, st: _Style, y: str, scale: float = 1.0, window=(None, None
         df = _window(st.runs[scheme], lo, hi, st.stride)
         if df.empty:
             continue
-        color = softsmc.get_scheme(scheme).color
+        color = st.looks[scheme]["color"]
         vals = df[y].to_numpy() * scale
         ax.plot(df["t"].to_numpy(), vals, color=color, lw=1.2, label=st.label(scheme))
         if scheme in st.diverged:
@@ -186,7 +188,7 @@ def fig5(st: _Style) -> Figure:
             if np.isfinite(tr):
                 ax.axvline(tr, color="k", ls="--", lw=1)
             if j == 0:
-                unit = softsmc.get_scheme(scheme).surface_unit
+                unit = st.looks[scheme]["surface_unit"]
                 ax.set_ylabel(f"s ({unit})")
                 ax.legend(loc="upper right", fontsize=9)
     axes[0, 0].set_title("(a) whole run")
@@ -273,11 +275,15 @@ def empty_curves(runs: dict[str, pd.DataFrame], diverged: dict[str, float]) -> l
 
 
 def draw_all(runs: dict[str, pd.DataFrame], out: str | Path, study_config: dict,
-             t2: pd.DataFrame | None = None) -> list[Path]:
-    """Draw Figures 3-8 into ``out`` as PNG files of the configured size; returns the paths."""
+             t2: pd.DataFrame | None = None, looks: dict[str, dict[str, str]] | None = None) -> list[Path]:
+    """Draw Figures 3-8 into ``out`` as PNG files of the configured size; returns the paths. ``looks``: each
+    scheme's label, colour and surface unit (:func:`study.simulation.drawing.looks`, from the registry if not
+    given: the figure child gets them from its parent)."""
+    from study.simulation.drawing import looks as registry_looks
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    st = _Style(runs, study_config, t2)
+    st = _Style(runs, study_config, t2, looks if looks is not None else registry_looks(runs))
     for note in empty_curves(runs, st.diverged):
         print(f"warning: {note}", file=sys.stderr)
     paths = []

@@ -14,6 +14,7 @@ import pandas as pd
 
 from study.common.io import StudyError, read_parquet
 from study.simulation import config as config_mod
+from study.simulation.drawing import FigureChild
 
 
 def read_runs(folder: Path) -> tuple[config_mod.StudyConfig, dict[str, tuple[pd.DataFrame, dict]], pd.DataFrame,
@@ -27,44 +28,6 @@ def read_runs(folder: Path) -> tuple[config_mod.StudyConfig, dict[str, tuple[pd.
     extra = tuple(meta.get("ablations", ()))
     runs = {s: read_parquet(runs_dir / f"{s}.parquet", "run table") for s in cfg.schemes + extra}
     return cfg, runs, refinement, extra
-
-
-def _draw_figures(frames, stats, folder: Path, study_config: dict) -> None:
-    """Figures 3-8 (in the child of :class:`study.common.forked.Forked`: matplotlib is imported there, never in
-    the parent, which does not draw), marked with the runs' divergence and reaching times (the rows of Table 2
-    that come from the runs alone, :func:`study.simulation.tables.run_rows`)."""
-    from study.simulation import figures, tables
-
-    figures.draw_all(frames, folder, study_config, tables.run_rows(frames, study_config, stats))
-
-
-def _import_figures() -> None:
-    """The figure child's imports (matplotlib), done while the parent simulates."""
-    import study.simulation.figures  # noqa: F401
-
-
-class FigureChild:
-    """Figures 3-8 in a forked child (:class:`study.common.forked.Forked`), forked before the configuration is
-    read and the runs start: it imports matplotlib while they go, and draws as soon as :meth:`send` gives it
-    the study's own runs (the ablations and the refinement runs still going). The child gets the folder, the
-    configuration, the columns it plots and the rows of Table 2 it marks (divergence, reaching time)."""
-
-    def __init__(self) -> None:
-        from study.common.forked import Forked
-
-        self.job = Forked("Figures 3-8", _draw_figures, deferred=True, prepare=_import_figures)
-
-    def send(self, folder: Path, study_config: dict, runs: dict[str, tuple[pd.DataFrame, dict]]) -> None:
-        """Draw ``runs`` (scheme -> (run table, metadata), the study's schemes in order) into ``folder/figures``."""
-        plotted = {s: df[[c for c in df.columns if c in FIGURE_COLUMNS]] for s, (df, _) in runs.items()}
-        self.job.send(plotted, {s: meta["stats"] for s, (_, meta) in runs.items()}, Path(folder) / "figures",
-                      study_config)
-
-    def __enter__(self) -> FigureChild:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        self.job.__exit__(exc_type, exc, tb)
 
 
 class Background:
@@ -93,11 +56,6 @@ class Background:
         if not ok:
             raise value
         return value, seconds
-
-
-#: the run-table columns the figure child gets: those Figures 3-8 plot (:mod:`study.simulation.figures`) and those
-#: the Table 2 metrics it marks are computed from under any reading (q_meas for A9, qh2 for A10)
-FIGURE_COLUMNS = ("t", "p", "s", "q", "qd", "qdot", "qd_dot", "err_q", "err_qdot", "q_meas", "qh2")
 
 
 def write_outputs(folder: Path, say=print, simulated: dict | None = None,

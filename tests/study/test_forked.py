@@ -1,6 +1,7 @@
 """study.common.forked: a function in a forked child beside the caller (the figures of `study simulate`)."""
 
 import os
+import tempfile
 import time
 
 import pytest
@@ -86,3 +87,17 @@ def test_send_twice_is_refused(tmp_path):
         with pytest.raises(RuntimeError, match="given its arguments already"):
             job.send(tmp_path / "a.txt", "b")
     assert (tmp_path / "a.txt").read_text() == "a"
+
+
+def test_the_outcome_file_has_no_name(tmp_path, monkeypatch):
+    """The child's outcome goes through a file with no name: nothing is left on disk, even when both processes
+    are killed (the named files of earlier versions stayed in the temporary folder after a SIGKILL)."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    with Forked("writing", _write, tmp_path / "a.txt", "done") as job:
+        assert job.pid is not None and os.listdir(tmp_path / "tmp") == []
+    assert job.elapsed is not None and (tmp_path / "a.txt").read_text() == "done"
+    assert os.listdir(tmp_path / "tmp") == []
+    with pytest.raises(KeyError, match="no such figure"), Forked("failing", _fail):
+        pass
+    assert os.listdir(tmp_path / "tmp") == []

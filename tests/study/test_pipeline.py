@@ -15,7 +15,7 @@ import softsmc
 from softsmc import core, metrics
 from study import __main__ as cli
 from study.common.io import read_parquet
-from study.simulation import config, figures, tables
+from study.simulation import config, drawing, figures, tables
 from study.simulation.runs import DERIVED
 from tests.tolerances import HAND_ABS, HAND_REL
 
@@ -188,7 +188,7 @@ def test_the_cheaper_drawing_settings_change_no_pixel(reduced, tmp_path):
     out, cfg, _ = reduced
     written = {n: np.asarray(Image.open(out / "figures" / f"{n}.png").convert("RGB")) for n in figures.FIGURES}
     runs, refinement, study_config, stats = tables.load_runs(out)
-    st = figures._Style(runs, study_config, tables.table2(runs, refinement, study_config, stats))
+    st = figures._Style(runs, study_config, tables.table2(runs, refinement, study_config, stats), drawing.looks(runs))
     with matplotlib.rc_context({k: matplotlib.rcParamsDefault[k] for k in figures.FAST}):
         for name, fn in zip(figures.FIGURES, (figures.fig3, figures.fig4, figures.fig5, figures.fig6,
                                               figures.fig7, figures.fig8), strict=True):
