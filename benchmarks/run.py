@@ -142,23 +142,37 @@ def bench_peer(T: float, repeat: int) -> dict:
             "softsmc_sps": case.n_steps / ts, "diff": peer.compare(a, b)}  # fmt: skip
 
 
-def bench_study(tmp: Path) -> dict:
-    """``python -m study simulate`` twice in fresh processes (the first fills the caches: numba's, the OS's);
-    the second is timed (cold process, warm caches), with its ``timings.json``."""
+#: timed runs of ``python -m study simulate`` (after one that fills the caches); the median is reported
+STUDY_RUNS = 5
+
+
+def bench_study(tmp: Path, runs: int = STUDY_RUNS) -> dict:
+    """``python -m study simulate`` in fresh processes: a first run fills the caches (numba's, the OS's), then
+    ``runs`` are timed (cold process, warm caches). The run of median wall time is reported, with its
+    ``timings.json``, beside the range of all of them (one run's time moves by a tenth on this machine)."""
     out = tmp / "simulation"
     cmd = [sys.executable, "-m", "study", "simulate", "--out", str(out), "--quiet"]
     first = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)  # fmt: skip
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its figure child (waited for)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    timed = []
+    for _ in range(runs):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its figure child (waited for)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        tj = out / "timings.json"
+        timings = json.loads(tj.read_text()) if proc.returncode == 0 and tj.is_file() else None
+        timed.append((wall, cpu, proc, timings))
+        if proc.returncode != 0:
+            break
+    timed.sort(key=lambda r: r[0])
+    wall, cpu, proc, timings = timed[len(timed) // 2]
     res = {"wall_s": wall, "cpu_s": cpu, "rc": proc.returncode or first.returncode,
-           "stderr": (proc.stderr or first.stderr).strip().splitlines()[-3:]}
-    tj = out / "timings.json"
-    if proc.returncode == 0 and tj.is_file():
-        res["timings"] = json.loads(tj.read_text())
+           "stderr": (proc.stderr or first.stderr).strip().splitlines()[-3:],
+           "walls": [r[0] for r in timed], "cpus": [r[1] for r in timed]}
+    if timings is not None:
+        res["timings"] = timings
     return res
 
 
@@ -266,19 +280,24 @@ def _section3(st: dict | None) -> list[str]:
         L += [f"The command failed or is not available yet (exit {st['rc']}): "
               f"`{' '.join(st['stderr'])}`. Split unavailable.", ""]
     else:
+        walls = st.get("walls", [st["wall_s"]])
         L += [f"End to end (subprocess, ten runs with the ablations and their refinement runs, tables, figures, "
-              f"errata effects, report, recording), cold process with warm caches (the second of two runs): "
-              f"**{st['wall_s']:.1f} s** wall (target: under 4 s, issue 24)."]
+              f"errata effects, report, recording), cold process with warm caches (after a first run that fills "
+              f"them), the median of {len(walls)} runs: **{st['wall_s']:.2f} s** wall (range "
+              f"{min(walls):.2f}-{max(walls):.2f} s; target: under 4 s, issue 24)."]
         if "cpu_s" in st:
+            cores = os.cpu_count() or 1
             L += [f"CPU time of that run (user + system, the command and its figure child; less dependent on the "
-                  f"load than the wall time): {st['cpu_s']:.1f} s on the {os.cpu_count()} cores."]
+                  f"load than the wall time): {st['cpu_s']:.1f} s on the {cores} cores, so no schedule of this work "
+                  f"could end before {st['cpu_s'] / cores:.2f} s: under 4 s needs less CPU, not only more overlap."]
         L += [""]
         if "timings" in st:
             lines, share = _study_split(st["timings"])
             ph = st["timings"].get("timings_s", {})
             outside = st["wall_s"] - ph.get("total", math.nan)
             L += ["Phase split from the command's `timings.json`. Figures 3-8 are drawn in a forked child, forked",
-                  "before the configuration is read (it imports matplotlib meanwhile) and drawing from the moment",
+                  "at start-up, before numba and pandas are imported (it imports matplotlib and pandas meanwhile,",
+                  "on the other core) and drawing from the moment",
                   "the five paper runs are done: its time (the drawing alone) overlaps the rest of the simulation",
                   "phase (the ablations and the refinement runs), the errata effects, the report and the recording.",
                   "The errata reruns go on the pool's threads beside the recording's series, and the recording waits",
