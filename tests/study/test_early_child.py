@@ -88,3 +88,14 @@ def test_one_blas_thread_is_set_only_for_its_commands_and_never_over_the_callers
     assert blas("simulate") == "1"
     assert blas("montecarlo") == "None"
     assert blas("simulate", OPENBLAS_NUM_THREADS="2") == "2"
+
+
+def test_the_early_helper_imports_nothing_heavy_before_it_forks():
+    """What ``study.__main__`` imports before the fork: the standard library and the light study modules only
+    (a heavy import there would run before the fork, on one core, and undo the point of forking early)."""
+    probe = ("import sys, study.__main__, study.common.forked, study.simulation.drawing\n"
+             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'pandas', 'numba', 'softsmc', "
+             "'matplotlib', 'rerun', 'tqdm', 'pyarrow', 'pydantic')))")
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120,
+                         check=True).stdout.strip()
+    assert out == "[]"
