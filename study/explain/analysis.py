@@ -20,8 +20,11 @@ DETERMINED = 0.25
 
 def completed(study) -> list:
     """The completed trials of an Optuna study, or of every stage of a
-    :class:`study.explain.stages.Outcome` (as points of the whole space)."""
-    return [t for t in study.trials if t.state.name == "COMPLETE" and t.value is not None]
+    :class:`study.explain.stages.Outcome` (as points of the whole space). Read only: an Optuna study's
+    are its stored trials, not deep copies (``study.trials`` copies every one: 6 s of a 2000-trial
+    run's outputs, issue 24)."""
+    trials = study.get_trials(deepcopy=False) if hasattr(study, "get_trials") else study.trials
+    return [t for t in trials if t.state.name == "COMPLETE" and t.value is not None]
 
 
 def best_trials(study, fraction: float = 0.1, minimum: int = 5) -> list:
