@@ -106,21 +106,25 @@ def _journal_backend_class():
         def __init__(self, path: str) -> None:
             self._path = path
             self._fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            # read through one descriptor kept open: optuna reads the journal about 110 times a trial, and
+            # opening the file each time was a third of the reads' cost (issue 24)
+            self._rfd = os.open(path, os.O_RDONLY)
             self._offsets = [0]  # byte offset of log i, as far as read
 
         def read_logs(self, log_number_from: int) -> list[dict]:
             n = min(log_number_from, len(self._offsets) - 1)
+            start = self._offsets[n]
+            size = os.fstat(self._rfd).st_size
+            data = os.pread(self._rfd, size - start, start) if size > start else b""
             out = []
-            with open(self._path, "rb") as f:
-                f.seek(self._offsets[n])
-                for line in f:
-                    if not line.endswith(b"\n"):
-                        break  # being written by another process: read it next time
-                    if n + 1 == len(self._offsets):
-                        self._offsets.append(self._offsets[n] + len(line))
-                    if n >= log_number_from:
-                        out.append(json.loads(line))
-                    n += 1
+            pos = 0
+            while (end := data.find(b"\n", pos)) >= 0:  # a line without its newline is being written: next time
+                if n + 1 == len(self._offsets):
+                    self._offsets.append(start + end + 1)
+                if n >= log_number_from:
+                    out.append(json.loads(data[pos:end + 1]))
+                pos = end + 1
+                n += 1
             return out
 
         def append_logs(self, logs: list[dict]) -> None:
@@ -129,9 +133,11 @@ def _journal_backend_class():
                 data = data[os.write(self._fd, data):]
 
         def __del__(self, _close=os.close) -> None:  # os itself may be gone at interpreter exit
-            fd, self._fd = getattr(self, "_fd", None), None
-            if fd is not None:
-                _close(fd)
+            for name in ("_fd", "_rfd"):
+                fd = getattr(self, name, None)
+                setattr(self, name, None)
+                if fd is not None:
+                    _close(fd)
 
     return AppendJournal
 
