@@ -149,7 +149,8 @@ STUDY_RUNS = 5
 def bench_study(tmp: Path, runs: int = STUDY_RUNS) -> dict:
     """``python -m study simulate`` in fresh processes: a first run fills the caches (numba's, the OS's), then
     ``runs`` are timed (cold process, warm caches). The run of median wall time is reported, with its
-    ``timings.json``, beside the range of all of them (one run's time moves by a tenth on this machine)."""
+    ``timings.json``, beside the range of all of them (on this shared machine one run's time moves by a third
+    from hour to hour)."""
     out = tmp / "simulation"
     cmd = [sys.executable, "-m", "study", "simulate", "--out", str(out), "--quiet"]
     first = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
@@ -588,7 +589,7 @@ def only(args) -> int:
     info = machine_info()
     sections = []
     if "study" in want:
-        print("bench: python -m study simulate (twice, the second timed)", file=sys.stderr)
+        print(f"bench: python -m study simulate (a cache-filling run, then {STUDY_RUNS} timed)", file=sys.stderr)
         with tempfile.TemporaryDirectory(prefix="softsmc-bench-") as tmpdir:
             sections.append(_section3(bench_study(Path(tmpdir))))
     if "montecarlo" in want:  # the timing run alone (no scaling runs), the compiled loop's make-up beside it

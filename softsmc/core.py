@@ -424,7 +424,9 @@ def closed_loop(P, y0, xc0, dt: float, n_steps: int, decimation: int, noise, out
 
     The step is :func:`step` with the reference and the disturbance signal of :data:`TIME_BLOCK` steps computed
     ahead (as :func:`_step_at` would, to the bit), so that no libm call is left in the step's dependent chain
-    (the jump histogram's bin is read off the bits, :func:`hist_bin`): 10-20 % faster per step (issue 24).
+    (the jump histogram's bin is read off the bits, :func:`hist_bin`). Against the loop that called them (issue 24):
+    10-20 % less time per 50 s run for every scheme, one thread, best of 3, and the same bits in every recorded
+    signal, histogram and statistic of the study's ten runs, their dt = 1e-5 refinement runs and two noisy runs.
     """
     stats = np.zeros(N_STATS)
     y = y0.copy()

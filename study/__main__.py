@@ -39,7 +39,8 @@ EARLY: dict[str, tuple[str, str, str]] = {
 
 #: commands run with one OpenBLAS thread (set before numpy is imported, unless the caller set it): their linear
 #: algebra is a few tiny fits, and the idle worker threads OpenBLAS starts (numpy's and scipy's, one per core)
-#: spin; in ``simulate`` they took 0.5 of its 8.6 CPU seconds on the two cores (issue 24, docs/performance.md)
+#: spin; in ``simulate`` one thread saved 0.5 of 8.6 CPU seconds and 0.2 s of wall time (medians of 5 runs each way,
+#: alternated, Dec 24; issue 24)
 ONE_BLAS_THREAD = ("simulate",)
 
 #: the commands that take ``--plugin PATH.py``: a user's module registering its own parts and schemes

@@ -50,7 +50,9 @@ def _report(fd: int, outcome: tuple) -> None:
         exc = outcome[1]
         data = pickle.dumps(("error", RuntimeError(f"{type(exc).__name__}: {exc}"), outcome[2]))
     try:
-        os.pwrite(fd, data, 0)
+        done = 0
+        while done < len(data):
+            done += os.pwrite(fd, data[done:], done)
     except OSError:
         pass
 

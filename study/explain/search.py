@@ -106,8 +106,8 @@ def _journal_backend_class():
         def __init__(self, path: str) -> None:
             self._path = path
             self._fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-            # read through one descriptor kept open: optuna reads the journal about 110 times a trial, and
-            # opening the file each time was a third of the reads' cost (issue 24)
+            # read through one descriptor kept open: optuna reads the journal about 110 times a trial, and an
+            # up-to-date read that opened the file took 12.8-18 us against 2.5-3.9 us (a 2000-trial journal, issue 24)
             self._rfd = os.open(path, os.O_RDONLY)
             self._offsets = [0]  # byte offset of log i, as far as read
 

@@ -36,7 +36,6 @@ def forks(monkeypatch):
         real()
         pids.append(drawing._early[-1].job.pid)
 
-    monkeypatch.setitem(cli.EARLY, "simulate", ("study.simulation.drawing", "fork_early", "discard_early"))
     monkeypatch.setattr(drawing, "fork_early", fork)
     yield pids
     drawing.discard_early()
