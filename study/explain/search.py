@@ -149,6 +149,56 @@ def storage(path: Path):
     return optuna.storages.JournalStorage(_journal_backend_class()(str(path)))
 
 
+class _Converted:
+    """The finished trials' parameters in the Parzen estimators' representation, one search space's: each
+    parameter's values as one array, in the order the trials were first converted (:meth:`add`), so that
+    the observations of any set of trials are these arrays indexed by the trials' positions (:meth:`columns`).
+
+    An array's dtype is what ``np.asarray`` gives its values (float64 for floats and integers, which optuna
+    converts to floats; int64 for a categorical's choice index). A parameter whose values are of more than one
+    Python type (none is, in this optuna) is built from the values themselves, as optuna builds it."""
+
+    def __init__(self, n: int) -> None:
+        self.at: dict[int, int | None] = {}  # trial number -> position (None: a trial without every parameter)
+        self.values: list[list] = [[] for _ in range(n)]
+        self.types: list[set] = [set() for _ in range(n)]
+        self._arrays: list[np.ndarray] | None = None
+
+    def add(self, number: int, row: tuple | None) -> int | None:
+        """Keep trial ``number``'s converted parameters (None: it lacks some); returns its position."""
+        if row is None:
+            self.at[number] = None
+            return None
+        at = self.at[number] = len(self.values[0]) if self.values else 0
+        for vals, types, v in zip(self.values, self.types, row, strict=True):
+            vals.append(v)
+            types.add(type(v))
+        self._arrays = None
+        return at
+
+    def columns(self, names: tuple, rows: list[int], fresh: list[tuple]) -> dict[str, np.ndarray]:
+        """``{name: values}`` of the trials at positions ``rows`` (in that order), -(k + 1) meaning ``fresh[k]``."""
+        if not names:
+            return {}
+        if not rows:
+            return {n: np.asarray(()) for n in names}
+        if self._arrays is None:
+            self._arrays = [np.asarray(v) for v in self.values]
+        index = np.asarray([r if r >= 0 else len(self.values[0]) - 1 - r for r in rows], dtype=np.intp)
+        out = {}
+        for i, name in enumerate(names):
+            extra = [row[i] for row in fresh]
+            types = self.types[i] | {type(v) for v in extra}
+            if len(types) > 1 or not self.values[i]:  # as optuna builds it: from the values in order
+                pool = self.values[i] + extra
+                out[name] = np.asarray([pool[k] for k in index])
+            elif extra:
+                out[name] = np.concatenate([self._arrays[i], np.asarray(extra)])[index]
+            else:
+                out[name] = self._arrays[i][index]
+        return out
+
+
 def _batch_tpe_class():
     """optuna's TPESampler, converting each finished trial's parameters once (if this optuna's sampler
     converts them as 5.x does; else the sampler itself)."""
@@ -167,13 +217,20 @@ def _batch_tpe_class():
         observations by converting every trial's parameters again, a Python loop over trials x
         parameters: at 2000 trials x 37 parameters that was half of the sampler's time (about 40 of
         80 ms a trial). A finished trial's parameters never change, so their conversion is kept per
-        trial and search space; running trials (the batch's earlier ones, which TPE counts among
-        the bad) are converted afresh. The observations, and so the samples, are the same to the
-        bit (tested against TPESampler)."""
+        trial and search space (:class:`_Converted`: one array per parameter), and an ask's
+        observations are those arrays indexed by its trials; running trials (the batch's earlier
+        ones, which TPE counts among the bad) are converted afresh. The observations, and so the
+        samples, are the same to the bit (tested against TPESampler)."""
 
         def __init__(self, *args, **kwargs) -> None:
             super().__init__(*args, **kwargs)
-            self._converted: dict[tuple, dict[int, tuple | None]] = {}
+            self._converted: dict[tuple, _Converted] = {}
+
+        def _convert(self, trial, study, names, dists, search_space) -> tuple | None:
+            params = self._get_params(trial, study)
+            if not search_space.keys() <= params.keys():
+                return None
+            return tuple(d.to_internal_repr(params[n]) for n, d in zip(names, dists, strict=True))
 
         def _get_internal_repr(self, trials, search_space, study):
             names, dists = tuple(search_space), tuple(search_space.values())
@@ -182,21 +239,22 @@ def _batch_tpe_class():
             if memo is None:
                 if len(self._converted) >= 64:
                     self._converted.clear()
-                memo = self._converted[key] = {}
-            rows = []
+                memo = self._converted[key] = _Converted(len(names))
+            rows: list[int] = []  # per trial kept: its position in memo, or -(k + 1) for fresh[k]
+            fresh: list[tuple] = []
             for trial in trials:
-                finished = trial.state.is_finished()
-                row = memo.get(trial.number, False) if finished else False
-                if row is False:
-                    params = self._get_params(trial, study)
-                    row = (tuple(d.to_internal_repr(params[n]) for n, d in zip(names, dists, strict=True))
-                           if search_space.keys() <= params.keys() else None)  # fmt: skip
-                    if finished:
-                        memo[trial.number] = row
-                if row is not None:
-                    rows.append(row)
-            columns = list(zip(*rows, strict=True)) if rows else [() for _ in names]
-            return {n: np.asarray(c) for n, c in zip(names, columns, strict=True)}
+                if trial.state.is_finished():
+                    at = memo.at.get(trial.number, False)
+                    if at is False:
+                        at = memo.add(trial.number, self._convert(trial, study, names, dists, search_space))
+                    if at is not None:
+                        rows.append(at)
+                else:
+                    row = self._convert(trial, study, names, dists, search_space)
+                    if row is not None:
+                        fresh.append(row)
+                        rows.append(-len(fresh))
+            return memo.columns(names, rows, fresh)
 
     return BatchTPESampler
 

@@ -341,7 +341,50 @@ def test_batch_tpe_sampler_samples_what_optunas_tpe_samples():
 
     ours, sampler = params(cls)
     assert ours == params(optuna.samplers.TPESampler)[0] and len(ours) == 48
-    assert sum(len(m) for m in sampler._converted.values()) >= 38  # finished trials were kept, not reconverted
+    assert sum(len(m.at) for m in sampler._converted.values()) >= 38  # finished trials were kept, not reconverted
+
+
+def test_batch_tpe_observations_are_optunas_for_any_set_of_trials():
+    """The kept conversions give, for any set and order of trials (finished, running, lacking a parameter),
+    the observation arrays optuna's own conversion gives: the same dtypes and values, bit for bit; a parameter
+    of mixed Python types is built from its values as optuna builds it."""
+    import numpy as np
+    import optuna
+
+    from study.explain import search
+
+    cls = search._batch_tpe_class()
+    ours, theirs = cls(seed=0), optuna.samplers.TPESampler(seed=0)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=5))
+    for i in range(30):
+        t = study.ask()
+        t.suggest_float("x", -1.0, 1.0)
+        t.suggest_int("n", 0, 9)
+        t.suggest_categorical("c", [1, "a", 2.5])
+        if i % 4:
+            t.suggest_float("y", 1e-3, 1.0, log=True)
+        if i < 25:
+            study.tell(t, float(i))
+    space = {"x": optuna.distributions.FloatDistribution(-1.0, 1.0), "n": optuna.distributions.IntDistribution(0, 9),
+             "c": optuna.distributions.CategoricalDistribution([1, "a", 2.5]),
+             "y": optuna.distributions.FloatDistribution(1e-3, 1.0, log=True)}
+    trials = study.get_trials(deepcopy=False)
+    rng = np.random.default_rng(1)
+    for subset in (trials, trials[::-1], [trials[k] for k in rng.permutation(30)[:12]], trials[26:], [],
+                   [trials[k] for k in rng.permutation(30)], trials):  # fmt: skip
+        for sp in (space, {k: space[k] for k in ("c", "x")}):
+            a = ours._get_internal_repr(subset, sp, study)
+            b = theirs._get_internal_repr(subset, sp, study)
+            assert list(a) == list(b)
+            for k in b:
+                assert a[k].dtype == b[k].dtype and a[k].tobytes() == b[k].tobytes(), (k, a[k], b[k])
+    assert len(ours._converted) == 2 and len(next(iter(ours._converted.values())).at) == 25  # finished only
+    mixed = search._Converted(1)
+    mixed.add(0, (1,))
+    mixed.add(1, (2.5,))
+    got = mixed.columns(("p",), [1, 0, -1], [(3,)])["p"]
+    assert got.dtype == np.float64 and got.tolist() == [2.5, 1.0, 3.0]
+    assert mixed.columns(("p",), [0, 0], [])["p"].dtype == np.int64  # np.asarray([1, 1]), not the kept column's float64
 
 
 def test_a_remembered_evaluator_runs_each_run_once_and_returns_the_same_rows():
