@@ -209,6 +209,8 @@ WIDE_MIN = 48
 #: in its first 48 evaluator calls; with 5 and 30 % those calls, replayed by a one-off script, took 19 % less CPU
 #: (212 -> 172 s), to the same bits
 TAIL_SHARE = 0.3
+#: fewest running lanes a group's tail keeps on the tail kernel (softsmc.lanes.TAIL lanes); fewer go generic
+TAIL_MIN = 2
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
 
@@ -373,8 +375,17 @@ class _Group:
 
     A specialised kernel computes all of its lanes, finished or not. When no run is left to load
     and fewer than :data:`TAIL_SHARE` of its lanes still run (runs of unequal lengths end one by
-    one), the group moves them to the generic kernel, which skips finished lanes: same state
-    layout, same steps to the bit, only the running columns copied."""
+    one), the group moves them, only the running columns copied, to the tail kernel of the same key
+    (:data:`softsmc.lanes.TAIL` lanes, one vector) if :data:`TAIL_MIN` to TAIL of them run, else to
+    the generic kernel, which skips finished lanes: same state layout, same steps to the bit.
+
+    Why the tail kernel: in ``study explain`` a trial's dt runs from 1e-3 to 1e-5 s, so a group's
+    last runs are the longest by far, and they took most of the evaluator's time on the generic
+    kernel (py-spy, 2000 joint trials: 134 of its 181 thread-seconds), which is scalar (about 130-150
+    ns a lane-step) where one vector of 4 lanes costs about what one scalar step does. A/B, 400 joint
+    trials, two alternated pairs (Dec 24): CPU 121.8 and 120.9 s against 138.9 and 129.1 s, wall 74.6
+    and 75.6 against 84.3 and 78.5 s, the same trials. The cost: the tail kernel is compiled once per
+    key on a machine (about 7-9 s each; a first 400-trial run took 165 s instead of about 80)."""
 
     def __init__(self, items: list[tuple[int, Prepared]], key: int, lanes: int, block: int, rows: list) -> None:
         from softsmc import lanes as ln
@@ -450,8 +461,27 @@ class _Group:
                 self._load(j)
         running = [j for j in range(self.n) if self.slot[j] is not None]
         if self.key != 0 and self.left == 0 and 0 < len(running) < TAIL_SHARE * self.F.shape[1]:
-            self._to_generic(running)
+            if TAIL_MIN <= len(running) <= self.ln.TAIL < self.F.shape[1]:
+                self._to_tail(running)
+            else:
+                self._to_generic(running)
         return finished
+
+    def _to_tail(self, running: list[int]) -> None:
+        """Continue the runs in slots ``running`` (at most :data:`softsmc.lanes.TAIL`) on the tail kernel of
+        the same key: their columns, then finished lanes with the first one's parameters."""
+        ln, w, m = self.ln, self.ln.TAIL, len(running)
+        F = np.empty((ln.N_ROWS, w))
+        F[:, :m] = self.F[:, running]
+        F[:, m:] = F[:, :1]
+        S = ln.new_state(w)
+        S[:, :m] = self.S[:, running]
+        noise = np.zeros((w, self.noise.shape[1]))
+        noise[:m] = self.noise[running]
+        self.F, self.noise = F, noise
+        self._bind(S)
+        self.slot = [self.slot[j] for j in running] + [None] * (w - m)
+        self.n = w
 
     def _to_generic(self, running: list[int]) -> None:
         """Continue the runs in slots ``running`` on the generic kernel, their columns only."""

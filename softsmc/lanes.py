@@ -6,8 +6,8 @@ the lanes the inner one, and the lane loop is straight-line code that the compil
 into vector instructions (4 lanes per instruction with AVX2). Each lane keeps only its state
 and the accumulators of the metrics of :data:`softsmc.batch.METRICS` (no recorded signals):
 
-    F        float64[N_ROWS, L]   the lane matrix: lane j's CoreParams fields in column j (L = WIDTH
-                                  or NARROW for a specialised kernel)
+    F        float64[N_ROWS, L]   the lane matrix: lane j's CoreParams fields in column j (L = WIDTH,
+                                  NARROW or TAIL for a specialised kernel)
                                   (:data:`softsmc.core.RECORD_LAYOUT` order; codes and flags as floats)
     S        float64[N_S, L]      the lane state (:func:`new_state`): q, q', the controller state
                                   (:data:`softsmc.signals.STATE_NAMES`), the accumulators
@@ -22,7 +22,7 @@ searches a2 over an interval). :func:`advance` is compiled once per key and widt
 constants (numba literal dispatch, cached on disk), so every branch on a code or an exponent is
 decided at compile time, and :func:`lane_params` (generated per key from the record layout)
 hands the part kernels a CoreParams whose other fields are loads from F. The kernel is
-:data:`WIDTH` or :data:`NARROW` lanes wide and views F and S with compile-time strides
+:data:`WIDTH`, :data:`NARROW` or :data:`TAIL` lanes wide and views F and S with compile-time strides
 (:func:`softsmc._jit.fixed_shape`), so that the compiler can prove their rows apart; without
 that it guards a vectorised loop with runtime overlap checks between every pair of rows. Key 0 runs
 :func:`advance_generic`: the same steps with everything read from F and a branch around each
@@ -313,8 +313,11 @@ WIDTH = 64
 #: Not fewer: the compiler interleaves four 4-lane vectors, whose independent chains the CPU overlaps;
 #: 8 lanes run at half the speed per lane (two chains), 16 at the wide kernel's for most schemes
 NARROW = 16
+#: lanes of the tail kernel: one vector (4 lanes of AVX2), for the last few long runs of a group
+#: (:attr:`softsmc.batch._Group`: runs of one key whose lengths differ, study explain's dt from 1e-3 to 1e-5 s)
+TAIL = 4
 #: the widths a specialised kernel is compiled for
-WIDTHS = (NARROW, WIDTH)
+WIDTHS = (TAIL, NARROW, WIDTH)
 assert N_STATE == 6, "the lane update writes the Euler update of the six controller states out"
 
 

@@ -145,20 +145,22 @@ def test_specialise_false_gives_the_same_bits(which):
     assert a["rmse_angle_deg"].nunique() == n  # the lanes differ
 
 
-def test_a_group_ending_unevenly_finishes_on_the_generic_kernel(monkeypatch):
+def test_a_group_ending_unevenly_finishes_on_the_tail_kernel_then_the_generic_one(monkeypatch):
     """Runs of one key with very different horizons: once fewer than TAIL_SHARE of the narrow kernel's
-    lanes still run, they go on on the generic kernel, with the same numbers to the bit and the
-    scalar loop's numbers."""
-    from softsmc import batch
+    lanes still run, the 2 to 4 of them go on on the tail kernel of the same key (lanes.TAIL lanes wide),
+    and the last one on the generic kernel, with the same numbers to the bit and the scalar loop's numbers."""
+    from softsmc import batch, lanes
 
     moved = []
-    real = batch._Group._to_generic
-    monkeypatch.setattr(batch._Group, "_to_generic", lambda self, running: (moved.append(len(running)),
-                                                                            real(self, running))[1])  # fmt: skip
+    for name in ("_to_tail", "_to_generic"):
+        real = getattr(batch._Group, name)
+        monkeypatch.setattr(batch._Group, name, lambda self, running, real=real, name=name: (
+            moved.append((name, len(running), self.F.shape[1])), real(self, running))[1])  # fmt: skip
     runs = [Run("proposed", {"config": SimConfig(T=0.02 if i < 11 else 0.2 + 0.05 * i)}, noise_sigma=1e-3,
                 noise_seed=i % 3) for i in range(14)]  # fmt: skip
     a = evaluate(runs, block=200)
-    assert moved == [3]  # 3 of the 16 lanes ran on: moved once, with those three
+    # 3 of the 16 lanes ran on: to the tail kernel with those three; the last of them (T = 0.85 s) alone
+    assert moved == [("_to_tail", 3, lanes.NARROW), ("_to_generic", 1, lanes.TAIL)]
     pd.testing.assert_frame_equal(a, evaluate(runs, specialise=False, block=200), check_exact=True)
     _assert_same(a, _scalar(runs), runs)
 
@@ -297,7 +299,7 @@ def test_lanes_run_refuses_arrays_of_the_wrong_shape():
 
     key = lanes.structure_key(softsmc.batch.prepare(Run("proposed")).params)
     F, S = np.zeros((lanes.N_ROWS, lanes.WIDTH)), lanes.new_state(lanes.WIDTH)
-    with pytest.raises(ValueError, match=r"lanes.run: F must be .* shape \(\d+, W\), W one of \(16, 64\)"):
+    with pytest.raises(ValueError, match=r"lanes.run: F must be .* shape \(\d+, W\), W one of \(4, 16, 64\)"):
         lanes.run(key, F[:, :8].copy(), S, np.zeros((lanes.WIDTH, 0)), 10)
     with pytest.raises(ValueError, match="lanes.run: S must be"):
         lanes.run(key, F, np.asfortranarray(S), np.zeros((lanes.WIDTH, 0)), 10)
