@@ -209,7 +209,8 @@ WIDE_MIN = 48
 #: in its first 48 evaluator calls; with 5 and 30 % those calls, replayed by a one-off script, took 19 % less CPU
 #: (212 -> 172 s), to the same bits
 TAIL_SHARE = 0.3
-#: fewest running lanes a group's tail keeps on the tail kernel (softsmc.lanes.TAIL lanes); fewer go generic
+#: fewest running lanes a group's tail keeps on the tail kernel (softsmc.lanes.TAIL lanes); a lone run goes
+#: generic, which computes no dead lanes (a choice, not measured: one run is one dependent chain on either)
 TAIL_MIN = 2
 #: steps per block: a lane's noise is drawn block by block; progress and Ctrl-C are served between blocks
 DEFAULT_BLOCK = 8192
@@ -384,8 +385,9 @@ class _Group:
     kernel (py-spy, 2000 joint trials: 134 of its 181 thread-seconds), which is scalar (about 130-150
     ns a lane-step) where one vector of 4 lanes costs about what one scalar step does. A/B, 400 joint
     trials, two alternated pairs (Dec 24): CPU 121.8 and 120.9 s against 138.9 and 129.1 s, wall 74.6
-    and 75.6 against 84.3 and 78.5 s, the same trials. The cost: the tail kernel is compiled once per
-    key on a machine (about 7-9 s each; a first 400-trial run took 165 s instead of about 80)."""
+    and 75.6 against 84.3 and 78.5 s, the same trials. The cost: one more kernel per key, compiled the
+    first time on a machine: the first 2000-trial joint run after the change compiled ten and took 310 s,
+    the next, with them cached, 270 s (benchmarks/run.py --only explain, Dec 24)."""
 
     def __init__(self, items: list[tuple[int, Prepared]], key: int, lanes: int, block: int, rows: list) -> None:
         from softsmc import lanes as ln

@@ -314,7 +314,7 @@ WIDTH = 64
 #: 8 lanes run at half the speed per lane (two chains), 16 at the wide kernel's for most schemes
 NARROW = 16
 #: lanes of the tail kernel: one vector (4 lanes of AVX2), for the last few long runs of a group
-#: (:attr:`softsmc.batch._Group`: runs of one key whose lengths differ, study explain's dt from 1e-3 to 1e-5 s)
+#: (:class:`softsmc.batch._Group`: runs of one key whose lengths differ, study explain's dt from 1e-3 to 1e-5 s)
 TAIL = 4
 #: the widths a specialised kernel is compiled for
 WIDTHS = (TAIL, NARROW, WIDTH)
