@@ -220,7 +220,11 @@ def _batch_tpe_class():
         trial and search space (:class:`_Converted`: one array per parameter), and an ask's
         observations are those arrays indexed by its trials; running trials (the batch's earlier
         ones, which TPE counts among the bad) are converted afresh. The observations, and so the
-        samples, are the same to the bit (tested against TPESampler)."""
+        samples, are the same to the bit (tested against TPESampler).
+
+        The candidates' scores under the two estimators are computed in fused loops
+        (:mod:`study.explain.parzen`: 46 of the 83 ms a trial took at 2000 trials were optuna's numpy
+        passes), optuna's numbers to the bit, when the installed optuna is the code those loops mirror."""
 
         def __init__(self, *args, **kwargs) -> None:
             super().__init__(*args, **kwargs)
@@ -255,6 +259,15 @@ def _batch_tpe_class():
                         fresh.append(row)
                         rows.append(-len(fresh))
             return memo.columns(names, rows, fresh)
+
+        def _compute_acquisition_func(self, samples, mpe_below, mpe_above):
+            """log l(x) - log g(x) of the candidates, by :func:`study.explain.parzen.log_pdf` (optuna's numbers,
+            in fused loops) when it mirrors this optuna's code, else by optuna's."""
+            from study.explain import parzen
+
+            if not parzen.supported():
+                return super()._compute_acquisition_func(samples, mpe_below, mpe_above)
+            return parzen.log_pdf(mpe_below, samples) - parzen.log_pdf(mpe_above, samples)
 
     return BatchTPESampler
 
