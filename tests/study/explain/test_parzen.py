@@ -10,8 +10,9 @@ from optuna.samplers._tpe.parzen_estimator import _ParzenEstimator, _ParzenEstim
 
 from study.explain import parzen, search  # noqa: E402
 
-#: every parameter kind TPE has a kernel for, a discrete one between two categoricals (optuna adds the
-#: terms in the space's order), a log-scaled integer and a one-value range (a = b: NaN under optuna)
+#: every parameter kind TPE has a kernel for, a discrete one between two categoricals and four categoricals in
+#: a row (optuna adds the terms in the space's order, and the order of a sum of three or more changes its
+#: rounding), a log-scaled integer
 SPACE = {
     "x": FloatDistribution(-1.0, 2.0),
     "c1": CategoricalDistribution(["a", "b", "c"]),
@@ -21,6 +22,10 @@ SPACE = {
     "m": IntDistribution(1, 64, log=True),
     "s": FloatDistribution(0.0, 1.0, step=0.125),
     "z": FloatDistribution(-3.0, -1.0),
+    "c3": CategoricalDistribution(["p", "q", "r", "s"]),
+    "c4": CategoricalDistribution([True, False, None]),
+    "c5": CategoricalDistribution([0, 1]),
+    "c6": CategoricalDistribution(["u", "v", "w"]),
 }
 
 
@@ -61,6 +66,12 @@ def test_the_fused_log_density_is_optunas_to_the_bit(n_kernels, multivariate):
         got = parzen.log_pdf(est, samples)
         assert got.dtype == ref.dtype and got.shape == ref.shape == (24,)
         assert got.tobytes() == ref.tobytes(), np.abs(got - ref).max()
+        # spaces of one kind only (no continuous, no categorical, only a discrete one)
+        for names in (("c1",), ("c1", "c2", "c3", "c4", "c6"), ("x",), ("y", "z"), ("n",), ("s", "m")):
+            sub = {k: SPACE[k] for k in names}
+            est = _ParzenEstimator(_observations(rng, n_kernels, sub), sub, params)
+            samples = est.sample(np.random.RandomState(4), 24)
+            assert parzen.log_pdf(est, samples).tobytes() == est.log_pdf(samples).tobytes(), names
     # a kernel of zero width (one-value range): optuna's NaN, here too
     flat = {"v": FloatDistribution(1.0, 1.0), "c": CategoricalDistribution(["p", "q"])}
     est = _ParzenEstimator(_observations(rng, max(n_kernels, 1), flat), flat, params)
