@@ -107,7 +107,8 @@ def _trunc_norm_terms(x, mu, sigma, a, b, log_mass, log_scale, log_c, out):
 
 
 def _flush(wlp: np.ndarray, x: np.ndarray, cats: list) -> None:
-    """Add the categoricals ``cats`` (index, distribution) to ``wlp``, in their order."""
+    """Add the categoricals ``cats`` (index, distribution) to ``wlp``, in their order, and empty ``cats`` (the
+    caller collects the next run of categoricals in it)."""
     if not cats:
         return
     n_c = max(d.weights.shape[1] for _, d in cats)
